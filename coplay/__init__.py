@@ -1,0 +1,9 @@
+"""coplay: the collaborative maze of "Real-World Human-Robot Collaborative RL", as software."""
+
+import coplay._gl  # noqa: F401  (must run before mujoco is imported)
+from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
+from coplay.env import SEATS, MazeEnv, parallel_env
+
+__version__ = "0.1.0"
+
+__all__ = ["PRESETS", "SEATS", "MazeConfig", "MazeEnv", "TrayLimits", "__version__", "parallel_env", "preset"]

@@ -1,0 +1,200 @@
+"""The game as data: geometry, ball, drive limits, timing and rules.
+
+Every number the simulation honours lives here, in SI units (m, kg, s, rad),
+so another layout or another lab is a new ``MazeConfig``, not new code.
+Defaults are the paper's values (see SPEC.md); ``PRESETS`` names variants.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+Point = tuple[float, float]
+Segment = tuple[float, float, float, float]  # x0, y0, x1, y1 in the tray frame (m)
+
+
+@dataclass(frozen=True)
+class TrayLimits:
+    """Safety limits of the tray drive, enforced before any command is applied.
+
+    ``max_rate`` is the rotational velocity an action of 1.0 commands. The
+    authors clip commands to +-1 in the robot's base frame, i.e. 1 rad/s; with
+    the paper's human law (k_p = 2 on a +-0.1 rad range) a human never asks for
+    more than 0.4 rad/s, the range of the test-drive grid's rates.
+
+    The drive follows a commanded rate as a first-order lag with time constant
+    ``response_time`` (like a velocity-controlled robot joint). That makes the
+    angle limit exactly enforceable: theta + response_time * rate is what the
+    axis would reach if commanded to stop, and the governor keeps it inside
+    +-max_angle. ``max_accel`` caps the initial acceleration of a command step.
+    """
+
+    max_angle: float = 0.1  # rad, per axis, symmetric
+    max_rate: float = 1.0  # rad/s at action 1.0
+    max_accel: float = 20.0  # rad/s^2
+    response_time: float = 0.05  # s, time constant of the rate servo
+
+    def __post_init__(self) -> None:
+        for name in ("max_angle", "max_rate", "max_accel", "response_time"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"TrayLimits.{name} must be positive, got {getattr(self, name)}")
+        if self.max_accel * self.response_time < self.max_rate:
+            # Below this the acceleration cap could forbid the braking the angle limit needs.
+            raise ValueError(
+                "TrayLimits needs max_accel * response_time >= max_rate "
+                f"({self.max_accel} * {self.response_time} < {self.max_rate})"
+            )
+
+
+def diagonal_walls(half_size: float, opening: float) -> tuple[Segment, ...]:
+    """The paper's obstacle: the y = x diagonal, with ``opening`` (m) free at the centre."""
+    gap = opening / 2 / math.sqrt(2)
+    return ((-half_size, -half_size, -gap, -gap), (gap, gap, half_size, half_size))
+
+
+def _corner_starts(half_size: float, ball_radius: float, wall_thickness: float) -> tuple[Point, ...]:
+    """Ball-at-rest positions in the three corners of the start triangle (y > x).
+
+    In the order the authors' reset rolls the ball there, tilting the tray to
+    (theta, phi) = (-0.1, -0.1), (0.1, -0.1), (-0.1, 0.1) rad.
+    """
+    clearance = 5e-4  # start just clear of the walls, not in contact
+    edge = half_size - ball_radius - clearance
+    off_diagonal = math.sqrt(2) * (ball_radius + wall_thickness / 2 + clearance)
+    return ((-edge, edge), (-edge, -edge + off_diagonal), (edge - off_diagonal, edge))
+
+
+BALLS = ("hollow", "solid")
+
+
+@dataclass(frozen=True)
+class MazeConfig:
+    """Everything that defines one maze. Units: m, kg, s, rad."""
+
+    # Tray: inner size of the square, border walls outside it.
+    tray_size: float = 0.50
+    wall_height: float = 0.04
+    border_thickness: float = 0.02
+    inner_wall_thickness: float = 0.01
+    inner_opening: float = 0.09
+    # Inner walls as segments in the tray frame; None means the paper's diagonal.
+    inner_walls: tuple[Segment, ...] | None = None
+
+    # Goal: the hole and the rule for the ball to count as in it.
+    goal_position: Point = (0.17, -0.14)  # the authors' goal centre
+    goal_radius: float = 0.025  # the 5 cm hole
+    capture_radius: float = 0.025  # ball centre within this of the goal centre ...
+    capture_speed: float = 0.4  # ... moving slower than this (m/s, relative to the tray)
+
+    # Ball: 6 cm acrylic; "hollow" (the paper's ball holds markers) or "solid".
+    ball: str = "hollow"
+    ball_radius: float = 0.03
+    ball_density: float = 1180.0  # kg/m^3, acrylic
+    shell_thickness: float = 0.002  # m, hollow ball only
+    # MuJoCo friction of the ball on the tray: sliding, torsional (m), rolling (m).
+    friction: tuple[float, float, float] = (0.5, 5e-4, 5e-4)
+    # MuJoCo's friction-to-normal impedance ratio. At 1 (MuJoCo's default) the soft
+    # rolling-friction constraint creeps: a ball on a held 0.03 rad tilt rolls 65% too
+    # fast; from 5 on it is within 1% of the closed form (see README, physics).
+    impratio: float = 5.0
+
+    # Starts: ball positions (m) used in turn on successive resets; None = the three corners.
+    start_positions: tuple[Point, ...] | None = None
+
+    # Drive and timing.
+    limits: TrayLimits = field(default_factory=TrayLimits)
+    frame_duration: float = 0.2  # s, each action is held this long
+    timestep: float = 0.01  # s, physics step (see README: validated against 2 ms)
+    actuation_delay: float = 0.0  # s, from action to the tray starting to follow it
+
+    # Rules.
+    max_frames: int = 200
+    goal_reward: float = 10.0
+    step_reward: float = -1.0
+    # Gain of the paper's human P-law, recorded here for partners that model a human.
+    human_gain: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.ball not in BALLS:
+            raise ValueError(f"MazeConfig.ball must be one of {BALLS}, got {self.ball!r}")
+        steps = self.frame_duration / self.timestep
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(
+                f"frame_duration ({self.frame_duration} s) must be a whole number of timesteps ({self.timestep} s)"
+            )
+        delay_steps = self.actuation_delay / self.timestep
+        if self.actuation_delay < 0 or abs(delay_steps - round(delay_steps)) > 1e-9:
+            raise ValueError(
+                f"actuation_delay ({self.actuation_delay} s) must be a non-negative whole "
+                f"number of timesteps ({self.timestep} s)"
+            )
+        if self.max_frames < 1:
+            raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
+        half = self.half_size
+        gx, gy = self.goal_position
+        if max(abs(gx), abs(gy)) + self.goal_radius > half:
+            raise ValueError(f"goal {self.goal_position} with radius {self.goal_radius} is off the tray")
+        if self.capture_radius <= 0 or self.capture_speed <= 0:
+            raise ValueError("capture_radius and capture_speed must be positive")
+
+    @property
+    def half_size(self) -> float:
+        return self.tray_size / 2
+
+    @property
+    def steps_per_frame(self) -> int:
+        return round(self.frame_duration / self.timestep)
+
+    @property
+    def delay_steps(self) -> int:
+        return round(self.actuation_delay / self.timestep)
+
+    @property
+    def walls(self) -> tuple[Segment, ...]:
+        if self.inner_walls is not None:
+            return self.inner_walls
+        return diagonal_walls(self.half_size, self.inner_opening)
+
+    @property
+    def starts(self) -> tuple[Point, ...]:
+        if self.start_positions is not None:
+            return self.start_positions
+        return _corner_starts(self.half_size, self.ball_radius, self.inner_wall_thickness)
+
+    @property
+    def ball_mass(self) -> float:
+        r = self.ball_radius
+        if self.ball == "solid":
+            return self.ball_density * 4 / 3 * math.pi * r**3
+        inner = r - self.shell_thickness
+        return self.ball_density * 4 / 3 * math.pi * (r**3 - inner**3)
+
+    def replace(self, **changes: object) -> MazeConfig:
+        """A copy with some fields changed (``limits`` may be given as a dict)."""
+        if isinstance(changes.get("limits"), dict):
+            changes["limits"] = dataclasses.replace(self.limits, **changes["limits"])
+        return dataclasses.replace(self, **changes)
+
+
+PRESETS: dict[str, dict[str, object]] = {
+    # The paper's game, with the choices the paper leaves open made in this file.
+    "paper": {},
+    # The authors' code where it differs: the ball counts when its centre is within
+    # 1 cm of the goal centre, at any speed, and the human P-gain is 5.
+    "authors": {"capture_radius": 0.01, "capture_speed": math.inf, "human_gain": 5.0},
+    # The paper's worst-case human-to-tray latency.
+    "latency": {"actuation_delay": 0.3},
+    # A solid acrylic ball rolls about 16% faster than the hollow one.
+    "solid-ball": {"ball": "solid"},
+}
+
+
+def preset(name: str, **overrides: object) -> MazeConfig:
+    """The named variant, with any field overridden."""
+    try:
+        fields = PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None
+    return MazeConfig().replace(**{**fields, **overrides})

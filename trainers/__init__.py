@@ -1,0 +1,1 @@
+"""Trainers (SAC for either seat) arrive with the trainers issue; nothing here yet."""
