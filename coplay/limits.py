@@ -1,0 +1,40 @@
+"""The rate governor: what any tray backend may command, given its limits.
+
+Shared by the simulated and the real tray, so the rules that keep the tray
+safe are the same code in both. The drive is modelled as a first-order lag
+(time constant ``response_time``) from commanded to actual rate; for that
+drive ``angle + response_time * rate`` is exactly the angle the axis comes to
+rest at if commanded to stop, and it moves by ``command * duration`` over a
+segment held at ``command`` (in continuous time and for MuJoCo's implicit
+integration alike). Keeping it inside the angle limit therefore keeps the
+angle inside the limit at every instant.
+"""
+
+from __future__ import annotations
+
+from coplay.config import TrayLimits
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    # Comparisons, not min/max: this runs twice per control frame on the hot path.
+    if value < low:
+        return low
+    if value > high:
+        return high
+    return value
+
+
+def safe_rate(angle: float, rate: float, command: float, duration: float, limits: TrayLimits) -> float:
+    """The rate command (rad/s) to hold for ``duration`` s instead of ``command``.
+
+    Applied in order: the rate limit, the acceleration limit (the lag's initial
+    acceleration is (command - rate) / response_time), then the angle limit,
+    which wins if they conflict; a command that would cross the angle limit is
+    cut so that the axis comes to rest exactly at it.
+    """
+    top, tau = limits.max_rate, limits.response_time
+    step = limits.max_accel * tau
+    u = _clip(_clip(command, -top, top), rate - step, rate + step)
+    rest = angle + tau * rate
+    u = _clip(u, (-limits.max_angle - rest) / duration, (limits.max_angle - rest) / duration)
+    return _clip(u, -top, top)

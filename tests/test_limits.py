@@ -1,0 +1,64 @@
+"""The rate governor against the first-order drive it is written for, in closed form."""
+
+import math
+
+import numpy as np
+
+from coplay.config import TrayLimits
+from coplay.limits import safe_rate
+
+LIMITS = TrayLimits()
+
+
+def lag_path(angle, rate, command, duration, tau, n=400):
+    """Angle and rate along a segment of a first-order lag toward ``command``."""
+    t = np.linspace(0, duration, n)
+    decay = np.exp(-t / tau)
+    return angle + command * t + (rate - command) * tau * (1 - decay), command + (rate - command) * decay
+
+
+def test_random_states_and_commands_never_leave_the_limits():
+    rng = np.random.default_rng(0)
+    lim, tau = LIMITS, LIMITS.response_time
+    worst_angle = worst_accel = 0.0
+    for _ in range(5000):
+        # Any state from which stopping stays inside the limit (what the governor maintains).
+        angle = rng.uniform(-lim.max_angle, lim.max_angle)
+        rate = rng.uniform(-lim.max_rate, lim.max_rate)
+        if abs(angle + tau * rate) > lim.max_angle:
+            continue
+        command = rng.uniform(-3, 3)
+        duration = rng.choice([0.1, 0.2])
+        u = safe_rate(angle, rate, command, duration, lim)
+        assert abs(u) <= lim.max_rate
+        angles, rates = lag_path(angle, rate, u, duration, tau)
+        worst_angle = max(worst_angle, np.abs(angles).max())
+        worst_accel = max(worst_accel, abs(u - rate) / tau)
+        # A command that breaks no limit is kept as it is: at the segment's end the
+        # axis could still stop inside the angle limit.
+        stops_inside = abs(angle + tau * rate + command * duration) <= lim.max_angle
+        if abs(command) <= lim.max_rate and abs(command - rate) <= lim.max_accel * tau and stops_inside:
+            assert u == command
+    assert worst_angle <= lim.max_angle + 1e-12
+    assert worst_accel <= lim.max_accel + 1e-9
+
+
+def test_a_command_into_the_limit_comes_to_rest_exactly_at_it():
+    lim, tau = LIMITS, LIMITS.response_time
+    angle, rate = 0.0, 0.0
+    for _ in range(40):
+        u = safe_rate(angle, rate, 1.0, 0.2, lim)
+        angles, rates = lag_path(angle, rate, u, 0.2, tau)
+        angle, rate = angles[-1], rates[-1]
+    assert math.isclose(angle, lim.max_angle, abs_tol=1e-9)
+    assert abs(rate) < 1e-9
+
+
+def test_rate_and_acceleration_limits():
+    lim = LIMITS
+    assert safe_rate(0.0, 0.0, 5.0, 0.01, lim) == lim.max_rate
+    assert safe_rate(0.0, 0.0, -5.0, 0.01, lim) == -lim.max_rate
+    # From rest, a step in command is held to max_accel * response_time.
+    slow = TrayLimits(max_accel=4.0, response_time=0.25)
+    assert math.isclose(safe_rate(0.0, 0.0, 1.0, 0.01, slow), 1.0)
+    assert math.isclose(safe_rate(0.05, -0.2, 1.0, 0.01, slow), 0.8)
