@@ -1,0 +1,186 @@
+"""MujocoTray: the Tray simulated in MuJoCo."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import mujoco
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.limits import safe_rate
+from coplay.physics.mjcf import build_mjcf
+from coplay.physics.tray import STATE_NAMES, FrameResult
+
+# Bound on the ball's in-plane acceleration relative to the tray (m/s^2): gravity
+# on the steepest tilt (~1.3), plus the Euler and Coriolis terms of the tray's own
+# rotation (~3), rounded up. It only decides how often the goal is checked within
+# a frame; a larger value is safe, only slower.
+BALL_ACCEL_BOUND = 6.0
+
+# Positions in qpos / qvel (fixed by the MJCF: two hinges, then the ball's free joint).
+_THETA, _PHI, _BALL_POS, _BALL_QUAT = 0, 1, slice(2, 5), slice(5, 9)
+_BALL_LINVEL, _BALL_ANGVEL = slice(2, 5), slice(5, 8)
+
+
+def tray_rotation(theta: float, phi: float) -> np.ndarray:
+    """Rotation of the tray frame in the world: Rx(theta) @ Ry(phi)."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    return np.array([[cp, 0.0, sp], [st * sp, ct, -st * cp], [-ct * sp, st, ct * cp]])
+
+
+class MujocoTray:
+    """The maze simulated in MuJoCo: ``apply`` advances one control frame."""
+
+    def __init__(self, config: MazeConfig | None = None, *, render_size: int = 480) -> None:
+        self.config = config = config or MazeConfig()
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(config, render_size=render_size))
+        self.data = mujoco.MjData(self.model)
+        self._n = config.steps_per_frame
+        self._dt = config.timestep
+        self._limits = config.limits
+        self._late, self._early_steps = divmod(config.delay_steps, self._n)
+        # Commands of the last frames, oldest first, so a delay can reach back.
+        self._commands: deque[tuple[float, float]] = deque(maxlen=self._late + 2)
+        self._state: list[float] = [0.0] * 8
+        self.reset(np.array([*config.starts[0], 0, 0, 0, 0, 0, 0], dtype=np.float64))
+
+    # -- state ---------------------------------------------------------------
+
+    def _read(self) -> list[float]:
+        """The state in the tray frame, from MuJoCo's qpos and qvel."""
+        # Python floats: arithmetic on them is several times faster than on numpy scalars.
+        theta, phi, px, py, pz = self.data.qpos[:5].tolist()
+        wt, wp, vx, vy, vz = self.data.qvel[:5].tolist()
+        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+        # Velocity relative to the tray: subtract the tray's spin at the ball, w x p,
+        # with w = theta_dot * x + phi_dot * Rx(theta) y.
+        wx, wy, wz = wt, wp * ct, wp * st
+        rx = vx - (wy * pz - wz * py)
+        ry = vy - (wz * px - wx * pz)
+        rz = vz - (wx * py - wy * px)
+        # Rotate world vectors into the tray frame: R^T with R = Rx(theta) Ry(phi).
+        a, b, c = cp, st * sp, -ct * sp
+        return [
+            a * px + b * py + c * pz,
+            ct * py + st * pz,
+            a * rx + b * ry + c * rz,
+            ct * ry + st * rz,
+            theta,
+            phi,
+            wt,
+            wp,
+        ]
+
+    def state(self) -> np.ndarray:
+        return np.array(self._state)
+
+    def _in_goal(self, s: list[float]) -> bool:
+        cfg = self.config
+        gx, gy = cfg.goal_position
+        return math.hypot(s[0] - gx, s[1] - gy) < cfg.capture_radius and math.hypot(s[2], s[3]) < cfg.capture_speed
+
+    def _steps_clear_of_goal(self, s: list[float]) -> int:
+        """Physics steps the ball surely needs before it could meet the capture rule.
+
+        Conservative advancement: with speed v and at most BALL_ACCEL_BOUND, the
+        ball covers v t + A t^2 / 2 in t seconds, so it cannot reach the capture
+        disc sooner than the t that equals its distance to it.
+        """
+        gx, gy = self.config.goal_position
+        gap = math.hypot(s[0] - gx, s[1] - gy) - self.config.capture_radius
+        if gap <= 0:
+            return 0
+        v, a = math.hypot(s[2], s[3]), BALL_ACCEL_BOUND
+        t = (math.sqrt(v * v + 2 * a * gap) - v) / a
+        return int(t / self._dt)
+
+    # -- Tray protocol ---------------------------------------------------------
+
+    def reset(self, state: np.ndarray) -> np.ndarray:
+        """Place ball and tray in ``state``; the ball rolls without slipping, the tray has the given rates."""
+        s = np.asarray(state, dtype=np.float64)
+        self.check_state(s)
+        x, y, xd, yd, theta, phi, wt, wp = (float(v) for v in s)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        rot = tray_rotation(theta, phi)
+        r = self.config.ball_radius
+        pos = rot @ np.array([x, y, r])
+        spin = np.array([wt, wp * math.cos(theta), wp * math.sin(theta)])
+        d.qpos[_THETA], d.qpos[_PHI] = theta, phi
+        d.qpos[_BALL_POS] = pos
+        d.qpos[_BALL_QUAT] = (1.0, 0.0, 0.0, 0.0)
+        d.qvel[_THETA], d.qvel[_PHI] = wt, wp
+        d.qvel[_BALL_LINVEL] = rot @ np.array([xd, yd, 0.0]) + np.cross(spin, pos)
+        # Rolling without slipping; with the identity quaternion the body frame is the world frame.
+        d.qvel[_BALL_ANGVEL] = rot @ np.array([-yd / r, xd / r, 0.0]) + spin
+        d.ctrl[:] = (wt, wp)
+        mujoco.mj_forward(m, d)
+        self._commands.clear()
+        self._commands.extend([(wt, wp)] * self._commands.maxlen)
+        self._state = self._read()
+        return self.state()
+
+    def check_state(self, s: np.ndarray) -> None:
+        """Raise ValueError unless ``s`` is a state the tray can start from."""
+        if s.shape != (8,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"a tray state is 8 finite numbers {STATE_NAMES}, got {s!r}")
+        cfg, lim = self.config, self.config.limits
+        x, y = float(s[0]), float(s[1])
+        room = cfg.half_size - cfg.ball_radius + 1e-9
+        if abs(x) > room or abs(y) > room:
+            raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m is outside the tray (|x|, |y| <= {room:.4f})")
+        clearance = cfg.ball_radius + cfg.inner_wall_thickness / 2 - 1e-9
+        for x0, y0, x1, y1 in cfg.walls:
+            if _segment_distance(x, y, x0, y0, x1, y1) < clearance:
+                raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {(x0, y0, x1, y1)}")
+        for name, value, top in (
+            ("theta", s[4], lim.max_angle),
+            ("phi", s[5], lim.max_angle),
+            ("theta_dot", s[6], lim.max_rate),
+            ("phi_dot", s[7], lim.max_rate),
+        ):
+            if abs(value) > top + 1e-12:
+                raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
+
+    def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
+        # With a delay of q frames and e steps, the first e steps still carry the
+        # command of frame k-q-1 and the rest that of frame k-q.
+        self._commands.append((theta_rate, phi_rate))
+        if self._early_steps:
+            result = self._segment(self._commands[-2 - self._late], self._early_steps)
+            if result.in_goal:
+                return result
+        return self._segment(self._commands[-1 - self._late], self._n - self._early_steps)
+
+    def _segment(self, command: tuple[float, float], steps: int) -> FrameResult:
+        """Hold ``command`` (after the limits) for ``steps`` physics steps, watching the goal."""
+        s, lim, duration = self._state, self._limits, steps * self._dt
+        ut = safe_rate(s[4], s[6], command[0], duration, lim)
+        up = safe_rate(s[5], s[7], command[1], duration, lim)
+        m, d = self.model, self.data
+        d.ctrl[0], d.ctrl[1] = ut, up
+        in_goal = False
+        while steps:
+            # One call for the whole segment while the goal is out of reach; near it,
+            # shorter calls, down to single steps, so no passage over the hole is missed.
+            n = min(steps, max(1, self._steps_clear_of_goal(s)))
+            mujoco.mj_step(m, d, nstep=n)
+            s = self._read()
+            steps -= n
+            if self._in_goal(s):
+                in_goal = True
+                break
+        self._state = s
+        return FrameResult(s, in_goal, (ut, up), (ut != command[0], up != command[1]))
+
+    def close(self) -> None:
+        pass
+
+
+def _segment_distance(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    dx, dy = x1 - x0, y1 - y0
+    t = max(0.0, min(1.0, ((px - x0) * dx + (py - y0) * dy) / (dx * dx + dy * dy)))
+    return math.hypot(px - x0 - t * dx, py - y0 - t * dy)

@@ -1,0 +1,51 @@
+"""The Tray protocol: the seam between the game's rules and what moves the tray.
+
+``MazeEnv`` asks a Tray to apply one control frame of rotational velocity
+commands and to report the state; ``MujocoTray`` simulates it and a real robot
+backend drives a UR10. The state is always, in SI units and the tray's frame,
+``[x, y, x_dot, y_dot, theta, phi, theta_dot, phi_dot]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from coplay.config import MazeConfig
+
+STATE_NAMES = ("x", "y", "x_dot", "y_dot", "theta", "phi", "theta_dot", "phi_dot")
+STATE_UNITS = ("m", "m", "m/s", "m/s", "rad", "rad", "rad/s", "rad/s")
+
+
+class FrameResult(NamedTuple):
+    """What one control frame did."""
+
+    state: Sequence[float]  # the 8 numbers of the state at the frame's end
+    in_goal: bool  # the ball reached the goal during the frame
+    applied: tuple[float, float]  # the rate commands (rad/s) after the limits, theta then phi
+    limited: tuple[bool, bool]  # whether the limits changed each axis' command
+
+
+@runtime_checkable
+class Tray(Protocol):
+    """A tray that can be reset to a state and driven one control frame at a time."""
+
+    config: MazeConfig
+
+    def reset(self, state: np.ndarray) -> np.ndarray:
+        """Put ball and tray in ``state`` (8 numbers) and return the state as it is then."""
+        ...
+
+    def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
+        """Command the two axes' rotational velocities (rad/s) for one control frame."""
+        ...
+
+    def state(self) -> np.ndarray:
+        """The current state (8,) float64."""
+        ...
+
+    def close(self) -> None:
+        """Release whatever the backend holds."""
+        ...
