@@ -1,0 +1,242 @@
+"""MazeEnv: the collaborative maze as a PettingZoo parallel environment.
+
+Two seats, one per tray axis: ``tilt_x`` commands theta (rotation about the
+tray's x axis; the robot's agent in the paper), ``tilt_y`` commands phi (about
+y; the human). Both observe the full state and share the reward. The rules
+(SPEC.md, "The game") live here; what moves the tray is a ``Tray`` backend.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+import coplay._gl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from coplay.config import MazeConfig
+from coplay.config import preset as named_preset
+from coplay.physics.mjcf import angle_bound
+from coplay.physics.tray import STATE_NAMES, Tray
+
+SEATS = ("tilt_x", "tilt_y")
+AXIS_OF_SEAT = {"tilt_x": "theta", "tilt_y": "phi"}
+# No reachable ball speed comes near this (m/s): rolling the whole diagonal of a
+# fully tilted tray gives about 1 m/s (0.94 measured under bang-bang play, see
+# benchmarks/physics_validation.py).
+SPEED_BOUND = 3.0
+
+
+class MazeEnv(ParallelEnv):
+    """The paper's two-player maze. See ``coplay.config.MazeConfig`` for every number."""
+
+    metadata = {
+        "name": "coplay_maze_v0",
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 5,  # one picture per 200 ms control frame
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        config: MazeConfig | None = None,
+        render_mode: str | None = None,
+        *,
+        preset: str | None = None,
+        backend: Tray | None = None,
+        render_size: int = 480,
+    ) -> None:
+        if config is not None and preset is not None:
+            raise ValueError("give either config or preset, not both")
+        if backend is not None and (config is not None or preset is not None):
+            raise ValueError("a backend brings its own config; do not also give config or preset")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if backend is None:
+            from coplay.physics.mujoco_tray import MujocoTray
+
+            config = named_preset(preset) if preset is not None else (config or MazeConfig())
+            backend = MujocoTray(config, render_size=render_size)
+        self.tray = backend
+        self.config = cfg = backend.config
+        self.render_mode = render_mode
+        self._render_size = render_size
+        self._renderer: Any = None
+
+        self.possible_agents = list(SEATS)
+        self.agents: list[str] = []
+        half, ang, rate = cfg.half_size, angle_bound(cfg), cfg.limits.max_rate * 1.01
+        high = np.array([half, half, SPEED_BOUND, SPEED_BOUND, ang, ang, rate, rate], dtype=np.float32)
+        self._observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self._action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self._next_corner = 0
+        self._frame = 0
+        self._start_corner: int | None = None
+        self._obs = np.zeros(8, dtype=np.float32)
+        self.np_random, _ = seeding.np_random(None)
+
+    # -- spaces -----------------------------------------------------------------
+
+    @functools.cache  # noqa: B019  (one space object per seat, as PettingZoo asks)
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._check_seat(agent)
+        return self._observation_space
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        self._check_seat(agent)
+        return self._action_space
+
+    def _check_seat(self, agent: str) -> None:
+        if agent not in SEATS:
+            raise ValueError(f"unknown seat {agent!r}; the seats are {list(SEATS)}")
+
+    # -- episode ----------------------------------------------------------------
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start a trial. ``options``: ``start_corner`` (index into the config's starts)
+        or ``state`` (8 numbers, SI units, tray frame); otherwise the next start in turn."""
+        if seed is not None:
+            self.np_random, _ = seeding.np_random(seed)
+        options = dict(options or {})
+        corner, state = options.pop("start_corner", None), options.pop("state", None)
+        if options:
+            warnings.warn(f"MazeEnv.reset ignores unknown options {sorted(options)}", stacklevel=2)
+        starts = self.config.starts
+        if corner is not None and state is not None:
+            raise ValueError("give reset either options['start_corner'] or options['state'], not both")
+        if state is not None:
+            start = np.asarray(state, dtype=np.float64)
+            if start.shape != (8,):
+                raise ValueError(f"options['state'] must be 8 numbers {STATE_NAMES}, got shape {start.shape}")
+            self._start_corner = None
+        else:
+            if corner is None:
+                corner = self._next_corner
+            if isinstance(corner, bool) or not isinstance(corner, (int, np.integer)) or not 0 <= corner < len(starts):
+                raise ValueError(f"options['start_corner'] must be an int in [0, {len(starts)}), got {corner!r}")
+            corner = int(corner)
+            self._next_corner = (corner + 1) % len(starts)
+            self._start_corner = corner
+            start = np.array([*starts[corner], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        s = self.tray.reset(start)
+        self._frame = 0
+        self.agents = list(SEATS)
+        self._obs = s.astype(np.float32)
+        info = self._info(False, (False, False), (False, False), (0.0, 0.0))
+        return {seat: self._obs.copy() for seat in SEATS}, {seat: dict(info) for seat in SEATS}
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Apply both seats' actions (each shape (1,), in [-1, 1]) for one control frame."""
+        if not self.agents:
+            raise RuntimeError("the trial is over (or never started): call reset() before step()")
+        # Check everything before anything moves, so a bad action changes nothing.
+        theta_cmd, theta_clipped = _action(actions, "tilt_x")
+        phi_cmd, phi_clipped = _action(actions, "tilt_y")
+        if len(actions) != 2:
+            unknown = sorted(set(actions) - set(SEATS), key=str)
+            raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
+
+        cfg = self.config
+        top = cfg.limits.max_rate
+        result = self.tray.apply(theta_cmd * top, phi_cmd * top)
+        self._frame += 1
+        success = result.in_goal
+        truncated = not success and self._frame >= cfg.max_frames
+        reward = cfg.goal_reward if success else cfg.step_reward
+        self._obs = obs = np.array(result.state, dtype=np.float32)
+        info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied)
+        if success or truncated:
+            self.agents = []
+        return (
+            {"tilt_x": obs, "tilt_y": obs.copy()},
+            {"tilt_x": reward, "tilt_y": reward},
+            {"tilt_x": success, "tilt_y": success},
+            {"tilt_x": truncated, "tilt_y": truncated},
+            {"tilt_x": info, "tilt_y": dict(info)},
+        )
+
+    def _info(
+        self,
+        success: bool,
+        clipped: tuple[bool, bool],
+        limited: tuple[bool, bool],
+        applied: tuple[float, float],
+    ) -> dict[str, Any]:
+        frames = self._frame
+        return {
+            "frame": frames,
+            "score": self.config.max_frames - frames if success else 0,
+            "success": success,
+            "start_corner": self._start_corner,
+            "action_clipped": {"tilt_x": clipped[0], "tilt_y": clipped[1]},
+            "rate_limited": {"tilt_x": limited[0], "tilt_y": limited[1]},
+            "applied_rate": {"tilt_x": applied[0], "tilt_y": applied[1]},
+        }
+
+    def state(self) -> np.ndarray:
+        """The global state: the same 8 numbers every seat observes (float32)."""
+        return self._obs.copy()
+
+    # -- rendering ----------------------------------------------------------------
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            warnings.warn("MazeEnv.render() called without a render_mode; pass render_mode='rgb_array'", stacklevel=2)
+            return None
+        tray = self.tray
+        if not hasattr(tray, "model"):
+            raise RuntimeError(f"{type(tray).__name__} has no MuJoCo model to render")
+        from coplay.rendering import TopDownRenderer, Viewer
+
+        if self._renderer is None:
+            if self.render_mode == "rgb_array":
+                self._renderer = TopDownRenderer(tray.model, self._render_size)
+            else:
+                self._renderer = Viewer(tray.model, tray.data)
+        if self.render_mode == "rgb_array":
+            return self._renderer.render(tray.data)
+        self._renderer.render()
+        return None
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.tray.close()
+
+
+def _action(actions: dict[str, Any], seat: str) -> tuple[float, bool]:
+    """One seat's action as a float in [-1, 1] and whether it was clipped; ValueError if unusable."""
+    try:
+        raw = actions[seat]
+    except KeyError:
+        raise ValueError(f"no action for seat {seat!r}; step() needs one for each of {list(SEATS)}") from None
+    except (TypeError, IndexError):
+        raise ValueError(f"actions must be a dict of seat -> action, got {type(actions).__name__}") from None
+    if type(raw) is not np.ndarray or raw.shape != (1,) or raw.dtype.kind != "f":
+        # The slow path: anything but a float array of shape (1,) is converted or refused.
+        try:
+            raw = np.asarray(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action for seat {seat!r} is not numeric: {raw!r}") from None
+        if raw.shape != (1,):
+            raise ValueError(f"action for seat {seat!r} must have shape (1,), got shape {raw.shape}")
+    value = float(raw[0])
+    if not math.isfinite(value):
+        raise ValueError(f"action for seat {seat!r} is {value}; actions must be finite")
+    if value > 1.0:
+        return 1.0, True
+    if value < -1.0:
+        return -1.0, True
+    return value, False
+
+
+def parallel_env(**kwargs: Any) -> MazeEnv:
+    """PettingZoo-style constructor: ``coplay.parallel_env(preset="latency", render_mode="rgb_array")``."""
+    return MazeEnv(**kwargs)
