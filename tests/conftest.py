@@ -1,0 +1,27 @@
+import numpy as np
+import pytest
+
+import coplay
+
+
+@pytest.fixture
+def env():
+    e = coplay.parallel_env()
+    yield e
+    e.close()
+
+
+def play_actions(env, actions_by_frame, **reset_kwargs):
+    """Reset, then step through a list of (theta_action, phi_action); return the stacked observations."""
+    obs, _ = env.reset(**reset_kwargs)
+    out = [obs["tilt_x"]]
+    for ax, ay in actions_by_frame:
+        if not env.agents:
+            break
+        obs, *_ = env.step({"tilt_x": np.array([ax], np.float32), "tilt_y": np.array([ay], np.float32)})
+        out.append(obs["tilt_x"])
+    return np.stack(out)
+
+
+def rest_state(x, y, theta=0.0, phi=0.0, xd=0.0, yd=0.0):
+    return [x, y, xd, yd, theta, phi, 0.0, 0.0]

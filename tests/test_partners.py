@@ -1,0 +1,70 @@
+"""The baseline partners, the partner specs of the command line, and run_trials."""
+
+import numpy as np
+import pytest
+
+import coplay
+from coplay.play import run_trials
+from partners import Partner, Random, WaypointController, Zero, make_partner
+
+
+def test_partners_follow_the_protocol():
+    for partner in (Zero(), Random(seed=1), WaypointController()):
+        assert isinstance(partner, Partner)
+        partner.reset("tilt_x", seed=3)
+        action = partner.act(np.zeros(8, np.float32))
+        assert action.shape == (1,) and -1 <= action[0] <= 1
+
+
+def test_random_is_reproducible_from_its_reset_seed():
+    a, b = Random(), Random()
+    a.reset("tilt_y", seed=9)
+    b.reset("tilt_y", seed=9)
+    assert [a.act(None)[0] for _ in range(5)] == [b.act(None)[0] for _ in range(5)]
+
+
+def test_waypoint_tilts_its_own_axis_toward_the_ball_target():
+    ctrl = WaypointController()
+    ctrl.reset("tilt_y")
+    # Ball on the goal side west of the goal: phi must go positive to roll it east (+x).
+    obs = np.array([0.05, -0.14, 0, 0, 0, 0, 0, 0], np.float32)
+    assert ctrl.act(obs)[0] > 0
+    ctrl.reset("tilt_x")
+    # Ball north of the goal: theta must go positive to roll it south (-y).
+    obs = np.array([0.17, 0.0, 0, 0, 0, 0, 0, 0], np.float32)
+    assert ctrl.act(obs)[0] > 0
+    with pytest.raises(ValueError, match="unknown seat"):
+        ctrl.reset("tilt_q")
+
+
+def test_partner_specs():
+    assert isinstance(make_partner("zero"), Zero)
+    noisy = make_partner("waypoint:noise=0.2,seed=4")
+    assert isinstance(noisy, WaypointController) and noisy.noise == 0.2
+    for bad, message in [
+        ("wizard", "unknown partner kind 'wizard'"),
+        ("waypoint:noise", "key=value"),
+        ("waypoint:noise=loud", "noise must be a float"),
+        ("random:colour=red", r"unknown option\(s\) \['colour'\]"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            make_partner(bad)
+
+
+def test_run_trials_feeds_observe_and_checks_the_seats():
+    class Counting(Zero):
+        def __init__(self):
+            self.transitions = []
+
+        def observe(self, transition):
+            self.transitions.append(transition)
+
+    env = coplay.parallel_env()
+    counting = Counting()
+    results = run_trials(env, {"tilt_x": counting, "tilt_y": Zero()}, 2)
+    assert [r.frames for r in results] == [200, 200]
+    assert len(counting.transitions) == 400
+    last = counting.transitions[-1]
+    assert last["seat"] == "tilt_x" and last["truncated"] and last["reward"] == -1.0
+    with pytest.raises(ValueError, match=r"missing \['tilt_y'\]"):
+        run_trials(env, {"tilt_x": Zero()}, 1)
