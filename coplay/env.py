@@ -8,7 +8,6 @@ y; the human). Both observe the full state and share the reward. The rules
 
 from __future__ import annotations
 
-import functools
 import math
 import warnings
 from typing import Any
@@ -22,6 +21,7 @@ import coplay._gl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from coplay.config import MazeConfig
 from coplay.config import preset as named_preset
 from coplay.physics.mjcf import angle_bound
+from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import STATE_NAMES, Tray
 
 SEATS = ("tilt_x", "tilt_y")
@@ -58,8 +58,6 @@ class MazeEnv(ParallelEnv):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if backend is None:
-            from coplay.physics.mujoco_tray import MujocoTray
-
             config = named_preset(preset) if preset is not None else (config or MazeConfig())
             backend = MujocoTray(config, render_size=render_size)
         self.tray = backend
@@ -82,12 +80,11 @@ class MazeEnv(ParallelEnv):
 
     # -- spaces -----------------------------------------------------------------
 
-    @functools.cache  # noqa: B019  (one space object per seat, as PettingZoo asks)
+    # The same space object every time, as PettingZoo asks (so seeding a space sticks).
     def observation_space(self, agent: str) -> spaces.Box:
         self._check_seat(agent)
         return self._observation_space
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Box:
         self._check_seat(agent)
         return self._action_space
