@@ -77,6 +77,9 @@ def main() -> None:
     core = pin_to_one_core()
 
     env = coplay.parallel_env(preset=args.preset)
+    if env.config.actuation_delay:
+        # The bare loop replays one command per frame; a delay splits frames in two.
+        parser.error(f"preset {args.preset!r} has an actuation delay, which the bare loop cannot replay")
     rng = np.random.default_rng(args.seed)
     actions = [tuple(pair) for pair in rng.uniform(-1, 1, size=(args.frames, 2, 1)).astype(np.float32)]
     env.reset(options={"start_corner": 0})

@@ -25,11 +25,17 @@ from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import STATE_NAMES, Tray
 
 SEATS = ("tilt_x", "tilt_y")
-AXIS_OF_SEAT = {"tilt_x": "theta", "tilt_y": "phi"}
 # No reachable ball speed comes near this (m/s): rolling the whole diagonal of a
 # fully tilted tray gives about 1 m/s (0.94 measured under bang-bang play, see
 # benchmarks/physics_validation.py).
 SPEED_BOUND = 3.0
+
+
+def check_seat(seat: str) -> str:
+    """``seat`` if it is one of the two seats; ValueError naming it otherwise."""
+    if seat not in SEATS:
+        raise ValueError(f"unknown seat {seat!r}; the seats are {list(SEATS)}")
+    return seat
 
 
 class MazeEnv(ParallelEnv):
@@ -82,28 +88,24 @@ class MazeEnv(ParallelEnv):
 
     # The same space object every time, as PettingZoo asks (so seeding a space sticks).
     def observation_space(self, agent: str) -> spaces.Box:
-        self._check_seat(agent)
+        check_seat(agent)
         return self._observation_space
 
     def action_space(self, agent: str) -> spaces.Box:
-        self._check_seat(agent)
+        check_seat(agent)
         return self._action_space
-
-    def _check_seat(self, agent: str) -> None:
-        if agent not in SEATS:
-            raise ValueError(f"unknown seat {agent!r}; the seats are {list(SEATS)}")
 
     # -- episode ----------------------------------------------------------------
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Start a trial. ``options``: ``start_corner`` (index into the config's starts)
-        or ``state`` (8 numbers, SI units, tray frame); otherwise the next start in turn."""
-        if seed is not None:
-            self.np_random, _ = seeding.np_random(seed)
+        or ``state`` (8 numbers, SI units, tray frame); otherwise the next start in turn.
+        A seed also restarts the turn of starts, so the same seed gives the same trial."""
         options = dict(options or {})
         corner, state = options.pop("start_corner", None), options.pop("state", None)
         if options:
             warnings.warn(f"MazeEnv.reset ignores unknown options {sorted(options)}", stacklevel=2)
+        # Everything is checked before anything changes, so a bad reset leaves a running trial alone.
         starts = self.config.starts
         if corner is not None and state is not None:
             raise ValueError("give reset either options['start_corner'] or options['state'], not both")
@@ -111,21 +113,25 @@ class MazeEnv(ParallelEnv):
             start = np.asarray(state, dtype=np.float64)
             if start.shape != (8,):
                 raise ValueError(f"options['state'] must be 8 numbers {STATE_NAMES}, got shape {start.shape}")
-            self._start_corner = None
         else:
             if corner is None:
-                corner = self._next_corner
+                corner = 0 if seed is not None else self._next_corner
             if isinstance(corner, bool) or not isinstance(corner, (int, np.integer)) or not 0 <= corner < len(starts):
                 raise ValueError(f"options['start_corner'] must be an int in [0, {len(starts)}), got {corner!r}")
             corner = int(corner)
-            self._next_corner = (corner + 1) % len(starts)
-            self._start_corner = corner
             start = np.array([*starts[corner], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self.tray.check_state(start)
+
+        if seed is not None:
+            self.np_random, _ = seeding.np_random(seed)
+        if corner is not None:
+            self._next_corner = (corner + 1) % len(starts)
+        self._start_corner = corner
         s = self.tray.reset(start)
         self._frame = 0
         self.agents = list(SEATS)
         self._obs = s.astype(np.float32)
-        info = self._info(False, (False, False), (False, False), (0.0, 0.0))
+        info = self._info(False, False, (False, False), (False, False), (0.0, 0.0))
         return {seat: self._obs.copy() for seat in SEATS}, {seat: dict(info) for seat in SEATS}
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -146,12 +152,12 @@ class MazeEnv(ParallelEnv):
         success = result.in_goal
         truncated = not success and self._frame >= cfg.max_frames
         reward = cfg.goal_reward if success else cfg.step_reward
-        self._obs = obs = np.array(result.state, dtype=np.float32)
-        info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied)
+        self._obs = obs = np.array(result.state, dtype=np.float32)  # kept private: seats get copies
+        info = self._info(success, truncated, (theta_clipped, phi_clipped), result.limited, result.applied)
         if success or truncated:
             self.agents = []
         return (
-            {"tilt_x": obs, "tilt_y": obs.copy()},
+            {"tilt_x": obs.copy(), "tilt_y": obs.copy()},
             {"tilt_x": reward, "tilt_y": reward},
             {"tilt_x": success, "tilt_y": success},
             {"tilt_x": truncated, "tilt_y": truncated},
@@ -161,6 +167,7 @@ class MazeEnv(ParallelEnv):
     def _info(
         self,
         success: bool,
+        truncated: bool,
         clipped: tuple[bool, bool],
         limited: tuple[bool, bool],
         applied: tuple[float, float],
@@ -171,6 +178,7 @@ class MazeEnv(ParallelEnv):
             "score": self.config.max_frames - frames if success else 0,
             "success": success,
             "start_corner": self._start_corner,
+            "truncation_reason": "time_limit" if truncated else None,
             "action_clipped": {"tilt_x": clipped[0], "tilt_y": clipped[1]},
             "rate_limited": {"tilt_x": limited[0], "tilt_y": limited[1]},
             "applied_rate": {"tilt_x": applied[0], "tilt_y": applied[1]},

@@ -68,6 +68,11 @@ def test_out_of_range_actions_are_clipped_and_flagged():
         ({"state": rest_state(-0.1, -0.1)}, r"overlaps the inner wall"),
         ({"state": rest_state(-0.1, 0.1, theta=0.2)}, r"theta = 0.2000 is beyond its limit"),
         ({"state": [-0.1, 0.1, 0, 0, 0, 0, 0, -1.5]}, r"phi_dot = -1.5000 is beyond"),
+        ({"state": [-0.1, 0.1, 2.5, 0, 0, 0, 0, 0]}, r"ball speed 2.500 m/s is above"),
+        (
+            {"state": [-0.1, 0.1, 0, 0, 0.1, 0, 0.5, 0]},
+            r"theta = 0.1000 rad turning at 0.5000 rad/s would come to rest",
+        ),
     ],
 )
 def test_bad_reset_options_raise(env, options, message):
@@ -76,13 +81,33 @@ def test_bad_reset_options_raise(env, options, message):
 
 
 def test_a_bad_reset_leaves_a_running_trial_alone(env):
-    env.reset(options={"start_corner": 2})
+    env.reset(seed=5, options={"start_corner": 2})
     env.step(GOOD)
-    before = env.state()
-    with pytest.raises(ValueError):
-        env.reset(options={"state": rest_state(0.3, 0.0)})
+    before, rng_before = env.state(), env.np_random.bit_generator.state
+    for bad in ({"state": rest_state(0.3, 0.0)}, {"start_corner": 7}):
+        with pytest.raises(ValueError):
+            env.reset(seed=99, options=bad)
     np.testing.assert_array_equal(env.state(), before)
+    assert env.np_random.bit_generator.state == rng_before, "a refused reset does not reseed"
     assert env.agents == ["tilt_x", "tilt_y"]
+    info = env.step(GOOD)[4]["tilt_x"]
+    assert info["start_corner"] == 2 and info["frame"] == 2
+    _, infos = env.reset()
+    assert infos["tilt_x"]["start_corner"] == 0, "the turn of corners went on from 2"
+
+
+def test_walls_have_square_ends():
+    env = coplay.parallel_env()
+    gap = env.config.walls[1][0]  # the goal-side diagonal wall starts at (gap, gap)
+    r = env.config.ball_radius
+    inward = -1 / np.sqrt(2)  # from the wall's end face toward the centre, along the diagonal
+    for distance, fits in ((r + 0.001, True), (r - 0.001, False)):
+        x = y = gap + inward * distance
+        if fits:
+            env.reset(options={"state": rest_state(x, y)})
+        else:
+            with pytest.raises(ValueError, match="overlaps the inner wall"):
+                env.reset(options={"state": rest_state(x, y)})
 
 
 def test_render_mode_is_checked(env):

@@ -64,6 +64,23 @@ def test_whole_trials_are_bit_identical_for_the_same_seed_and_actions():
         assert np.array_equal(a, b)
 
 
+def test_a_seed_gives_the_same_trial_on_a_used_env():
+    fresh, used = coplay.parallel_env(), coplay.parallel_env()
+    rng = np.random.default_rng(2)
+    play_actions(used, rng.uniform(-1, 1, size=(50, 2)))  # used: its turn of corners has moved on
+    actions = rng.uniform(-1, 1, size=(80, 2))
+    assert np.array_equal(play_actions(fresh, actions, seed=3), play_actions(used, actions, seed=3))
+
+
+def test_observations_are_the_callers_to_keep(env):
+    obs, _ = env.reset()
+    obs["tilt_x"][:] = 123.0
+    assert env.state()[0] != 123.0
+    obs, *_ = env.step({"tilt_x": np.zeros(1), "tilt_y": np.zeros(1)})
+    obs["tilt_x"][:] = 123.0
+    assert env.state()[0] != 123.0 and obs["tilt_y"][0] != 123.0
+
+
 def test_history_does_not_leak_into_a_reset(env):
     rng = np.random.default_rng(3)
     actions = rng.uniform(-1, 1, size=(60, 2))

@@ -58,7 +58,8 @@ def test_rate_and_acceleration_limits():
     lim = LIMITS
     assert safe_rate(0.0, 0.0, 5.0, 0.01, lim) == lim.max_rate
     assert safe_rate(0.0, 0.0, -5.0, 0.01, lim) == -lim.max_rate
-    # From rest, a step in command is held to max_accel * response_time.
-    slow = TrayLimits(max_accel=4.0, response_time=0.25)
-    assert math.isclose(safe_rate(0.0, 0.0, 1.0, 0.01, slow), 1.0)
-    assert math.isclose(safe_rate(0.05, -0.2, 1.0, 0.01, slow), 0.8)
+    # A step in command is held to max_accel * response_time away from the current rate.
+    slow = TrayLimits(max_accel=10.0, response_time=0.1)  # steps of at most 1 rad/s
+    assert math.isclose(safe_rate(0.05, -1.0, 1.0, 0.01, slow), 0.0), "a reversal is cut to a 1 rad/s step"
+    slower = TrayLimits(max_accel=4.0, response_time=0.25)
+    assert math.isclose(safe_rate(0.05, -0.2, 1.0, 0.01, slower), 0.8)

@@ -118,7 +118,10 @@ def test_actuation_delay_holds_the_command_back():
     assert prompt.step(push)[0]["tilt_x"][4] > 0.01
     assert late.step(push)[0]["tilt_x"][4] == 0.0, "nothing moves in the first 200 ms"
     theta = late.step(still)[0]["tilt_x"][4]
-    assert theta > 0.005, "the push arrives 300 ms after it was given, during the second frame"
+    # The push arrives 300 ms after it was given and acts for the last 100 ms of the
+    # second frame: through the 50 ms lag, 0.25 (t - tau (1 - exp(-t / tau))) at t = 0.1 s.
+    tau = late.config.limits.response_time
+    assert theta == pytest.approx(0.25 * (0.1 - tau * (1 - math.exp(-0.1 / tau))), rel=0.05)
 
 
 @pytest.mark.parametrize(

@@ -23,10 +23,15 @@ ARMATURE = 100.0  # kg m^2
 NEGLIGIBLE_INERTIAL = 'mass="1e-4" diaginertia="1e-7 1e-7 1e-7"'
 
 
+# The governor keeps each axis inside max_angle; what the ball's torque can add
+# through the servo is under 1e-5 rad. The joint's hard range, and the bound of
+# the observation space, sit this far outside the limit.
+ANGLE_MARGIN = 2e-3  # rad
+
+
 def angle_bound(config: MazeConfig) -> float:
-    """Largest tray angle (rad) reachable from any valid state: the rest angle of max rate at max angle."""
-    lim = config.limits
-    return lim.max_angle + lim.response_time * lim.max_rate
+    """Largest tray angle (rad) the simulated tray can reach: the limit plus a small margin."""
+    return config.limits.max_angle + ANGLE_MARGIN
 
 
 def ball_inertia(config: MazeConfig) -> float:

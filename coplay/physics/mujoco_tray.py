@@ -19,6 +19,10 @@ from coplay.physics.tray import STATE_NAMES, FrameResult
 # a frame; a larger value is safe, only slower.
 BALL_ACCEL_BOUND = 6.0
 
+# Fastest ball a state given to reset may have (m/s): the walls are validated to 3 m/s
+# (benchmarks/physics_validation.py) and the observation space bounds speeds at 3.
+MAX_START_SPEED = 2.0
+
 # Positions in qpos / qvel (fixed by the MJCF: two hinges, then the ball's free joint).
 _THETA, _PHI, _BALL_POS, _BALL_QUAT = 0, 1, slice(2, 5), slice(5, 9)
 _BALL_LINVEL, _BALL_ANGVEL = slice(2, 5), slice(5, 8)
@@ -132,10 +136,12 @@ class MujocoTray:
         room = cfg.half_size - cfg.ball_radius + 1e-9
         if abs(x) > room or abs(y) > room:
             raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m is outside the tray (|x|, |y| <= {room:.4f})")
-        clearance = cfg.ball_radius + cfg.inner_wall_thickness / 2 - 1e-9
-        for x0, y0, x1, y1 in cfg.walls:
-            if _segment_distance(x, y, x0, y0, x1, y1) < clearance:
-                raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {(x0, y0, x1, y1)}")
+        for wall in cfg.walls:
+            if _wall_distance(x, y, wall, cfg.inner_wall_thickness) < cfg.ball_radius - 1e-9:
+                raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {wall}")
+        speed = math.hypot(s[2], s[3])
+        if speed > MAX_START_SPEED:
+            raise ValueError(f"ball speed {speed:.3f} m/s is above the {MAX_START_SPEED} m/s a start may have")
         for name, value, top in (
             ("theta", s[4], lim.max_angle),
             ("phi", s[5], lim.max_angle),
@@ -144,6 +150,13 @@ class MujocoTray:
         ):
             if abs(value) > top + 1e-12:
                 raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
+        for name, angle, rate in (("theta", s[4], s[6]), ("phi", s[5], s[7])):
+            rest = angle + lim.response_time * rate
+            if abs(rest) > lim.max_angle + 1e-12:
+                raise ValueError(
+                    f"{name} = {float(angle):.4f} rad turning at {float(rate):.4f} rad/s would come to rest at "
+                    f"{float(rest):.4f}, beyond the limit +-{lim.max_angle}: the drive could not stop in time"
+                )
 
     def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
         # With a delay of q frames and e steps, the first e steps still carry the
@@ -180,7 +193,11 @@ class MujocoTray:
         pass
 
 
-def _segment_distance(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
-    dx, dy = x1 - x0, y1 - y0
-    t = max(0.0, min(1.0, ((px - x0) * dx + (py - y0) * dy) / (dx * dx + dy * dy)))
-    return math.hypot(px - x0 - t * dx, py - y0 - t * dy)
+def _wall_distance(px: float, py: float, wall: tuple[float, float, float, float], thickness: float) -> float:
+    """Distance (m) from a point to a wall: a box of the given thickness along the segment, square ends."""
+    x0, y0, x1, y1 = wall
+    length = math.hypot(x1 - x0, y1 - y0)
+    ux, uy = (x1 - x0) / length, (y1 - y0) / length
+    cx, cy = px - (x0 + x1) / 2, py - (y0 + y1) / 2
+    along, across = abs(cx * ux + cy * uy) - length / 2, abs(-cx * uy + cy * ux) - thickness / 2
+    return math.hypot(max(along, 0.0), max(across, 0.0))

@@ -24,8 +24,11 @@ class FrameResult(NamedTuple):
 
     state: Sequence[float]  # the 8 numbers of the state at the frame's end
     in_goal: bool  # the ball reached the goal during the frame
-    applied: tuple[float, float]  # the rate commands (rad/s) after the limits, theta then phi
-    limited: tuple[bool, bool]  # whether the limits changed each axis' command
+    # The rate commands (rad/s) the tray carried out at the frame's end, after the
+    # limits, theta then phi, and whether the limits changed them. With an actuation
+    # delay these are an earlier frame's commands.
+    applied: tuple[float, float]
+    limited: tuple[bool, bool]
 
 
 @runtime_checkable
@@ -33,6 +36,10 @@ class Tray(Protocol):
     """A tray that can be reset to a state and driven one control frame at a time."""
 
     config: MazeConfig
+
+    def check_state(self, state: np.ndarray) -> None:
+        """Raise ValueError, naming the problem, unless the tray can start from ``state``."""
+        ...
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         """Put ball and tray in ``state`` (8 numbers) and return the state as it is then."""
