@@ -13,7 +13,11 @@ class Partner(Protocol):
 
     ``act`` gets the seat's observation (8 floats, SI units, see
     ``coplay.physics.STATE_NAMES``) and returns an array of shape (1,) in
-    [-1, 1]. ``observe`` sees each transition; learning partners use it.
+    [-1, 1]. ``observe`` sees each of the seat's transitions (learning
+    partners learn from it). ``step_info`` says what the last ``act`` wants
+    recorded: ``intent``, the target angle (rad) of a human or human model,
+    and flags such as a replay running out. ``describe`` names the partner's
+    kind and parameters for a recording's manifest.
     """
 
     name: str
@@ -24,8 +28,27 @@ class Partner(Protocol):
 
     def observe(self, transition: dict[str, Any]) -> None: ...
 
+    def step_info(self) -> dict[str, Any]: ...
 
-class Zero:
+    def describe(self) -> dict[str, Any]: ...
+
+
+class PartnerBase:
+    """Defaults for the optional parts of the protocol: no learning, nothing to record."""
+
+    name = "partner"
+
+    def observe(self, transition: dict[str, Any]) -> None:
+        return None
+
+    def step_info(self) -> dict[str, Any]:
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": type(self).__name__.lower(), "name": self.name}
+
+
+class Zero(PartnerBase):
     """Holds its axis still: the "other seat does nothing" baseline."""
 
     name = "zero"
@@ -36,11 +59,8 @@ class Zero:
     def act(self, observation: np.ndarray) -> np.ndarray:
         return np.zeros(1, dtype=np.float32)
 
-    def observe(self, transition: dict[str, Any]) -> None:
-        pass
 
-
-class Random:
+class Random(PartnerBase):
     """Uniform random actions in [-1, 1], reproducible from the seed given at reset."""
 
     name = "random"
@@ -55,6 +75,3 @@ class Random:
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         return self._rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
-
-    def observe(self, transition: dict[str, Any]) -> None:
-        pass

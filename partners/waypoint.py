@@ -1,39 +1,97 @@
-"""A scripted controller for either seat: steer the ball through the opening to the goal.
+"""The maze strategy a scripted seat follows, and a noise-only controller built on it.
 
-Each seat moves only its own axis and reads the ball like a person reading the
-tray: it picks a waypoint from where the ball is (memoryless, so two such
-controllers agree without talking), turns the ball's error along its own axis
-into a target tilt with a PD rule, and drives its axis there with the paper's
-P-law ``a = clip(k_p (target - angle), -1, 1)``. It is a competent baseline
-partner, not a model of a person.
+A seat moves only its own axis and reads the ball like a person reading the
+tray. From where the ball is it wants the ball to move with some velocity: on
+the start side, along the diagonal to line up with the opening, then through
+it; on the goal side, toward the hole, slowing down as it gets there. This
+field depends on the state alone, so two seats following it agree without
+talking. A seat tilts its own axis in proportion to the velocity its own
+coordinate still lacks, and drives the axis there with the paper's P-law
+``a = clip(k_p (target - angle), -1, 1)``.
+
+Steering by velocity error rather than by position error keeps the loop stable
+through the reaction delay and the half-second lag of the P-law.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from coplay.config import MazeConfig
-from coplay.env import SEATS
+from coplay.env import check_seat
+from partners.base import PartnerBase
 
-# Rolling direction per seat: phi > 0 sends the ball to +x, theta > 0 to -y.
-_AXIS = {"tilt_x": (1, 4, 6, -1.0), "tilt_y": (0, 5, 7, 1.0)}  # ball coord, angle, rate, sign
+# Per seat: the ball coordinate it moves, its angle and rate in the state, and the
+# rolling direction (phi > 0 sends the ball to +x, theta > 0 to -y).
+AXIS = {"tilt_x": (1, 4, 6, -1.0), "tilt_y": (0, 5, 7, 1.0)}
+G_ROLL = 0.6 * 9.81  # m/s^2 of ball acceleration per rad of tilt, near enough for steering
 
 
-@dataclass
+@dataclass(frozen=True)
 class WaypointGains:
-    position: float = 0.7  # rad of target tilt per m of error
-    velocity: float = 1.0  # rad per m/s of ball speed
-    tray: float = 2.0  # k_p of the P-law
+    approach: float = 0.8  # 1/s: wanted speed per m of distance to the point aimed at
+    max_speed: float = 0.25  # m/s: the fastest it wants the ball to move
+    pass_speed: float = 0.3  # m/s: through the opening, once lined up
+    lined_up: float = 0.015  # m off the opening's axis that counts as lined up
+    entry: float = 0.06  # m before the opening, on its axis, where it lines up
+    response: float = 0.5  # s: how fast it wants the ball's velocity corrected
     max_tilt: float = 0.1  # rad, the largest target tilt it asks for
-    entry: float = 0.06  # m from the centre, along the opening's normal, where it lines up
-    aligned: float = 0.03  # m off the opening's normal that counts as lined up
 
 
-class WaypointController:
-    """Bring the ball to the diagonal's opening, through it, then to the goal."""
+def wanted_velocity(
+    observation: np.ndarray, config: MazeConfig, gains: WaypointGains, aim: tuple[float, float] = (0.0, 0.0)
+) -> tuple[float, float]:
+    """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m)."""
+    x, y = float(observation[0]) - aim[0], float(observation[1]) - aim[1]
+    if y - x > 0:  # start side of the diagonal: work in the opening's frame
+        along = (x + y) / math.sqrt(2)  # along the diagonal, 0 on the opening's axis
+        across = (x - y) / math.sqrt(2)  # across it, negative on the start side
+        lined_up = max(0.0, 1.0 - abs(along) / gains.lined_up) if abs(across) < gains.entry * 1.5 else 0.0
+        v_along = -gains.approach * along
+        v_across = lined_up * gains.pass_speed + (1.0 - lined_up) * gains.approach * (-gains.entry - across)
+        vx, vy = (v_along + v_across) / math.sqrt(2), (v_along - v_across) / math.sqrt(2)
+    else:
+        gx, gy = config.goal_position
+        vx, vy = gains.approach * (gx - x), gains.approach * (gy - y)
+    speed = math.hypot(vx, vy)
+    if speed > gains.max_speed:
+        vx, vy = vx * gains.max_speed / speed, vy * gains.max_speed / speed
+    return vx, vy
+
+
+def target_tilt(
+    observation: np.ndarray,
+    seat: str,
+    config: MazeConfig,
+    gains: WaypointGains,
+    *,
+    aim_offset: tuple[float, float] = (0.0, 0.0),
+    steer: float = 1.0,
+    anticipation: float = 1.0,
+) -> float:
+    """The tilt (rad) ``seat`` wants for its own axis.
+
+    ``steer`` > 1 oversteers and < 1 understeers; ``anticipation`` < 1 heeds
+    less of the ball's own velocity (brakes late).
+    """
+    coord, _, _, sign = AXIS[seat]
+    wanted = wanted_velocity(observation, config, gains, aim_offset)[coord]
+    lacking = wanted - anticipation * float(observation[2 + coord])
+    tilt = steer * lacking / (G_ROLL * gains.response)
+    return sign * min(max(tilt, -gains.max_tilt), gains.max_tilt)
+
+
+def p_law(target: float, angle: float, gain: float) -> float:
+    """The paper's handheld-tray law: a = clip(k_p (target - angle), -1, 1)."""
+    return min(max(gain * (target - angle), -1.0), 1.0)
+
+
+class WaypointController(PartnerBase):
+    """The strategy with no human traits but white noise on the action: a competent baseline seat."""
 
     def __init__(
         self,
@@ -51,39 +109,17 @@ class WaypointController:
         self.seat = "tilt_y"
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
-        if seat not in SEATS:
-            raise ValueError(f"unknown seat {seat!r}; the seats are {list(SEATS)}")
-        self.seat = seat
+        self.seat = check_seat(seat)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
 
-    def waypoint(self, observation: np.ndarray) -> tuple[float, float]:
-        """Where the ball should go next (m, tray frame), from where it is."""
-        x, y = float(observation[0]), float(observation[1])
-        g = self.gains
-        entry = g.entry / np.sqrt(2)
-        if y - x > 0:  # still on the start side of the diagonal
-            if abs(x + y) > g.aligned * np.sqrt(2):
-                return -entry, entry
-            return entry, -entry
-        return self.config.goal_position
-
-    def target_angle(self, observation: np.ndarray) -> float:
-        """The tilt (rad) this seat wants for its own axis."""
-        coord, _, _, sign = _AXIS[self.seat]
-        target = self.waypoint(observation)[coord]
-        g = self.gains
-        error = target - float(observation[coord])
-        velocity = float(observation[2 + coord])
-        tilt = g.position * error - g.velocity * velocity
-        return sign * float(np.clip(tilt, -g.max_tilt, g.max_tilt))
-
     def act(self, observation: np.ndarray) -> np.ndarray:
-        _, angle, _, _ = _AXIS[self.seat]
-        a = self.gains.tray * (self.target_angle(observation) - float(observation[angle]))
+        _, angle, _, _ = AXIS[self.seat]
+        target = target_tilt(observation, self.seat, self.config, self.gains)
+        a = p_law(target, float(observation[angle]), self.config.human_gain)
         if self.noise:
             a += self.noise * self._rng.standard_normal()
-        return np.array([np.clip(a, -1.0, 1.0)], dtype=np.float32)
+        return np.array([min(max(a, -1.0), 1.0)], dtype=np.float32)
 
-    def observe(self, transition: dict[str, Any]) -> None:
-        pass
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "waypoint", "name": self.name, "params": {"noise": self.noise}}

@@ -1,0 +1,149 @@
+"""ScriptedHuman: a model of a person steering one axis through the handheld tray.
+
+The person sees the ball late (reaction delay), aims imprecisely (a drifting
+offset on where they want the ball), chooses a tilt with the waypoint strategy,
+over- or under-steering it, and holds their handheld tray at that angle with a
+tremor. The handheld angle is the intent; the tray follows it through the
+paper's P-law ``a = clip(k_p (intent - angle), -1, 1)``, as in the lab.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections import deque
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.env import check_seat
+from partners.base import PartnerBase
+from partners.waypoint import AXIS, WaypointGains, p_law, target_tilt
+
+AIM_DRIFT_TIME = 2.0  # s, time scale of the drift in where a person aims
+
+
+@dataclass(frozen=True)
+class Persona:
+    """Human traits, in SI units; see partners/personas.toml for what each means."""
+
+    name: str
+    reaction_delay: float = 0.25
+    motor_noise: float = 0.01
+    target_noise: float = 0.01
+    steer: float = 1.0
+    anticipation: float = 1.0
+    gain: float | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.reaction_delay <= 2:
+            raise ValueError(f"persona {self.name!r}: reaction_delay {self.reaction_delay} s is not in [0, 2]")
+        for key in ("motor_noise", "target_noise", "steer", "anticipation"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"persona {self.name!r}: {key} must be >= 0")
+        if self.gain is not None and self.gain <= 0:
+            raise ValueError(f"persona {self.name!r}: gain must be positive")
+
+
+def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
+    """The persona table: the one shipped with coplay, or a TOML file of the same shape."""
+    text = Path(path).read_text() if path else resources.files("partners").joinpath("personas.toml").read_text()
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"persona table {path or 'personas.toml'}: {error}") from None
+    personas = {}
+    for name, values in table.items():
+        unknown = set(values) - {f.name for f in dataclasses.fields(Persona)}
+        if unknown:
+            raise ValueError(f"persona {name!r}: unknown trait(s) {sorted(unknown)}")
+        personas[name] = Persona(name=name, **values)
+    return personas
+
+
+PERSONAS = load_personas()
+
+
+class ScriptedHuman(PartnerBase):
+    """A persona in either seat. ``persona``: a name from ``PERSONAS`` or a ``Persona``."""
+
+    def __init__(
+        self, persona: str | Persona = "expert", *, seed: int | None = None, config: MazeConfig | None = None
+    ) -> None:
+        if isinstance(persona, str):
+            try:
+                persona = PERSONAS[persona]
+            except KeyError:
+                raise ValueError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}") from None
+        self.persona = persona
+        self.name = persona.name
+        self.config = config or MazeConfig()
+        self.gain = persona.gain if persona.gain is not None else self.config.human_gain
+        self.gains = WaypointGains()
+        frames_late = persona.reaction_delay / self.config.frame_duration
+        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
+        self._decay = math.exp(-self.config.frame_duration / AIM_DRIFT_TIME)
+        self._rng = np.random.default_rng(seed)
+        self.seat = "tilt_y"
+        self._seen: deque[list[float]] = deque(maxlen=self._late + 2)
+        self._noise: list[list[float]] = []
+        self._aim = [0.0, 0.0]
+        self._intent: float | None = None
+
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        self.seat = check_seat(seat)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._seen.clear()
+        self._aim = (self.persona.target_noise * self._rng.standard_normal(2)).tolist()
+        self._noise: list[list[float]] = []
+        self._intent = None
+
+    def _perceived(self) -> list[float]:
+        """The ball (x, y, x_dot, y_dot) as it was reaction_delay ago, between the frames seen.
+
+        Before the trial's first frame the person sees the start. Only the ball
+        is perceived late: the tray's own angle enters through the P-law, live.
+        """
+        seen, b = self._seen, self._blend
+        newer = seen[max(0, len(seen) - 1 - self._late)]
+        older = seen[max(0, len(seen) - 2 - self._late)]
+        return [(1 - b) * newer[i] + b * older[i] for i in range(4)]
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        p = self.persona
+        state = observation.tolist()  # Python floats: this runs every frame, for tiny vectors
+        self._seen.append(state)
+        if not self._noise:  # a trial's worth of draws at once: one numpy call instead of one a frame
+            self._noise = self._rng.standard_normal((self.config.max_frames, 3)).tolist()
+        tremor, drift_x, drift_y = self._noise.pop()
+        # The aim drifts as an Ornstein-Uhlenbeck process with spread target_noise.
+        spread = p.target_noise * math.sqrt(1 - self._decay**2)
+        self._aim = [self._decay * self._aim[0] + spread * drift_x, self._decay * self._aim[1] + spread * drift_y]
+        tilt = target_tilt(
+            self._perceived(),
+            self.seat,
+            self.config,
+            self.gains,
+            aim_offset=(self._aim[0], self._aim[1]),
+            steer=p.steer,
+            anticipation=p.anticipation,
+        )
+        self._intent = tilt + p.motor_noise * tremor
+        return np.array([p_law(self._intent, state[AXIS[self.seat][1]], self.gain)], dtype=np.float32)
+
+    def step_info(self) -> dict[str, Any]:
+        return {"intent": self._intent}
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "scripted",
+            "name": self.name,
+            "params": {**dataclasses.asdict(self.persona), "gain": self.gain},
+        }
