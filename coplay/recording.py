@@ -1,0 +1,394 @@
+"""One recording format for every session, simulated or in the lab.
+
+A session is a directory::
+
+    manifest.json          format, versions, MazeConfig, who sat where, participant, notes
+    trial_00000.parquet    one row per control frame of trial 0, its summary in the file's metadata
+    trial_00001.parquet    ...
+
+The manifest is written once, when the session starts (replaced whole when a
+session is resumed). Each trial is buffered in memory while it runs and
+written when it ends, to a temporary name that is renamed into place, so a
+process killed at any moment loses at most the trial in progress and every
+trial file that exists is complete. A trial cut short by an error is still
+written, marked incomplete, so nothing recorded is lost. Each trial file
+carries its own summary (score, success, start, seed, final state), so there
+is no second list to keep in step with the files.
+
+``load(path)`` checks everything it reads and raises ``RecordingError`` naming
+the file and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import os
+import re
+import time
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from coplay.config import MazeConfig, TrayLimits
+from coplay.env import SEATS
+from coplay.physics.tray import STATE_NAMES
+
+FORMAT = "coplay-recording"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+_TRIAL_FILE = re.compile(r"^trial_(\d{5})\.parquet$")
+
+# Actions are float32 as partners give them; intents and rates keep float64, so a
+# closed-loop replay computes exactly what the person's law computed.
+_NUMERIC = [
+    pa.field("trial", pa.int32()),
+    pa.field("frame", pa.int32()),
+    pa.field("wall_time", pa.float64()),  # s since the epoch, when the frame's step returned
+    *(pa.field(name, pa.float32()) for name in STATE_NAMES),  # what both seats saw before acting
+    *(pa.field(f"action_{seat}", pa.float32()) for seat in SEATS),  # as given, before clipping
+    *(pa.field(f"intent_{seat}", pa.float64()) for seat in SEATS),  # rad; NaN where unknown
+    *(pa.field(f"applied_rate_{seat}", pa.float64()) for seat in SEATS),  # rad/s the tray carried out
+    pa.field("reward", pa.float32()),
+    pa.field("terminated", pa.bool_()),
+    pa.field("truncated", pa.bool_()),
+]
+_KINDS = [f.type.to_pandas_dtype() for f in _NUMERIC]
+SCHEMA = pa.schema([*_NUMERIC, pa.field("truncation_reason", pa.string())])
+# Every trial file carries these, and its summary as JSON under "coplay.trial".
+FORMAT_TAGS = {"coplay.format": FORMAT, "coplay.format_version": str(FORMAT_VERSION)}
+COLUMNS = SCHEMA.names
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read: missing, corrupt, truncated, foreign or too new."""
+
+
+def trial_file(index: int) -> str:
+    return f"trial_{index:05d}.parquet"
+
+
+# -- config to and from JSON ---------------------------------------------------------
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)  # "inf": strict JSON has no infinity
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
+
+
+def config_to_dict(config: MazeConfig) -> dict[str, Any]:
+    return _jsonable(dataclasses.asdict(config))
+
+
+def config_from_dict(data: Mapping[str, Any]) -> MazeConfig:
+    def restore(value: Any) -> Any:
+        if isinstance(value, str) and value in ("inf", "-inf", "nan"):
+            return float(value)
+        if isinstance(value, list):
+            return tuple(restore(v) for v in value)
+        return value
+
+    values = {k: restore(v) for k, v in data.items() if k != "limits"}
+    return MazeConfig(limits=TrayLimits(**data.get("limits", {})), **values)
+
+
+# -- writing ---------------------------------------------------------------------------
+
+
+def _write_atomically(path: Path, write: Any, durable: bool) -> None:
+    """Write through ``write(tmp_path)``, then rename over ``path``: readers see all or nothing."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    if durable:
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+    os.replace(tmp, path)
+    if durable:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+class Recorder:
+    """Writes a session: the manifest at once, then one Parquet file per trial as each ends.
+
+    ``partners`` are described in the manifest through their ``describe()``.
+    An existing session directory is only written to with ``append=True`` (a
+    resumed session), and only with the same config. Renaming finished files
+    into place already survives a killed process; ``durable=True`` also
+    fsyncs each file, so that a power cut keeps them (a lab session wants
+    this; it costs a few ms a trial).
+    """
+
+    def __init__(
+        self,
+        directory: str | Path,
+        *,
+        config: MazeConfig,
+        partners: Mapping[str, Any],
+        participant: str | None = None,
+        notes: str = "",
+        append: bool = False,
+        durable: bool = False,
+    ) -> None:
+        from coplay import __version__
+
+        self.directory = Path(directory)
+        self.durable = durable
+        now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        if (self.directory / MANIFEST).exists():
+            if not append:
+                raise RecordingError(f"{self.directory} already holds a recording; pass append=True to add to it")
+            existing = load(self.directory)
+            if existing.config != config:
+                raise RecordingError(f"{self.directory} was recorded with another MazeConfig; cannot append")
+            self.manifest = existing.manifest
+            self.manifest.setdefault("resumed", []).append(now)
+            self._next = max((t.index for t in existing.trials), default=-1) + 1
+        else:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self.manifest = {
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                "coplay_version": __version__,
+                "started": now,
+                "participant": participant,
+                "notes": notes,
+                "config": config_to_dict(config),
+                "seats": {seat: _describe(partners[seat]) for seat in SEATS if seat in partners},
+            }
+            self._next = 0
+        text = json.dumps(self.manifest, indent=2, allow_nan=False)
+        _write_atomically(self.directory / MANIFEST, lambda tmp: tmp.write_text(text), durable)
+        self._rows: list[tuple] | None = None
+        self._reasons: list[str | None] = []
+        self._summary: dict[str, Any] = {}
+
+    @property
+    def next_index(self) -> int:
+        """The index the next trial will get in this session."""
+        return self._next
+
+    def begin_trial(self, *, seed: int | None, run_trial: int, start_corner: int | None) -> int:
+        """Start buffering a trial; returns its index in the session.
+
+        ``seed`` and ``run_trial`` say how to play it again: the seed of the
+        ``run_trials`` call and the trial's place in it.
+        """
+        if self._rows is not None:
+            raise RuntimeError("begin_trial called while a trial is being recorded")
+        self._rows, self._reasons = [], []
+        self._summary = {"index": self._next, "seed": seed, "run_trial": run_trial, "start_corner": start_corner}
+        self._next += 1
+        return self._summary["index"]
+
+    def record_frame(
+        self,
+        frame: int,
+        observation: np.ndarray,
+        actions: Mapping[str, np.ndarray],
+        intents: Mapping[str, float | None],
+        applied_rates: Mapping[str, float],
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+        truncation_reason: str | None,
+        next_observation: np.ndarray,
+    ) -> None:
+        """Buffer one frame (one row, in the column order of ``SCHEMA``)."""
+        if self._rows is None:
+            raise RuntimeError("record_frame called outside a trial: call begin_trial first")
+        ix, iy = intents.get("tilt_x"), intents.get("tilt_y")
+        self._rows.append(
+            (
+                self._summary["index"],
+                frame,
+                time.time(),
+                *observation.tolist(),
+                float(actions["tilt_x"][0]),
+                float(actions["tilt_y"][0]),
+                math.nan if ix is None else ix,
+                math.nan if iy is None else iy,
+                applied_rates["tilt_x"],
+                applied_rates["tilt_y"],
+                reward,
+                terminated,
+                truncated,
+            )
+        )
+        self._reasons.append(truncation_reason)
+        self._summary["final_state"] = next_observation
+
+    def end_trial(self, summary: Mapping[str, Any], *, complete: bool = True, error: str | None = None) -> Path:
+        """Write the buffered trial. ``summary`` gives score and success; ``complete=False`` marks a cut-short trial."""
+        if self._rows is None:
+            raise RuntimeError("end_trial called outside a trial")
+        rows, reasons, entry = self._rows, self._reasons, self._summary
+        self._rows = None
+        # Column by column from one contiguous block: far cheaper than row-wise conversion.
+        block = np.ascontiguousarray(np.array(rows, dtype=np.float64).reshape(len(rows), len(_NUMERIC)).T)
+        columns = [
+            pa.array(col if kind == np.float64 else col.astype(kind)) for col, kind in zip(block, _KINDS, strict=True)
+        ]
+        columns.append(pa.array(reasons, type=pa.string()))
+        final = entry.pop("final_state", None)
+        entry.update(
+            {
+                "frames": len(rows),
+                "complete": complete,
+                "error": error,
+                "score": summary.get("score"),
+                "success": summary.get("success"),
+                "final_state": None if final is None else final.tolist(),
+            }
+        )
+        metadata = {**FORMAT_TAGS, "coplay.trial": json.dumps(_jsonable(entry))}
+        table = pa.Table.from_arrays(columns, schema=SCHEMA.with_metadata(metadata))
+        # Serialised in memory, then written with one call: pyarrow's own file
+        # handling costs more than the encoding for files this small.
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, compression="none", write_statistics=False, use_dictionary=False)
+        data = sink.getvalue()
+        path = self.directory / trial_file(entry["index"])
+        _write_atomically(path, lambda tmp: tmp.write_bytes(memoryview(data)), self.durable)
+        return path
+
+
+def _describe(partner: Any) -> dict[str, Any]:
+    describe = getattr(partner, "describe", None)
+    info = describe() if callable(describe) else {"kind": type(partner).__name__, "name": getattr(partner, "name", "")}
+    return _jsonable(info)
+
+
+# -- reading ---------------------------------------------------------------------------
+
+
+@dataclass
+class Trial:
+    """One recorded trial: its summary and its frames as a pyarrow Table."""
+
+    index: int
+    table: pa.Table
+    entry: dict[str, Any]
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.entry.get("complete", True))
+
+    def to_pandas(self) -> Any:
+        return self.table.to_pandas()
+
+    def states(self) -> np.ndarray:
+        """The state before every frame, and after the last: (frames + 1, 8)."""
+        before = np.stack([self.table.column(n).to_numpy() for n in STATE_NAMES], axis=1)
+        final = self.entry.get("final_state")
+        return before if final is None else np.vstack([before, np.asarray(final, dtype=before.dtype)])
+
+
+@dataclass
+class Recording:
+    """A loaded session. ``frames()`` gives every trial's rows as one pandas DataFrame."""
+
+    path: Path
+    manifest: dict[str, Any]
+    config: MazeConfig
+    trials: list[Trial]
+    partial_files: list[Path] = field(default_factory=list)
+
+    @property
+    def seats(self) -> dict[str, Any]:
+        return self.manifest.get("seats", {})
+
+    def table(self) -> pa.Table:
+        return pa.concat_tables([t.table for t in self.trials]) if self.trials else SCHEMA.empty_table()
+
+    def frames(self) -> Any:
+        return self.table().to_pandas()
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    file = path / MANIFEST
+    if not file.is_file():
+        raise RecordingError(f"{path}: no {MANIFEST}; not a coplay recording")
+    try:
+        manifest = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise RecordingError(f"{file}: not valid JSON ({error})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise RecordingError(f"{file}: not a coplay recording manifest (format {found!r})")
+    version = manifest.get("format_version")
+    if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
+        raise RecordingError(
+            f"{file}: recording format version {version!r}; this coplay reads versions 1 to {FORMAT_VERSION}"
+        )
+    if "config" not in manifest:
+        raise RecordingError(f"{file}: the manifest has no 'config'")
+    return manifest
+
+
+def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
+    try:
+        table = pq.read_table(file)
+    except (pa.ArrowException, OSError) as error:
+        raise RecordingError(f"{file}: corrupt or truncated Parquet file ({error})") from None
+    metadata = table.schema.metadata or {}
+    if metadata.get(b"coplay.format") != FORMAT.encode():
+        raise RecordingError(f"{file}: a Parquet file, but not a coplay trial (no coplay format tag)")
+    try:
+        version = int(metadata.get(b"coplay.format_version", b"0"))
+        entry = json.loads(metadata[b"coplay.trial"])
+    except (KeyError, ValueError) as error:
+        raise RecordingError(f"{file}: its coplay metadata is damaged ({error})") from None
+    if not 1 <= version <= FORMAT_VERSION:
+        raise RecordingError(
+            f"{file}: trial format version {version}; this coplay reads versions 1 to {FORMAT_VERSION}"
+        )
+    missing = [name for name in COLUMNS if name not in table.column_names]
+    if missing:
+        raise RecordingError(f"{file}: missing column(s) {missing}")
+    wrong = [f.name for f in SCHEMA if not table.schema.field(f.name).type.equals(f.type)]
+    if wrong:
+        raise RecordingError(f"{file}: column(s) {wrong} have the wrong type")
+    if table.num_rows != entry.get("frames"):
+        raise RecordingError(f"{file}: holds {table.num_rows} frames but says {entry.get('frames')}")
+    return table.select(COLUMNS), entry
+
+
+def load(path: str | Path) -> Recording:
+    """Read and check a session directory (or any file inside it)."""
+    path = Path(path)
+    if path.is_file():
+        path = path.parent
+    manifest = _read_manifest(path)
+    try:
+        config = config_from_dict(manifest["config"])
+    except (TypeError, ValueError) as error:
+        raise RecordingError(f"{path / MANIFEST}: its MazeConfig is invalid ({error})") from None
+    trials = []
+    for file in sorted(path.iterdir()):
+        match = _TRIAL_FILE.match(file.name)
+        if match:
+            table, entry = _read_trial(file)
+            if entry.get("index") != int(match.group(1)):
+                raise RecordingError(f"{file}: says it is trial {entry.get('index')}")
+            trials.append(Trial(int(match.group(1)), table, entry))
+    partial = sorted(p for p in path.iterdir() if p.name.endswith(".parquet.tmp"))
+    if partial:
+        warnings.warn(f"{path}: ignoring partly written trial file(s) {[p.name for p in partial]}", stacklevel=2)
+    return Recording(path, manifest, config, trials, partial)
