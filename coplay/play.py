@@ -1,14 +1,20 @@
-"""run_trials: any two partners, one in each seat, for a number of trials."""
+"""run_trials: any two partners, one in each seat, on any tray backend, optionally recorded."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+import math
+import statistics
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv
-from partners.base import Partner
+from partners.base import Partner, PartnerBase
+
+if TYPE_CHECKING:
+    from coplay.recording import Recorder
 
 
 @dataclass(frozen=True)
@@ -20,6 +26,31 @@ class TrialResult:
     success: bool
     frames: int
     start_corner: int | None
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Success rate, mean score with its standard error, and mean frames over some trials."""
+
+    trials: int
+    success_rate: float
+    mean_score: float
+    score_sem: float
+    mean_frames: float
+
+    @classmethod
+    def of(cls, results: Sequence[TrialResult]) -> Summary:
+        if not results:
+            return cls(0, math.nan, math.nan, math.nan, math.nan)
+        scores = [r.score for r in results]
+        sem = statistics.stdev(scores) / math.sqrt(len(scores)) if len(scores) > 1 else math.nan
+        return cls(
+            len(results),
+            sum(r.success for r in results) / len(results),
+            statistics.fmean(scores),
+            sem,
+            statistics.fmean(r.frames for r in results),
+        )
 
 
 def partner_seed(seed: int | None, trial: int, seat: str) -> int | None:
@@ -34,11 +65,24 @@ def run_trials(
     partners: Mapping[str, Partner],
     n_trials: int,
     *,
+    recorder: Recorder | None = None,
     seed: int | None = None,
     on_step: Callable[[MazeEnv, int], None] | None = None,
 ) -> list[TrialResult]:
     """Play ``n_trials`` trials with ``partners[seat]`` in each seat; see ``iter_trials``."""
-    return list(iter_trials(env, partners, n_trials, seed=seed, on_step=on_step))
+    return list(iter_trials(env, partners, n_trials, recorder=recorder, seed=seed, on_step=on_step))
+
+
+def _check_partners(partners: Mapping[str, Partner]) -> None:
+    missing = [seat for seat in SEATS if seat not in partners]
+    unknown = [seat for seat in partners if seat not in SEATS]
+    if missing or unknown:
+        raise ValueError(f"partners must fill exactly the seats {list(SEATS)}; missing {missing}, unknown {unknown}")
+    for seat, partner in partners.items():
+        if not isinstance(partner, Partner):
+            needs = ["name", "reset", "act", "observe", "step_info", "describe"]
+            lacking = [n for n in needs if not hasattr(partner, n)]
+            raise TypeError(f"the partner for {seat} is not a partners.Partner: it lacks {lacking}")
 
 
 def iter_trials(
@@ -46,45 +90,86 @@ def iter_trials(
     partners: Mapping[str, Partner],
     n_trials: int,
     *,
+    recorder: Recorder | None = None,
     seed: int | None = None,
     on_step: Callable[[MazeEnv, int], None] | None = None,
 ) -> Iterator[TrialResult]:
     """Play trials with ``partners[seat]`` in each seat, yielding each result as it ends.
 
     Every partner is reset at each trial's start and ``observe``s each of its
-    transitions. ``on_step(env, trial)`` is called after each reset and step
-    (to render, for instance).
+    transitions. With a ``recorder`` every frame is recorded; a trial cut short
+    by an exception (a partner's bad action, Ctrl-C) is still written, marked
+    incomplete, before the exception goes on. ``on_step(env, trial)`` is called
+    after each reset and step (to render, for instance). With a ``seed`` the
+    whole run is reproducible.
     """
-    missing = [seat for seat in SEATS if seat not in partners]
-    unknown = [seat for seat in partners if seat not in SEATS]
-    if missing or unknown:
-        raise ValueError(f"partners must fill exactly the seats {list(SEATS)}; missing {missing}, unknown {unknown}")
+    _check_partners(partners)
     if n_trials < 0:
         raise ValueError(f"n_trials must be >= 0, got {n_trials}")
+    # Partners that do not learn keep PartnerBase's no-op observe: skip building their transitions.
+    learners = {seat: p for seat, p in partners.items() if getattr(type(p), "observe", None) is not PartnerBase.observe}
     for trial in range(n_trials):
+        # The first reset takes the seed (it also restarts the turn of start corners).
         obs, infos = env.reset(seed=seed if trial == 0 else None)
         for seat, partner in partners.items():
             partner.reset(seat, seed=partner_seed(seed, trial, seat))
-        if on_step:
-            on_step(env, trial)
-        while env.agents:
-            actions = {seat: partners[seat].act(obs[seat]) for seat in SEATS}
-            next_obs, rewards, terminations, truncations, infos = env.step(actions)
-            for seat, partner in partners.items():
-                partner.observe(
-                    {
-                        "seat": seat,
-                        "observation": obs[seat],
-                        "action": actions[seat],
-                        "reward": rewards[seat],
-                        "next_observation": next_obs[seat],
-                        "terminated": terminations[seat],
-                        "truncated": truncations[seat],
-                        "info": infos[seat],
-                    }
-                )
-            obs = next_obs
+        if recorder is not None:
+            recorder.begin_trial(seed=seed, run_trial=trial, start_corner=infos["tilt_x"]["start_corner"])
+        try:
             if on_step:
                 on_step(env, trial)
+            while env.agents:
+                obs, infos = _frame(env, partners, learners, obs, recorder)
+                if on_step:
+                    on_step(env, trial)
+        except BaseException as error:
+            if recorder is not None:
+                info = infos["tilt_x"]
+                recorder.end_trial(info, complete=False, error=f"{type(error).__name__}: {error}")
+            raise
         info = infos["tilt_x"]
+        if recorder is not None:
+            recorder.end_trial(info)
         yield TrialResult(trial, info["score"], info["success"], info["frame"], info["start_corner"])
+
+
+def _frame(
+    env: MazeEnv,
+    partners: Mapping[str, Partner],
+    learners: Mapping[str, Partner],
+    obs: dict,
+    recorder: Recorder | None,
+) -> tuple[dict, dict]:
+    """One control frame: both partners act, the env steps, everyone observes, the recorder writes it down."""
+    actions = {seat: partners[seat].act(obs[seat]) for seat in SEATS}
+    steps = {seat: partners[seat].step_info() for seat in SEATS}
+    next_obs, rewards, terminations, truncations, infos = env.step(actions)
+    for seat, partner in learners.items():
+        partner.observe(
+            {
+                "seat": seat,
+                "observation": obs[seat],
+                "action": actions[seat],
+                "reward": rewards[seat],
+                "next_observation": next_obs[seat],
+                "terminated": terminations[seat],
+                "truncated": truncations[seat],
+                "info": infos[seat],
+                "partner_info": steps[seat],
+            }
+        )
+    if recorder is not None:
+        info = infos["tilt_x"]
+        recorder.record_frame(
+            frame=info["frame"] - 1,
+            observation=obs["tilt_x"],
+            actions=actions,
+            intents={seat: steps[seat].get("intent") for seat in SEATS},
+            applied_rates=info["applied_rate"],
+            reward=rewards["tilt_x"],
+            terminated=terminations["tilt_x"],
+            truncated=truncations["tilt_x"],
+            truncation_reason=info.get("truncation_reason"),
+            next_observation=next_obs["tilt_x"],
+        )
+    return next_obs, infos

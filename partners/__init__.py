@@ -1,7 +1,36 @@
-"""Partners: whatever fills a seat of the maze."""
+"""Partners: whatever fills a seat of the maze.
 
-from partners.base import Partner, Random, Zero
+``ProxyPartner`` needs torch and is imported on first use.
+"""
+
+from typing import Any
+
+from partners.base import Partner, PartnerBase, Random, Zero
 from partners.registry import make_partner
+from partners.replay import ReplayPartner
+from partners.scripted import PERSONAS, Persona, ScriptedHuman, load_personas
 from partners.waypoint import WaypointController, WaypointGains
 
-__all__ = ["Partner", "Random", "WaypointController", "WaypointGains", "Zero", "make_partner"]
+__all__ = [
+    "PERSONAS",
+    "Partner",
+    "PartnerBase",
+    "Persona",
+    "ProxyPartner",
+    "Random",
+    "ReplayPartner",
+    "ScriptedHuman",
+    "WaypointController",
+    "WaypointGains",
+    "Zero",
+    "load_personas",
+    "make_partner",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ProxyPartner":
+        from partners.proxy import ProxyPartner
+
+        return ProxyPartner
+    raise AttributeError(f"module 'partners' has no attribute {name!r}")

@@ -1,4 +1,12 @@
-"""Partners by name, as the command line gives them: ``KIND[:key=value,...]``."""
+"""Partners by name, as the command line gives them.
+
+zero                      holds its axis still
+random[:seed=N]           uniform random actions
+waypoint[:noise=X,seed=N] the scripted strategy with action noise, no human traits
+scripted:PERSONA          a ScriptedHuman (expert, intermediate, novice, S1..S10, P1..P7)
+replay:DIR[:MODE]         a recorded seat, closed-loop (default) or open-loop
+proxy:FILE                a ProxyPartner saved by `coplay fit-proxy`
+"""
 
 from __future__ import annotations
 
@@ -9,54 +17,81 @@ from partners.base import Partner, Random, Zero
 from partners.waypoint import WaypointController
 
 
-def _parse_options(text: str, spec: str) -> dict[str, str]:
-    options = {}
+def _options(text: str, spec: str, allowed: dict[str, type]) -> dict[str, object]:
+    options: dict[str, object] = {}
     for item in filter(None, text.split(",")):
         key, sep, value = item.partition("=")
+        key = key.strip()
         if not sep or not key:
             raise ValueError(f"partner {spec!r}: options are key=value, got {item!r}")
-        options[key.strip()] = value.strip()
+        if key not in allowed:
+            raise ValueError(f"partner {spec!r}: unknown option(s) {[key]}; it takes {sorted(allowed) or 'none'}")
+        try:
+            options[key] = allowed[key](value.strip())
+        except ValueError:
+            raise ValueError(f"partner {spec!r}: {key} must be a {allowed[key].__name__}") from None
     return options
 
 
-def _number(options: dict[str, str], key: str, kind: type, spec: str) -> float | int | None:
-    if key not in options:
-        return None
-    try:
-        return kind(options.pop(key))
-    except ValueError:
-        raise ValueError(f"partner {spec!r}: {key} must be a {kind.__name__}") from None
-
-
-def _zero(options: dict[str, str], config: MazeConfig, spec: str) -> Partner:
+def _zero(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    _options(arg, spec, {})
     return Zero()
 
 
-def _random(options: dict[str, str], config: MazeConfig, spec: str) -> Partner:
-    return Random(seed=_number(options, "seed", int, spec))
+def _random(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    return Random(**_options(arg, spec, {"seed": int}))
 
 
-def _waypoint(options: dict[str, str], config: MazeConfig, spec: str) -> Partner:
-    noise = _number(options, "noise", float, spec) or 0.0
-    return WaypointController(config, noise=noise, seed=_number(options, "seed", int, spec))
+def _waypoint(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    return WaypointController(config, **_options(arg, spec, {"noise": float, "seed": int}))
 
 
-KINDS: dict[str, Callable[[dict[str, str], MazeConfig, str], Partner]] = {
+def _scripted(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.scripted import ScriptedHuman
+
+    if not arg:
+        raise ValueError(f"partner {spec!r}: name a persona, as in scripted:expert")
+    return ScriptedHuman(arg, config=config)
+
+
+def _replay(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.replay import MODES, ReplayPartner
+
+    path, mode = arg, "closed-loop"
+    head, _, tail = arg.rpartition(":")
+    if head and tail in MODES:
+        path, mode = head, tail
+    if not path:
+        raise ValueError(f"partner {spec!r}: give the recording's folder, as in replay:DIR[:open-loop]")
+    return ReplayPartner(path, seat, mode)
+
+
+def _proxy(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.proxy import ProxyPartner
+
+    if not arg:
+        raise ValueError(f"partner {spec!r}: give the proxy file, as in proxy:FILE")
+    return ProxyPartner.load(arg)
+
+
+KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
     "zero": _zero,
     "random": _random,
     "waypoint": _waypoint,
+    "scripted": _scripted,
+    "replay": _replay,
+    "proxy": _proxy,
 }
 
 
-def make_partner(spec: str, config: MazeConfig | None = None) -> Partner:
-    """A partner from a spec such as ``waypoint``, ``waypoint:noise=0.1`` or ``random:seed=3``."""
+def make_partner(spec: str, config: MazeConfig | None = None, *, seat: str = "tilt_y") -> Partner:
+    """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``random:seed=3``.
+
+    ``seat`` is the seat it will fill; a replay replays that seat of its recording.
+    """
     kind, _, rest = spec.partition(":")
     try:
         build = KINDS[kind.strip()]
     except KeyError:
         raise ValueError(f"unknown partner kind {kind!r} in {spec!r}; known: {', '.join(KINDS)}") from None
-    options = _parse_options(rest, spec)
-    partner = build(options, config or MazeConfig(), spec)
-    if options:
-        raise ValueError(f"partner {spec!r}: unknown option(s) {sorted(options)}")
-    return partner
+    return build(rest, seat, config or MazeConfig(), spec)

@@ -1,0 +1,117 @@
+"""ReplayPartner: a recorded seat, played again next to any partner.
+
+Open loop replays the recorded actions frame by frame: exact when everything
+else is as it was. Closed loop replays the recorded intent (the handheld
+tray's angle) through the P-law against the live tray angle, which is how the
+person's hand would have moved the tray next to a different partner.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coplay.env import check_seat
+from coplay.recording import Recording, load
+from partners.base import PartnerBase
+from partners.waypoint import AXIS, p_law
+
+MODES = ("closed-loop", "open-loop")
+
+
+class ReplayPartner(PartnerBase):
+    """Replays ``seat`` of a recording; each reset takes the next trial of ``trials`` (default: all, in order).
+
+    When the trials run out it starts again from the first. When the live
+    trial outlasts the recorded one, it holds still (action 0) and says so in
+    ``step_info()["replay_exhausted"]``.
+    """
+
+    def __init__(
+        self,
+        recording: str | Path | Recording,
+        seat: str,
+        mode: str = "closed-loop",
+        *,
+        trials: Sequence[int] | None = None,
+        gain: float | None = None,
+    ) -> None:
+        self.recording = recording if isinstance(recording, Recording) else load(recording)
+        self.recorded_seat = check_seat(seat)
+        if mode not in MODES:
+            raise ValueError(f"replay mode must be one of {MODES}, got {mode!r}")
+        self.mode = mode
+        by_index = {t.index: t for t in self.recording.trials}
+        order = list(trials) if trials is not None else sorted(by_index)
+        unknown = [i for i in order if i not in by_index]
+        if unknown or not order:
+            raise ValueError(
+                f"{self.recording.path}: no recorded trial(s) {unknown or order}; it has {sorted(by_index)}"
+            )
+        self._trials = [by_index[i] for i in order]
+        column = f"{'intent' if mode == 'closed-loop' else 'action'}_{seat}"
+        self._series = [t.table.column(column).to_numpy().astype(np.float64) for t in self._trials]
+        if mode == "closed-loop":
+            lacking = [t.index for t, s in zip(self._trials, self._series, strict=True) if len(s) and np.isnan(s).any()]
+            if lacking:
+                raise ValueError(
+                    f"{self.recording.path}: {seat} has no recorded intent in trial(s) {lacking}; "
+                    "closed-loop replay needs one (replay it open-loop)"
+                )
+        recorded = self.recording.seats.get(seat, {})
+        params = recorded.get("params", {}) if isinstance(recorded, dict) else {}
+        self.gain = gain if gain is not None else float(params.get("gain") or self.recording.config.human_gain)
+        self.name = f"replay({recorded.get('name', seat) if isinstance(recorded, dict) else seat}, {mode})"
+        self._next = 0
+        self._current = -1
+        self._frame = 0
+        self.seat = seat
+        self._info: dict[str, Any] = {}
+
+    @property
+    def trial_index(self) -> int:
+        """The recorded trial being replayed now."""
+        return self._trials[self._current].index
+
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        self.seat = check_seat(seat)
+        self._current = self._next
+        self._next = (self._next + 1) % len(self._trials)
+        self._frame = 0
+        self._info = {}
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        if self._current < 0:
+            raise RuntimeError("ReplayPartner.act before reset: reset it at the start of each trial")
+        series, k = self._series[self._current], self._frame
+        self._frame += 1
+        replay = {"replay_trial": self.trial_index, "replay_frame": k}
+        if k >= len(series):
+            self._info = {**replay, "replay_exhausted": True, "intent": None}
+            return np.zeros(1, dtype=np.float32)
+        value = float(series[k])
+        if self.mode == "open-loop":
+            self._info = {**replay, "replay_exhausted": False, "intent": None}
+            return np.array([value], dtype=np.float32)
+        angle = float(observation[AXIS[self.seat][1]])
+        self._info = {**replay, "replay_exhausted": False, "intent": value}
+        return np.array([p_law(value, angle, self.gain)], dtype=np.float32)
+
+    def step_info(self) -> dict[str, Any]:
+        return self._info
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "replay",
+            "name": self.name,
+            "params": {
+                "recording": str(self.recording.path),
+                "seat": self.recorded_seat,
+                "mode": self.mode,
+                "trials": [t.index for t in self._trials],
+                "gain": self.gain,
+            },
+        }
