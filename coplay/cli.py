@@ -3,21 +3,44 @@
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
 from coplay.config import PRESETS
 
+PARTNER_HELP = """Partners, for --tilt-x and --tilt-y:
+  zero                       holds its axis still
+  random[:seed=N]            uniform random actions
+  waypoint[:noise=X,seed=N]  the scripted strategy with action noise, no human traits
+  scripted:PERSONA           a scripted human: expert, intermediate, novice, S1..S10, P1..P7
+  replay:DIR[:open-loop]     that seat of a recording, closed-loop (default) or open-loop
+  proxy:FILE                 a human proxy saved by `coplay fit-proxy`"""
+
 
 def _play(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from coplay.env import MazeEnv
-    from coplay.play import iter_trials
+    from coplay.play import Summary, iter_trials
+    from coplay.recording import Recorder
     from coplay.rendering import save_frames
     from partners import make_partner
 
     env = MazeEnv(preset=args.preset, render_mode=None if args.no_render else "rgb_array", render_size=args.size)
-    partners = {"tilt_x": make_partner(args.tilt_x, env.config), "tilt_y": make_partner(args.tilt_y, env.config)}
+    partners = {
+        "tilt_x": make_partner(args.tilt_x, env.config, seat="tilt_x"),
+        "tilt_y": make_partner(args.tilt_y, env.config, seat="tilt_y"),
+    }
+    recorder = None
+    if args.record:
+        recorder = Recorder(
+            args.record,
+            config=env.config,
+            partners=partners,
+            participant=args.participant,
+            notes=args.notes,
+            append=args.append,
+        )
     frames = []
 
     def capture(env: MazeEnv, trial: int) -> None:
@@ -26,18 +49,23 @@ def _play(args: argparse.Namespace) -> int:
 
     print(f"coplay play: preset {args.preset}, tilt_x = {partners['tilt_x'].name}, tilt_y = {partners['tilt_y'].name}")
     print(f"{'trial':>5} {'corner':>6} {'frames':>6} {'score':>5}  result")
-
     results = []
-    for r in iter_trials(env, partners, args.trials, seed=args.seed, on_step=capture):
+    with tqdm(total=args.trials, unit="trial", disable=None, leave=False) as bar:
+        for r in iter_trials(env, partners, args.trials, recorder=recorder, seed=args.seed, on_step=capture):
+            results.append(r)
+            result = "goal" if r.success else "timeout"
+            tqdm.write(f"{r.trial:>5} {str(r.start_corner):>6} {r.frames:>6} {r.score:>5}  {result}")
+            bar.update()
+            bar.set_postfix(score=r.score, success=f"{sum(x.success for x in results)}/{len(results)}")
+    summary = Summary.of(results)
+    if results:
         print(
-            f"{r.trial:>5} {str(r.start_corner):>6} {r.frames:>6} {r.score:>5}  {'goal' if r.success else 'timeout'}",
-            flush=True,
+            f"{summary.trials} trials: success {100 * summary.success_rate:.0f}%, "
+            f"mean score {summary.mean_score:.1f} +- {summary.score_sem:.1f} (SEM), "
+            f"mean frames {summary.mean_frames:.1f}"
         )
-        results.append(r)
-    scores = [r.score for r in results]
-    if scores:
-        wins = sum(r.success for r in results)
-        print(f"mean score {statistics.fmean(scores):.1f}, success {wins}/{len(results)}")
+    if recorder is not None:
+        print(f"recorded {len(results)} trials in {recorder.directory}")
     if frames:
         out = Path(args.out)
         gif = save_frames(frames, out / "trial_000.gif", fps=env.metadata["render_fps"])
@@ -47,24 +75,53 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit_proxy(args: argparse.Namespace) -> int:
+    from partners.proxy import ProxyPartner
+
+    proxy = ProxyPartner.fit(args.recordings, args.seat, history=args.history, epochs=args.epochs, seed=args.seed)
+    path = proxy.save(args.output)
+    s = proxy.settings
+    error = proxy.action_error(args.recordings)
+    print(
+        f"cloned {args.seat} from {s['trials']} trials ({s['frames']} frames), learning its {s['target']}: "
+        f"action MSE on them {error:.5f}, residual spread {s['residual_spread']:.4f}"
+    )
+    print(f"saved {path}; play it with --{args.seat.replace('_', '-')} proxy:{path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="coplay", description="The collaborative maze: play, train and analyse.")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    play = commands.add_parser("play", help="play simulated trials with a partner in each seat")
-    play.add_argument(
-        "--tilt-x",
-        default="waypoint:noise=0.1",
-        help="partner for tilt_x (theta): zero, random, waypoint[:noise=X] (default %(default)s)",
+    play = commands.add_parser(
+        "play",
+        help="play simulated trials with a partner in each seat",
+        description=PARTNER_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    play.add_argument("--tilt-y", default="waypoint:noise=0.1", help="partner for tilt_y (phi) (default %(default)s)")
+    play.add_argument("--tilt-x", default="scripted:expert", help="partner for tilt_x (theta) (default %(default)s)")
+    play.add_argument("--tilt-y", default="scripted:expert", help="partner for tilt_y (phi) (default %(default)s)")
     play.add_argument("--trials", type=int, default=6, help="number of trials (default %(default)s)")
     play.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
     play.add_argument("--seed", type=int, default=0, help="seed of the session (default %(default)s)")
     play.add_argument("--out", default="coplay-out", help="folder for the rendered trial (default %(default)s)")
     play.add_argument("--size", type=int, default=320, help="rendered picture size in pixels (default %(default)s)")
     play.add_argument("--no-render", action="store_true", help="do not render the first trial")
+    play.add_argument("--record", metavar="DIR", help="record every frame into this session folder")
+    play.add_argument("--append", action="store_true", help="add to the recording in --record DIR instead of refusing")
+    play.add_argument("--participant", help="participant id, for the recording's manifest")
+    play.add_argument("--notes", default="", help="free-form notes, for the recording's manifest")
     play.set_defaults(run=_play)
+
+    fit = commands.add_parser("fit-proxy", help="clone one seat of recordings into a ProxyPartner file")
+    fit.add_argument("recordings", nargs="+", metavar="DIR", help="recorded session folders")
+    fit.add_argument("--seat", required=True, choices=["tilt_x", "tilt_y"], help="the seat to clone")
+    fit.add_argument("-o", "--output", required=True, metavar="FILE", help="where to save the proxy")
+    fit.add_argument("--history", type=int, default=3, help="frames of observations it sees (default %(default)s)")
+    fit.add_argument("--epochs", type=int, default=40, help="training epochs (default %(default)s)")
+    fit.add_argument("--seed", type=int, default=0, help="training seed (default %(default)s)")
+    fit.set_defaults(run=_fit_proxy)
     return parser
 
 

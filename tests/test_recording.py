@@ -1,0 +1,172 @@
+"""The recording format: what it holds, that it checks what it reads, and that a crash loses at most one trial."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+import coplay
+from coplay.physics.tray import STATE_NAMES
+from coplay.play import run_trials
+from coplay.recording import FORMAT_VERSION, MANIFEST, SCHEMA, Recorder, RecordingError, load
+from partners import ScriptedHuman, Zero
+
+
+def record(path, partners, n, *, seed=2, preset="paper", **kwargs):
+    env = coplay.parallel_env(preset=preset)
+    recorder = Recorder(path, config=env.config, partners=partners, **kwargs)
+    return run_trials(env, partners, n, recorder=recorder, seed=seed), recorder
+
+
+def test_a_session_round_trips(tmp_path):
+    partners = {"tilt_x": ScriptedHuman("expert"), "tilt_y": Zero()}
+    results, _ = record(tmp_path / "s", partners, 3, participant="S7", notes="dry run")
+    rec = load(tmp_path / "s")
+    m = rec.manifest
+    assert m["format_version"] == FORMAT_VERSION and m["coplay_version"] == coplay.__version__
+    assert m["participant"] == "S7" and m["notes"] == "dry run" and m["started"]
+    assert m["seats"]["tilt_x"]["kind"] == "scripted" and m["seats"]["tilt_x"]["params"]["reaction_delay"] == 0.18
+    assert m["seats"]["tilt_y"]["kind"] == "zero"
+    assert json.loads((tmp_path / "s" / MANIFEST).read_text()) == m, "the manifest is plain JSON"
+    assert rec.config == coplay.MazeConfig()
+    assert [t.index for t in rec.trials] == [0, 1, 2]
+    for trial, result in zip(rec.trials, results, strict=True):
+        table = trial.table
+        assert table.schema.equals(SCHEMA, check_metadata=False)
+        assert table.num_rows == result.frames == trial.entry["frames"]
+        assert trial.entry["score"] == result.score and trial.entry["start_corner"] == result.start_corner
+        frames = trial.to_pandas()
+        assert list(frames["frame"]) == list(range(result.frames))
+        assert list(frames.columns[3:11]) == list(STATE_NAMES)
+        assert trial.states().shape == (result.frames + 1, 8), "the state after the last frame is kept too"
+        assert frames["intent_tilt_x"].notna().all() and frames["intent_tilt_y"].isna().all()
+        assert (frames["action_tilt_y"] == 0).all()
+        assert frames["wall_time"].is_monotonic_increasing
+    last = rec.trials[0].to_pandas().iloc[-1]
+    assert last["truncated"] and last["truncation_reason"] == "time_limit" and last["reward"] == -1
+    assert rec.frames().shape[0] == sum(r.frames for r in results)
+    assert not list((tmp_path / "s").glob("*.tmp")), "no temporary files are left behind"
+
+
+def test_a_goal_frame_is_recorded_as_terminal(tmp_path):
+    record(tmp_path / "g", {"tilt_x": ScriptedHuman("expert"), "tilt_y": ScriptedHuman("expert")}, 2)
+    for trial in load(tmp_path / "g").trials:
+        frames = trial.to_pandas()
+        assert trial.entry["success"]
+        assert frames["terminated"].iloc[-1] and not frames["terminated"].iloc[:-1].any()
+        assert frames["reward"].iloc[-1] == 10 and frames["truncation_reason"].isna().all()
+
+
+def test_an_existing_session_is_only_appended_to_on_request(tmp_path):
+    partners = {"tilt_x": Zero(), "tilt_y": Zero()}
+    record(tmp_path / "a", partners, 1)
+    with pytest.raises(RecordingError, match="already holds a recording"):
+        record(tmp_path / "a", partners, 1)
+    record(tmp_path / "a", partners, 2, append=True)
+    assert [t.index for t in load(tmp_path / "a").trials] == [0, 1, 2]
+    with pytest.raises(RecordingError, match="another MazeConfig"):
+        record(tmp_path / "a", partners, 1, append=True, preset="latency")
+
+
+def test_a_trial_cut_short_by_an_error_is_kept_and_marked(tmp_path):
+    class Breaks(Zero):
+        def act(self, observation):
+            self.frames = getattr(self, "frames", 0) + 1
+            return np.array([np.nan]) if self.frames == 250 else super().act(observation)
+
+    with pytest.raises(ValueError, match="tilt_y.*finite"):
+        record(tmp_path / "e", {"tilt_x": Zero(), "tilt_y": Breaks()}, 3)
+    rec = load(tmp_path / "e")
+    assert [t.complete for t in rec.trials] == [True, False]
+    assert rec.trials[1].table.num_rows == 49 and "ValueError" in rec.trials[1].entry["error"]
+
+
+@pytest.fixture
+def session(tmp_path):
+    record(tmp_path / "r", {"tilt_x": Zero(), "tilt_y": Zero()}, 2)
+    return tmp_path / "r"
+
+
+def test_corrupt_truncated_and_foreign_files_give_a_clear_error(session):
+    trial = session / "trial_00001.parquet"
+    good = trial.read_bytes()
+    trial.write_bytes(good[: len(good) // 2])
+    with pytest.raises(RecordingError, match=r"trial_00001.parquet: corrupt or truncated"):
+        load(session)
+    trial.write_bytes(b"not parquet at all" * 10)
+    with pytest.raises(RecordingError, match=r"trial_00001.parquet: corrupt or truncated"):
+        load(session)
+    pq.write_table(pa.table({"x": [1.0, 2.0]}), trial)
+    with pytest.raises(RecordingError, match=r"trial_00001.parquet: a Parquet file, but not a coplay trial"):
+        load(session)
+    trial.unlink()
+    assert [t.index for t in load(session).trials] == [0], "a missing trial file is a lost trial, not a broken session"
+
+
+def test_bad_manifests_give_a_clear_error(session, tmp_path):
+    manifest = session / MANIFEST
+    good = json.loads(manifest.read_text())
+    manifest.write_text("{ half a manifest")
+    with pytest.raises(RecordingError, match=r"manifest.json: not valid JSON"):
+        load(session)
+    manifest.write_text(json.dumps({**good, "format": "somebody-else"}))
+    with pytest.raises(RecordingError, match="not a coplay recording manifest"):
+        load(session)
+    manifest.write_text(json.dumps({**good, "format_version": FORMAT_VERSION + 1}))
+    with pytest.raises(
+        RecordingError, match=f"format version {FORMAT_VERSION + 1}.*reads versions 1 to {FORMAT_VERSION}"
+    ):
+        load(session)
+    with pytest.raises(RecordingError, match="no manifest.json"):
+        load(tmp_path)
+
+
+def test_the_state_after_the_last_frame_is_the_env_s(tmp_path):
+    env = coplay.parallel_env()
+    partners = {"tilt_x": ScriptedHuman("expert"), "tilt_y": ScriptedHuman("expert")}
+    run_trials(env, partners, 1, recorder=Recorder(tmp_path / "f", config=env.config, partners=partners), seed=4)
+    np.testing.assert_array_equal(load(tmp_path / "f").trials[0].states()[-1], env.state())
+
+
+CHILD = """
+import sys, time
+import coplay
+from coplay.play import iter_trials
+from coplay.recording import Recorder
+from partners import ScriptedHuman
+
+class Slow(ScriptedHuman):
+    def act(self, observation):
+        time.sleep(0.002)  # a lab-paced session, so the kill lands mid-trial
+        return super().act(observation)
+
+env = coplay.parallel_env()
+partners = {"tilt_x": Slow("novice"), "tilt_y": Slow("novice")}
+recorder = Recorder(sys.argv[1], config=env.config, partners=partners)
+for result in iter_trials(env, partners, 1000, recorder=recorder, seed=0):
+    print(result.trial, flush=True)
+"""
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_session_keeps_every_completed_trial(tmp_path):
+    path = tmp_path / "killed"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], stdout=subprocess.PIPE, text=True)
+    done = [child.stdout.readline() for _ in range(3)]  # three trials finished
+    time.sleep(0.15)  # and the fourth is under way
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    assert all(line.strip() for line in done)
+    rec = load(path)  # checks every trial file it finds
+    assert len(rec.trials) >= 3
+    assert [t.index for t in rec.trials] == list(range(len(rec.trials)))
+    assert all(t.complete and t.table.num_rows == t.entry["frames"] > 0 for t in rec.trials)
+    on_disk = sorted(p.name for p in path.iterdir() if p.suffix == ".parquet")
+    assert on_disk == [f"trial_{t.index:05d}.parquet" for t in rec.trials], "the trial in progress is absent"
