@@ -41,6 +41,36 @@ def bare_replay(env: coplay.MazeEnv, path: Path, corner: int) -> float:
     return time.perf_counter() - t0
 
 
+def breakdown(trials: int, durable: bool) -> dict[str, float]:
+    """A separate, instrumented run: where the loop's own time goes, in microseconds a frame."""
+    env = coplay.parallel_env()
+    partners = {"tilt_x": ScriptedHuman("expert"), "tilt_y": ScriptedHuman("intermediate")}
+    spent = {"partners_act": 0.0, "trial_file_write": 0.0}
+
+    def timed(function, key):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[key] += time.perf_counter() - t0
+
+        return wrapper
+
+    for partner in partners.values():
+        partner.act = timed(partner.act, "partners_act")
+    with tempfile.TemporaryDirectory() as tmp:
+        recorder = Recorder(Path(tmp) / "session", config=env.config, partners=partners, durable=durable)
+        recorder.end_trial = timed(recorder.end_trial, "trial_file_write")
+        frames = sum(r.frames for r in iter_trials(env, partners, trials, recorder=recorder, seed=0))
+    per_trial = 1e3 * spent["trial_file_write"] / trials
+    return {
+        **{f"{key}_us_per_frame": round(1e6 * value / frames, 1) for key, value in spent.items()},
+        "trial_file_write_ms_per_trial": round(per_trial, 2),
+        "mean_frames_per_trial": round(frames / trials, 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=60)
@@ -71,6 +101,7 @@ def main() -> None:
                 "run_trials_frames_per_s": round(frames / loop_s),
                 "bare_env_step_frames_per_s": round(frames / bare_s),
                 "loop_overhead_pct": round(100 * (loop_s / bare_s - 1), 1),
+                "instrumented_breakdown": breakdown(args.trials, args.durable),
                 "target": {"loop_overhead_pct": 25},
                 "pinned_core": core,
                 "machine": machine(),

@@ -8,14 +8,6 @@ from pathlib import Path
 
 from coplay.config import PRESETS
 
-PARTNER_HELP = """Partners, for --tilt-x and --tilt-y:
-  zero                       holds its axis still
-  random[:seed=N]            uniform random actions
-  waypoint[:noise=X,seed=N]  the scripted strategy with action noise, no human traits
-  scripted:PERSONA           a scripted human: expert, intermediate, novice, S1..S10, P1..P7
-  replay:DIR[:open-loop]     that seat of a recording, closed-loop (default) or open-loop
-  proxy:FILE                 a human proxy saved by `coplay fit-proxy`"""
-
 
 def _play(args: argparse.Namespace) -> int:
     from tqdm import tqdm
@@ -90,6 +82,12 @@ def _fit_proxy(args: argparse.Namespace) -> int:
     return 0
 
 
+def partner_help() -> str:
+    from partners import registry
+
+    return registry.__doc__.split("\n\n", 1)[1]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="coplay", description="The collaborative maze: play, train and analyse.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -97,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     play = commands.add_parser(
         "play",
         help="play simulated trials with a partner in each seat",
-        description=PARTNER_HELP,
+        description=partner_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     play.add_argument("--tilt-x", default="scripted:expert", help="partner for tilt_x (theta) (default %(default)s)")
@@ -119,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--seat", required=True, choices=["tilt_x", "tilt_y"], help="the seat to clone")
     fit.add_argument("-o", "--output", required=True, metavar="FILE", help="where to save the proxy")
     fit.add_argument("--history", type=int, default=3, help="frames of observations it sees (default %(default)s)")
-    fit.add_argument("--epochs", type=int, default=40, help="training epochs (default %(default)s)")
+    fit.add_argument("--epochs", type=int, default=60, help="training epochs (default %(default)s)")
     fit.add_argument("--seed", type=int, default=0, help="training seed (default %(default)s)")
     fit.set_defaults(run=_fit_proxy)
     return parser

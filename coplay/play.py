@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv
-from partners.base import Partner, PartnerBase
+from partners.base import Partner, PartnerBase, step_info
 
 if TYPE_CHECKING:
     from coplay.recording import Recorder
@@ -79,10 +79,11 @@ def _check_partners(partners: Mapping[str, Partner]) -> None:
     if missing or unknown:
         raise ValueError(f"partners must fill exactly the seats {list(SEATS)}; missing {missing}, unknown {unknown}")
     for seat, partner in partners.items():
-        if not isinstance(partner, Partner):
-            needs = ["name", "reset", "act", "observe", "step_info", "describe"]
-            lacking = [n for n in needs if not hasattr(partner, n)]
+        lacking = [n for n in ("name", "reset", "act") if not hasattr(partner, n)]
+        if lacking:
             raise TypeError(f"the partner for {seat} is not a partners.Partner: it lacks {lacking}")
+    if partners["tilt_x"] is partners["tilt_y"]:
+        raise ValueError("one partner object cannot fill both seats (its reset for one seat would undo the other)")
 
 
 def iter_trials(
@@ -106,8 +107,9 @@ def iter_trials(
     _check_partners(partners)
     if n_trials < 0:
         raise ValueError(f"n_trials must be >= 0, got {n_trials}")
-    # Partners that do not learn keep PartnerBase's no-op observe: skip building their transitions.
-    learners = {seat: p for seat, p in partners.items() if getattr(type(p), "observe", None) is not PartnerBase.observe}
+    # Partners that do not learn keep the no-op observe: skip building their transitions.
+    no_op = (PartnerBase.observe, Partner.observe, None)
+    learners = {seat: p for seat, p in partners.items() if getattr(type(p), "observe", None) not in no_op}
     for trial in range(n_trials):
         # The first reset takes the seed (it also restarts the turn of start corners).
         obs, infos = env.reset(seed=seed if trial == 0 else None)
@@ -140,10 +142,25 @@ def _frame(
     obs: dict,
     recorder: Recorder | None,
 ) -> tuple[dict, dict]:
-    """One control frame: both partners act, the env steps, everyone observes, the recorder writes it down."""
+    """One control frame: both partners act, the env steps, the recorder writes it down, learners observe."""
     actions = {seat: partners[seat].act(obs[seat]) for seat in SEATS}
-    steps = {seat: partners[seat].step_info() for seat in SEATS}
+    steps = {seat: step_info(partners[seat]) for seat in SEATS}
     next_obs, rewards, terminations, truncations, infos = env.step(actions)
+    if recorder is not None:
+        # Recorded before anyone observes it: the frame happened, whatever a learner then does.
+        info = infos["tilt_x"]
+        recorder.record_frame(
+            frame=info["frame"] - 1,
+            observation=obs["tilt_x"],
+            actions=actions,
+            intents={seat: steps[seat].get("intent") for seat in SEATS},
+            applied_rates=info["applied_rate"],
+            reward=rewards["tilt_x"],
+            terminated=terminations["tilt_x"],
+            truncated=truncations["tilt_x"],
+            truncation_reason=info.get("truncation_reason"),
+            next_observation=next_obs["tilt_x"],
+        )
     for seat, partner in learners.items():
         partner.observe(
             {
@@ -157,19 +174,5 @@ def _frame(
                 "info": infos[seat],
                 "partner_info": steps[seat],
             }
-        )
-    if recorder is not None:
-        info = infos["tilt_x"]
-        recorder.record_frame(
-            frame=info["frame"] - 1,
-            observation=obs["tilt_x"],
-            actions=actions,
-            intents={seat: steps[seat].get("intent") for seat in SEATS},
-            applied_rates=info["applied_rate"],
-            reward=rewards["tilt_x"],
-            terminated=terminations["tilt_x"],
-            truncated=truncations["tilt_x"],
-            truncation_reason=info.get("truncation_reason"),
-            next_observation=next_obs["tilt_x"],
         )
     return next_obs, infos

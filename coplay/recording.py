@@ -41,6 +41,7 @@ import pyarrow.parquet as pq
 from coplay.config import MazeConfig, TrayLimits
 from coplay.env import SEATS
 from coplay.physics.tray import STATE_NAMES
+from partners.base import describe
 
 FORMAT = "coplay-recording"
 FORMAT_VERSION = 1
@@ -66,6 +67,10 @@ SCHEMA = pa.schema([*_NUMERIC, pa.field("truncation_reason", pa.string())])
 # Every trial file carries these, and its summary as JSON under "coplay.trial".
 FORMAT_TAGS = {"coplay.format": FORMAT, "coplay.format_version": str(FORMAT_VERSION)}
 COLUMNS = SCHEMA.names
+
+
+# What every trial file's summary must say.
+_SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")
 
 
 class RecordingError(ValueError):
@@ -158,8 +163,11 @@ class Recorder:
             if existing.config != config:
                 raise RecordingError(f"{self.directory} was recorded with another MazeConfig; cannot append")
             self.manifest = existing.manifest
-            self.manifest.setdefault("resumed", []).append(now)
+            self.manifest.setdefault("resumed", []).append(
+                {"started": now, "participant": participant, "notes": notes, "seats": self.seats(partners)}
+            )
             self._next = max((t.index for t in existing.trials), default=-1) + 1
+            self._played = {(t.entry.get("seed"), t.entry.get("run_trial")) for t in existing.trials}
         else:
             self.directory.mkdir(parents=True, exist_ok=True)
             self.manifest = {
@@ -170,14 +178,27 @@ class Recorder:
                 "participant": participant,
                 "notes": notes,
                 "config": config_to_dict(config),
-                "seats": {seat: _describe(partners[seat]) for seat in SEATS if seat in partners},
+                "seats": self.seats(partners),
             }
             self._next = 0
-        text = json.dumps(self.manifest, indent=2, allow_nan=False)
-        _write_atomically(self.directory / MANIFEST, lambda tmp: tmp.write_text(text), durable)
+            self._played = set()
+        self._seats = self.seats(partners)
+        # A resumed session is noted in the manifest when its first trial is accepted.
+        self._manifest_pending = append and (self.directory / MANIFEST).exists()
+        if not self._manifest_pending:
+            self._write_manifest()
         self._rows: list[tuple] | None = None
         self._reasons: list[str | None] = []
         self._summary: dict[str, Any] = {}
+
+    def _write_manifest(self) -> None:
+        text = json.dumps(self.manifest, indent=2, allow_nan=False)
+        _write_atomically(self.directory / MANIFEST, lambda tmp: tmp.write_text(text), self.durable)
+
+    @staticmethod
+    def seats(partners: Mapping[str, Any]) -> dict[str, Any]:
+        """Who sits where, as the manifest and every trial file record it."""
+        return {seat: _jsonable(describe(partners[seat])) for seat in SEATS if seat in partners}
 
     @property
     def next_index(self) -> int:
@@ -192,8 +213,23 @@ class Recorder:
         """
         if self._rows is not None:
             raise RuntimeError("begin_trial called while a trial is being recorded")
+        if seed is not None and (seed, run_trial) in self._played:
+            raise RecordingError(
+                f"{self.directory} already holds trial {run_trial} of a run with seed {seed}: playing it again "
+                "would record the same trial twice; resume with another seed"
+            )
+        self._played.add((seed, run_trial))
+        if self._manifest_pending:
+            self._write_manifest()
+            self._manifest_pending = False
         self._rows, self._reasons = [], []
-        self._summary = {"index": self._next, "seed": seed, "run_trial": run_trial, "start_corner": start_corner}
+        self._summary = {
+            "index": self._next,
+            "seed": seed,
+            "run_trial": run_trial,
+            "start_corner": start_corner,
+            "seats": self._seats,
+        }
         self._next += 1
         return self._summary["index"]
 
@@ -213,7 +249,7 @@ class Recorder:
         """Buffer one frame (one row, in the column order of ``SCHEMA``)."""
         if self._rows is None:
             raise RuntimeError("record_frame called outside a trial: call begin_trial first")
-        ix, iy = intents.get("tilt_x"), intents.get("tilt_y")
+        ix, iy = (_intent(intents.get(seat), seat) for seat in SEATS)
         self._rows.append(
             (
                 self._summary["index"],
@@ -222,8 +258,8 @@ class Recorder:
                 *observation.tolist(),
                 float(actions["tilt_x"][0]),
                 float(actions["tilt_y"][0]),
-                math.nan if ix is None else ix,
-                math.nan if iy is None else iy,
+                ix,
+                iy,
                 applied_rates["tilt_x"],
                 applied_rates["tilt_y"],
                 reward,
@@ -269,10 +305,14 @@ class Recorder:
         return path
 
 
-def _describe(partner: Any) -> dict[str, Any]:
-    describe = getattr(partner, "describe", None)
-    info = describe() if callable(describe) else {"kind": type(partner).__name__, "name": getattr(partner, "name", "")}
-    return _jsonable(info)
+def _intent(value: Any, seat: str) -> float:
+    """An intent as a float (NaN when unknown), or a ValueError naming the seat."""
+    if value is None:
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"the partner in {seat} gave an intent that is not a number: {value!r}") from None
 
 
 # -- reading ---------------------------------------------------------------------------
@@ -337,8 +377,8 @@ def _read_manifest(path: Path) -> dict[str, Any]:
         raise RecordingError(
             f"{file}: recording format version {version!r}; this coplay reads versions 1 to {FORMAT_VERSION}"
         )
-    if "config" not in manifest:
-        raise RecordingError(f"{file}: the manifest has no 'config'")
+    if not isinstance(manifest.get("config"), dict):
+        raise RecordingError(f"{file}: the manifest has no 'config' table")
     return manifest
 
 
@@ -355,6 +395,9 @@ def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
         entry = json.loads(metadata[b"coplay.trial"])
     except (KeyError, ValueError) as error:
         raise RecordingError(f"{file}: its coplay metadata is damaged ({error})") from None
+    lacking = [k for k in _SUMMARY_KEYS if not isinstance(entry, dict) or k not in entry]
+    if lacking:
+        raise RecordingError(f"{file}: its trial summary lacks {lacking}")
     if not 1 <= version <= FORMAT_VERSION:
         raise RecordingError(
             f"{file}: trial format version {version}; this coplay reads versions 1 to {FORMAT_VERSION}"

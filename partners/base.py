@@ -13,10 +13,13 @@ class Partner(Protocol):
 
     ``act`` gets the seat's observation (8 floats, SI units, see
     ``coplay.physics.STATE_NAMES``) and returns an array of shape (1,) in
-    [-1, 1]. ``observe`` sees each of the seat's transitions (learning
-    partners learn from it). ``step_info`` says what the last ``act`` wants
-    recorded: ``intent``, the target angle (rad) of a human or human model,
-    and flags such as a replay running out. ``describe`` names the partner's
+    [-1, 1]. ``observe`` sees each of the seat's transitions; learning
+    partners learn from it, the rest keep the no-op default.
+
+    Two optional hooks, with defaults in ``PartnerBase`` and used where
+    present: ``step_info()`` says what the last ``act`` wants recorded
+    (``intent``, the target angle in rad of a human or human model, and flags
+    such as a replay running out), and ``describe()`` names the partner's
     kind and parameters for a recording's manifest.
     """
 
@@ -26,11 +29,20 @@ class Partner(Protocol):
 
     def act(self, observation: np.ndarray) -> np.ndarray: ...
 
-    def observe(self, transition: dict[str, Any]) -> None: ...
+    def observe(self, transition: dict[str, Any]) -> None:
+        return None
 
-    def step_info(self) -> dict[str, Any]: ...
 
-    def describe(self) -> dict[str, Any]: ...
+def step_info(partner: Any) -> dict[str, Any]:
+    """The partner's ``step_info()``, or nothing for a partner without the hook."""
+    hook = getattr(partner, "step_info", None)
+    return hook() if callable(hook) else {}
+
+
+def describe(partner: Any) -> dict[str, Any]:
+    """The partner's ``describe()``, or its class and name for a partner without the hook."""
+    hook = getattr(partner, "describe", None)
+    return hook() if callable(hook) else {"kind": type(partner).__name__, "name": getattr(partner, "name", "")}
 
 
 class PartnerBase:

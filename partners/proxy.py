@@ -12,6 +12,7 @@ spread of what it could not predict (its training residual).
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 from collections import deque
 from collections.abc import Sequence
@@ -31,6 +32,10 @@ from partners.waypoint import AXIS, p_law
 FORMAT = "coplay-proxy"
 FORMAT_VERSION = 1
 TARGETS = ("intent", "action")
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 class ProxyFileError(ValueError):
@@ -93,6 +98,8 @@ class ProxyPartner(PartnerBase):
         self._seen: deque[np.ndarray] = deque(maxlen=self.history)
         self._rng = np.random.default_rng()
         self._intent: float | None = None
+        self.file: str | None = None  # where it was saved or loaded, and that file's hash
+        self.sha256: str | None = None
 
     @classmethod
     def fit(
@@ -192,7 +199,9 @@ class ProxyPartner(PartnerBase):
     # -- the Partner protocol -------------------------------------------------------
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
-        self.seat = check_seat(seat)
+        if check_seat(seat) != self.trained_seat:
+            raise ValueError(f"this proxy was cloned from {self.trained_seat}; it cannot play {seat}")
+        self.seat = seat
         self._seen.clear()
         self._intent = None
         if seed is not None:
@@ -221,6 +230,8 @@ class ProxyPartner(PartnerBase):
             "kind": "proxy",
             "name": self.name,
             "params": {k: self.settings.get(k) for k in keep} | {"stochastic": self.stochastic},
+            "file": self.file,
+            "sha256": self.sha256,
         }
 
     # -- files ------------------------------------------------------------------------
@@ -241,6 +252,7 @@ class ProxyPartner(PartnerBase):
         tmp = path.with_name(path.name + ".tmp")
         torch.save(payload, tmp)
         tmp.replace(path)
+        self.file, self.sha256 = str(path), _sha256(path)
         return path
 
     @classmethod
@@ -263,8 +275,10 @@ class ProxyPartner(PartnerBase):
             settings = payload["settings"]
             network = _network(len(STATE_NAMES) * int(settings["history"]), int(settings["hidden"]))
             network.load_state_dict(payload["state_dict"])
-            return cls(network, settings, stochastic=stochastic)
+            proxy = cls(network, settings, stochastic=stochastic)
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise ProxyFileError(
                 f"{path}: incomplete or inconsistent proxy file ({type(error).__name__}: {error})"
             ) from None
+        proxy.file, proxy.sha256 = str(path), _sha256(path)
+        return proxy

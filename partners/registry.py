@@ -1,11 +1,13 @@
-"""Partners by name, as the command line gives them.
+"""Partners by name, as the command line gives them (the text below is `coplay play --help`'s too).
 
-zero                      holds its axis still
-random[:seed=N]           uniform random actions
-waypoint[:noise=X,seed=N] the scripted strategy with action noise, no human traits
-scripted:PERSONA          a ScriptedHuman (expert, intermediate, novice, S1..S10, P1..P7)
-replay:DIR[:MODE]         a recorded seat, closed-loop (default) or open-loop
-proxy:FILE                a ProxyPartner saved by `coplay fit-proxy`
+Partners, for --tilt-x and --tilt-y:
+  zero                    holds its axis still
+  random                  uniform random actions
+  waypoint[:noise=X]      the scripted strategy with action noise, no human traits
+  scripted:PERSONA        a scripted human: expert, intermediate, novice, S1..S10, P1..P7
+  replay:DIR[:open-loop]  that seat of a recording, closed-loop (default) or open-loop
+  proxy:FILE              a human proxy saved by `coplay fit-proxy`
+Every partner is seeded afresh for each trial from the session's --seed.
 """
 
 from __future__ import annotations
@@ -39,11 +41,12 @@ def _zero(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
 
 
 def _random(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
-    return Random(**_options(arg, spec, {"seed": int}))
+    _options(arg, spec, {})
+    return Random()
 
 
 def _waypoint(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
-    return WaypointController(config, **_options(arg, spec, {"noise": float, "seed": int}))
+    return WaypointController(config, **_options(arg, spec, {"noise": float}))
 
 
 def _scripted(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
@@ -85,7 +88,7 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
 
 
 def make_partner(spec: str, config: MazeConfig | None = None, *, seat: str = "tilt_y") -> Partner:
-    """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``random:seed=3``.
+    """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``waypoint:noise=0.1``.
 
     ``seat`` is the seat it will fill; a replay replays that seat of its recording.
     """

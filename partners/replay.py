@@ -25,9 +25,10 @@ MODES = ("closed-loop", "open-loop")
 class ReplayPartner(PartnerBase):
     """Replays ``seat`` of a recording; each reset takes the next trial of ``trials`` (default: all, in order).
 
-    When the trials run out it starts again from the first. When the live
+    When the trials run out it starts again from the first, and
+    ``step_info()["replay_round"]`` counts how often it has. When the live
     trial outlasts the recorded one, it holds still (action 0) and says so in
-    ``step_info()["replay_exhausted"]``.
+    ``step_info()["replay_exhausted"]``. It plays only the seat it replays.
     """
 
     def __init__(
@@ -61,11 +62,15 @@ class ReplayPartner(PartnerBase):
                     f"{self.recording.path}: {seat} has no recorded intent in trial(s) {lacking}; "
                     "closed-loop replay needs one (replay it open-loop)"
                 )
-        recorded = self.recording.seats.get(seat, {})
-        params = recorded.get("params", {}) if isinstance(recorded, dict) else {}
-        self.gain = gain if gain is not None else float(params.get("gain") or self.recording.config.human_gain)
-        self.name = f"replay({recorded.get('name', seat) if isinstance(recorded, dict) else seat}, {mode})"
+        # Each trial file says who sat where; a resumed session may have changed it.
+        recorded = [t.entry.get("seats", self.recording.seats).get(seat, {}) for t in self._trials]
+        default_gain = self.recording.config.human_gain
+        self._gains = [gain or float((r.get("params") or {}).get("gain") or default_gain) for r in recorded]
+        self.gain = self._gains[0]
+        names = sorted({r.get("name", seat) for r in recorded})
+        self.name = f"replay({', '.join(names)}, {mode})"
         self._next = 0
+        self._round = 0
         self._current = -1
         self._frame = 0
         self.seat = seat
@@ -77,9 +82,14 @@ class ReplayPartner(PartnerBase):
         return self._trials[self._current].index
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
-        self.seat = check_seat(seat)
+        if check_seat(seat) != self.recorded_seat:
+            raise ValueError(f"this replays {self.recorded_seat} of {self.recording.path}; it cannot play {seat}")
+        self.seat = seat
+        if self._next == 0 and self._current >= 0:
+            self._round += 1  # every chosen trial has been played: start again from the first
         self._current = self._next
         self._next = (self._next + 1) % len(self._trials)
+        self.gain = self._gains[self._current]
         self._frame = 0
         self._info = {}
 
@@ -88,7 +98,7 @@ class ReplayPartner(PartnerBase):
             raise RuntimeError("ReplayPartner.act before reset: reset it at the start of each trial")
         series, k = self._series[self._current], self._frame
         self._frame += 1
-        replay = {"replay_trial": self.trial_index, "replay_frame": k}
+        replay = {"replay_trial": self.trial_index, "replay_frame": k, "replay_round": self._round}
         if k >= len(series):
             self._info = {**replay, "replay_exhausted": True, "intent": None}
             return np.zeros(1, dtype=np.float32)

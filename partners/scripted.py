@@ -102,7 +102,7 @@ class ScriptedHuman(PartnerBase):
             self._rng = np.random.default_rng(seed)
         self._seen.clear()
         self._aim = (self.persona.target_noise * self._rng.standard_normal(2)).tolist()
-        self._noise: list[list[float]] = []
+        self._noise = []
         self._intent = None
 
     def _perceived(self) -> list[float]:

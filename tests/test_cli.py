@@ -67,8 +67,9 @@ def test_record_clone_and_replay_from_the_command_line(tmp_path, capsys):
     # Recording into a session that exists needs --append.
     assert main(["play", "--trials", "1", "--no-render", "--record", str(rec)]) == 2
     assert "already holds a recording" in capsys.readouterr().err
-    assert (
-        main(["play", "--trials", "1", "--no-render", "--record", str(rec), "--append", "--tilt-y", "scripted:S3"]) == 0
-    )
+    again = ["play", "--trials", "1", "--no-render", "--record", str(rec), "--append", "--tilt-y", "scripted:S3"]
+    assert main(again) == 2, "the same seed would record trial 0 of seed 0 a second time"
+    assert "resume with another seed" in capsys.readouterr().err
+    assert main([*again, "--seed", "1"]) == 0
     assert main(["play", "--trials", "1", "--no-render", "--tilt-y", f"replay:{tmp_path / 'nowhere'}"]) == 2
     assert "no manifest.json" in capsys.readouterr().err

@@ -39,13 +39,15 @@ def test_waypoint_tilts_its_own_axis_toward_the_ball_target():
 
 def test_partner_specs():
     assert isinstance(make_partner("zero"), Zero)
-    noisy = make_partner("waypoint:noise=0.2,seed=4")
+    noisy = make_partner("waypoint:noise=0.2")
     assert isinstance(noisy, WaypointController) and noisy.noise == 0.2
     for bad, message in [
         ("wizard", "unknown partner kind 'wizard'"),
         ("waypoint:noise", "key=value"),
         ("waypoint:noise=loud", "noise must be a float"),
-        ("random:colour=red", r"unknown option\(s\) \['colour'\]"),
+        ("random:seed=3", r"unknown option\(s\) \['seed'\]; it takes none"),
+        ("scripted:", "name a persona"),
+        ("proxy:", "give the proxy file"),
     ]:
         with pytest.raises(ValueError, match=message):
             make_partner(bad)
@@ -68,3 +70,29 @@ def test_run_trials_feeds_observe_and_checks_the_seats():
     assert last["seat"] == "tilt_x" and last["truncated"] and last["reward"] == -1.0
     with pytest.raises(ValueError, match=r"missing \['tilt_y'\]"):
         run_trials(env, {"tilt_x": Zero()}, 1)
+    one = Zero()
+    with pytest.raises(ValueError, match="cannot fill both seats"):
+        run_trials(env, {"tilt_x": one, "tilt_y": one}, 1)
+    with pytest.raises(TypeError, match=r"lacks \['name', 'reset', 'act'\]"):
+        run_trials(env, {"tilt_x": Zero(), "tilt_y": object()}, 1)
+
+
+def test_a_partner_needs_only_name_reset_and_act(tmp_path):
+    """The optional hooks (observe, step_info, describe) have defaults, recording included."""
+    from coplay.recording import Recorder, load
+
+    class Minimal:
+        name = "minimal"
+
+        def reset(self, seat, *, seed=None):
+            pass
+
+        def act(self, observation):
+            return np.full(1, 0.1, np.float32)
+
+    env = coplay.parallel_env()
+    partners = {"tilt_x": Minimal(), "tilt_y": Zero()}
+    run_trials(env, partners, 1, recorder=Recorder(tmp_path / "m", config=env.config, partners=partners), seed=0)
+    rec = load(tmp_path / "m")
+    assert rec.seats["tilt_x"] == {"kind": "Minimal", "name": "minimal"}
+    assert (rec.trials[0].to_pandas()["action_tilt_x"] == np.float32(0.1)).all()

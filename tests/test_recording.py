@@ -66,13 +66,21 @@ def test_a_goal_frame_is_recorded_as_terminal(tmp_path):
 
 def test_an_existing_session_is_only_appended_to_on_request(tmp_path):
     partners = {"tilt_x": Zero(), "tilt_y": Zero()}
-    record(tmp_path / "a", partners, 1)
+    record(tmp_path / "a", partners, 1, participant="first")
     with pytest.raises(RecordingError, match="already holds a recording"):
         record(tmp_path / "a", partners, 1)
-    record(tmp_path / "a", partners, 2, append=True)
-    assert [t.index for t in load(tmp_path / "a").trials] == [0, 1, 2]
+    with pytest.raises(RecordingError, match="trial 0 of a run with seed 2.*another seed"):
+        record(tmp_path / "a", partners, 1, append=True)
+    experts = {"tilt_x": ScriptedHuman("expert"), "tilt_y": ScriptedHuman("expert")}
+    record(tmp_path / "a", experts, 2, append=True, seed=3, participant="second")
+    rec = load(tmp_path / "a")
+    assert [t.index for t in rec.trials] == [0, 1, 2]
+    assert [t.entry["seats"]["tilt_x"]["kind"] for t in rec.trials] == ["zero", "scripted", "scripted"]
+    assert rec.manifest["participant"] == "first"
+    assert rec.manifest["resumed"][0]["participant"] == "second"
+    assert rec.manifest["resumed"][0]["seats"]["tilt_y"]["name"] == "expert"
     with pytest.raises(RecordingError, match="another MazeConfig"):
-        record(tmp_path / "a", partners, 1, append=True, preset="latency")
+        record(tmp_path / "a", partners, 1, append=True, preset="latency", seed=4)
 
 
 def test_a_trial_cut_short_by_an_error_is_kept_and_marked(tmp_path):
@@ -86,6 +94,36 @@ def test_a_trial_cut_short_by_an_error_is_kept_and_marked(tmp_path):
     rec = load(tmp_path / "e")
     assert [t.complete for t in rec.trials] == [True, False]
     assert rec.trials[1].table.num_rows == 49 and "ValueError" in rec.trials[1].entry["error"]
+
+
+def test_a_bad_intent_is_refused_and_the_trial_so_far_kept(tmp_path):
+    class OddIntent(ScriptedHuman):
+        def step_info(self):
+            return {"intent": "left"} if getattr(self, "frames", 0) >= 7 else super().step_info()
+
+        def act(self, observation):
+            self.frames = getattr(self, "frames", 0) + 1
+            return super().act(observation)
+
+    with pytest.raises(ValueError, match="tilt_y gave an intent that is not a number: 'left'"):
+        record(tmp_path / "i", {"tilt_x": Zero(), "tilt_y": OddIntent("expert")}, 1)
+    trial = load(tmp_path / "i").trials[0]
+    assert not trial.complete and trial.table.num_rows == 6
+
+
+def test_a_learner_that_fails_does_not_lose_the_frame_it_saw(tmp_path):
+    class Fails(Zero):
+        def observe(self, transition):
+            if transition["info"]["frame"] == 10:
+                raise RuntimeError("learner broke")
+
+    env = coplay.parallel_env()
+    partners = {"tilt_x": Fails(), "tilt_y": ScriptedHuman("novice")}
+    with pytest.raises(RuntimeError, match="learner broke"):
+        run_trials(env, partners, 1, recorder=Recorder(tmp_path / "o", config=env.config, partners=partners), seed=1)
+    trial = load(tmp_path / "o").trials[0]
+    assert trial.table.num_rows == 10 and not trial.complete
+    np.testing.assert_array_equal(trial.states()[-1], env.state())
 
 
 @pytest.fixture
@@ -110,9 +148,29 @@ def test_corrupt_truncated_and_foreign_files_give_a_clear_error(session):
     assert [t.index for t in load(session).trials] == [0], "a missing trial file is a lost trial, not a broken session"
 
 
+def test_damaged_trial_summaries_and_partial_files(session):
+    trial = session / "trial_00001.parquet"
+    table = pq.read_table(trial)
+    summary = json.loads(table.schema.metadata[b"coplay.trial"])
+    del summary["score"]
+    pq.write_table(
+        table.replace_schema_metadata({**table.schema.metadata, b"coplay.trial": json.dumps(summary)}), trial
+    )
+    with pytest.raises(RecordingError, match=r"trial_00001.parquet: its trial summary lacks \['score'\]"):
+        load(session)
+    trial.unlink()
+    (session / "trial_00001.parquet.tmp").write_bytes(b"half a file")
+    with pytest.warns(UserWarning, match="ignoring partly written trial file"):
+        rec = load(session)
+    assert [t.index for t in rec.trials] == [0] and [p.name for p in rec.partial_files] == ["trial_00001.parquet.tmp"]
+
+
 def test_bad_manifests_give_a_clear_error(session, tmp_path):
     manifest = session / MANIFEST
     good = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**good, "config": [1, 2]}))
+    with pytest.raises(RecordingError, match="no 'config' table"):
+        load(session)
     manifest.write_text("{ half a manifest")
     with pytest.raises(RecordingError, match=r"manifest.json: not valid JSON"):
         load(session)

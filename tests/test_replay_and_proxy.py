@@ -49,6 +49,17 @@ def test_closed_loop_replay_next_to_the_same_partner(humans):
     assert [r.frames for r in replayed] == [r.frames for r in original]
 
 
+def test_a_replay_goes_round_its_trials_and_counts_the_rounds(humans):
+    recording, _ = humans
+    replay = ReplayPartner(recording, "tilt_y", trials=[3, 5])
+    seen = []
+    for _ in range(5):
+        replay.reset("tilt_y")
+        replay.act(np.zeros(8, np.float32))
+        seen.append((replay.step_info()["replay_trial"], replay.step_info()["replay_round"]))
+    assert seen == [(3, 0), (5, 0), (3, 1), (5, 1), (3, 2)]
+
+
 def test_a_replay_that_runs_out_holds_still_and_says_so(humans):
     recording, original = humans
     short = min(range(70), key=lambda i: original[i].frames)  # the quickest trial
@@ -73,6 +84,8 @@ def test_replay_refuses_what_it_cannot_do(humans, tmp_path):
         ReplayPartner(recording, "tilt_y", trials=[99])
     with pytest.raises(ValueError, match="replay mode"):
         ReplayPartner(recording, "tilt_y", "backwards")
+    with pytest.raises(ValueError, match="replays tilt_y.*cannot play tilt_x"):
+        ReplayPartner(recording, "tilt_y").reset("tilt_x")
     machine, _ = record(tmp_path / "random", {"tilt_x": Random(), "tilt_y": Zero()}, 1)
     with pytest.raises(ValueError, match="tilt_x has no recorded intent.*open-loop"):
         ReplayPartner(machine, "tilt_x", "closed-loop")
@@ -124,3 +137,7 @@ def test_proxy_files_round_trip_and_bad_ones_are_refused(proxy, tmp_path):
         ProxyPartner.load(tmp_path / "foreign.pt")
     with pytest.raises(ProxyFileError, match="no such proxy file"):
         ProxyPartner.load(tmp_path / "absent.pt")
+    with pytest.raises(ValueError, match="cloned from tilt_y; it cannot play tilt_x"):
+        again.reset("tilt_x")
+    described = again.describe()
+    assert described["file"] == str(path) and len(described["sha256"]) == 64

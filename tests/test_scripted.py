@@ -67,12 +67,15 @@ def test_reaction_delay_shows_in_when_the_intent_changes():
 
 
 def test_same_seed_same_person():
-    a, b = ScriptedHuman("novice"), ScriptedHuman("novice")
-    env = coplay.parallel_env()
-    obs, _ = env.reset()
-    a.reset("tilt_x", seed=8)
-    b.reset("tilt_x", seed=8)
-    assert [a.act(obs["tilt_x"])[0] for _ in range(5)] == [b.act(obs["tilt_x"])[0] for _ in range(5)]
+    runs = [
+        run_trials(coplay.parallel_env(), {"tilt_x": ScriptedHuman("novice"), "tilt_y": ScriptedHuman("S4")}, 6, seed=8)
+        for _ in range(2)
+    ]
+    assert runs[0] == runs[1]
+    other = run_trials(
+        coplay.parallel_env(), {"tilt_x": ScriptedHuman("novice"), "tilt_y": ScriptedHuman("S4")}, 6, seed=9
+    )
+    assert [r.frames for r in other] != [r.frames for r in runs[0]], "the seed matters"
 
 
 TRIALS = 30
