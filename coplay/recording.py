@@ -41,7 +41,6 @@ import pyarrow.parquet as pq
 from coplay.config import MazeConfig, TrayLimits
 from coplay.env import SEATS
 from coplay.physics.tray import STATE_NAMES
-from partners.base import describe
 
 FORMAT = "coplay-recording"
 FORMAT_VERSION = 1
@@ -198,7 +197,7 @@ class Recorder:
     @staticmethod
     def seats(partners: Mapping[str, Any]) -> dict[str, Any]:
         """Who sits where, as the manifest and every trial file record it."""
-        return {seat: _jsonable(describe(partners[seat])) for seat in SEATS if seat in partners}
+        return {seat: _jsonable(_describe(partners[seat])) for seat in SEATS if seat in partners}
 
     @property
     def next_index(self) -> int:
@@ -303,6 +302,12 @@ class Recorder:
         path = self.directory / trial_file(entry["index"])
         _write_atomically(path, lambda tmp: tmp.write_bytes(memoryview(data)), self.durable)
         return path
+
+
+def _describe(partner: Any) -> dict[str, Any]:
+    """The partner's ``describe()``, or its class and name for a partner without that hook."""
+    hook = getattr(partner, "describe", None)
+    return hook() if callable(hook) else {"kind": type(partner).__name__, "name": getattr(partner, "name", "")}
 
 
 def _intent(value: Any, seat: str) -> float:

@@ -39,12 +39,6 @@ def step_info(partner: Any) -> dict[str, Any]:
     return hook() if callable(hook) else {}
 
 
-def describe(partner: Any) -> dict[str, Any]:
-    """The partner's ``describe()``, or its class and name for a partner without the hook."""
-    hook = getattr(partner, "describe", None)
-    return hook() if callable(hook) else {"kind": type(partner).__name__, "name": getattr(partner, "name", "")}
-
-
 class PartnerBase:
     """Defaults for the optional parts of the protocol: no learning, nothing to record."""
 

@@ -96,3 +96,25 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
     rec = load(tmp_path / "m")
     assert rec.seats["tilt_x"] == {"kind": "Minimal", "name": "minimal"}
     assert (rec.trials[0].to_pandas()["action_tilt_x"] == np.float32(0.1)).all()
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        "coplay",
+        "coplay.env",
+        "coplay.recording",
+        "coplay.play",
+        "coplay.cli",
+        "partners",
+        "partners.replay",
+        "partners.proxy",
+    ],
+)
+def test_every_module_imports_first(module):
+    """No import cycle: each module can be the first one a program imports."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
