@@ -49,7 +49,8 @@ def tunnelled(config: MazeConfig, speed: float) -> tuple[int, int]:
         d = np.array(direction, float) / np.hypot(*direction)
         for offset in np.linspace(0, speed * config.timestep, 6, endpoint=False):
             x, y = np.array([x0, y0]) - offset * d
-            tray.reset(np.array([x, y, speed * d[0], speed * d[1], 0, 0, 0, 0]))
+            # Faster than any start the env allows: this is the margin being measured.
+            tray.reset(np.array([x, y, speed * d[0], speed * d[1], 0, 0, 0, 0]), check=False)
             for _ in range(3):
                 s = tray.apply(0.0, 0.0).state
             crossed = (s[1] < s[0]) if direction == (1, -1) else (s[1] > s[0]) if direction == (-1, 1) else False

@@ -99,6 +99,18 @@ def test_governed_commands_keep_the_angle_inside_the_limit_at_every_physics_step
     assert angles.max() > lim.max_angle - 2e-3, "the commands did push against the limit"
 
 
+def test_a_held_axis_stays_put_under_the_ball():
+    """Zero rate commanded for a whole trial while the ball rolls about: the tray hardly creeps."""
+    tray = MujocoTray()
+    tray.reset(np.array(rest_state(-0.15, 0.15, phi=0.08)))
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(200):
+        state = tray.apply(0.0, float(rng.choice([-1.0, 1.0]))).state
+        worst = max(worst, abs(state[4]))
+    assert worst < 1e-4
+
+
 def test_rate_follows_a_first_order_lag():
     tray = MujocoTray()
     tau = tray.config.limits.response_time

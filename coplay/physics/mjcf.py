@@ -16,9 +16,10 @@ import math
 
 from coplay.config import MazeConfig
 
-# Heavy enough that the ball's torque on a hinge (about 0.07 N m) moves the
-# servo's rate by under 4e-5 rad/s (so a held limit creeps by under 1e-5 rad).
-ARMATURE = 100.0  # kg m^2
+# Heavy, so the ball's torque on a hinge (about 0.07 N m) barely moves the rate
+# servo: a held axis creeps by about 1e-5 rad over a 40 s trial, and one held
+# at its limit stays within 1e-6 rad of it.
+ARMATURE = 10000.0  # kg m^2
 # The tray frames carry no mass of their own: the armature is the drive's inertia.
 NEGLIGIBLE_INERTIAL = 'mass="1e-4" diaginertia="1e-7 1e-7 1e-7"'
 

@@ -102,10 +102,14 @@ class MujocoTray:
 
     # -- Tray protocol ---------------------------------------------------------
 
-    def reset(self, state: np.ndarray) -> np.ndarray:
-        """Place ball and tray in ``state``; the ball rolls without slipping, the tray has the given rates."""
+    def reset(self, state: np.ndarray, *, check: bool = True) -> np.ndarray:
+        """Place ball and tray in ``state``; the ball rolls without slipping, the tray has the given rates.
+
+        ``check=False`` skips ``check_state``, for physics tests that start where play cannot.
+        """
         s = np.asarray(state, dtype=np.float64)
-        self.check_state(s)
+        if check:
+            self.check_state(s)
         x, y, xd, yd, theta, phi, wt, wp = (float(v) for v in s)
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
