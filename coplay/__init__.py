@@ -3,7 +3,18 @@
 import coplay._gl  # noqa: F401  (must run before mujoco is imported)
 from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
 from coplay.env import SEATS, MazeEnv, parallel_env
+from coplay.single_seat import SingleSeatEnv
 
 __version__ = "0.1.0"
 
-__all__ = ["PRESETS", "SEATS", "MazeConfig", "MazeEnv", "TrayLimits", "__version__", "parallel_env", "preset"]
+__all__ = [
+    "PRESETS",
+    "SEATS",
+    "MazeConfig",
+    "MazeEnv",
+    "SingleSeatEnv",
+    "TrayLimits",
+    "__version__",
+    "parallel_env",
+    "preset",
+]

@@ -1,0 +1,79 @@
+"""SingleSeatEnv: one seat of the maze as a Gymnasium env, the other seat filled by a partner.
+
+For single-agent libraries (Stable-Baselines3 and the like): the agent under
+training sees its seat's observation and reward; the partner acts in the other
+seat every frame, is reset with each trial, and observes its transitions if it
+learns.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from coplay.env import SEATS, MazeEnv, check_seat
+
+
+class SingleSeatEnv(gym.Env):
+    """``seat`` is the agent's (``"tilt_x"``: theta, the robot's in the paper); ``partner`` plays the other.
+
+    Any further keyword (``config``, ``preset``, ``render_mode``, ``backend``)
+    goes to ``MazeEnv``.
+    """
+
+    def __init__(self, partner: Any, seat: str = "tilt_x", **env_kwargs: Any) -> None:
+        self.seat = check_seat(seat)
+        self.partner_seat = SEATS[1 - SEATS.index(seat)]
+        for needed in ("reset", "act"):
+            if not callable(getattr(partner, needed, None)):
+                raise TypeError(f"the partner must have {needed}(); got {type(partner).__name__}")
+        self.partner = partner
+        self.maze = MazeEnv(**env_kwargs)
+        self.observation_space = self.maze.observation_space(seat)
+        self.action_space = self.maze.action_space(seat)
+        self.render_mode = self.maze.render_mode
+        self.metadata = {
+            "render_modes": self.maze.metadata["render_modes"],
+            "render_fps": self.maze.metadata["render_fps"],
+        }
+        self._observe = getattr(partner, "observe", None)
+        self._obs: dict[str, np.ndarray] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        obs, infos = self.maze.reset(seed=seed, options=options)
+        # The partner's randomness follows this env's seed, so a seeded reset repeats the trial.
+        self.partner.reset(self.partner_seat, seed=int(self.np_random.integers(2**63)))
+        self._obs = obs
+        return obs[self.seat], infos[self.seat]
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if not self._obs:
+            raise RuntimeError("call reset() before step()")
+        other = self.partner.act(self._obs[self.partner_seat])
+        obs, rewards, terminations, truncations, infos = self.maze.step({self.seat: action, self.partner_seat: other})
+        if callable(self._observe):
+            p = self.partner_seat
+            self._observe(
+                {
+                    "seat": p,
+                    "observation": self._obs[p],
+                    "action": other,
+                    "reward": rewards[p],
+                    "next_observation": obs[p],
+                    "terminated": terminations[p],
+                    "truncated": truncations[p],
+                    "info": infos[p],
+                }
+            )
+        self._obs = obs
+        s = self.seat
+        return obs[s], rewards[s], terminations[s], truncations[s], infos[s]
+
+    def render(self) -> np.ndarray | None:
+        return self.maze.render()
+
+    def close(self) -> None:
+        self.maze.close()
