@@ -61,7 +61,9 @@ def _play(args: argparse.Namespace) -> int:
     if frames:
         out = Path(args.out)
         gif = save_frames(frames, out / "trial_000.gif", fps=env.metadata["render_fps"])
-        strip = save_frames(frames[:: max(1, len(frames) // 8)][:8], out / "trial_000_strip.png")
+        # Eight pictures from the first to the last frame, the end of the trial included.
+        picks = sorted({round(i * (len(frames) - 1) / 7) for i in range(8)})
+        strip = save_frames([frames[i] for i in picks], out / "trial_000_strip.png")
         print(f"saved {gif} ({len(frames)} frames) and {strip}")
     env.close()
     return 0
