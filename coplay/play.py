@@ -163,16 +163,31 @@ def _frame(
         )
     for seat, partner in learners.items():
         partner.observe(
-            {
-                "seat": seat,
-                "observation": obs[seat],
-                "action": actions[seat],
-                "reward": rewards[seat],
-                "next_observation": next_obs[seat],
-                "terminated": terminations[seat],
-                "truncated": truncations[seat],
-                "info": infos[seat],
-                "partner_info": steps[seat],
-            }
+            transition(seat, obs, actions, rewards, next_obs, terminations, truncations, infos, steps[seat])
         )
     return next_obs, infos
+
+
+def transition(
+    seat: str,
+    obs: dict,
+    actions: dict,
+    rewards: dict,
+    next_obs: dict,
+    terminations: dict,
+    truncations: dict,
+    infos: dict,
+    partner_info: dict | None = None,
+) -> dict:
+    """What a partner's ``observe`` gets: one seat's share of a step of the parallel env."""
+    return {
+        "seat": seat,
+        "observation": obs[seat],
+        "action": actions[seat],
+        "reward": rewards[seat],
+        "next_observation": next_obs[seat],
+        "terminated": terminations[seat],
+        "truncated": truncations[seat],
+        "info": infos[seat],
+        "partner_info": partner_info or {},
+    }

@@ -14,6 +14,8 @@ import gymnasium as gym
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv, check_seat
+from coplay.play import transition
+from partners.base import step_info
 
 
 class SingleSeatEnv(gym.Env):
@@ -52,21 +54,13 @@ class SingleSeatEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if not self._obs:
             raise RuntimeError("call reset() before step()")
-        other = self.partner.act(self._obs[self.partner_seat])
-        obs, rewards, terminations, truncations, infos = self.maze.step({self.seat: action, self.partner_seat: other})
+        p = self.partner_seat
+        actions = {self.seat: action, p: self.partner.act(self._obs[p])}
+        partner_info = step_info(self.partner)
+        obs, rewards, terminations, truncations, infos = self.maze.step(actions)
         if callable(self._observe):
-            p = self.partner_seat
             self._observe(
-                {
-                    "seat": p,
-                    "observation": self._obs[p],
-                    "action": other,
-                    "reward": rewards[p],
-                    "next_observation": obs[p],
-                    "terminated": terminations[p],
-                    "truncated": truncations[p],
-                    "info": infos[p],
-                }
+                transition(p, self._obs, actions, rewards, obs, terminations, truncations, infos, partner_info)
             )
         self._obs = obs
         s = self.seat
