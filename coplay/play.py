@@ -68,9 +68,12 @@ def run_trials(
     recorder: Recorder | None = None,
     seed: int | None = None,
     on_step: Callable[[MazeEnv, int], None] | None = None,
+    first_trial: int = 0,
 ) -> list[TrialResult]:
     """Play ``n_trials`` trials with ``partners[seat]`` in each seat; see ``iter_trials``."""
-    return list(iter_trials(env, partners, n_trials, recorder=recorder, seed=seed, on_step=on_step))
+    return list(
+        iter_trials(env, partners, n_trials, recorder=recorder, seed=seed, on_step=on_step, first_trial=first_trial)
+    )
 
 
 def _check_partners(partners: Mapping[str, Partner]) -> None:
@@ -94,6 +97,7 @@ def iter_trials(
     recorder: Recorder | None = None,
     seed: int | None = None,
     on_step: Callable[[MazeEnv, int], None] | None = None,
+    first_trial: int = 0,
 ) -> Iterator[TrialResult]:
     """Play trials with ``partners[seat]`` in each seat, yielding each result as it ends.
 
@@ -103,16 +107,26 @@ def iter_trials(
     incomplete, before the exception goes on. ``on_step(env, trial)`` is called
     after each reset and step (to render, for instance). With a ``seed`` the
     whole run is reproducible.
+
+    Trials are numbered from ``first_trial``: with a seed, trial t starts in
+    corner t mod 3 and its partners get the seeds of trial t, so a run played
+    in pieces (``first_trial`` 0, then 5, ...) is the run played at once.
     """
     _check_partners(partners)
-    if n_trials < 0:
-        raise ValueError(f"n_trials must be >= 0, got {n_trials}")
+    if n_trials < 0 or first_trial < 0:
+        raise ValueError(f"n_trials and first_trial must be >= 0, got {n_trials} and {first_trial}")
     # Partners that do not learn keep the no-op observe: skip building their transitions.
     no_op = (PartnerBase.observe, Partner.observe, None)
     learners = {seat: p for seat, p in partners.items() if getattr(type(p), "observe", None) not in no_op}
-    for trial in range(n_trials):
-        # The first reset takes the seed (it also restarts the turn of start corners).
-        obs, infos = env.reset(seed=seed if trial == 0 else None)
+    n_starts = len(env.config.starts)
+    for trial in range(first_trial, first_trial + n_trials):
+        # A seeded run's first reset takes the seed; its corners follow the trial number, not the env's turn.
+        if seed is None:
+            obs, infos = env.reset()
+        elif trial == 0:
+            obs, infos = env.reset(seed=seed)
+        else:
+            obs, infos = env.reset(options={"start_corner": trial % n_starts})
         for seat, partner in partners.items():
             partner.reset(seat, seed=partner_seed(seed, trial, seat))
         if recorder is not None:
