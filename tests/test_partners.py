@@ -77,6 +77,19 @@ def test_run_trials_feeds_observe_and_checks_the_seats():
         run_trials(env, {"tilt_x": Zero(), "tilt_y": object()}, 1)
 
 
+def test_a_seeded_run_played_in_pieces_is_the_run_played_at_once():
+    env = coplay.parallel_env()
+
+    def pair():
+        return {"tilt_x": make_partner("scripted:novice"), "tilt_y": make_partner("scripted:intermediate")}
+
+    whole = run_trials(env, pair(), 5, seed=7)
+    pieces = run_trials(env, pair(), 2, seed=7) + run_trials(env, pair(), 3, seed=7, first_trial=2)
+    assert pieces == whole
+    assert [r.start_corner for r in whole] == [0, 1, 2, 0, 1]
+    assert len({r.score for r in whole}) > 1, "the trials differ, so equality means something"
+
+
 def test_a_partner_needs_only_name_reset_and_act(tmp_path):
     """The optional hooks (observe, step_info, describe) have defaults, recording included."""
     from coplay.recording import Recorder, load
@@ -109,6 +122,9 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
         "partners",
         "partners.replay",
         "partners.proxy",
+        "partners.learned",
+        "trainers.runner",
+        "trainers.command",
     ],
 )
 def test_every_module_imports_first(module):
