@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+import torch
 
 import coplay
+
+torch.set_num_threads(1)  # tiny networks: more threads only contend on these 2-core machines
 
 
 @pytest.fixture

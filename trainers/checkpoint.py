@@ -1,0 +1,128 @@
+"""The versioned checkpoint of a SAC agent: what a trained seat is, on disk.
+
+One ``torch.save`` file holding only tensors and plain containers (so it loads
+with ``weights_only=True``: no code runs from a checkpoint): the format and
+its version, coplay's version, the seat, the SAC hyperparameters, the maze
+config and the observation scales, the actor's weights on their own (what
+``partners.LearnedPartner`` needs) and, for training to go on, the learner's
+whole state, plus whatever the caller adds (a protocol's position, RNG).
+Files are written to a temporary name and renamed, so a crash never leaves a
+half-written checkpoint under the real name.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import coplay
+from coplay.recording import config_from_dict, config_to_dict
+from trainers.config import SACConfig
+
+FORMAT = "coplay-sac"
+FORMAT_VERSION = 1
+REQUIRED = ("format", "version", "seat", "sac_config", "maze_config", "observation_scales", "actor")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: missing, corrupt, foreign, or of another format version."""
+
+
+def checkpoint_dict(trainer: Any, *, extra: dict[str, Any] | None = None, full: bool = True) -> dict[str, Any]:
+    """What a checkpoint of ``trainer`` (a ``trainers.SACTrainer``) holds; ``full`` keeps optimiser and buffer."""
+    import torch
+
+    return {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "coplay_version": coplay.__version__,
+        "seat": trainer.seat,
+        "name": trainer.name,
+        "sac_config": trainer.config.to_dict(),
+        "maze_config": config_to_dict(trainer.maze),
+        "observation_scales": torch.as_tensor(trainer.scales),
+        "actor": trainer.learner.actor.state_dict(),
+        "trainer": trainer.state_dict() if full else None,
+        "extra": extra or {},
+    }
+
+
+def save_checkpoint(path: str | Path, trainer: Any, *, extra: dict[str, Any] | None = None, full: bool = True) -> Path:
+    """Write ``trainer``'s checkpoint to ``path`` atomically."""
+    return write_atomic(path, checkpoint_dict(trainer, extra=extra, full=full))
+
+
+def write_atomic(path: str | Path, data: dict[str, Any]) -> Path:
+    """``torch.save`` to a temporary name, then rename: the file is whole or absent."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_torch_file(path: str | Path, what: str = "checkpoint") -> Any:
+    """``torch.load`` with ``weights_only``; CheckpointError for a missing, truncated or corrupt file."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such {what} file")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as error:
+        raise CheckpointError(f"{path}: not a readable {what} (truncated or corrupt?): {error}") from None
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The checkpoint's contents, checked; CheckpointError naming the file and the problem otherwise."""
+    return check_checkpoint(read_torch_file(path), path)
+
+
+def check_checkpoint(data: Any, path: str | Path) -> dict[str, Any]:
+    """``data`` if it is a checkpoint of this format version, its configs parsed; CheckpointError otherwise."""
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(f"{path}: not a coplay SAC checkpoint (format {found!r}, expected {FORMAT!r})")
+    if data.get("version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format version {data.get('version')!r}, this coplay "
+            f"({coplay.__version__}) reads version {FORMAT_VERSION}"
+        )
+    missing = [key for key in REQUIRED if key not in data]
+    if missing:
+        raise CheckpointError(f"{path}: the checkpoint lacks {missing}")
+    try:
+        data["sac_config"] = SACConfig.from_dict(data["sac_config"])
+        data["maze_config"] = config_from_dict(data["maze_config"])
+    except (TypeError, ValueError, KeyError) as error:
+        raise CheckpointError(f"{path}: the checkpoint's configuration is invalid: {error}") from None
+    return data
+
+
+def load_trainer(path: str | Path) -> tuple[Any, dict[str, Any]]:
+    """A ``SACTrainer`` restored from a full checkpoint, with the checkpoint's ``extra``."""
+    return trainer_from_dict(load_checkpoint(path), path)
+
+
+def trainer_from_dict(data: dict[str, Any], path: str | Path) -> tuple[Any, dict[str, Any]]:
+    """The trainer in checked checkpoint contents ``data`` (from ``path``, for messages)."""
+    import numpy as np
+
+    from trainers.sac import SACTrainer
+
+    if data.get("trainer") is None:
+        raise CheckpointError(f"{path}: a policy-only checkpoint; training cannot go on from it")
+    trainer = SACTrainer(data["sac_config"], seat=data["seat"], maze=data["maze_config"], name=data.get("name", "sac"))
+    trainer.scales = np.asarray(data["observation_scales"], dtype=np.float32)
+    try:
+        trainer.load_state_dict(data["trainer"])
+    except (KeyError, RuntimeError, ValueError) as error:
+        raise CheckpointError(f"{path}: the checkpoint's trainer state does not fit its networks: {error}") from None
+    return trainer, data["extra"]

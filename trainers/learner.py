@@ -1,0 +1,126 @@
+"""SACLearner: TorchRL's SACLoss, one Adam, SoftUpdate and a replay buffer; no env, no seat.
+
+The learner stores transitions already scaled (observations by fixed scales,
+rewards by ``reward_scale``) and runs gradient updates on batches sampled
+uniformly from its buffer. Everything it needs to continue exactly where it
+stopped (weights, optimiser moments, alpha, buffer, RNG) is in ``state_dict``.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from trainers import networks
+from trainers.config import SACConfig
+
+# "Every transition kept" (buffer_size 0) still needs a capacity; the largest
+# protocol (expert-agent, 160 trials of at most 200 frames) stores 32,000.
+UNBOUNDED = 1_000_000
+
+
+def _fused_adam(params: Any, lr: float) -> torch.optim.Adam:
+    # One Adam over all networks is the same as one per network: Adam is per parameter.
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+class SACLearner:
+    """SAC v1 (or v2) on TorchRL parts for one seat's 8-float observation and 1-D action."""
+
+    def __init__(self, config: SACConfig | None = None) -> None:
+        self.config = cfg = config or SACConfig()
+        self.actor = networks.make_actor(cfg)
+        self.qvalue = networks.make_qvalue(cfg)
+        self.value = networks.make_value(cfg) if cfg.version == "v1" else None
+        v1 = self.value is not None
+        self.loss = SACLoss(
+            self.actor,
+            self.qvalue,
+            self.value,
+            num_qvalue_nets=2,
+            loss_function="l2",
+            alpha_init=cfg.alpha_init,
+            target_entropy=cfg.target_entropy,
+            # The paper's v1: V's target from the current Q, Q's target from a Polyak target of V.
+            delay_qvalue=not v1,
+            delay_value=True,
+            action_spec=networks.action_spec(),
+        )
+        self.loss.make_value_estimator(gamma=cfg.gamma)
+        self.optimizer = _fused_adam(self.loss.parameters(), cfg.lr)
+        self.target_updater = SoftUpdate(self.loss, eps=cfg.polyak)
+        capacity = cfg.buffer_size or UNBOUNDED
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
+        self.updates = 0
+        self._step = torch.compile(self._update_step) if cfg.compile else self._update_step
+
+    # -- data -----------------------------------------------------------------------------------
+    def add(self, batch: TensorDict) -> None:
+        """Store scaled transitions: observation, action, and next observation, reward, done, terminated."""
+        self.buffer.extend(batch)
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    # -- learning -------------------------------------------------------------------------------
+    def update(self, n: int = 1) -> dict[str, float]:
+        """Run ``n`` gradient updates; the last one's losses (empty if the buffer is still empty)."""
+        if n <= 0 or len(self.buffer) == 0:
+            return {}
+        losses = None
+        for _ in range(n):
+            batch = self.buffer.sample()
+            if self.value is not None and self.config.twin_q_full_batch:
+                # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
+                batch = torch.cat([batch, batch])
+            losses = self._step(batch)
+            self.updates += 1
+        return {k: float(v) for k, v in losses.items()}
+
+    def _update_step(self, batch: TensorDict) -> TensorDict:
+        losses = self.loss(batch)
+        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        if "loss_value" in losses.keys():
+            total = total + losses["loss_value"]
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        self.target_updater.step()
+        return losses.select(*(k for k in losses.keys() if k.startswith("loss_")), "alpha", "entropy").detach()
+
+    # -- acting ---------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, observation: torch.Tensor, *, deterministic: bool) -> torch.Tensor:
+        """Actions for scaled observations [..., 8]: sampled in training, tanh(loc) in tests."""
+        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with set_exploration_type(mode):
+            return self.actor(TensorDict({"observation": observation}, batch_size=observation.shape[:-1]))["action"]
+
+    # -- state ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        n = len(self.buffer)
+        return {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+            # Rows in storage order with the writer's cursor: a restored ring buffer overwrites the same rows.
+            "buffer": self.buffer[:n].to_dict() if n else {},
+            "buffer_writer": self.buffer.writer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.loss.load_state_dict(state["loss"])
+        # Adam's load keeps the given moment tensors: copy them so two learners never share state.
+        self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
+        self.updates = int(state["updates"])
+        self.buffer.empty()
+        if state["buffer"]:
+            rows = state["buffer"]
+            self.buffer.extend(TensorDict(rows, batch_size=[len(rows["observation"])]))
+        self.buffer.writer.load_state_dict(state["buffer_writer"])

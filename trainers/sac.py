@@ -1,0 +1,173 @@
+"""SACTrainer: a SAC learner in one seat, and a ``partners.Partner`` like any other.
+
+It acts with a policy frozen for the whole trial (sampled actions while
+training, the mean in tests) and learns from ``observe``: the trial's
+transitions go into its buffer when the trial ends, followed by that trial's
+gradient updates (``updates_per_frame`` per frame played plus
+``updates_per_trial``). So the same object learns in simulation, next to a
+scripted persona, or in a lab session next to a person.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from coplay.config import MazeConfig
+from coplay.env import check_seat
+from partners.base import PartnerBase
+from trainers.config import SACConfig
+from trainers.learner import SACLearner
+from trainers.networks import OBSERVATION_SIZE, observation_scales
+
+
+def check_observation(observation: Any, who: str) -> np.ndarray:
+    """The observation as 8 finite float32s; ValueError naming ``who`` otherwise."""
+    obs = np.asarray(observation, dtype=np.float32)
+    if obs.shape != (OBSERVATION_SIZE,):
+        raise ValueError(f"{who}: an observation has shape ({OBSERVATION_SIZE},), got {obs.shape}")
+    if not np.isfinite(obs).all():
+        raise ValueError(f"{who}: the observation is not finite: {obs.tolist()}")
+    return obs
+
+
+class SACTrainer(PartnerBase):
+    """SAC for ``seat`` (hyperparameters in ``config``); ``training`` False freezes it and acts with the mean."""
+
+    def __init__(
+        self,
+        config: SACConfig | None = None,
+        *,
+        seat: str = "tilt_x",
+        maze: MazeConfig | None = None,
+        name: str = "sac",
+    ) -> None:
+        self.config = config or SACConfig()
+        self.seat = check_seat(seat)
+        self.name = name
+        self.maze = maze or MazeConfig()
+        self.scales = observation_scales(self.maze)
+        self.learner = SACLearner(self.config)
+        self.training = True
+        self.updates_per_frame = 0
+        self.updates_per_trial = 0
+        self.frames_seen = 0
+        self.trials_seen = 0
+        self._pending: list[dict[str, Any]] = []
+        self.last_losses: dict[str, float] = {}
+
+    # -- the Partner protocol -------------------------------------------------------------------
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        if seat != self.seat:
+            raise ValueError(f"{self.name} learned the {self.seat} seat; it cannot fill {seat!r}")
+        self._pending = []
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        obs = check_observation(observation, self.name) / self.scales
+        action = self.learner.act(torch.from_numpy(obs), deterministic=not self.training)
+        return action.numpy().astype(np.float32)
+
+    def observe(self, transition: dict[str, Any]) -> None:
+        if not self.training:
+            return
+        self._pending.append(transition)
+        if transition["terminated"] or transition["truncated"]:
+            self.end_trial()
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "sac",
+            "name": self.name,
+            "seat": self.seat,
+            "config": self.config.to_dict(),
+            "updates": self.learner.updates,
+            "transitions": len(self.learner),
+        }
+
+    # -- learning -------------------------------------------------------------------------------
+    def end_trial(self) -> None:
+        """Store the trial's transitions, then run its updates (the policy only changes between trials)."""
+        frames = len(self._pending)
+        if frames:
+            self.learner.add(self._batch(self._pending))
+            self.frames_seen += frames
+            self.trials_seen += 1
+        self._pending = []
+        n = self.updates_per_frame * frames + (self.updates_per_trial if frames else 0)
+        if n:
+            self.last_losses = self.learner.update(n)
+
+    def update(self, n: int) -> dict[str, float]:
+        """``n`` offline updates on the whole buffer."""
+        losses = self.learner.update(n)
+        if losses:
+            self.last_losses = losses
+        return losses
+
+    def _batch(self, transitions: list[dict[str, Any]]) -> TensorDict:
+        def column(key: str) -> np.ndarray:
+            return np.stack([np.asarray(t[key], dtype=np.float32) for t in transitions])
+
+        n = len(transitions)
+        terminated = torch.tensor([bool(t["terminated"]) for t in transitions]).reshape(n, 1)
+        truncated = torch.tensor([bool(t["truncated"]) for t in transitions]).reshape(n, 1)
+        reward = torch.tensor([float(t["reward"]) for t in transitions], dtype=torch.float32).reshape(n, 1)
+        return TensorDict(
+            {
+                "observation": torch.from_numpy(column("observation") / self.scales),
+                "action": torch.from_numpy(column("action").reshape(n, 1)),
+                "next": {
+                    "observation": torch.from_numpy(column("next_observation") / self.scales),
+                    "reward": reward * self.config.reward_scale,
+                    # A trial cut at 200 frames is truncated, not terminal: its value is bootstrapped.
+                    "terminated": terminated,
+                    "done": terminated | truncated,
+                },
+            },
+            batch_size=[n],
+        )
+
+    def set_buffer_size(self, size: int) -> None:
+        """Change the buffer's capacity (0: keep every transition), keeping its most recent transitions."""
+        if size == self.config.buffer_size:
+            return
+        state = self.learner.state_dict()
+        rows, cursor = state["buffer"], int(state["buffer_writer"].get("_cursor", 0))
+        if rows and len(rows["observation"]) == self.learner.buffer.storage.max_size:
+            # A full ring buffer's oldest row is at the cursor: put the rows back in the order they came.
+            rows = {k: _roll(v, cursor) for k, v in rows.items()}
+        n = len(rows["observation"]) if rows else 0
+        keep = min(n, size) if size else n
+        self.config = self.config.replace(buffer_size=size)
+        self.learner = SACLearner(self.config)
+        state["buffer"] = {k: _tail(v, keep) for k, v in rows.items()} if keep else {}
+        state["buffer_writer"] = {"_cursor": keep % size if size else keep, "_write_count": keep}
+        self.learner.load_state_dict(state)
+
+    # -- state ----------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "learner": self.learner.state_dict(),
+            "frames_seen": self.frames_seen,
+            "trials_seen": self.trials_seen,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.learner.load_state_dict(state["learner"])
+        self.frames_seen = int(state["frames_seen"])
+        self.trials_seen = int(state["trials_seen"])
+
+
+def _roll(value: Any, start: int) -> Any:
+    if isinstance(value, dict):
+        return {k: _roll(v, start) for k, v in value.items()}
+    return torch.cat([value[start:], value[:start]])
+
+
+def _tail(value: Any, n: int) -> Any:
+    if isinstance(value, dict):
+        return {k: _tail(v, n) for k, v in value.items()}
+    return value[len(value) - n :]
