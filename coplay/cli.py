@@ -122,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--epochs", type=int, default=60, help="training epochs (default %(default)s)")
     fit.add_argument("--seed", type=int, default=0, help="training seed (default %(default)s)")
     fit.set_defaults(run=_fit_proxy)
+
+    from trainers.command import add_parser as add_train_parser
+
+    add_train_parser(commands)
     return parser
 
 
@@ -129,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except ValueError as error:
+    except (ValueError, FileExistsError) as error:
         print(f"coplay {args.command}: {error}", file=sys.stderr)
         return 2
 

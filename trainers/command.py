@@ -1,0 +1,145 @@
+"""``coplay train``: a protocol run from the command line (see ``trainers.runner.ProtocolRun``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from coplay.config import PRESETS
+
+SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
+
+
+def add_parser(commands: Any) -> None:
+    from trainers.protocol import names
+
+    train = commands.add_parser(
+        "train",
+        help="train SAC in a seat (or both) by one of the paper's protocols",
+        description=(
+            f"Run an experiment protocol: {', '.join(names())}, or a TOML file of your own "
+            "(start from `coplay train --show-protocol NAME`). Writes DIR/run.pt (resumable), "
+            "DIR/agent-SEAT.pt (play it as learned:FILE), DIR/trials.csv, DIR/logs (CSV, TensorBoard) "
+            "and DIR/learning_curve.png."
+        ),
+    )
+    train.add_argument("--protocol", help="a protocol's name or a TOML file")
+    train.add_argument(
+        "--seat", default="tilt_x", choices=SEAT_CHOICES, help="the learner's seat (default %(default)s)"
+    )
+    train.add_argument(
+        "--partner", help="the other seat's partner spec (default: the protocol's, else scripted:expert)"
+    )
+    train.add_argument("--from", dest="start", metavar="CHECKPOINT", help="start from this agent (agent-SEAT.pt)")
+    train.add_argument("--seed", type=int, default=0, help="seed of the whole run (default %(default)s)")
+    train.add_argument("--out", help="output folder (default runs/PROTOCOL-SEAT-sSEED)")
+    train.add_argument("--resume", metavar="DIR", help="continue the run saved in DIR")
+    train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    train.add_argument("--sac-version", choices=["v1", "v2"], help="SAC with a value network (v1, default) or not")
+    train.add_argument("--reward-scale", type=float, help="multiply stored rewards by this (default 1)")
+    train.add_argument("--compile", action="store_true", help="torch.compile the update (about 30 s warm-up)")
+    train.add_argument("--show-protocol", metavar="NAME", help="print a protocol's TOML and exit")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from trainers.protocol import load_protocol, protocol_text
+
+    if args.show_protocol:
+        print(protocol_text(args.show_protocol)[0], end="")
+        return 0
+    import torch
+
+    from trainers.runner import ProtocolRun
+
+    torch.set_num_threads(1)  # networks this small run fastest on one thread
+    if args.resume:
+        clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
+        if clashing:
+            raise ValueError(f"--resume continues a run as it was set up; drop {clashing}")
+        out = Path(args.resume)
+        protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None)
+    else:
+        if not args.protocol:
+            raise ValueError("give --protocol NAME (or --resume DIR)")
+        protocol = load_protocol(args.protocol)
+        out = Path(args.out or f"runs/{protocol.name}-{args.seat}-s{args.seed}")
+        protocol_run = _new_run(protocol, args, out)
+    protocol_run.loggers = _loggers(out)
+    print(f"coplay train: {protocol_run.protocol.name} -> {out}", file=sys.stderr)
+    history = protocol_run.run()
+    _report(history, out)
+    return 0
+
+
+def _new_run(protocol: Any, args: argparse.Namespace, out: Path) -> Any:
+    import torch
+
+    from coplay.env import SEATS, MazeEnv
+    from partners.registry import make_partner
+    from trainers.checkpoint import load_trainer
+    from trainers.config import SACConfig
+    from trainers.runner import ProtocolRun
+    from trainers.sac import SACTrainer
+
+    env = MazeEnv(preset=args.preset)
+    learner_seats = list(SEATS) if args.seat == "both" else [args.seat]
+    if protocol.start == "checkpoint" and not args.start:
+        raise ValueError(
+            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
+            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
+        )
+    if args.start and len(learner_seats) != 1:
+        raise ValueError("--from starts one learner; it cannot be used with --seat both")
+    if args.seat == "both" and args.partner:
+        raise ValueError("with --seat both both seats learn: there is no --partner")
+    overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
+    if args.compile:
+        overrides["compile"] = True
+    torch.manual_seed(args.seed)  # the networks' initial weights
+    seats: dict[str, Any] = {}
+    for seat in learner_seats:
+        if args.start:
+            trainer, _ = load_trainer(args.start)
+            if trainer.seat != seat:
+                raise ValueError(f"{args.start} is an agent for {trainer.seat}, not {seat}")
+            if trainer.maze != env.config:
+                raise ValueError(f"{args.start} was trained on another maze config than --preset {args.preset}")
+        else:
+            config = SACConfig.from_dict({**protocol.sac, **overrides, "buffer_size": protocol.buffer_size})
+            trainer = SACTrainer(config, seat=seat, maze=env.config, name=f"sac-{seat}")
+        seats[seat] = trainer
+    specs = {}
+    for seat in SEATS:
+        if seat not in seats:
+            specs[seat] = args.partner or protocol.partner or "scripted:expert"
+            seats[seat] = make_partner(specs[seat], env.config, seat=seat)
+    return ProtocolRun(
+        protocol, seats, env=env, seed=args.seed, out=out, partner_specs=specs, progress=not args.no_progress
+    )
+
+
+def _loggers(out: Path) -> list[Any]:
+    from torchrl.record.loggers.csv import CSVLogger
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    return [CSVLogger("csv", log_dir=str(out / "logs")), TensorboardLogger("tensorboard", log_dir=str(out / "logs"))]
+
+
+def _report(history: list[dict[str, Any]], out: Path) -> None:
+    from trainers.curves import test_points
+
+    points = test_points(history)
+    for p in points:
+        print(
+            f"test after {p['frames']} frames: success {p['success_rate']:.0%}, "
+            f"score {p['mean_score']:.1f} ± {p['score_sem']:.1f} (n={p['n']})"
+        )
+    expert = [r for r in history if r["kind"] == "test" and r["agent"] != "learner"]
+    if expert:
+        mean = sum(r["score"] for r in expert) / len(expert)
+        print(f"with {expert[0]['agent']} in the agent's seat: score {mean:.1f} (n={len(expert)})")
+    print(f"wrote {out}/run.pt, agent-*.pt, trials.csv, logs/ and learning_curve.png")

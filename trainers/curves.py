@@ -1,0 +1,69 @@
+"""The learning curve of a training run: mean test score with its standard error, and test success."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def test_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
+    """One point per test step of the learner: frames trained, mean score, its SEM, success rate, n."""
+    points = []
+    steps = sorted({r["step"] for r in history if r["kind"] == "test" and r["agent"] == "learner"})
+    for step in steps:
+        rows = [r for r in history if r["kind"] == "test" and r["agent"] == "learner" and r["step"] == step]
+        scores = np.array([r["score"] for r in rows], dtype=float)
+        sem = scores.std(ddof=1) / np.sqrt(len(scores)) if len(scores) > 1 else float("nan")
+        points.append(
+            {
+                "step": step,
+                "frames": rows[-1]["agent_frames"],
+                "mean_score": float(scores.mean()),
+                "score_sem": float(sem),
+                "success_rate": float(np.mean([r["success"] for r in rows])),
+                "n": len(rows),
+            }
+        )
+    return points
+
+
+def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, title: str = "") -> Path | None:
+    """Draw the curve to ``path`` (PNG); None, and nothing written, when the run had no test."""
+    points = test_points(history)
+    if not points:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = [p["frames"] for p in points]
+    fig, score_axis = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    score_axis.errorbar(
+        frames,
+        [p["mean_score"] for p in points],
+        yerr=[0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points],
+        marker="o",
+        capsize=3,
+        color="tab:blue",
+        label="mean test score (± SEM)",
+    )
+    score_axis.set_xlabel("frames of training play")
+    score_axis.set_ylabel("score (200 - frames to goal; 0 without it)")
+    score_axis.set_ylim(0, 200)
+    success_axis = score_axis.twinx()
+    success_axis.plot(frames, [p["success_rate"] for p in points], "s--", color="tab:green", label="test success")
+    success_axis.set_ylim(0, 1.05)
+    success_axis.set_ylabel("success rate")
+    handles = score_axis.get_legend_handles_labels()[0] + success_axis.get_legend_handles_labels()[0]
+    score_axis.legend(handles, [h.get_label() for h in handles], loc="lower right", fontsize=8)
+    score_axis.set_title(title, fontsize=9)
+    score_axis.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,157 @@
+"""Experiment protocols as data: TOML files of steps (train, offline, test), shipped in trainers/protocols/.
+
+A protocol names its buffer size, where the agent starts (``untrained`` or
+a ``checkpoint`` given with --from), an optional default partner, and a list
+of steps played ``repeat`` times:
+
+- ``train``: whole trials with the agent learning, ``trials = N`` or until at
+  least ``frames = N`` frames; after each trial, ``updates_per_frame`` updates
+  per frame it had plus ``updates_per_trial``; ``rest = true`` pauses after
+  the step (a lab session waits for the operator).
+- ``offline``: ``updates = N`` gradient updates on the buffer, no play.
+- ``test``: ``trials = N`` with the frozen agent's mean action, nothing
+  stored; ``agent = SPEC`` puts that partner in the agent's seat instead.
+
+Copy one (``coplay train --show-protocol NAME``), change numbers, and give
+its path to ``--protocol``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+STARTS = ("untrained", "checkpoint")
+STEP_KEYS = {
+    "train": {"kind", "trials", "frames", "updates_per_frame", "updates_per_trial", "rest"},
+    "offline": {"kind", "updates"},
+    "test": {"kind", "trials", "agent"},
+}
+TOP_KEYS = {"name", "description", "start", "partner", "buffer_size", "repeat", "steps", "sac"}
+
+
+class ProtocolError(ValueError):
+    """A protocol file that is missing, not TOML, or not a valid protocol."""
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str
+    trials: int = 0
+    frames: int = 0
+    updates: int = 0
+    updates_per_frame: int = 0
+    updates_per_trial: int = 0
+    rest: bool = False
+    agent: str | None = None
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    steps: tuple[Step, ...]
+    description: str = ""
+    start: str = "untrained"
+    partner: str | None = None
+    buffer_size: int = 0
+    repeat: int = 1
+    sac: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+    text: str = ""  # the TOML it was read from: saved with a run so that it can be resumed
+
+    def schedule(self) -> list[Step]:
+        """Every step in the order it runs (the steps, ``repeat`` times)."""
+        return list(self.steps) * self.repeat
+
+
+def names() -> list[str]:
+    """The protocols shipped with coplay."""
+    folder = resources.files("trainers") / "protocols"
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def protocol_text(name_or_path: str | Path) -> tuple[str, str]:
+    """(TOML text, where it came from) for a shipped protocol's name or a file's path."""
+    text_name = str(name_or_path)
+    if text_name in names():
+        source = resources.files("trainers") / "protocols" / f"{text_name}.toml"
+        return source.read_text(), f"coplay:{text_name}"
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise ProtocolError(f"no protocol {text_name!r}: not one of {names()} and no such file")
+    return path.read_text(), str(path)
+
+
+def load_protocol(name_or_path: str | Path) -> Protocol:
+    text, source = protocol_text(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ProtocolError(f"{source}: not valid TOML: {error}") from None
+    return parse_protocol(data, source, text)
+
+
+def _count(where: str, key: str, value: Any, *, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ProtocolError(f"{where}: {key} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def parse_protocol(data: dict[str, Any], source: str = "<protocol>", text: str = "") -> Protocol:
+    unknown = sorted(set(data) - TOP_KEYS)
+    if unknown:
+        raise ProtocolError(f"{source}: unknown key(s) {unknown}; a protocol has {sorted(TOP_KEYS)}")
+    if not isinstance(data.get("name"), str) or not data["name"]:
+        raise ProtocolError(f"{source}: a protocol needs a name")
+    start = data.get("start", "untrained")
+    if start not in STARTS:
+        raise ProtocolError(f"{source}: start must be one of {STARTS}, got {start!r}")
+    raw_steps = data.get("steps")
+    if not isinstance(raw_steps, list) or not raw_steps:
+        raise ProtocolError(f"{source}: a protocol needs at least one [[steps]] table")
+    steps = tuple(_step(raw, f"{source}, step {i + 1}") for i, raw in enumerate(raw_steps))
+    sac = data.get("sac", {})
+    if not isinstance(sac, dict):
+        raise ProtocolError(f"{source}: [sac] must be a table of SAC hyperparameters")
+    partner = data.get("partner")
+    if partner is not None and not isinstance(partner, str):
+        raise ProtocolError(f"{source}: partner must be a partner spec such as 'scripted:expert'")
+    return Protocol(
+        name=data["name"],
+        steps=steps,
+        description=str(data.get("description", "")),
+        start=start,
+        partner=partner,
+        buffer_size=_count(source, "buffer_size", data.get("buffer_size", 0)),
+        repeat=_count(source, "repeat", data.get("repeat", 1), minimum=1),
+        sac=dict(sac),
+        source=source,
+        text=text,
+    )
+
+
+def _step(raw: Any, where: str) -> Step:
+    if not isinstance(raw, dict) or raw.get("kind") not in STEP_KEYS:
+        kind = raw.get("kind") if isinstance(raw, dict) else raw
+        raise ProtocolError(f"{where}: kind must be one of {sorted(STEP_KEYS)}, got {kind!r}")
+    kind = raw["kind"]
+    unknown = sorted(set(raw) - STEP_KEYS[kind])
+    if unknown:
+        raise ProtocolError(f"{where}: a {kind} step does not take {unknown}; it takes {sorted(STEP_KEYS[kind])}")
+    counts = {k: _count(where, k, v) for k, v in raw.items() if k not in ("kind", "rest", "agent")}
+    if kind == "train" and (bool(counts.get("trials")) == bool(counts.get("frames"))):
+        raise ProtocolError(f"{where}: a train step gives exactly one of trials or frames (> 0)")
+    if kind == "test" and not counts.get("trials"):
+        raise ProtocolError(f"{where}: a test step needs trials > 0")
+    if kind == "offline" and not counts.get("updates"):
+        raise ProtocolError(f"{where}: an offline step needs updates > 0")
+    agent = raw.get("agent")
+    if agent is not None and not isinstance(agent, str):
+        raise ProtocolError(f"{where}: agent must be a partner spec such as 'scripted:expert'")
+    rest = raw.get("rest", False)
+    if not isinstance(rest, bool):
+        raise ProtocolError(f"{where}: rest must be true or false")
+    return Step(kind=kind, agent=agent, rest=rest, **counts)

@@ -1,0 +1,286 @@
+"""ProtocolRun: a protocol played out, learners in one or both seats, checkpointed after every step.
+
+Every trial goes through ``coplay.play.iter_trials``, the loop that also runs
+lab sessions, so a learner meets a scripted persona here exactly as it would
+meet a person. After each step the whole run (learners, buffers, optimisers,
+protocol position, trial history, torch's RNG) is written atomically to
+``run.pt``, each learner to ``agent-<seat>.pt`` (a ``learned:FILE``), and
+the trial table to ``trials.csv``; ``ProtocolRun.resume`` continues from
+``run.pt`` and gives what the uninterrupted run would have given.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import coplay
+from coplay.env import SEATS, MazeEnv
+from coplay.play import Summary, TrialResult, iter_trials
+from coplay.recording import config_from_dict, config_to_dict
+from partners.base import Partner
+from trainers.checkpoint import (
+    CheckpointError,
+    check_checkpoint,
+    checkpoint_dict,
+    read_torch_file,
+    save_checkpoint,
+    trainer_from_dict,
+    write_atomic,
+)
+from trainers.protocol import Protocol, Step, parse_protocol
+from trainers.sac import SACTrainer
+
+RUN_FORMAT = "coplay-run"
+RUN_VERSION = 1
+RUN_FILE = "run.pt"
+OFFLINE_CHUNK = 1000  # offline updates between progress refreshes
+
+
+def _stream_seed(seed: int, *words: int) -> int:
+    return int(np.random.SeedSequence([seed, *words]).generate_state(1)[0])
+
+
+class ProtocolRun:
+    """Plays ``protocol`` with ``seats`` (a ``SACTrainer`` or any partner in each seat) on ``env``.
+
+    ``partner_specs`` names how each non-learning seat was made (as
+    ``partners.make_partner`` takes it), which ``resume`` needs to rebuild it.
+    ``out`` receives checkpoints, logs and the learning curve; without it
+    nothing is written. ``on_rest(step_index)`` is called after a step with
+    ``rest = true``. ``loggers`` are TorchRL loggers (``log_scalar``).
+    """
+
+    def __init__(
+        self,
+        protocol: Protocol,
+        seats: Mapping[str, Partner],
+        *,
+        env: MazeEnv,
+        seed: int = 0,
+        out: str | Path | None = None,
+        partner_specs: Mapping[str, str] | None = None,
+        progress: bool = True,
+        on_rest: Callable[[int], None] | None = None,
+        loggers: list[Any] | None = None,
+        make_partner: Callable[[str, str], Partner] | None = None,
+    ) -> None:
+        self.protocol, self.env, self.seed = protocol, env, int(seed)
+        self.seats = dict(seats)
+        self.learners = {seat: p for seat, p in self.seats.items() if isinstance(p, SACTrainer)}
+        if not self.learners:
+            raise ValueError("a protocol needs a learner (a trainers.SACTrainer) in at least one seat")
+        if any(step.agent for step in protocol.steps) and len(self.learners) != 1:
+            raise ValueError(
+                f"protocol {protocol.name!r} puts another player in the agent's seat: it needs one learner"
+            )
+        for learner in self.learners.values():
+            learner.set_buffer_size(protocol.buffer_size)
+        self.out = Path(out) if out is not None else None
+        self.partner_specs = dict(partner_specs or {})
+        self.progress, self.on_rest, self.loggers = progress, on_rest, list(loggers or [])
+        self._make_partner = make_partner
+        self.position = 0  # steps of the schedule completed
+        self.trials_played = 0  # training trials so far: each one's number picks its seeds
+        self.history: list[dict[str, Any]] = []
+        self._bar: Any = None
+        if self.out is not None and (self.out / RUN_FILE).exists():
+            raise FileExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
+
+    # -- running --------------------------------------------------------------------------------
+    def run(self) -> list[dict[str, Any]]:
+        """Play the remaining steps; the history of every trial (one dict per trial)."""
+        schedule = self.protocol.schedule()
+        if self.position == 0 and not self.history:
+            torch.manual_seed(self.seed)
+        self._open_bar(len(schedule))
+        try:
+            for index in range(self.position, len(schedule)):
+                step = schedule[index]
+                self._bar_text(f"step {index + 1}/{len(schedule)}: {step.kind}")
+                getattr(self, f"_{step.kind}")(step, index)
+                self.position = index + 1
+                self.checkpoint()
+                if self._bar is not None:
+                    self._bar.update(1)
+                if step.rest and self.on_rest is not None and index + 1 < len(schedule):
+                    self.on_rest(index)
+        finally:
+            if self._bar is not None:
+                self._bar.close()
+        if self.out is not None:
+            from trainers.curves import plot_learning_curve
+
+            plot_learning_curve(self.history, self.out / "learning_curve.png", title=self._title())
+        return self.history
+
+    def _train(self, step: Step, index: int) -> None:
+        for learner in self.learners.values():
+            learner.training = True
+            learner.updates_per_frame, learner.updates_per_trial = step.updates_per_frame, step.updates_per_trial
+        frames = 0
+        trials = iter_trials(self.env, self.seats, step.trials or 10**9, seed=self.seed, first_trial=self.trials_played)
+        for result in trials:
+            self.trials_played += 1
+            frames += result.frames
+            self._add("train", index, result)
+            if step.frames and frames >= step.frames:
+                break
+
+    def _offline(self, step: Step, index: int) -> None:
+        done = 0
+        while done < step.updates:
+            n = min(OFFLINE_CHUNK, step.updates - done)
+            for learner in self.learners.values():
+                learner.update(n)
+            done += n
+            self._bar_text(f"step {index + 1}: offline {done}/{step.updates} updates")
+
+    def _test(self, step: Step, index: int) -> None:
+        seats = dict(self.seats)
+        if step.agent is not None:
+            (seat,) = self.learners
+            seats[seat] = self._partner(step.agent, seat)
+        for learner in self.learners.values():
+            learner.training = False
+        try:
+            # The same seeds for every test: each point of the learning curve meets the same starts and partners.
+            results = list(iter_trials(self.env, seats, step.trials, seed=_stream_seed(self.seed, 1)))
+        finally:
+            for learner in self.learners.values():
+                learner.training = True
+        rows = [self._add("test", index, r, agent=step.agent) for r in results]
+        summary = Summary.of(results)
+        frames = rows[-1]["agent_frames"] if rows else 0
+        tag = "test_expert" if step.agent else "test"
+        for name, value in (("success_rate", summary.success_rate), ("mean_score", summary.mean_score)):
+            self._log(f"{tag}/{name}", value, frames)
+        self._bar_text(f"test: {summary.success_rate:.0%} success, score {summary.mean_score:.1f}")
+
+    def _partner(self, spec: str, seat: str) -> Partner:
+        if self._make_partner is not None:
+            return self._make_partner(spec, seat)
+        from partners.registry import make_partner
+
+        return make_partner(spec, self.env.config, seat=seat)
+
+    def _add(self, kind: str, index: int, result: TrialResult, agent: str | None = None) -> dict[str, Any]:
+        learner = next(iter(self.learners.values()))
+        row = {
+            "kind": kind,
+            "step": index,
+            "trial": self.trials_played - 1 if kind == "train" else result.trial,
+            "score": result.score,
+            "success": result.success,
+            "frames": result.frames,
+            "start_corner": result.start_corner,
+            "agent_frames": learner.frames_seen,
+            "agent_updates": learner.learner.updates,
+            "agent": agent or "learner",
+        }
+        self.history.append(row)
+        if kind == "train":
+            self._log("train/score", result.score, row["trial"])
+            recent = [r["success"] for r in self.history if r["kind"] == "train"][-10:]
+            self._bar_text(f"trial {row['trial'] + 1}: score {result.score}, success (last 10) {np.mean(recent):.0%}")
+        return row
+
+    # -- output ---------------------------------------------------------------------------------
+    def _log(self, name: str, value: float, step: int) -> None:
+        for logger in self.loggers:
+            logger.log_scalar(name, float(value), step=step)
+
+    def _open_bar(self, total: int) -> None:
+        if self.progress:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, initial=self.position, desc=self.protocol.name, unit="step")
+
+    def _bar_text(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.set_postfix_str(text, refresh=True)
+
+    def _title(self) -> str:
+        others = {s: self.partner_specs.get(s, getattr(p, "name", "?")) for s, p in self.seats.items()}
+        seats = ", ".join(f"{s}: {'learner' if s in self.learners else others[s]}" for s in SEATS)
+        return f"{self.protocol.name} ({seats}; seed {self.seed})"
+
+    def checkpoint(self) -> None:
+        """Write run.pt (everything to resume), each agent-<seat>.pt and trials.csv; atomically, each."""
+        if self.out is None:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        for seat, learner in self.learners.items():
+            save_checkpoint(self.out / f"agent-{seat}.pt", learner, extra={"protocol": self.protocol.name})
+        write_atomic(
+            self.out / RUN_FILE,
+            {
+                "format": RUN_FORMAT,
+                "version": RUN_VERSION,
+                "coplay_version": coplay.__version__,
+                "protocol_text": self.protocol.text,
+                "protocol_source": self.protocol.source,
+                "seed": self.seed,
+                "maze_config": config_to_dict(self.env.config),
+                "learners": {seat: checkpoint_dict(learner) for seat, learner in self.learners.items()},
+                "partners": {s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
+                "position": self.position,
+                "trials_played": self.trials_played,
+                "history": self.history,
+                "torch_rng": torch.get_rng_state(),
+            },
+        )
+        import pandas as pd
+
+        tmp = self.out / "trials.csv.tmp"
+        pd.DataFrame(self.history).to_csv(tmp, index=False)
+        tmp.replace(self.out / "trials.csv")
+
+    # -- resuming -------------------------------------------------------------------------------
+    @classmethod
+    def resume(
+        cls,
+        out: str | Path,
+        *,
+        progress: bool = True,
+        on_rest: Callable[[int], None] | None = None,
+        loggers: list[Any] | None = None,
+    ) -> ProtocolRun:
+        """The run saved in ``out/run.pt``, ready to ``run()`` its remaining steps."""
+        out = Path(out)
+        path = out / RUN_FILE
+        data = read_torch_file(path, "run checkpoint")
+        if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise CheckpointError(f"{path}: not a coplay training run (format {found!r}, expected {RUN_FORMAT!r})")
+        if data.get("version") != RUN_VERSION:
+            raise CheckpointError(
+                f"{path}: run format version {data.get('version')!r}, this coplay reads {RUN_VERSION}"
+            )
+        if not data.get("protocol_text"):
+            raise CheckpointError(f"{path}: the run's protocol was not read from TOML, so it cannot be resumed")
+        protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"], data["protocol_text"])
+        env = MazeEnv(config_from_dict(data["maze_config"]))
+        seats: dict[str, Partner] = {}
+        for seat, state in data["learners"].items():
+            seats[seat], _ = trainer_from_dict(check_checkpoint(state, f"{path} [{seat}]"), f"{path} [{seat}]")
+        from partners.registry import make_partner
+
+        for seat, spec in data["partners"].items():
+            if spec is None:
+                raise CheckpointError(f"{path}: the {seat} partner was not made from a spec, so it cannot be rebuilt")
+            seats[seat] = make_partner(spec, env.config, seat=seat)
+        run = cls(
+            protocol, seats, env=env, seed=data["seed"], partner_specs=data["partners"],
+            progress=progress, on_rest=on_rest, loggers=loggers,
+        )  # fmt: skip
+        run.out = out  # set after construction, which refuses an out that already holds a run
+        run.position, run.trials_played = int(data["position"]), int(data["trials_played"])
+        run.history = list(data["history"])
+        torch.set_rng_state(data["torch_rng"])
+        return run
