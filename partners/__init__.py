@@ -1,6 +1,6 @@
 """Partners: whatever fills a seat of the maze.
 
-``ProxyPartner`` needs torch and is imported on first use.
+``ProxyPartner`` and ``LearnedPartner`` need torch and are imported on first use.
 """
 
 from typing import Any
@@ -13,6 +13,7 @@ from partners.waypoint import WaypointController, WaypointGains
 
 __all__ = [
     "PERSONAS",
+    "LearnedPartner",
     "Partner",
     "PartnerBase",
     "Persona",
@@ -33,4 +34,8 @@ def __getattr__(name: str) -> Any:
         from partners.proxy import ProxyPartner
 
         return ProxyPartner
+    if name == "LearnedPartner":
+        from partners.learned import LearnedPartner
+
+        return LearnedPartner
     raise AttributeError(f"module 'partners' has no attribute {name!r}")

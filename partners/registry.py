@@ -7,6 +7,7 @@ Partners, for --tilt-x and --tilt-y:
   scripted:PERSONA        a scripted human: expert, intermediate, novice, S1..S10, P1..P7
   replay:DIR[:open-loop]  that seat of a recording, closed-loop (default) or open-loop
   proxy:FILE              a human proxy saved by `coplay fit-proxy`
+  learned:FILE            a trained SAC agent (agent-SEAT.pt from `coplay train`), frozen
 Every partner is seeded afresh for each trial from the session's --seed.
 """
 
@@ -77,6 +78,17 @@ def _proxy(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     return ProxyPartner.load(arg)
 
 
+def _learned(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.learned import LearnedPartner
+
+    if not arg:
+        raise ValueError(f"partner {spec!r}: give the checkpoint, as in learned:runs/pilot/agent-tilt_x.pt")
+    partner = LearnedPartner(arg)
+    if partner.seat != seat:
+        raise ValueError(f"partner {spec!r} is an agent for {partner.seat}; it cannot fill {seat}")
+    return partner
+
+
 KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
     "zero": _zero,
     "random": _random,
@@ -84,6 +96,7 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
     "scripted": _scripted,
     "replay": _replay,
     "proxy": _proxy,
+    "learned": _learned,
 }
 
 

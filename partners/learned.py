@@ -1,0 +1,51 @@
+"""LearnedPartner: a trained SAC agent from its checkpoint, frozen, acting with its mean action."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from partners.base import PartnerBase
+from trainers.checkpoint import CheckpointError, load_checkpoint
+from trainers.networks import make_actor
+from trainers.sac import check_observation
+
+
+class LearnedPartner(PartnerBase):
+    """The agent saved at ``path`` (by ``coplay train``), for the seat it learned; it does not learn on."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        data = load_checkpoint(self.path)
+        self.seat = data["seat"]
+        self.config = data["sac_config"]
+        self.scales = np.asarray(data["observation_scales"], dtype=np.float32)
+        self.actor = make_actor(self.config)
+        try:
+            self.actor.load_state_dict(data["actor"])
+        except RuntimeError as error:
+            raise CheckpointError(f"{self.path}: the actor's weights do not fit its networks: {error}") from None
+        self.name = f"learned:{self.path.name}"
+        self._head = self.actor.module[0].module  # the GaussianHead: tanh(loc) is the mean action
+        self._sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        if seat != self.seat:
+            raise ValueError(f"{self.path} is an agent for the {self.seat} seat; it cannot fill {seat!r}")
+
+    @torch.no_grad()
+    def actions(self, observations: np.ndarray) -> np.ndarray:
+        """Mean actions for a batch of raw observations [n, 8] (the test-drive's path)."""
+        obs = torch.as_tensor(np.asarray(observations, dtype=np.float32) / self.scales)
+        loc, _ = self._head(obs)
+        return torch.tanh(loc).numpy()
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        return self.actions(check_observation(observation, self.name)[None])[0]
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "learned", "name": self.name, "seat": self.seat, "path": str(self.path), "sha256": self._sha256}
