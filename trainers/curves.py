@@ -30,18 +30,45 @@ def test_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
     return points
 
 
+def block_success(history: Sequence[dict[str, Any]], block: int = 10) -> list[float]:
+    """Success rate of the training trials in consecutive blocks of ``block`` (a last partial block too)."""
+    wins = [bool(r["success"]) for r in history if r["kind"] == "train"]
+    return [float(np.mean(wins[i : i + block])) for i in range(0, len(wins), block)]
+
+
 def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, title: str = "") -> Path | None:
-    """Draw the curve to ``path`` (PNG); None, and nothing written, when the run had no test."""
-    points = test_points(history)
-    if not points:
+    """Draw the test curve and, beside it, training success per 10-trial block, to ``path`` (PNG).
+
+    None, and nothing written, when the run had neither tests nor training trials.
+    """
+    points, blocks = test_points(history), block_success(history)
+    if not points and not blocks:
         return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig, (score_axis, block_axis) = plt.subplots(1, 2, figsize=(11, 4.0), dpi=110, width_ratios=[3, 2])
+    _plot_tests(score_axis, points)
+    block_axis.bar(np.arange(1, len(blocks) + 1), blocks, color="tab:orange")
+    block_axis.set_xlabel("block of 10 training trials")
+    block_axis.set_ylabel("training success rate")
+    block_axis.set_ylim(0, 1.05)
+    block_axis.set_title("training trials (sampled actions)", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
+    if not points:
+        score_axis.text(0.5, 0.5, "no test steps in this protocol", ha="center", transform=score_axis.transAxes)
+        return
     frames = [p["frames"] for p in points]
-    fig, score_axis = plt.subplots(figsize=(6.4, 4.0), dpi=120)
     score_axis.errorbar(
         frames,
         [p["mean_score"] for p in points],
@@ -60,10 +87,5 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     success_axis.set_ylabel("success rate")
     handles = score_axis.get_legend_handles_labels()[0] + success_axis.get_legend_handles_labels()[0]
     score_axis.legend(handles, [h.get_label() for h in handles], loc="lower right", fontsize=8)
-    score_axis.set_title(title, fontsize=9)
+    score_axis.set_title("tests (mean action)", fontsize=9)
     score_axis.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
