@@ -1,0 +1,163 @@
+"""Training runs end to end: coplay train, resume, checkpoints, learned partners, both seats, co-learning."""
+
+import tomllib
+
+import numpy as np
+import pytest
+import torch
+
+from coplay.cli import main
+from coplay.env import MazeEnv
+from partners import make_partner
+from partners.learned import LearnedPartner
+from trainers.checkpoint import CheckpointError, load_checkpoint, load_trainer, save_checkpoint
+from trainers.protocol import parse_protocol, protocol_text
+from trainers.runner import ProtocolRun
+from trainers.sac import SACTrainer
+
+TINY = """
+name = "tiny"
+repeat = 2
+[[steps]]
+kind = "train"
+frames = 120
+updates_per_frame = 1
+[[steps]]
+kind = "offline"
+updates = 60
+[[steps]]
+kind = "test"
+trials = 2
+"""
+
+
+def tiny_run(out, seed=3, seats=("tilt_x",), partner="scripted:intermediate"):
+    torch.manual_seed(seed)
+    env = MazeEnv()
+    protocol = parse_protocol(tomllib.loads(TINY), "tiny.toml", TINY)
+    players, specs = {}, {}
+    for seat in ("tilt_x", "tilt_y"):
+        if seat in seats:
+            players[seat] = SACTrainer(seat=seat, maze=env.config)
+        else:
+            specs[seat] = partner
+            players[seat] = make_partner(partner, env.config, seat=seat)
+    return ProtocolRun(protocol, players, env=env, seed=seed, out=out, partner_specs=specs, progress=False)
+
+
+class Interrupted(Exception):
+    pass
+
+
+def test_resume_gives_the_uninterrupted_run(tmp_path):
+    whole = tiny_run(tmp_path / "whole")
+    history = whole.run()
+
+    broken = tiny_run(tmp_path / "broken")
+    train = broken._train
+
+    def crash_in_second_train(step, index):
+        if index == 3:
+            train(step, index)  # half the step's trials are played, then the process dies
+            raise Interrupted
+        train(step, index)
+
+    broken._train = crash_in_second_train
+    with pytest.raises(Interrupted):
+        broken.run()
+    assert broken.position == 3, "checkpointed after the first three steps"
+    resumed = ProtocolRun.resume(tmp_path / "broken", progress=False)
+    assert resumed.position == 3 and len(resumed.history) < len(history)
+    assert resumed.run() == history
+    a = load_checkpoint(tmp_path / "whole" / "agent-tilt_x.pt")["actor"]
+    b = load_checkpoint(tmp_path / "broken" / "agent-tilt_x.pt")["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["kind"] for r in history].count("test") == 4
+    with pytest.raises(FileExistsError, match="resume it"):
+        tiny_run(tmp_path / "whole").run()
+
+
+def test_checkpoints_load_as_partners_and_refuse_bad_files(tmp_path):
+    torch.manual_seed(0)
+    trainer = SACTrainer(seat="tilt_y")
+    path = save_checkpoint(tmp_path / "agent.pt", trainer)
+    trainer.training = False
+    learned = LearnedPartner(path)
+    obs = np.array([0.1, -0.2, 0.3, 0.0, 0.05, -0.02, 0.4, 0.0], np.float32)
+    np.testing.assert_allclose(learned.act(obs), trainer.act(obs), rtol=1e-6)
+    assert learned.describe()["sha256"] and learned.seat == "tilt_y"
+    restored, _ = load_trainer(path)
+    restored.training = False
+    np.testing.assert_allclose(restored.act(obs), trainer.act(obs), rtol=1e-6)
+    with pytest.raises(ValueError, match="agent for tilt_y; it cannot fill tilt_x"):
+        make_partner(f"learned:{path}", seat="tilt_x")
+
+    data = torch.load(path, weights_only=True)
+    data["version"] = 99
+    torch.save(data, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="future.pt: checkpoint format version 99"):
+        LearnedPartner(tmp_path / "future.pt")
+    (tmp_path / "cut.pt").write_bytes(path.read_bytes()[:500])
+    with pytest.raises(CheckpointError, match="cut.pt: not a readable checkpoint"):
+        LearnedPartner(tmp_path / "cut.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a coplay SAC checkpoint"):
+        load_trainer(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        LearnedPartner(tmp_path / "absent.pt")
+    save_checkpoint(tmp_path / "policy.pt", trainer, full=False)
+    assert LearnedPartner(tmp_path / "policy.pt").seat == "tilt_y"
+    with pytest.raises(CheckpointError, match="policy-only"):
+        load_trainer(tmp_path / "policy.pt")
+
+
+def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
+    proto = tmp_path / "tiny.toml"
+    proto.write_text(TINY)
+    out = tmp_path / "run"
+    argv = ["train", "--protocol", str(proto), "--partner", "scripted:novice", "--out", str(out), "--no-progress"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.count("test after") == 2 and "success" in text
+    for name in ("run.pt", "agent-tilt_x.pt", "trials.csv", "learning_curve.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert list((out / "logs").rglob("events.out.tfevents*")), "TensorBoard events"
+    assert list((out / "logs").rglob("*.csv")), "TorchRL CSV logs"
+    import pandas as pd
+
+    trials = pd.read_csv(out / "trials.csv")
+    assert set(trials["kind"]) == {"train", "test"} and (trials["frames"] > 0).all()
+    assert main(["play", "--tilt-x", f"learned:{out / 'agent-tilt_x.pt'}", "--trials", "1", "--no-render"]) == 0
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0, "a finished run resumes to its end"
+    assert main(argv) == 2 and "resume it" in capsys.readouterr().err
+    assert main(["train", "--resume", str(out), "--partner", "zero"]) == 2
+    assert main(["train", "--protocol", "co-learning", "--out", str(tmp_path / "c")]) == 2
+    assert "give --from CHECKPOINT" in capsys.readouterr().err
+    assert main(["train", "--show-protocol", "pilot"]) == 0
+    assert tomllib.loads(capsys.readouterr().out)["name"] == "pilot"
+
+
+def test_both_seats_learn_each_from_its_own_transitions(tmp_path):
+    run = tiny_run(tmp_path / "both", seats=("tilt_x", "tilt_y"))
+    history = run.run()
+    x, y = run.learners["tilt_x"], run.learners["tilt_y"]
+    trained = sum(r["frames"] for r in history if r["kind"] == "train")
+    assert len(x.learner) == len(y.learner) == trained
+    assert not torch.equal(x.learner.buffer[:5]["action"], y.learner.buffer[:5]["action"])
+    assert LearnedPartner(tmp_path / "both" / "agent-tilt_y.pt").seat == "tilt_y"
+
+
+def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
+    text = protocol_text("pretrain")[0].replace("trials = 8", "trials = 2").replace("updates = 30000", "updates = 50")
+    (tmp_path / "pre.toml").write_text(text.replace("trials = 10", "trials = 1"))
+    co = protocol_text("co-learning")[0].replace("repeat = 8", "repeat = 2").replace("trials = 10", "trials = 3")
+    (tmp_path / "co.toml").write_text(co.replace("updates_per_trial = 200", "updates_per_trial = 7"))
+    assert main(["train", "--protocol", str(tmp_path / "pre.toml"), "--out", str(tmp_path / "pre"), "--no-progress"]) == 0
+    pre, _ = load_trainer(tmp_path / "pre" / "agent-tilt_x.pt")
+    assert pre.trials_seen == 2 and pre.learner.updates == 50
+    argv = ["train", "--protocol", str(tmp_path / "co.toml"), "--from", str(tmp_path / "pre" / "agent-tilt_x.pt")]
+    assert main([*argv, "--partner", "scripted:P3", "--out", str(tmp_path / "co"), "--no-progress"]) == 0
+    assert "success per 10-trial block" in capsys.readouterr().out
+    co_agent, _ = load_trainer(tmp_path / "co" / "agent-tilt_x.pt")
+    assert co_agent.trials_seen == 2 + 6 and co_agent.learner.updates == 50 + 6 * 7
+    assert co_agent.config.buffer_size == 1000 and len(co_agent.learner) <= 1000
