@@ -152,7 +152,8 @@ def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
     (tmp_path / "pre.toml").write_text(text.replace("trials = 10", "trials = 1"))
     co = protocol_text("co-learning")[0].replace("repeat = 8", "repeat = 2").replace("trials = 10", "trials = 3")
     (tmp_path / "co.toml").write_text(co.replace("updates_per_trial = 200", "updates_per_trial = 7"))
-    assert main(["train", "--protocol", str(tmp_path / "pre.toml"), "--out", str(tmp_path / "pre"), "--no-progress"]) == 0
+    pretrain = ["train", "--protocol", str(tmp_path / "pre.toml"), "--out", str(tmp_path / "pre"), "--no-progress"]
+    assert main(pretrain) == 0
     pre, _ = load_trainer(tmp_path / "pre" / "agent-tilt_x.pt")
     assert pre.trials_seen == 2 and pre.learner.updates == 50
     argv = ["train", "--protocol", str(tmp_path / "co.toml"), "--from", str(tmp_path / "pre" / "agent-tilt_x.pt")]
