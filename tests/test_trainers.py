@@ -237,3 +237,13 @@ def test_a_copied_protocol_file_loads(tmp_path):
     with pytest.raises(ProtocolError, match="no protocol 'nope'"):
         load_protocol("nope")
     assert not math.isnan(mine.steps[0].frames)
+
+
+def test_v2_has_no_value_network_and_polyak_targets_for_q():
+    torch.manual_seed(0)
+    learner = SACLearner(SACConfig(version="v2"))
+    learner.add(random_batch(256))
+    losses = learner.update(3)
+    assert "loss_value" not in losses and math.isfinite(losses["loss_qvalue"])
+    q, target = learner.loss.qvalue_network_params, learner.loss.target_qvalue_network_params
+    assert any(not torch.equal(q[k], target[k]) for k in q.keys(True, True)), "v2 bootstraps from a delayed Q copy"
