@@ -21,8 +21,9 @@ class SACConfig:
     ``buffer_size`` is in transitions; 0 keeps every transition.
     ``twin_q_full_batch``: TorchRL's SAC v1 splits the batch between its two Q
     networks; True gives each Q the whole batch, as the paper's code does.
-    ``compile`` compiles the whole update step with ``torch.compile`` (about
-    30 s of warm-up, then several times the updates per second).
+    ``compile`` runs each update as one ``torch.compile`` graph
+    (``trainers.fast_update``): 15 to 45 s of warm-up once per process and
+    config, then about 6 times the eager updates per second.
     """
 
     version: str = "v1"

@@ -19,6 +19,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from trainers import networks
 from trainers.config import SACConfig
+from trainers.fast_update import LOSS_KEYS, FusedSACUpdate
 
 # "Every transition kept" (buffer_size 0) still needs a capacity; the largest
 # protocol (expert-agent, 160 trials of at most 200 frames) stores 32,000.
@@ -58,7 +59,11 @@ class SACLearner:
         capacity = cfg.buffer_size or UNBOUNDED
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
         self.updates = 0
-        self._step = torch.compile(self._update_step) if cfg.compile else self._update_step
+        # config.compile: the whole update (gather, loss, backward, Adam, Polyak) as one compiled graph.
+        self._fused = self._make_fused() if cfg.compile else None
+
+    def _make_fused(self) -> FusedSACUpdate:
+        return FusedSACUpdate(self.loss, self.optimizer, self.config.polyak, key=repr(self.config))
 
     # -- data -----------------------------------------------------------------------------------
     def add(self, batch: TensorDict) -> None:
@@ -73,15 +78,31 @@ class SACLearner:
         """Run ``n`` gradient updates; the last one's losses (empty if the buffer is still empty)."""
         if n <= 0 or len(self.buffer) == 0:
             return {}
+        # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
+        doubled = self.value is not None and self.config.twin_q_full_batch
+        if self._fused is not None:
+            return self._fused_updates(n, doubled)
         losses = None
         for _ in range(n):
             batch = self.buffer.sample()
-            if self.value is not None and self.config.twin_q_full_batch:
-                # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
+            if doubled:
                 batch = torch.cat([batch, batch])
-            losses = self._step(batch)
+            losses = self._update_step(batch)
             self.updates += 1
         return {k: float(v) for k, v in losses.items()}
+
+    def _fused_updates(self, n: int, doubled: bool) -> dict[str, float]:
+        # ReplayBuffer.sample costs about as much as a compiled update: draw the rows the way its RandomSampler
+        # does (the same torch.randint, so eager and compiled runs see the same batches) and let the graph
+        # gather them from the storage's preallocated tensors.
+        storage, rows, size = self.buffer.storage._storage, len(self.buffer), self.config.batch_size
+        losses = ()
+        for _ in range(n):
+            index = torch.randint(0, rows, (size,))
+            losses = self._fused(storage, torch.cat([index, index]) if doubled else index)
+            self.updates += 1
+        keys = LOSS_KEYS if self.value is not None else tuple(k for k in LOSS_KEYS if k != "loss_value")
+        return {k: float(v) for k, v in zip(LOSS_KEYS, losses, strict=True) if k in keys}
 
     def _update_step(self, batch: TensorDict) -> TensorDict:
         losses = self.loss(batch)
@@ -124,3 +145,5 @@ class SACLearner:
             rows = state["buffer"]
             self.buffer.extend(TensorDict(rows, batch_size=[len(rows["observation"])]))
         self.buffer.writer.load_state_dict(state["buffer_writer"])
+        if self._fused is not None:
+            self._fused = self._make_fused()  # the optimiser's and targets' tensors may be new objects
