@@ -116,6 +116,7 @@ def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
     proto.write_text(TINY)
     out = tmp_path / "run"
     argv = ["train", "--protocol", str(proto), "--partner", "scripted:novice", "--out", str(out), "--no-progress"]
+    argv += ["--eager"]  # the compiled update is tested in test_fast_update.py
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert text.count("test after") == 2 and "success" in text
@@ -153,11 +154,13 @@ def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
     co = protocol_text("co-learning")[0].replace("repeat = 8", "repeat = 2").replace("trials = 10", "trials = 3")
     (tmp_path / "co.toml").write_text(co.replace("updates_per_trial = 200", "updates_per_trial = 7"))
     pretrain = ["train", "--protocol", str(tmp_path / "pre.toml"), "--out", str(tmp_path / "pre"), "--no-progress"]
+    pretrain += ["--eager"]
     assert main(pretrain) == 0
     pre, _ = load_trainer(tmp_path / "pre" / "agent-tilt_x.pt")
     assert pre.trials_seen == 2 and pre.learner.updates == 50
     argv = ["train", "--protocol", str(tmp_path / "co.toml"), "--from", str(tmp_path / "pre" / "agent-tilt_x.pt")]
-    assert main([*argv, "--partner", "scripted:P3", "--out", str(tmp_path / "co"), "--no-progress"]) == 0
+    argv += ["--partner", "scripted:P3", "--out", str(tmp_path / "co"), "--no-progress", "--eager"]
+    assert main(argv) == 0
     assert "success per 10-trial block" in capsys.readouterr().out
     co_agent, _ = load_trainer(tmp_path / "co" / "agent-tilt_x.pt")
     assert co_agent.trials_seen == 2 + 6 and co_agent.learner.updates == 50 + 6 * 7

@@ -39,7 +39,9 @@ def add_parser(commands: Any) -> None:
     train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
     train.add_argument("--sac-version", choices=["v1", "v2"], help="SAC with a value network (v1, default) or not")
     train.add_argument("--reward-scale", type=float, help="multiply stored rewards by this (default 1)")
-    train.add_argument("--compile", action="store_true", help="torch.compile the update (about 30 s warm-up)")
+    train.add_argument(
+        "--eager", action="store_true", help="do not compile the update (no 15-45 s warm-up, ~6x fewer updates/s)"
+    )
     train.add_argument("--show-protocol", metavar="NAME", help="print a protocol's TOML and exit")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(run=run)
@@ -62,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--resume continues a run as it was set up; drop {clashing}")
         out = Path(args.resume)
         protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None)
+        for learner in protocol_run.learners.values():
+            learner.set_compile(not args.eager)
     else:
         if not args.protocol:
             raise ValueError("give --protocol NAME (or --resume DIR)")
@@ -97,8 +101,7 @@ def _new_run(protocol: Any, args: argparse.Namespace, out: Path) -> Any:
     if args.seat == "both" and args.partner:
         raise ValueError("with --seat both both seats learn: there is no --partner")
     overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
-    if args.compile:
-        overrides["compile"] = True
+    overrides["compile"] = not args.eager
     torch.manual_seed(args.seed)  # the networks' initial weights
     seats: dict[str, Any] = {}
     for seat in learner_seats:
@@ -108,6 +111,7 @@ def _new_run(protocol: Any, args: argparse.Namespace, out: Path) -> Any:
                 raise ValueError(f"{args.start} is an agent for {trainer.seat}, not {seat}")
             if trainer.maze != env.config:
                 raise ValueError(f"{args.start} was trained on another maze config than --preset {args.preset}")
+            trainer.set_compile(not args.eager)
         else:
             config = SACConfig.from_dict({**protocol.sac, **overrides, "buffer_size": protocol.buffer_size})
             trainer = SACTrainer(config, seat=seat, maze=env.config, name=f"sac-{seat}")

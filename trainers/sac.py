@@ -130,6 +130,14 @@ class SACTrainer(PartnerBase):
             batch_size=[n],
         )
 
+    def set_compile(self, compile: bool) -> None:
+        """Switch between the compiled and the eager update (an execution choice: the state carries over)."""
+        if compile != self.config.compile:
+            state = self.learner.state_dict()
+            self.config = self.config.replace(compile=compile)
+            self.learner = SACLearner(self.config)
+            self.learner.load_state_dict(state)
+
     def set_buffer_size(self, size: int) -> None:
         """Change the buffer's capacity (0: keep every transition), keeping its most recent transitions."""
         if size == self.config.buffer_size:
