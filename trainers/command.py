@@ -134,12 +134,12 @@ def _loggers(out: Path) -> list[Any]:
 
 
 def _report(history: list[dict[str, Any]], out: Path) -> None:
-    from trainers.curves import block_success, test_points
+    from trainers.curves import block_success, curve_points
 
     blocks = block_success(history)
     if blocks:
         print("training success per 10-trial block: " + " ".join(f"{b:.0%}" for b in blocks))
-    points = test_points(history)
+    points = curve_points(history)
     for p in points:
         print(
             f"test after {p['frames']} frames: success {p['success_rate']:.0%}, "

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 
-def test_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
+def curve_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
     """One point per test step of the learner: frames trained, mean score, its SEM, success rate, n."""
     points = []
     steps = sorted({r["step"] for r in history if r["kind"] == "test" and r["agent"] == "learner"})
@@ -41,7 +41,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
 
     None, and nothing written, when the run had neither tests nor training trials.
     """
-    points, blocks = test_points(history), block_success(history)
+    points, blocks = curve_points(history), block_success(history)
     if not points and not blocks:
         return None
     import matplotlib
