@@ -53,11 +53,14 @@ def run(args: argparse.Namespace) -> int:
     if args.show_protocol:
         print(protocol_text(args.show_protocol)[0], end="")
         return 0
+    import logging
+
     import torch
 
     from trainers.runner import ProtocolRun
 
     torch.set_num_threads(1)  # networks this small run fastest on one thread
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # not a line per buffer it allocates
     if args.resume:
         clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
         if clashing:

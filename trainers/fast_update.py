@@ -29,6 +29,7 @@ tensors and the arguments (``_guard_filter``).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -108,6 +109,8 @@ def _update(
 
 
 _compiled_update = None
+# tensordict reads a dynamo flag that torch 2.13 deprecated; the warning says nothing about coplay's use.
+warnings.filterwarnings("ignore", message=r".*inline_inbuilt_nn_modules", category=FutureWarning)
 
 
 def _compiled() -> Any:
