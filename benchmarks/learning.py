@@ -27,6 +27,8 @@ FINAL_SEED_OFFSET = 1_000_003  # far from the run's own seeds
 
 
 def one_run(protocol: str, seat: str, partner: str | None, seed: int, out: str, sac: dict, final_trials: int) -> dict:
+    import logging
+
     import torch
 
     from coplay.env import SEATS, MazeEnv
@@ -40,6 +42,7 @@ def one_run(protocol: str, seat: str, partner: str | None, seed: int, out: str, 
     from trainers.sac import SACTrainer
 
     torch.set_num_threads(1)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its INFO lines go to stdout, where the JSON goes
     torch.manual_seed(seed)
     proto = load_protocol(protocol)
     env = MazeEnv()
