@@ -83,6 +83,17 @@ def one_run(protocol: str, seat: str, partner: str | None, seed: int, out: str, 
     }
 
 
+def _plot(runs: list[dict], path: Path) -> None:
+    import pandas as pd
+
+    from trainers.curves import plot_runs
+
+    histories = {
+        f"{r['partner']} seed {r['seed']}": pd.read_csv(Path(r["out"]) / "trials.csv").to_dict("records") for r in runs
+    }
+    plot_runs(histories, path, title=f"{runs[0]['protocol']}: test score of the tilt_x learner")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--protocol", default="pilot")
@@ -108,6 +119,7 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(one_run, *job, sac, args.final_trials) for job in jobs]
         runs = [f.result() for f in futures]
+    _plot(runs, Path(args.out) / "curves.png")
     print(
         json.dumps(
             {"machine": machine(), "wall_seconds": round(time.perf_counter() - start, 1), "runs": runs}, indent=1

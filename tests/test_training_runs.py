@@ -165,3 +165,23 @@ def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
     co_agent, _ = load_trainer(tmp_path / "co" / "agent-tilt_x.pt")
     assert co_agent.trials_seen == 2 + 6 and co_agent.learner.updates == 50 + 6 * 7
     assert co_agent.config.buffer_size == 1000 and len(co_agent.learner) <= 1000
+
+
+def test_curves_are_drawn_from_trial_histories(tmp_path):
+    from PIL import Image
+
+    from trainers.curves import block_success, curve_points, plot_learning_curve, plot_runs
+
+    def row(kind, step, score, frames):
+        won = score > 0
+        return {"kind": kind, "step": step, "score": score, "success": won, "agent_frames": frames, "agent": "learner"}
+
+    history = [row("train", 0, s, 100) for s in (0, 0, 50, 0, 0, 0, 0, 0, 0, 0, 120)]
+    history += [row("test", 1, s, 1000) for s in (0, 100)] + [row("test", 3, s, 2000) for s in (150, 160)]
+    points = curve_points(history)
+    assert [(p["frames"], p["mean_score"], p["success_rate"]) for p in points] == [(1000, 50, 0.5), (2000, 155, 1.0)]
+    assert points[0]["score_sem"] == pytest.approx(50.0)
+    assert block_success(history) == [0.1, 1.0]
+    assert Image.open(plot_learning_curve(history, tmp_path / "one.png")).size[0] > 600
+    assert Image.open(plot_runs({"a": history, "b": history[:12]}, tmp_path / "many.png")).size[0] > 600
+    assert plot_runs({"no tests": history[:11]}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

@@ -89,3 +89,38 @@ def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
     score_axis.legend(handles, [h.get_label() for h in handles], loc="lower right", fontsize=8)
     score_axis.set_title("tests (mean action)", fontsize=9)
     score_axis.grid(alpha=0.3)
+
+
+def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, title: str = "") -> Path | None:
+    """The test curves of several runs (label -> trial history) on one set of axes, to ``path`` (PNG)."""
+    curves = {label: curve_points(history) for label, history in runs.items()}
+    curves = {label: points for label, points in curves.items() if points}
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axis = plt.subplots(figsize=(7.5, 4.2), dpi=110)
+    for label, points in curves.items():
+        axis.errorbar(
+            [p["frames"] for p in points],
+            [p["mean_score"] for p in points],
+            yerr=[0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points],
+            marker="o",
+            markersize=3,
+            capsize=2,
+            label=label,
+        )
+    axis.set_xlabel("frames of training play")
+    axis.set_ylabel("mean test score (± SEM)")
+    axis.set_ylim(0, 200)
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=7, loc="lower right")
+    axis.set_title(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
