@@ -123,8 +123,10 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
         "partners.replay",
         "partners.proxy",
         "partners.learned",
+        "trainers",
         "trainers.runner",
         "trainers.command",
+        "trainers.torchrl_env",
     ],
 )
 def test_every_module_imports_first(module):

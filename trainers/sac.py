@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
@@ -99,6 +99,20 @@ class SACTrainer(PartnerBase):
         n = self.updates_per_frame * frames + (self.updates_per_trial if frames else 0)
         if n:
             self.last_losses = self.learner.update(n)
+
+    def add_rollout(self, rollout: TensorDictBase) -> None:
+        """Learn from a TorchRL rollout of ``trainers.torchrl_env`` as from ``observe``: this seat's group only."""
+        s = self.seat
+        flat = {
+            "observation": rollout.get((s, "observation")).reshape(-1, OBSERVATION_SIZE),
+            "action": rollout.get((s, "action")).reshape(-1, 1),
+            "reward": rollout.get(("next", s, "reward")).reshape(-1),
+            "next_observation": rollout.get(("next", s, "observation")).reshape(-1, OBSERVATION_SIZE),
+            "terminated": rollout.get(("next", s, "terminated")).reshape(-1),
+            "truncated": rollout.get(("next", s, "truncated")).reshape(-1),
+        }
+        for t in range(len(flat["reward"])):
+            self.observe({key: value[t].numpy() for key, value in flat.items()})
 
     def update(self, n: int) -> dict[str, float]:
         """``n`` offline updates on the whole buffer."""
