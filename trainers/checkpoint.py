@@ -85,16 +85,25 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return check_checkpoint(read_torch_file(path), path)
 
 
+def check_format(data: Any, path: str | Path, fmt: str, version: int, *, kind: str, what: str) -> dict[str, Any]:
+    """``data`` if it is a dict of format ``fmt`` at ``version``; CheckpointError naming the file otherwise.
+
+    ``kind`` names the file in "not a coplay <kind>", ``what`` in "<what> format version".
+    """
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise CheckpointError(f"{path}: not a coplay {kind} (format {found!r}, expected {fmt!r})")
+    if data.get("version") != version:
+        raise CheckpointError(
+            f"{path}: {what} format version {data.get('version')!r}, this coplay "
+            f"({coplay.__version__}) reads version {version}"
+        )
+    return data
+
+
 def check_checkpoint(data: Any, path: str | Path) -> dict[str, Any]:
     """``data`` if it is a checkpoint of this format version, its configs parsed; CheckpointError otherwise."""
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f"{path}: not a coplay SAC checkpoint (format {found!r}, expected {FORMAT!r})")
-    if data.get("version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{path}: checkpoint format version {data.get('version')!r}, this coplay "
-            f"({coplay.__version__}) reads version {FORMAT_VERSION}"
-        )
+    check_format(data, path, FORMAT, FORMAT_VERSION, kind="SAC checkpoint", what="checkpoint")
     missing = [key for key in REQUIRED if key not in data]
     if missing:
         raise CheckpointError(f"{path}: the checkpoint lacks {missing}")

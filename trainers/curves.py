@@ -44,11 +44,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     points, blocks = curve_points(history), block_success(history)
     if not points and not blocks:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, (score_axis, block_axis) = plt.subplots(1, 2, figsize=(11, 4.0), dpi=110, width_ratios=[3, 2])
     _plot_tests(score_axis, points)
     block_axis.bar(np.arange(1, len(blocks) + 1), blocks, color="tab:orange")
@@ -57,11 +53,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     block_axis.set_ylim(0, 1.05)
     block_axis.set_title("training trials (sampled actions)", fontsize=9)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
@@ -72,7 +64,7 @@ def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
     score_axis.errorbar(
         frames,
         [p["mean_score"] for p in points],
-        yerr=[0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points],
+        yerr=_sem_bars(points),
         marker="o",
         capsize=3,
         color="tab:blue",
@@ -97,17 +89,13 @@ def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, ti
     curves = {label: points for label, points in curves.items() if points}
     if not curves:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, axis = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     for label, points in curves.items():
         axis.errorbar(
             [p["frames"] for p in points],
             [p["mean_score"] for p in points],
-            yerr=[0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points],
+            yerr=_sem_bars(points),
             marker="o",
             markersize=3,
             capsize=2,
@@ -119,6 +107,25 @@ def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, ti
     axis.grid(alpha=0.3)
     axis.legend(fontsize=7, loc="lower right")
     axis.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def _sem_bars(points: list[dict[str, float]]) -> list[float]:
+    return [0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points]
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)

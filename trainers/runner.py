@@ -27,6 +27,7 @@ from partners.base import Partner
 from trainers.checkpoint import (
     CheckpointError,
     check_checkpoint,
+    check_format,
     checkpoint_dict,
     read_torch_file,
     save_checkpoint,
@@ -255,13 +256,7 @@ class ProtocolRun:
         out = Path(out)
         path = out / RUN_FILE
         data = read_torch_file(path, "run checkpoint")
-        if not isinstance(data, dict) or data.get("format") != RUN_FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise CheckpointError(f"{path}: not a coplay training run (format {found!r}, expected {RUN_FORMAT!r})")
-        if data.get("version") != RUN_VERSION:
-            raise CheckpointError(
-                f"{path}: run format version {data.get('version')!r}, this coplay reads {RUN_VERSION}"
-            )
+        check_format(data, path, RUN_FORMAT, RUN_VERSION, kind="training run", what="run")
         if not data.get("protocol_text"):
             raise CheckpointError(f"{path}: the run's protocol was not read from TOML, so it cannot be resumed")
         protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"], data["protocol_text"])
