@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -13,17 +14,22 @@ SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
 
 
 def add_parser(commands: Any) -> None:
+    from partners import registry
     from trainers.protocol import names
 
     train = commands.add_parser(
         "train",
         help="train SAC in a seat (or both) by one of the paper's protocols",
-        description=(
+        description=textwrap.fill(
             f"Run an experiment protocol: {', '.join(names())}, or a TOML file of your own "
             "(start from `coplay train --show-protocol NAME`). Writes DIR/run.pt (resumable), "
             "DIR/agent-SEAT.pt (play it as learned:FILE), DIR/trials.csv, DIR/logs (CSV, TensorBoard) "
-            "and DIR/learning_curve.png."
+            "and DIR/learning_curve.png.",
+            width=80,
         ),
+        # The partner specs, as `coplay play --help` lists them.
+        epilog=registry.__doc__.split("\n\n", 1)[1].replace("for --tilt-x and --tilt-y", "for --partner"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     train.add_argument("--protocol", help="a protocol's name or a TOML file")
     train.add_argument(
