@@ -185,3 +185,24 @@ def test_curves_are_drawn_from_trial_histories(tmp_path):
     assert Image.open(plot_learning_curve(history, tmp_path / "one.png")).size[0] > 600
     assert Image.open(plot_runs({"a": history, "b": history[:12]}, tmp_path / "many.png")).size[0] > 600
     assert plot_runs({"no tests": history[:11]}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_a_test_step_can_put_another_player_in_the_agents_seat(tmp_path):
+    text = (
+        'name = "swap"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_frame = 1\n'
+        '[[steps]]\nkind = "test"\ntrials = 2\n[[steps]]\nkind = "test"\ntrials = 2\nagent = "scripted:expert"\n'
+    )
+    protocol = parse_protocol(tomllib.loads(text), "swap.toml", text)
+    torch.manual_seed(0)
+    env = MazeEnv()
+    learner = SACTrainer(seat="tilt_y", maze=env.config)
+    players = {"tilt_x": make_partner("scripted:intermediate", env.config, seat="tilt_x"), "tilt_y": learner}
+    history = ProtocolRun(protocol, players, env=env, seed=1, progress=False).run()
+    swapped = [r for r in history if r["agent"] == "scripted:expert"]
+    assert len(swapped) == 2 and all(r["kind"] == "test" for r in swapped)
+    assert [r["agent"] for r in history if r["kind"] == "test"] == ["learner"] * 2 + ["scripted:expert"] * 2
+    assert sum(r["success"] for r in swapped) == 2, "two scripted players together reach the goal"
+    assert learner.trials_seen == 1 and len(learner.learner) == history[0]["frames"], "tests store nothing"
+    with pytest.raises(ValueError, match="it needs one learner"):
+        both = {s: SACTrainer(seat=s) for s in ("tilt_x", "tilt_y")}
+        ProtocolRun(protocol, both, env=env, progress=False)
