@@ -11,6 +11,7 @@ from coplay.env import MazeEnv
 from partners import make_partner
 from partners.learned import LearnedPartner
 from trainers.checkpoint import CheckpointError, load_checkpoint, load_trainer, save_checkpoint
+from trainers.config import SACConfig
 from trainers.protocol import parse_protocol, protocol_text
 from trainers.runner import ProtocolRun
 from trainers.sac import SACTrainer
@@ -31,14 +32,14 @@ trials = 2
 """
 
 
-def tiny_run(out, seed=3, seats=("tilt_x",), partner="scripted:intermediate"):
+def tiny_run(out, seed=3, seats=("tilt_x",), partner="scripted:intermediate", compile=False):
     torch.manual_seed(seed)
     env = MazeEnv()
     protocol = parse_protocol(tomllib.loads(TINY), "tiny.toml", TINY)
     players, specs = {}, {}
     for seat in ("tilt_x", "tilt_y"):
         if seat in seats:
-            players[seat] = SACTrainer(seat=seat, maze=env.config)
+            players[seat] = SACTrainer(SACConfig(compile=compile), seat=seat, maze=env.config)
         else:
             specs[seat] = partner
             players[seat] = make_partner(partner, env.config, seat=seat)
@@ -49,11 +50,12 @@ class Interrupted(Exception):
     pass
 
 
-def test_resume_gives_the_uninterrupted_run(tmp_path):
-    whole = tiny_run(tmp_path / "whole")
+@pytest.mark.parametrize("compile", [False, True], ids=["eager", "compiled"])
+def test_resume_gives_the_uninterrupted_run(tmp_path, compile):
+    whole = tiny_run(tmp_path / "whole", compile=compile)
     history = whole.run()
 
-    broken = tiny_run(tmp_path / "broken")
+    broken = tiny_run(tmp_path / "broken", compile=compile)
     train = broken._train
 
     def crash_in_second_train(step, index):
@@ -68,6 +70,7 @@ def test_resume_gives_the_uninterrupted_run(tmp_path):
     assert broken.position == 3, "checkpointed after the first three steps"
     resumed = ProtocolRun.resume(tmp_path / "broken", progress=False)
     assert resumed.position == 3 and len(resumed.history) < len(history)
+    assert resumed.learners["tilt_x"].config.compile == compile
     assert resumed.run() == history
     a = load_checkpoint(tmp_path / "whole" / "agent-tilt_x.pt")["actor"]
     b = load_checkpoint(tmp_path / "broken" / "agent-tilt_x.pt")["actor"]
