@@ -84,6 +84,35 @@ def _fit_proxy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _testdrive(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from coplay.analysis.testdrive import GRID_SIZE, drive, grid_states
+    from coplay.analysis.testdrive_output import write_testdrive
+    from partners.learned import LearnedPartner
+
+    sources: dict[str, str] = {}
+    for spec in args.agents:
+        name, sep, path = spec.rpartition("=")
+        path = path.removeprefix("learned:")
+        name = name if sep else f"{Path(path).parent.name}/{Path(path).stem}"
+        if name in sources:
+            raise ValueError(f"two agents are named {name!r}: name them, as in NAME=PATH")
+        sources[name] = path
+    agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
+    states = grid_states()
+    actions = {}
+    for name, agent in tqdm(agents.items(), desc="test-drive", unit="agent"):
+        start = time.perf_counter()
+        actions[name] = drive(agent, states)
+        tqdm.write(f"{name}: {GRID_SIZE:,} states in {time.perf_counter() - start:.2f} s")
+    written = write_testdrive(actions, args.out, reference=args.reference, sources=sources)
+    print("wrote " + ", ".join(str(p) for p in written.values()))
+    return 0
+
+
 def partner_help() -> str:
     from partners import registry
 
@@ -122,6 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--epochs", type=int, default=60, help="training epochs (default %(default)s)")
     fit.add_argument("--seed", type=int, default=0, help="training seed (default %(default)s)")
     fit.set_defaults(run=_fit_proxy)
+
+    drive = commands.add_parser(
+        "testdrive",
+        help="every agent's mean action on the paper's 1,265,625-state grid, and their correlations",
+    )
+    drive.add_argument("agents", nargs="+", metavar="[NAME=]CHECKPOINT", help="agent checkpoints (agent-SEAT.pt)")
+    drive.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    drive.add_argument("--reference", metavar="NAME", help="draw each agent's per-cell correlation with this one")
+    drive.set_defaults(run=_testdrive)
 
     from trainers.command import add_parser as add_train_parser
 

@@ -127,6 +127,7 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
         "trainers.runner",
         "trainers.command",
         "trainers.torchrl_env",
+        "coplay.analysis.testdrive_output",
     ],
 )
 def test_every_module_imports_first(module):

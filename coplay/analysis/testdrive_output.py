@@ -1,0 +1,100 @@
+"""What ``coplay testdrive`` writes: the actions with the grid's definition, the correlation table and figures."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from coplay.analysis.testdrive import GRID, GRID_SIZE, cell_correlation, correlation_matrix, grid_definition
+from coplay.config import MazeConfig
+
+
+def write_testdrive(
+    actions: Mapping[str, np.ndarray],
+    out: str | Path,
+    *,
+    reference: str | None = None,
+    sources: Mapping[str, str] | None = None,
+    config: MazeConfig | None = None,
+) -> dict[str, Path]:
+    """Write actions.npz, grid.json, correlation.csv/png and, with a ``reference``, the spatial heat maps."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names, matrix = correlation_matrix(actions)
+    written = {"actions": out / "actions.npz", "grid": out / "grid.json", "table": out / "correlation.csv"}
+    np.savez_compressed(written["actions"], **{name: np.asarray(actions[name]) for name in names})
+    meta = {"states": len(next(iter(actions.values()))), "axes": grid_definition(), "agents": dict(sources or {})}
+    written["grid"].write_text(json.dumps(meta, indent=1))
+    pd.DataFrame(matrix, index=names, columns=names).to_csv(written["table"])
+    written["matrix"] = plot_matrix(names, matrix, out / "correlation.png")
+    if reference is not None:
+        if reference not in actions:
+            raise ValueError(f"the reference {reference!r} is not among the agents {names}")
+        others = {n: cell_correlation(actions[n], actions[reference]) for n in names if n != reference}
+        if others:
+            spatial = out / "spatial_correlation.png"
+            written["spatial"] = plot_spatial(others, reference, spatial, config or MazeConfig())
+    return written
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_matrix(names: list[str], matrix: np.ndarray, path: Path) -> Path:
+    plt = _pyplot()
+    size = 2.5 + 0.6 * len(names)
+    fig, axis = plt.subplots(figsize=(size + 1.2, size), dpi=110)
+    image = axis.imshow(matrix, vmin=-1, vmax=1, cmap="RdBu_r")
+    axis.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
+    axis.set_yticks(range(len(names)), names, fontsize=8)
+    for i in range(len(names)):
+        for j in range(len(names)):
+            shade = "white" if abs(matrix[i, j]) > 0.6 else "black"  # legible on dark cells too
+            axis.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=7, color=shade)
+    fig.colorbar(image, ax=axis, label="Pearson correlation of test-drive actions")
+    axis.set_title(f"test-drive: {GRID_SIZE:,} states (9 x 9 tray cells x 5^6)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, config: MazeConfig) -> Path:
+    """Per agent, its correlation with ``reference`` in each tray cell, over the tray with its walls and goal."""
+    plt = _pyplot()
+    from matplotlib.patches import Circle, Rectangle
+
+    xs, ys = GRID[0].values, GRID[1].values
+    half_cell = (xs[1] - xs[0]) / 2
+    extent = (xs[0] - half_cell, xs[-1] + half_cell, ys[0] - half_cell, ys[-1] + half_cell)
+    fig, axes = plt.subplots(1, len(cells), figsize=(3.6 * len(cells) + 0.8, 3.8), dpi=110, squeeze=False)
+    image = None
+    for axis, (name, grid) in zip(axes[0], cells.items(), strict=True):
+        # grid is [x, y]: imshow wants rows = y, with y up.
+        image = axis.imshow(grid.T, origin="lower", extent=extent, vmin=-1, vmax=1, cmap="RdBu_r")
+        h = config.half_size
+        axis.add_patch(Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=1.5, color="k"))
+        for x1, y1, x2, y2 in config.walls:
+            axis.plot([x1, x2], [y1, y2], color="k", lw=3)
+        axis.add_patch(Circle(config.goal_position, config.goal_radius, fill=False, lw=1.5, color="k"))
+        axis.set_xlim(-h, h)
+        axis.set_ylim(-h, h)
+        axis.set_aspect("equal")
+        axis.set_title(f"{name} vs {reference}", fontsize=8)
+        axis.set_xlabel("x (m)")
+    axes[0][0].set_ylabel("y (m)")
+    fig.colorbar(image, ax=axes[0].tolist(), label="correlation within the cell")
+    fig.savefig(path)
+    plt.close(fig)
+    return path
