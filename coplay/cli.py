@@ -113,6 +113,69 @@ def _testdrive(args: argparse.Namespace) -> int:
     return 0
 
 
+def _named_specs(specs: list[str]) -> dict[str, str]:
+    """``[NAME=]SPEC`` items by name; a learned agent is named after its folder and file by default."""
+    named: dict[str, str] = {}
+    for item in specs:
+        name, sep, spec = item.partition("=") if "=" in item.split(":", 1)[0] else ("", "", item)
+        if not sep:
+            kind, _, path = spec.partition(":")
+            name = f"{Path(path).parent.name}/{Path(path).stem}" if kind == "learned" else spec
+        if name in named:
+            raise ValueError(f"two players are named {name!r}: name them, as in NAME=SPEC")
+        named[name] = spec
+    return named
+
+
+def _crossplay(args: argparse.Namespace) -> int:
+    import random as stdlib_random
+
+    from tqdm import tqdm
+
+    from coplay.analysis.crossplay import crossplay, schedule
+    from coplay.analysis.crossplay_output import write_crossplay
+    from coplay.env import SEATS, MazeEnv
+    from partners import make_partner
+
+    env = MazeEnv(preset=args.preset)
+    seed = args.seed if args.seed is not None else stdlib_random.randrange(2**31)
+    agents, partners = _named_specs(args.agents), _named_specs(args.partners)
+    other = SEATS[1 - SEATS.index(args.seat)]
+    for spec in agents.values():  # every spec checked before any trial is played
+        make_partner(spec, env.config, seat=args.seat)
+        if args.swap:
+            make_partner(spec, env.config, seat=other)
+    for spec in partners.values():
+        make_partner(spec, env.config, seat=other)
+        if args.swap:
+            make_partner(spec, env.config, seat=args.seat)
+
+    def factory(spec: str) -> object:
+        return lambda seat: make_partner(spec, env.config, seat=seat)
+
+    blocks = schedule(list(agents), list(partners), seat=args.seat, seed=seed, order=args.order, swap=args.swap)
+    bar = tqdm(total=len(blocks), desc="cross-play", unit="block")
+
+    def on_block(block: object, summary: object) -> None:
+        bar.set_postfix_str(f"{block.partner} with {block.agent}: score {summary.mean_score:.0f}")
+        bar.update(1)
+
+    rows = crossplay(
+        {n: factory(s) for n, s in agents.items()},
+        {n: factory(s) for n, s in partners.items()},
+        trials=args.trials, seat=args.seat, seed=seed, order=args.order, swap=args.swap, env=env, on_block=on_block,
+    )  # fmt: skip
+    bar.close()
+    settings = {
+        "seat": args.seat, "trials": args.trials, "order": args.order, "seed": seed, "swap": args.swap,
+        "preset": args.preset, "agents": agents, "partners": partners,
+        "orders": {p: [b.agent for b in blocks if b.partner == p and b.seat == args.seat] for p in partners},
+    }  # fmt: skip
+    written = write_crossplay(rows, args.out, settings)
+    print(f"cross-play seed {seed}; wrote " + ", ".join(str(p) for p in written.values()))
+    return 0
+
+
 def partner_help() -> str:
     from partners import registry
 
@@ -160,6 +223,23 @@ def build_parser() -> argparse.ArgumentParser:
     drive.add_argument("--out", required=True, metavar="DIR", help="output folder")
     drive.add_argument("--reference", metavar="NAME", help="draw each agent's per-cell correlation with this one")
     drive.set_defaults(run=_testdrive)
+
+    cross = commands.add_parser(
+        "crossplay",
+        help="every agent with every partner, agents in a random order per partner",
+        description=partner_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    cross.add_argument("--seat", default="tilt_x", choices=["tilt_x", "tilt_y"], help="the agents' seat")
+    cross.add_argument("--agents", nargs="+", required=True, metavar="[NAME=]SPEC", help="players for the seat")
+    cross.add_argument("--partners", nargs="+", required=True, metavar="[NAME=]SPEC", help="players for the other")
+    cross.add_argument("--trials", type=int, default=10, help="trials per pairing (default %(default)s)")
+    cross.add_argument("--order", default="random", choices=["random", "given"], help="agent order per partner")
+    cross.add_argument("--seed", type=int, help="seed of the orders and games (default: drawn, and recorded)")
+    cross.add_argument("--swap", action="store_true", help="also play every pairing with the seats swapped")
+    cross.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default paper)")
+    cross.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    cross.set_defaults(run=_crossplay)
 
     from trainers.command import add_parser as add_train_parser
 

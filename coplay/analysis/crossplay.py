@@ -1,0 +1,97 @@
+"""Cross-play (SPEC, "The experiments", item 5): every agent with every partner, in a random order per partner.
+
+Each partner (a persona, a replay, a proxy, another agent) plays ``trials``
+trials with each agent in the agent's seat. As in the paper, the order of the
+agents is shuffled for each partner, from a seed that is recorded, so the
+same seed gives the same orders and the same games.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from coplay.env import SEATS, MazeEnv, check_seat
+from coplay.play import Summary, run_trials
+
+ORDERS = ("random", "given")
+
+
+@dataclass(frozen=True)
+class Block:
+    """``trials`` trials of one agent with one partner; ``position`` is its place in that partner's order."""
+
+    partner: str
+    agent: str
+    position: int
+    seat: str
+    seed: int
+
+
+def _seed(seed: int, *words: int) -> int:
+    return int(np.random.SeedSequence([seed, *words]).generate_state(1)[0])
+
+
+def schedule(
+    agents: Sequence[str], partners: Sequence[str], *, seat: str, seed: int, order: str = "random", swap: bool = False
+) -> list[Block]:
+    """Every (partner, agent) block in the order it is played: partner by partner, agents shuffled for each."""
+    check_seat(seat)
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+    if not agents or not partners:
+        raise ValueError("cross-play needs at least one agent and one partner")
+    seats = [seat, SEATS[1 - SEATS.index(seat)]] if swap else [seat]
+    blocks = []
+    for p, partner in enumerate(partners):
+        ranks = (
+            np.random.default_rng(_seed(seed, p)).permutation(len(agents)) if order == "random" else range(len(agents))
+        )
+        for position, a in enumerate(ranks):
+            for s, agent_seat in enumerate(seats):
+                blocks.append(Block(partner, agents[a], position, agent_seat, _seed(seed, p, int(a), s)))
+    return blocks
+
+
+def crossplay(
+    agents: Mapping[str, Callable[[str], Any]],
+    partners: Mapping[str, Callable[[str], Any]],
+    *,
+    trials: int,
+    seat: str = "tilt_x",
+    seed: int = 0,
+    order: str = "random",
+    swap: bool = False,
+    env: MazeEnv | None = None,
+    on_block: Callable[[Block, Summary], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Play the schedule; one row per trial. ``agents`` and ``partners`` map names to ``make(seat) -> Partner``."""
+    if trials <= 0:
+        raise ValueError(f"trials must be > 0, got {trials}")
+    env = env or MazeEnv()
+    rows = []
+    for block in schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap):
+        other = SEATS[1 - SEATS.index(block.seat)]
+        players = {block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)}
+        results = run_trials(env, players, trials, seed=block.seed)
+        for r in results:
+            rows.append(
+                {
+                    "partner": block.partner,
+                    "agent": block.agent,
+                    "agent_seat": block.seat,
+                    "position": block.position,
+                    "block_seed": block.seed,
+                    "trial": r.trial,
+                    "score": r.score,
+                    "success": r.success,
+                    "frames": r.frames,
+                    "start_corner": r.start_corner,
+                }
+            )
+        if on_block is not None:
+            on_block(block, Summary.of(results))
+    return rows
