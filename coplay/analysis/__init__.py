@@ -1,4 +1,5 @@
-"""The paper's analysis. Built: the test-drive grid and agent correlations.
+"""The paper's analysis. Built: the test-drive grid, agent correlations and cross-play.
 
-Not built yet: cross-play, the learning curves over participants, the report and the study.
+Not built yet: learning curves over participants, the score-against-correlation
+relation, the report and the study.
 """
