@@ -1,0 +1,103 @@
+"""Figures over participants: the co-learning curve, and cross-play score against agent correlation.
+
+- ``colearning_curve``: success per 10-trial block of training, mean and SEM
+  over participants (SPEC item 7), from each participant's trial history
+  (a training run's ``trials.csv``).
+- ``relation``: per participant and test agent, the participant's cross-play
+  score with that agent against the test-drive correlation of that agent
+  with the participant's own agent; with the fitted line and Pearson's r.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from trainers.curves import block_success
+
+
+def colearning_curve(histories: Mapping[str, Sequence[dict[str, Any]]], block: int = 10) -> pd.DataFrame:
+    """One row per block: mean success over participants, its SEM, and n participants with that block."""
+    per_participant = {name: block_success(history, block) for name, history in histories.items()}
+    blocks = max((len(b) for b in per_participant.values()), default=0)
+    rows = []
+    for k in range(blocks):
+        values = np.array([b[k] for b in per_participant.values() if len(b) > k])
+        sem = values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else float("nan")
+        rows.append({"block": k + 1, "mean_success": float(values.mean()), "sem": float(sem), "n": len(values)})
+    return pd.DataFrame(rows)
+
+
+def relation(crossplay: pd.DataFrame, correlations: pd.DataFrame, own: Mapping[str, str]) -> pd.DataFrame:
+    """Points (participant, agent, correlation with own agent, mean score) for every agent but the own one.
+
+    ``crossplay`` holds cross-play trials (partner, agent, score), ``correlations``
+    the test-drive matrix (agents x agents), ``own`` each participant's (partner
+    name's) own agent.
+    """
+    missing = sorted({a for a in own.values() if a not in correlations.index})
+    if missing:
+        raise ValueError(f"own agents {missing} are not in the test-drive's correlation matrix")
+    scores = crossplay.groupby(["partner", "agent"], sort=False)["score"].mean()
+    points = []
+    for participant, own_agent in own.items():
+        for (partner, agent), score in scores.items():
+            if partner == participant and agent != own_agent and agent in correlations.columns:
+                r = float(correlations.loc[own_agent, agent])
+                points.append({"participant": participant, "agent": agent, "correlation": r, "mean_score": score})
+    return pd.DataFrame(points)
+
+
+def fit(points: pd.DataFrame) -> tuple[float, float, float]:
+    """Slope, intercept and Pearson r of mean score against correlation."""
+    x, y = points["correlation"].to_numpy(), points["mean_score"].to_numpy()
+    if len(points) < 2 or np.ptp(x) == 0:
+        raise ValueError("a trend needs at least two points with different correlations")
+    slope, intercept = np.polyfit(x, y, 1)
+    return float(slope), float(intercept), float(np.corrcoef(x, y)[0, 1])
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display needed
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_colearning_curve(curve: pd.DataFrame, path: str | Path) -> Path:
+    plt = _pyplot()
+    fig, axis = plt.subplots(figsize=(6, 3.6), dpi=110)
+    axis.errorbar(curve["block"], curve["mean_success"], yerr=curve["sem"].fillna(0), marker="o", capsize=3)
+    axis.set_xlabel("block of 10 co-learning trials")
+    axis.set_ylabel("success rate (mean ± SEM)")
+    axis.set_ylim(0, 1.05)
+    axis.set_title(f"co-learning, {int(curve['n'].max())} participants", fontsize=9)
+    axis.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_relation(points: pd.DataFrame, path: str | Path) -> Path:
+    plt = _pyplot()
+    slope, intercept, r = fit(points)
+    fig, axis = plt.subplots(figsize=(6, 4), dpi=110)
+    for participant, mine in points.groupby("participant", sort=False):
+        axis.scatter(mine["correlation"], mine["mean_score"], label=participant, s=18)
+    xs = np.linspace(points["correlation"].min(), points["correlation"].max(), 2)
+    axis.plot(xs, slope * xs + intercept, "k--", label=f"fit: r = {r:.2f}")
+    axis.set_xlabel("test-drive correlation of the test agent with the participant's own agent")
+    axis.set_ylabel("cross-play mean score")
+    axis.legend(fontsize=7)
+    axis.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,41 @@
+"""Figures over participants: the co-learning curve and the score-against-correlation relation."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from coplay.analysis.curves import colearning_curve, fit, plot_colearning_curve, plot_relation, relation
+
+
+def history(wins):
+    return [{"kind": "train", "success": w} for w in wins] + [{"kind": "test", "success": True}]
+
+
+def test_colearning_curve_is_the_mean_and_sem_over_participants(tmp_path):
+    curve = colearning_curve({"P1": history([0] * 10 + [1] * 10), "P2": history([1] * 10 + [1] * 5)})
+    assert curve["block"].tolist() == [1, 2] and curve["n"].tolist() == [2, 2]
+    assert curve["mean_success"].tolist() == [0.5, 1.0]
+    assert curve["sem"].iloc[0] == pytest.approx(0.5) and curve["sem"].iloc[1] == 0.0
+    assert plot_colearning_curve(curve, tmp_path / "c.png").stat().st_size > 5_000
+
+
+def test_relation_pairs_scores_with_correlations_to_the_own_agent(tmp_path):
+    names = ["own1", "own2", "x", "y"]
+    corr = pd.DataFrame(np.eye(4), index=names, columns=names)
+    corr.loc["own1", "x"] = corr.loc["x", "own1"] = 0.8
+    corr.loc["own1", "y"] = corr.loc["y", "own1"] = 0.1
+    corr.loc["own2", "x"] = corr.loc["x", "own2"] = 0.2
+    corr.loc["own2", "y"] = corr.loc["y", "own2"] = 0.6
+    trials = [("P1", "own1", 170), ("P1", "x", 150), ("P1", "x", 160), ("P1", "y", 40)]
+    trials += [("P2", "x", 60), ("P2", "y", 140)]
+    crossplay = pd.DataFrame(trials, columns=["partner", "agent", "score"])
+    points = relation(crossplay, corr, {"P1": "own1", "P2": "own2"})
+    got = {(r.participant, r.agent): (r.correlation, r.mean_score) for r in points.itertuples()}
+    assert got == {
+        ("P1", "x"): (0.8, 155.0), ("P1", "y"): (0.1, 40.0), ("P2", "x"): (0.2, 60.0), ("P2", "y"): (0.6, 140.0),
+    }  # fmt: skip
+    slope, _, r = fit(points)
+    assert slope > 0 and r == pytest.approx(np.corrcoef([0.8, 0.1, 0.2, 0.6], [155, 40, 60, 140])[0, 1])
+    assert plot_relation(points, tmp_path / "r.png").stat().st_size > 5_000
+    with pytest.raises(ValueError, match=r"own agents \['ghost'\]"):
+        relation(crossplay, corr, {"P1": "ghost"})
