@@ -1,5 +1,5 @@
-"""The paper's analysis. Built: the test-drive grid, agent correlations and cross-play.
+"""The paper's analysis. Built: the test-drive grid, agent correlations, cross-play, the co-learning
+curve over participants and the score-against-correlation relation.
 
-Not built yet: learning curves over participants, the score-against-correlation
-relation, the report and the study.
+Not built yet: the report (``coplay report``) and the whole study in simulation (``coplay study``).
 """
