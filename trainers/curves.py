@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from coplay.plotting import pyplot, save
+
 
 def curve_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
     """One point per test step of the learner: frames trained, mean score, its SEM, success rate, n."""
@@ -44,7 +46,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     points, blocks = curve_points(history), block_success(history)
     if not points and not blocks:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, (score_axis, block_axis) = plt.subplots(1, 2, figsize=(11, 4.0), dpi=110, width_ratios=[3, 2])
     _plot_tests(score_axis, points)
     block_axis.bar(np.arange(1, len(blocks) + 1), blocks, color="tab:orange")
@@ -53,7 +55,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     block_axis.set_ylim(0, 1.05)
     block_axis.set_title("training trials (sampled actions)", fontsize=9)
     fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
@@ -89,7 +91,7 @@ def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, ti
     curves = {label: points for label, points in curves.items() if points}
     if not curves:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, axis = plt.subplots(figsize=(7.5, 4.2), dpi=110)
     for label, points in curves.items():
         axis.errorbar(
@@ -107,27 +109,8 @@ def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, ti
     axis.grid(alpha=0.3)
     axis.legend(fontsize=7, loc="lower right")
     axis.set_title(title, fontsize=9)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def _sem_bars(points: list[dict[str, float]]) -> list[float]:
     return [0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points]
-
-
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: str | Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path

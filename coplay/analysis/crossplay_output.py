@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from coplay.plotting import pyplot, save
+
 
 def summary_table(rows: pd.DataFrame) -> pd.DataFrame:
     """Success rate, mean score, its standard error and n per (partner, agent, agent seat)."""
@@ -33,17 +35,8 @@ def write_crossplay(rows: list[dict[str, Any]], out: str | Path, settings: dict[
     return written
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _heatmap(table: pd.DataFrame, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     grid = table.pivot_table(index="partner", columns="agent", values="mean_score", sort=False)
     fig, axis = plt.subplots(figsize=(2.5 + 0.9 * grid.shape[1], 1.8 + 0.5 * grid.shape[0]), dpi=110)
     image = axis.imshow(grid.to_numpy(), vmin=0, vmax=200, cmap="viridis", aspect="auto")
@@ -58,14 +51,11 @@ def _heatmap(table: pd.DataFrame, path: Path) -> Path:
     fig.colorbar(image, ax=axis, label="mean score")
     axis.set_xlabel("agent")
     axis.set_ylabel("partner")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def _boxplot(frame: pd.DataFrame, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     partners = list(dict.fromkeys(frame["partner"]))
     agents = list(dict.fromkeys(frame["agent"]))
     fig, axes = plt.subplots(1, len(partners), figsize=(1.2 + 0.7 * len(agents) * len(partners), 3.6), dpi=110,
@@ -77,7 +67,4 @@ def _boxplot(frame: pd.DataFrame, path: Path) -> Path:
         axis.tick_params(axis="x", rotation=60, labelsize=7)
     axes[0][0].set_ylabel("score")
     axes[0][0].set_ylim(-5, 205)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from coplay.plotting import pyplot, save
 from trainers.curves import block_success
 
 
@@ -61,17 +62,8 @@ def fit(points: pd.DataFrame) -> tuple[float, float, float]:
     return float(slope), float(intercept), float(np.corrcoef(x, y)[0, 1])
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_colearning_curve(curve: pd.DataFrame, path: str | Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axis = plt.subplots(figsize=(6, 3.6), dpi=110)
     axis.errorbar(curve["block"], curve["mean_success"], yerr=curve["sem"].fillna(0), marker="o", capsize=3)
     axis.set_xlabel("block of 10 co-learning trials")
@@ -79,14 +71,11 @@ def plot_colearning_curve(curve: pd.DataFrame, path: str | Path) -> Path:
     axis.set_ylim(0, 1.05)
     axis.set_title(f"co-learning, {int(curve['n'].max())} participants", fontsize=9)
     axis.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path)
 
 
 def plot_relation(points: pd.DataFrame, path: str | Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     slope, intercept, r = fit(points)
     fig, axis = plt.subplots(figsize=(6, 4), dpi=110)
     for participant, mine in points.groupby("participant", sort=False):
@@ -97,7 +86,4 @@ def plot_relation(points: pd.DataFrame, path: str | Path) -> Path:
     axis.set_ylabel("cross-play mean score")
     axis.legend(fontsize=7)
     axis.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path)

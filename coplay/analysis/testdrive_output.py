@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from coplay.analysis.testdrive import GRID, GRID_SIZE, cell_correlation, correlation_matrix, grid_definition
 from coplay.config import MazeConfig
+from coplay.plotting import pyplot, save
 
 
 def write_testdrive(
@@ -42,17 +42,8 @@ def write_testdrive(
     return written
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only: no display needed
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_matrix(names: list[str], matrix: np.ndarray, path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     size = 2.5 + 0.6 * len(names)
     fig, axis = plt.subplots(figsize=(size + 1.2, size), dpi=110)
     image = axis.imshow(matrix, vmin=-1, vmax=1, cmap="RdBu_r")
@@ -64,15 +55,12 @@ def plot_matrix(names: list[str], matrix: np.ndarray, path: Path) -> Path:
             axis.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=7, color=shade)
     fig.colorbar(image, ax=axis, label="Pearson correlation of test-drive actions")
     axis.set_title(f"test-drive: {GRID_SIZE:,} states (9 x 9 tray cells x 5^6)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, config: MazeConfig) -> Path:
     """Per agent, its correlation with ``reference`` in each tray cell, over the tray with its walls and goal."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Circle, Rectangle
 
     xs, ys = GRID[0].values, GRID[1].values
@@ -95,6 +83,4 @@ def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, co
         axis.set_xlabel("x (m)")
     axes[0][0].set_ylabel("y (m)")
     fig.colorbar(image, ax=axes[0].tolist(), label="correlation within the cell")
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight=False)  # the colour bar spans the panels: tight_layout would fight it
