@@ -176,6 +176,17 @@ def _crossplay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    from coplay.analysis.report import build_report
+
+    page = build_report(args.folder)
+    output = Path(args.output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(page)
+    print(f"wrote {output} ({len(page) / 1e6:.1f} MB, figures embedded)")
+    return 0
+
+
 def partner_help() -> str:
     from partners import registry
 
@@ -240,6 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
     cross.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default paper)")
     cross.add_argument("--out", required=True, metavar="DIR", help="output folder")
     cross.set_defaults(run=_crossplay)
+
+    report = commands.add_parser("report", help="one self-contained HTML page of every result found in a folder")
+    report.add_argument("folder", metavar="DIR", help="a folder of training runs, test-drives and cross-plays")
+    report.add_argument("-o", "--output", default="report.html", help="the HTML file (default %(default)s)")
+    report.set_defaults(run=_report)
 
     from trainers.command import add_parser as add_train_parser
 

@@ -129,6 +129,7 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
         "trainers.torchrl_env",
         "coplay.analysis.testdrive_output",
         "coplay.analysis.crossplay_output",
+        "coplay.analysis.report",
     ],
 )
 def test_every_module_imports_first(module):

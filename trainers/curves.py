@@ -41,14 +41,18 @@ def block_success(history: Sequence[dict[str, Any]], block: int = 10) -> list[fl
 def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, title: str = "") -> Path | None:
     """Draw the test curve and, beside it, training success per 10-trial block, to ``path`` (PNG).
 
-    None, and nothing written, when the run had neither tests nor training trials.
+    A run without tests (co-learning) gets the blocks alone. None, and nothing
+    written, when the run had neither tests nor training trials.
     """
     points, blocks = curve_points(history), block_success(history)
     if not points and not blocks:
         return None
     plt = pyplot()
-    fig, (score_axis, block_axis) = plt.subplots(1, 2, figsize=(11, 4.0), dpi=110, width_ratios=[3, 2])
-    _plot_tests(score_axis, points)
+    if points:
+        fig, (score_axis, block_axis) = plt.subplots(1, 2, figsize=(11, 4.0), dpi=110, width_ratios=[3, 2])
+        _plot_tests(score_axis, points)
+    else:
+        fig, block_axis = plt.subplots(figsize=(6, 4.0), dpi=110)
     block_axis.bar(np.arange(1, len(blocks) + 1), blocks, color="tab:orange")
     block_axis.set_xlabel("block of 10 training trials")
     block_axis.set_ylabel("training success rate")
@@ -59,9 +63,6 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
 
 
 def _plot_tests(score_axis: Any, points: list[dict[str, float]]) -> None:
-    if not points:
-        score_axis.text(0.5, 0.5, "no test steps in this protocol", ha="center", transform=score_axis.transAxes)
-        return
     frames = [p["frames"] for p in points]
     score_axis.errorbar(
         frames,

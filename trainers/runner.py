@@ -11,6 +11,7 @@ the trial table to ``trials.csv``; ``ProtocolRun.resume`` continues from
 
 from __future__ import annotations
 
+import json
 import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -241,6 +242,20 @@ class ProtocolRun:
         tmp = self.out / "trials.csv.tmp"
         pd.DataFrame(self.history).to_csv(tmp, index=False)
         tmp.replace(self.out / "trials.csv")
+        # What was run, readable without torch (the report's captions).
+        about = {
+            "protocol": self.protocol.name,
+            "protocol_source": self.protocol.source,
+            "seed": self.seed,
+            "seats": {s: "learner" if s in self.learners else self.partner_specs.get(s) for s in SEATS},
+            "sac": {s: learner.config.to_dict() for s, learner in self.learners.items()},
+            "steps_done": self.position,
+            "steps": len(self.protocol.schedule()),
+            "coplay_version": coplay.__version__,
+        }
+        tmp = self.out / "run.json.tmp"
+        tmp.write_text(json.dumps(about, indent=1))
+        tmp.replace(self.out / "run.json")
 
     # -- resuming -------------------------------------------------------------------------------
     @classmethod

@@ -1,0 +1,164 @@
+"""``coplay report DIR``: one self-contained HTML page of every table and figure found under DIR.
+
+It recognises what coplay writes: training runs (``run.json`` with
+``trials.csv`` and ``learning_curve.png``), test-drives (``grid.json``) and
+cross-plays (``settings.json``). Each section is captioned with what was run.
+With two or more co-learning runs it also draws the co-learning curve over
+them. Figures are embedded as base64 PNG, so the page needs nothing else.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+import coplay
+from coplay.analysis.curves import colearning_curve, plot_colearning_curve
+
+
+def _image(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _caption(text: str) -> str:
+    return f'<p class="caption">{html.escape(text)}</p>'
+
+
+def _table(frame: pd.DataFrame, *, index: bool = False) -> str:
+    return frame.to_html(float_format=lambda v: f"{v:.3f}", border=0, classes="table", index=index)
+
+
+def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
+    folders = sorted({p.parent for p in root.rglob("run.json")} | {p.parent for p in root.rglob("run.pt")})
+    return [(folder, _about(folder)) for folder in folders if (folder / "trials.csv").exists()]
+
+
+def _about(folder: Path) -> dict[str, Any]:
+    """A run's ``run.json``; for a run written before there was one, the same facts from ``run.pt``."""
+    if (folder / "run.json").exists():
+        return json.loads((folder / "run.json").read_text())
+    import tomllib
+
+    from trainers.checkpoint import read_torch_file
+    from trainers.protocol import parse_protocol
+
+    data = read_torch_file(folder / "run.pt", "run checkpoint")
+    protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"])
+    seats = {**{s: "learner" for s in data["learners"]}, **data["partners"]}
+    return {
+        "protocol": protocol.name,
+        "protocol_source": data["protocol_source"],
+        "seed": data["seed"],
+        "seats": dict(sorted(seats.items())),
+        "steps_done": data["position"],
+        "steps": len(protocol.schedule()),
+        "coplay_version": data["coplay_version"],
+    }
+
+
+def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path) -> list[str]:
+    parts = ["<h2>Training runs</h2>"]
+    for folder, about in runs:
+        seats = ", ".join(f"{s}: {who}" for s, who in about["seats"].items())
+        parts.append(f"<h3>{html.escape(str(folder.relative_to(root)))}</h3>")
+        if (folder / "learning_curve.png").exists():
+            parts.append(_image(folder / "learning_curve.png", f"learning curve of {folder.name}"))
+        parts.append(
+            _caption(
+                f"protocol {about['protocol']} ({about['protocol_source']}), seed {about['seed']}, {seats}; "
+                f"{about['steps_done']} of {about['steps']} steps done; coplay {about['coplay_version']}"
+            )
+        )
+    return parts
+
+
+def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) -> list[str]:
+    co = {
+        str(f.name): pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == "co-learning"
+    }
+    if len(co) < 2:
+        return []
+    curve = colearning_curve(co)
+    path = plot_colearning_curve(curve, scratch / "colearning.png")
+    return [
+        "<h2>Co-learning over participants</h2>",
+        _image(path, "co-learning curve"),
+        _table(curve),
+        _caption(f"success per 10-trial block, mean and SEM over the co-learning runs {sorted(co)}"),
+    ]
+
+
+def _testdrive_section(folder: Path, root: Path) -> list[str]:
+    meta = json.loads((folder / "grid.json").read_text())
+    parts = [f"<h2>Test-drive: {html.escape(str(folder.relative_to(root)))}</h2>"]
+    for name in ("correlation.png", "spatial_correlation.png"):
+        if (folder / name).exists():
+            parts.append(_image(folder / name, name))
+    parts.append(_table(pd.read_csv(folder / "correlation.csv", index_col=0), index=True))
+    axes = "; ".join(f"{a['name']} {a['low']}..{a['high']} step {a['step']}" for a in meta["axes"])
+    agents = ", ".join(f"{n} = {p}" for n, p in meta["agents"].items())
+    parts.append(_caption(f"{meta['states']:,} states ({axes}); agents: {agents}"))
+    return parts
+
+
+def _crossplay_section(folder: Path, root: Path) -> list[str]:
+    settings = json.loads((folder / "settings.json").read_text())
+    parts = [f"<h2>Cross-play: {html.escape(str(folder.relative_to(root)))}</h2>"]
+    for name in ("heatmap.png", "boxplot.png"):
+        if (folder / name).exists():
+            parts.append(_image(folder / name, name))
+    parts.append(_table(pd.read_csv(folder / "summary.csv")))
+    parts.append(
+        _caption(
+            f"agents in {settings['seat']}, {settings['trials']} trials a pairing, order {settings['order']}, "
+            f"seed {settings['seed']}, seats swapped too: {settings['swap']}; orders: {settings['orders']}"
+        )
+    )
+    return parts
+
+
+STYLE = """
+body { font-family: sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
+img { max-width: 100%; display: block; margin: 1em 0; }
+.caption { color: #555; font-size: 0.9em; }
+table.table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
+table.table td, table.table th { padding: 2px 8px; border-bottom: 1px solid #ddd; text-align: right; }
+"""
+
+
+def build_report(root: str | Path) -> str:
+    """The HTML page for everything under ``root``; ValueError if nothing coplay wrote is there."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such folder")
+    runs = _runs(root)
+    drives = sorted(p.parent for p in root.rglob("grid.json"))
+    plays = sorted(p.parent for p in root.rglob("settings.json") if (p.parent / "summary.csv").exists())
+    if not (runs or drives or plays):
+        raise ValueError(
+            f"{root}: no training run, test-drive or cross-play found (run.json, grid.json, settings.json)"
+        )
+    import mujoco
+    import torch
+
+    versions = f"coplay {coplay.__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+    versions += f"Python {platform.python_version()}"
+    body = [f"<h1>coplay report: {html.escape(root.name)}</h1>", _caption(f"{root.resolve()}; {versions}")]
+    with tempfile.TemporaryDirectory() as scratch:
+        if runs:
+            body += _training_section(runs, root)
+            body += _colearning_section(runs, Path(scratch))
+        for folder in drives:
+            body += _testdrive_section(folder, root)
+        for folder in plays:
+            body += _crossplay_section(folder, root)
+    head = f"<meta charset='utf-8'><title>coplay report: {html.escape(root.name)}</title><style>{STYLE}</style>"
+    return f"<!DOCTYPE html>\n<html><head>{head}</head><body>\n" + "\n".join(body) + "\n</body></html>\n"

@@ -1,0 +1,43 @@
+"""coplay report: one self-contained HTML page of the runs, test-drives and cross-plays in a folder."""
+
+import re
+
+import torch
+
+from coplay.cli import main
+from trainers.checkpoint import save_checkpoint
+from trainers.sac import SACTrainer
+
+PROTOCOL = 'name = "co-learning"\n[[steps]]\nkind = "train"\ntrials = 2\nupdates_per_trial = 3\n'
+
+
+def test_report_embeds_every_result_with_its_caption(tmp_path, capsys):
+    study = tmp_path / "study"
+    (tmp_path / "co.toml").write_text(PROTOCOL)
+    for persona in ("P1", "P2"):
+        out = study / persona
+        argv = ["train", "--protocol", str(tmp_path / "co.toml"), "--partner", f"scripted:{persona}", "--eager"]
+        assert main([*argv, "--out", str(out), "--no-progress"]) == 0
+    torch.manual_seed(0)
+    agent = save_checkpoint(tmp_path / "a.pt", SACTrainer(), full=False)
+    assert main(["testdrive", f"a={agent}", f"b={study / 'P1' / 'agent-tilt_x.pt'}", "--out", str(study / "td")]) == 0
+    argv = ["crossplay", "--agents", f"a=learned:{agent}", "--partners", "scripted:S1", "--trials", "2"]
+    assert main([*argv, "--seed", "4", "--out", str(study / "cp")]) == 0
+    capsys.readouterr()
+    (study / "P2" / "run.json").unlink()  # a run from before run.json existed: its facts come from run.pt
+
+    assert main(["report", str(study), "-o", str(tmp_path / "report.html")]) == 0
+    page = (tmp_path / "report.html").read_text()
+    images = re.findall(r'src="data:image/png;base64,[A-Za-z0-9+/=]{1000,}"', page)
+    # 2 learning curves, the co-learning curve, correlation + spatial... (no --reference: 1), heat map, box plot
+    assert len(images) == 2 + 1 + 1 + 2
+    assert not re.search(r'(src|href)="(http|file|/)', page), "nothing outside the page"
+    captions = ("protocol co-learning", "tilt_y: scripted:P1", "tilt_y: scripted:P2", "1,265,625 states", "seed 4")
+    for caption in (*captions, "Co-learning over"):
+        assert caption in page, caption
+    assert "<table" in page and "mean_score" in page
+
+    assert main(["report", str(tmp_path / "empty"), "-o", str(tmp_path / "x.html")]) == 2
+    (tmp_path / "nothing").mkdir()
+    assert main(["report", str(tmp_path / "nothing"), "-o", str(tmp_path / "x.html")]) == 2
+    assert "no training run, test-drive or cross-play found" in capsys.readouterr().err
