@@ -39,3 +39,19 @@ def test_relation_pairs_scores_with_correlations_to_the_own_agent(tmp_path):
     assert plot_relation(points, tmp_path / "r.png").stat().st_size > 5_000
     with pytest.raises(ValueError, match=r"own agents \['ghost'\]"):
         relation(crossplay, corr, {"P1": "ghost"})
+
+
+def test_agent_vs_expert_takes_the_last_test_of_each_kind(tmp_path):
+    from coplay.analysis.curves import agent_vs_expert, plot_agent_vs_expert
+
+    def test(step, agent, score):
+        return {"kind": "test", "step": step, "agent": agent, "score": score, "success": score > 0}
+
+    history = [{"kind": "train", "step": 0, "agent": "learner", "score": 0, "success": False}]
+    history += [test(1, "learner", 10), test(1, "learner", 20), test(3, "learner", 100), test(3, "learner", 120)]
+    history += [test(4, "scripted:expert", 150), test(4, "scripted:expert", 170)]
+    table = agent_vs_expert({"S1": history, "S2": history[:5]})
+    got = {(r.participant, r.with_): (r.mean_score, r.n) for r in table.rename(columns={"with": "with_"}).itertuples()}
+    assert got == {("S1", "learner"): (110.0, 2), ("S1", "scripted:expert"): (160.0, 2), ("S2", "learner"): (110.0, 2)}
+    assert table["sem"].iloc[0] == pytest.approx(10.0)
+    assert plot_agent_vs_expert(table, tmp_path / "g.png").stat().st_size > 5_000

@@ -9,6 +9,10 @@ from trainers.checkpoint import save_checkpoint
 from trainers.sac import SACTrainer
 
 PROTOCOL = 'name = "co-learning"\n[[steps]]\nkind = "train"\ntrials = 2\nupdates_per_trial = 3\n'
+GROUP = (
+    'name = "pilot-group"\n[[steps]]\nkind = "train"\ntrials = 1\n[[steps]]\nkind = "test"\ntrials = 2\n'
+    '[[steps]]\nkind = "test"\ntrials = 2\nagent = "scripted:expert"\n'
+)
 
 
 def test_report_embeds_every_result_with_its_caption(tmp_path, capsys):
@@ -18,6 +22,9 @@ def test_report_embeds_every_result_with_its_caption(tmp_path, capsys):
         out = study / persona
         argv = ["train", "--protocol", str(tmp_path / "co.toml"), "--partner", f"scripted:{persona}", "--eager"]
         assert main([*argv, "--out", str(out), "--no-progress"]) == 0
+    (tmp_path / "group.toml").write_text(GROUP)
+    argv = ["train", "--protocol", str(tmp_path / "group.toml"), "--partner", "scripted:S3", "--eager", "--no-progress"]
+    assert main([*argv, "--out", str(study / "S3")]) == 0
     torch.manual_seed(0)
     agent = save_checkpoint(tmp_path / "a.pt", SACTrainer(), full=False)
     assert main(["testdrive", f"a={agent}", f"b={study / 'P1' / 'agent-tilt_x.pt'}", "--out", str(study / "td")]) == 0
@@ -29,11 +36,12 @@ def test_report_embeds_every_result_with_its_caption(tmp_path, capsys):
     assert main(["report", str(study), "-o", str(tmp_path / "report.html")]) == 0
     page = (tmp_path / "report.html").read_text()
     images = re.findall(r'src="data:image/png;base64,[A-Za-z0-9+/=]{1000,}"', page)
-    # 2 learning curves, the co-learning curve, correlation + spatial... (no --reference: 1), heat map, box plot
-    assert len(images) == 2 + 1 + 1 + 2
+    # 3 learning curves, the pilot-group bars, the co-learning curve, the correlation matrix (no --reference,
+    # so no spatial map), the cross-play heat map and box plot
+    assert len(images) == 3 + 1 + 1 + 1 + 2
     assert not re.search(r'(src|href)="(http|file|/)', page), "nothing outside the page"
     captions = ("protocol co-learning", "tilt_y: scripted:P1", "tilt_y: scripted:P2", "1,265,625 states", "seed 4")
-    for caption in (*captions, "Co-learning over"):
+    for caption in (*captions, "Co-learning over", "with the expert in its seat"):
         assert caption in page, caption
     assert "<table" in page and "mean_score" in page
 

@@ -87,3 +87,40 @@ def plot_relation(points: pd.DataFrame, path: str | Path) -> Path:
     axis.legend(fontsize=7)
     axis.grid(alpha=0.3)
     return save(fig, path)
+
+
+def agent_vs_expert(histories: Mapping[str, Sequence[dict[str, Any]]]) -> pd.DataFrame:
+    """Per participant (a pilot-group run): test score with their agent and with another player in its seat.
+
+    Rows: participant, with (``learner`` or the other player's spec), mean_score, sem, n; from the
+    last test step of each kind in the run.
+    """
+    rows = []
+    for participant, history in histories.items():
+        tests = pd.DataFrame([r for r in history if r["kind"] == "test"])
+        if tests.empty:
+            continue
+        for who, mine in tests.groupby("agent", sort=False):
+            last = mine[mine["step"] == mine["step"].max()]["score"]
+            sem = float(last.std(ddof=1) / np.sqrt(len(last))) if len(last) > 1 else float("nan")
+            rows.append({"participant": participant, "with": who, "mean_score": float(last.mean()), "sem": sem,
+                         "n": len(last)})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def plot_agent_vs_expert(table: pd.DataFrame, path: str | Path) -> Path:
+    plt = pyplot()
+    participants = list(dict.fromkeys(table["participant"]))
+    kinds = list(dict.fromkeys(table["with"]))
+    fig, axis = plt.subplots(figsize=(max(5.0, 1.5 + 0.9 * len(participants)), 3.8), dpi=110)
+    width = 0.8 / len(kinds)
+    for k, who in enumerate(kinds):
+        mine = table[table["with"] == who].set_index("participant").reindex(participants)
+        xs = np.arange(len(participants)) + (k - (len(kinds) - 1) / 2) * width
+        label = "with their agent" if who == "learner" else f"with {who} in the agent's seat"
+        axis.bar(xs, mine["mean_score"], width, yerr=mine["sem"].fillna(0), capsize=3, label=label)
+    axis.set_xticks(range(len(participants)), participants, rotation=30, ha="right", fontsize=8)
+    axis.set_ylabel("test score (mean ± SEM)")
+    axis.set_ylim(0, 200)
+    axis.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=len(kinds), frameon=False)
+    return save(fig, path)

@@ -20,7 +20,7 @@ from typing import Any
 import pandas as pd
 
 import coplay
-from coplay.analysis.curves import colearning_curve, plot_colearning_curve
+from coplay.analysis.curves import agent_vs_expert, colearning_curve, plot_agent_vs_expert, plot_colearning_curve
 
 
 def _image(path: Path, alt: str) -> str:
@@ -96,6 +96,22 @@ def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) 
     ]
 
 
+def _pilot_group_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) -> list[str]:
+    group = {
+        str(f.name): pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == "pilot-group"
+    }
+    table = agent_vs_expert(group)
+    if table.empty or table["with"].nunique() < 2:
+        return []
+    path = plot_agent_vs_expert(table, scratch / "agent_vs_expert.png")
+    return [
+        "<h2>Pilot group: with the agent, and with the expert in its seat</h2>",
+        _image(path, "score with the agent against with the expert"),
+        _table(table),
+        _caption(f"the last test of each kind in the pilot-group runs {sorted(group)}"),
+    ]
+
+
 def _testdrive_section(folder: Path, root: Path) -> list[str]:
     meta = json.loads((folder / "grid.json").read_text())
     parts = [f"<h2>Test-drive: {html.escape(str(folder.relative_to(root)))}</h2>"]
@@ -155,6 +171,7 @@ def build_report(root: str | Path) -> str:
     with tempfile.TemporaryDirectory() as scratch:
         if runs:
             body += _training_section(runs, root)
+            body += _pilot_group_section(runs, Path(scratch))
             body += _colearning_section(runs, Path(scratch))
         for folder in drives:
             body += _testdrive_section(folder, root)
