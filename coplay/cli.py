@@ -93,14 +93,8 @@ def _testdrive(args: argparse.Namespace) -> int:
     from coplay.analysis.testdrive_output import write_testdrive
     from partners.learned import LearnedPartner
 
-    sources: dict[str, str] = {}
-    for spec in args.agents:
-        name, sep, path = spec.rpartition("=")
-        path = path.removeprefix("learned:")
-        name = name if sep else f"{Path(path).parent.name}/{Path(path).stem}"
-        if name in sources:
-            raise ValueError(f"two agents are named {name!r}: name them, as in NAME=PATH")
-        sources[name] = path
+    named = _named_specs(args.agents, kind="learned", what="agents", form="NAME=PATH")
+    sources = {name: spec.removeprefix("learned:") for name, spec in named.items()}
     agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
     states = grid_states()
     actions = {}
@@ -113,16 +107,23 @@ def _testdrive(args: argparse.Namespace) -> int:
     return 0
 
 
-def _named_specs(specs: list[str]) -> dict[str, str]:
-    """``[NAME=]SPEC`` items by name; a learned agent is named after its folder and file by default."""
+def _named_specs(
+    specs: list[str], *, kind: str | None = None, what: str = "players", form: str = "NAME=SPEC"
+) -> dict[str, str]:
+    """``[NAME=]SPEC`` items by name; a learned agent is named after its folder and file by default.
+
+    With ``kind``, a spec without that prefix gets it (``coplay testdrive`` takes bare checkpoint paths).
+    """
     named: dict[str, str] = {}
     for item in specs:
         name, sep, spec = item.partition("=") if "=" in item.split(":", 1)[0] else ("", "", item)
+        if kind is not None and not spec.startswith(f"{kind}:"):
+            spec = f"{kind}:{spec}"
         if not sep:
-            kind, _, path = spec.partition(":")
-            name = f"{Path(path).parent.name}/{Path(path).stem}" if kind == "learned" else spec
+            spec_kind, _, path = spec.partition(":")
+            name = f"{Path(path).parent.name}/{Path(path).stem}" if spec_kind == "learned" else spec
         if name in named:
-            raise ValueError(f"two players are named {name!r}: name them, as in NAME=SPEC")
+            raise ValueError(f"two {what} are named {name!r}: name them, as in {form}")
         named[name] = spec
     return named
 

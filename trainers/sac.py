@@ -147,10 +147,7 @@ class SACTrainer(PartnerBase):
     def set_compile(self, compile: bool) -> None:
         """Switch between the compiled and the eager update (an execution choice: the state carries over)."""
         if compile != self.config.compile:
-            state = self.learner.state_dict()
-            self.config = self.config.replace(compile=compile)
-            self.learner = SACLearner(self.config)
-            self.learner.load_state_dict(state)
+            self._rebuild(self.config.replace(compile=compile), self.learner.state_dict())
 
     def set_buffer_size(self, size: int) -> None:
         """Change the buffer's capacity (0: keep every transition), keeping its most recent transitions."""
@@ -163,10 +160,14 @@ class SACTrainer(PartnerBase):
             rows = {k: _roll(v, cursor) for k, v in rows.items()}
         n = len(rows["observation"]) if rows else 0
         keep = min(n, size) if size else n
-        self.config = self.config.replace(buffer_size=size)
-        self.learner = SACLearner(self.config)
         state["buffer"] = {k: _tail(v, keep) for k, v in rows.items()} if keep else {}
         state["buffer_writer"] = {"_cursor": keep % size if size else keep, "_write_count": keep}
+        self._rebuild(self.config.replace(buffer_size=size), state)
+
+    def _rebuild(self, config: SACConfig, state: dict[str, Any]) -> None:
+        """A new learner for ``config``, continuing from ``state`` (a learner's state_dict)."""
+        self.config = config
+        self.learner = SACLearner(config)
         self.learner.load_state_dict(state)
 
     # -- state ----------------------------------------------------------------------------------

@@ -80,10 +80,13 @@ def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path) -> li
     return parts
 
 
+def _histories(runs: list[tuple[Path, dict[str, Any]]], protocol: str) -> dict[str, list[dict[str, Any]]]:
+    """The trial histories of the runs of ``protocol``, by folder name."""
+    return {f.name: pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == protocol}
+
+
 def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) -> list[str]:
-    co = {
-        str(f.name): pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == "co-learning"
-    }
+    co = _histories(runs, "co-learning")
     if len(co) < 2:
         return []
     curve = colearning_curve(co)
@@ -97,9 +100,7 @@ def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) 
 
 
 def _pilot_group_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) -> list[str]:
-    group = {
-        str(f.name): pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == "pilot-group"
-    }
+    group = _histories(runs, "pilot-group")
     table = agent_vs_expert(group)
     if table.empty or table["with"].nunique() < 2:
         return []
