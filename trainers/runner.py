@@ -70,7 +70,6 @@ class ProtocolRun:
         progress: bool = True,
         on_rest: Callable[[int], None] | None = None,
         loggers: list[Any] | None = None,
-        make_partner: Callable[[str, str], Partner] | None = None,
     ) -> None:
         self.protocol, self.env, self.seed = protocol, env, int(seed)
         self.seats = dict(seats)
@@ -86,7 +85,6 @@ class ProtocolRun:
         self.out = Path(out) if out is not None else None
         self.partner_specs = dict(partner_specs or {})
         self.progress, self.on_rest, self.loggers = progress, on_rest, list(loggers or [])
-        self._make_partner = make_partner
         self.position = 0  # steps of the schedule completed
         self.trials_played = 0  # training trials so far: each one's number picks its seeds
         self.history: list[dict[str, Any]] = []
@@ -165,8 +163,6 @@ class ProtocolRun:
         self._bar_text(f"test: {summary.success_rate:.0%} success, score {summary.mean_score:.1f}")
 
     def _partner(self, spec: str, seat: str) -> Partner:
-        if self._make_partner is not None:
-            return self._make_partner(spec, seat)
         from partners.registry import make_partner
 
         return make_partner(spec, self.env.config, seat=seat)
