@@ -85,24 +85,11 @@ def _fit_proxy(args: argparse.Namespace) -> int:
 
 
 def _testdrive(args: argparse.Namespace) -> int:
-    import time
-
-    from tqdm import tqdm
-
-    from coplay.analysis.testdrive import GRID_SIZE, drive, grid_states
-    from coplay.analysis.testdrive_output import write_testdrive
-    from partners.learned import LearnedPartner
+    from coplay.analysis.testdrive_output import run_testdrive
 
     named = _named_specs(args.agents, kind="learned", what="agents", form="NAME=PATH")
-    sources = {name: spec.removeprefix("learned:") for name, spec in named.items()}
-    agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
-    states = grid_states()
-    actions = {}
-    for name, agent in tqdm(agents.items(), desc="test-drive", unit="agent"):
-        start = time.perf_counter()
-        actions[name] = drive(agent, states)
-        tqdm.write(f"{name}: {GRID_SIZE:,} states in {time.perf_counter() - start:.2f} s")
-    written = write_testdrive(actions, args.out, reference=args.reference, sources=sources)
+    written = run_testdrive({name: spec.removeprefix("learned:") for name, spec in named.items()}, args.out,
+                            reference=args.reference)  # fmt: skip
     print("wrote " + ", ".join(str(p) for p in written.values()))
     return 0
 
@@ -131,48 +118,16 @@ def _named_specs(
 def _crossplay(args: argparse.Namespace) -> int:
     import random as stdlib_random
 
-    from tqdm import tqdm
+    from coplay.analysis.crossplay_output import run_crossplay
 
-    from coplay.analysis.crossplay import crossplay, schedule
-    from coplay.analysis.crossplay_output import write_crossplay
-    from coplay.env import SEATS, MazeEnv
-    from partners import make_partner
-
-    env = MazeEnv(preset=args.preset)
+    own = dict(item.split("=", 1) for item in args.own or [] if "=" in item)
+    if len(own) != len(args.own or []):
+        raise ValueError(f"--own takes PARTNER=AGENT items (their names in --partners and --agents), got {args.own}")
     seed = args.seed if args.seed is not None else stdlib_random.randrange(2**31)
-    agents, partners = _named_specs(args.agents), _named_specs(args.partners)
-    other = SEATS[1 - SEATS.index(args.seat)]
-    for spec in agents.values():  # every spec checked before any trial is played
-        make_partner(spec, env.config, seat=args.seat)
-        if args.swap:
-            make_partner(spec, env.config, seat=other)
-    for spec in partners.values():
-        make_partner(spec, env.config, seat=other)
-        if args.swap:
-            make_partner(spec, env.config, seat=args.seat)
-
-    def factory(spec: str) -> object:
-        return lambda seat: make_partner(spec, env.config, seat=seat)
-
-    blocks = schedule(list(agents), list(partners), seat=args.seat, seed=seed, order=args.order, swap=args.swap)
-    bar = tqdm(total=len(blocks), desc="cross-play", unit="block")
-
-    def on_block(block: object, summary: object) -> None:
-        bar.set_postfix_str(f"{block.partner} with {block.agent}: score {summary.mean_score:.0f}")
-        bar.update(1)
-
-    rows = crossplay(
-        {n: factory(s) for n, s in agents.items()},
-        {n: factory(s) for n, s in partners.items()},
-        trials=args.trials, seat=args.seat, seed=seed, order=args.order, swap=args.swap, env=env, on_block=on_block,
+    written = run_crossplay(
+        _named_specs(args.agents), _named_specs(args.partners), args.out,
+        trials=args.trials, seat=args.seat, seed=seed, order=args.order, swap=args.swap, own=own, preset=args.preset,
     )  # fmt: skip
-    bar.close()
-    settings = {
-        "seat": args.seat, "trials": args.trials, "order": args.order, "seed": seed, "swap": args.swap,
-        "preset": args.preset, "agents": agents, "partners": partners,
-        "orders": {p: [b.agent for b in blocks if b.partner == p and b.seat == args.seat] for p in partners},
-    }  # fmt: skip
-    written = write_crossplay(rows, args.out, settings)
     print(f"cross-play seed {seed}; wrote " + ", ".join(str(p) for p in written.values()))
     return 0
 
@@ -249,6 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
     cross.add_argument("--order", default="random", choices=["random", "given"], help="agent order per partner")
     cross.add_argument("--seed", type=int, help="seed of the orders and games (default: drawn, and recorded)")
     cross.add_argument("--swap", action="store_true", help="also play every pairing with the seats swapped")
+    cross.add_argument(
+        "--own",
+        nargs="+",
+        metavar="PARTNER=AGENT",
+        help="the paper's test: the partner plays their own agent first and last, and the agents nobody owns "
+        "in between (names as in --partners and --agents)",
+    )
     cross.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default paper)")
     cross.add_argument("--out", required=True, metavar="DIR", help="output folder")
     cross.set_defaults(run=_crossplay)

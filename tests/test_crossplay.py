@@ -27,6 +27,26 @@ def test_orders_are_shuffled_per_partner_and_reproducible_from_the_seed():
         schedule(AGENTS, ["p"], seat="tilt_x", seed=0, order="sorted")
 
 
+def test_own_agent_comes_first_and_last_with_the_unowned_agents_shuffled_between():
+    agents = ["mine_p", "mine_q", *AGENTS]
+    blocks = schedule(agents, ["p", "q", "r"], seat="tilt_x", seed=3, own={"p": "mine_p", "q": "mine_q"})
+    for partner, mine in (("p", "mine_p"), ("q", "mine_q")):
+        played = [b for b in blocks if b.partner == partner]
+        assert [b.agent for b in played[:: len(played) - 1]] == [mine, mine]
+        assert [b.role for b in played] == ["own-first", *["other"] * len(AGENTS), "own-last"]
+        assert sorted(b.agent for b in played[1:-1]) == AGENTS, "nobody else's own agent"
+        assert [b.position for b in played] == list(range(len(AGENTS) + 2))
+        assert played[0].seed != played[-1].seed, "the second block with the own agent is not a replay of the first"
+    assert sorted(b.agent for b in blocks if b.partner == "r") == sorted(agents), "no own agent: meets them all"
+    middles = {tuple(b.agent for b in blocks if b.partner == p and b.role == "other") for p in "pq"}
+    assert len(middles) == 2, "shuffled per partner"
+    assert schedule(agents, ["p", "q", "r"], seat="tilt_x", seed=3, own={"p": "mine_p", "q": "mine_q"}) == blocks
+    with pytest.raises(ValueError, match="not in the cross-play: \\['nobody'\\]"):
+        schedule(agents, ["p"], seat="tilt_x", seed=3, own={"nobody": "mine_p"})
+    with pytest.raises(ValueError, match="no others"):
+        schedule(["a"], ["p"], seat="tilt_x", seed=3, own={"p": "a"})
+
+
 def test_crossplay_plays_every_pairing_reproducibly():
     def maker(spec):
         return lambda seat: make_partner(spec, seat=seat)
@@ -56,3 +76,14 @@ def test_coplay_crossplay_writes_tables_figures_and_its_seed(tmp_path, capsys):
     assert isinstance(json.loads((tmp_path / "drawn" / "settings.json").read_text())["seed"], int)
     assert main(["crossplay", "--agents", "wizard", "--partners", "zero", "--out", str(out)]) == 2
     assert "unknown partner kind 'wizard'" in capsys.readouterr().err
+
+    own = tmp_path / "own"
+    argv = ["crossplay", "--agents", "mine=scripted:S4", "scripted:expert", "still=zero", "--partners", "scripted:S4"]
+    assert main([*argv, "--own", "scripted:S4=mine", "--trials", "2", "--seed", "1", "--out", str(own)]) == 0
+    agents = pd.read_csv(own / "agents.csv")
+    assert list(agents["agent"])[:: len(agents) - 1] == ["own, first", "own, last"]
+    assert set(agents["agent"]) == {"own, first", "own, last", "scripted:expert", "still"}
+    assert (agents["partners"] == 1).all()
+    assert json.loads((own / "settings.json").read_text())["own"] == {"scripted:S4": "mine"}
+    assert main([*argv, "--own", "mine", "--out", str(own)]) == 2
+    assert "--own takes PARTNER=AGENT" in capsys.readouterr().err

@@ -4,6 +4,11 @@ Each partner (a persona, a replay, a proxy, another agent) plays ``trials``
 trials with each agent in the agent's seat. As in the paper, the order of the
 agents is shuffled for each partner, from a seed that is recorded, so the
 same seed gives the same orders and the same games.
+
+With ``own`` (partner -> the name of their own agent) a partner plays the
+paper's test: their own agent first, every agent that is nobody's own in
+the shuffled order, and their own agent again last. Other partners' own
+agents are not played with them.
 """
 
 from __future__ import annotations
@@ -22,13 +27,17 @@ ORDERS = ("random", "given")
 
 @dataclass(frozen=True)
 class Block:
-    """``trials`` trials of one agent with one partner; ``position`` is its place in that partner's order."""
+    """``trials`` trials of one agent with one partner; ``position`` is its place in that partner's order.
+
+    ``role`` is ``own-first`` or ``own-last`` for a partner's own agent, else ``other``.
+    """
 
     partner: str
     agent: str
     position: int
     seat: str
     seed: int
+    role: str = "other"
 
 
 def _seed(seed: int, *words: int) -> int:
@@ -36,7 +45,14 @@ def _seed(seed: int, *words: int) -> int:
 
 
 def schedule(
-    agents: Sequence[str], partners: Sequence[str], *, seat: str, seed: int, order: str = "random", swap: bool = False
+    agents: Sequence[str],
+    partners: Sequence[str],
+    *,
+    seat: str,
+    seed: int,
+    order: str = "random",
+    swap: bool = False,
+    own: Mapping[str, str] | None = None,
 ) -> list[Block]:
     """Every (partner, agent) block in the order it is played: partner by partner, agents shuffled for each."""
     check_seat(seat)
@@ -44,15 +60,26 @@ def schedule(
         raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
     if not agents or not partners:
         raise ValueError("cross-play needs at least one agent and one partner")
+    own = dict(own or {})
+    unknown = sorted(set(own) - set(partners)) + sorted(set(own.values()) - set(agents))
+    if unknown:
+        raise ValueError(f"own agents name a partner or agent that is not in the cross-play: {unknown}")
+    shared = [a for a in agents if a not in own.values()]
+    if not shared:
+        raise ValueError("every agent is somebody's own: there are no others to test with")
     seats = [seat, SEATS[1 - SEATS.index(seat)]] if swap else [seat]
     blocks = []
     for p, partner in enumerate(partners):
-        ranks = (
-            np.random.default_rng(_seed(seed, p)).permutation(len(agents)) if order == "random" else range(len(agents))
-        )
-        for position, a in enumerate(ranks):
+        mine = shared if partner in own else list(agents)
+        ranks = np.random.default_rng(_seed(seed, p)).permutation(len(mine)) if order == "random" else range(len(mine))
+        played = [(mine[a], "other") for a in ranks]
+        if partner in own:
+            played = [(own[partner], "own-first"), *played, (own[partner], "own-last")]
+        for position, (agent, role) in enumerate(played):
             for s, agent_seat in enumerate(seats):
-                blocks.append(Block(partner, agents[a], position, agent_seat, _seed(seed, p, int(a), s)))
+                # The first block keeps the seeding of the plain schedule; the own agent's second block differs.
+                words = [p, agents.index(agent), s] + ([1] if role == "own-last" else [])
+                blocks.append(Block(partner, agent, position, agent_seat, _seed(seed, *words), role))
     return blocks
 
 
@@ -66,6 +93,7 @@ def crossplay(
     order: str = "random",
     swap: bool = False,
     env: MazeEnv | None = None,
+    own: Mapping[str, str] | None = None,
     on_block: Callable[[Block, Summary], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Play the schedule; one row per trial. ``agents`` and ``partners`` map names to ``make(seat) -> Partner``."""
@@ -73,7 +101,7 @@ def crossplay(
         raise ValueError(f"trials must be > 0, got {trials}")
     env = env or MazeEnv()
     rows = []
-    for block in schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap):
+    for block in schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap, own=own):
         other = SEATS[1 - SEATS.index(block.seat)]
         players = {block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)}
         results = run_trials(env, players, trials, seed=block.seed)
@@ -84,6 +112,7 @@ def crossplay(
                     "agent": block.agent,
                     "agent_seat": block.seat,
                     "position": block.position,
+                    "role": block.role,
                     "block_seed": block.seed,
                     "trial": r.trial,
                     "score": r.score,

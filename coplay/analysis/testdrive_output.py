@@ -14,6 +14,30 @@ from coplay.config import MazeConfig
 from coplay.plotting import pyplot, save
 
 
+def run_testdrive(
+    sources: Mapping[str, str | Path], out: str | Path, *, reference: str | None = None, progress: bool = True
+) -> dict[str, Path]:
+    """``coplay testdrive``: drive every agent ({name: checkpoint}) over the grid and write the results."""
+    import time
+
+    from tqdm import tqdm
+
+    from coplay.analysis.testdrive import drive, grid_states
+    from partners.learned import LearnedPartner
+
+    if reference is not None and reference not in sources:
+        raise ValueError(f"the reference {reference!r} is not among the agents {list(sources)}")
+    agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
+    states = grid_states()
+    actions = {}
+    for name, agent in tqdm(agents.items(), desc="test-drive", unit="agent", disable=not progress):
+        start = time.perf_counter()
+        actions[name] = drive(agent, states)
+        if progress:
+            tqdm.write(f"{name}: {GRID_SIZE:,} states in {time.perf_counter() - start:.2f} s")
+    return write_testdrive(actions, out, reference=reference, sources={n: str(p) for n, p in sources.items()})
+
+
 def write_testdrive(
     actions: Mapping[str, np.ndarray],
     out: str | Path,
