@@ -10,11 +10,10 @@ from typing import Any
 
 from coplay.config import PRESETS
 
-SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
-
 
 def add_parser(commands: Any) -> None:
     from partners import registry
+    from trainers.launch import SEAT_CHOICES
     from trainers.protocol import names
 
     train = commands.add_parser(
@@ -63,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     import torch
 
+    from trainers.launch import loggers, new_run
     from trainers.runner import ProtocolRun
 
     torch.set_num_threads(1)  # networks this small run fastest on one thread
@@ -80,66 +80,16 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("give --protocol NAME (or --resume DIR)")
         protocol = load_protocol(args.protocol)
         out = Path(args.out or f"runs/{protocol.name}-{args.seat}-s{args.seed}")
-        protocol_run = _new_run(protocol, args, out)
-    protocol_run.loggers = _loggers(out)
+        overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
+        protocol_run = new_run(
+            protocol, out, seat=args.seat, partner=args.partner, start=args.start, seed=args.seed,
+            preset=args.preset, sac=overrides, compile=not args.eager, progress=not args.no_progress,
+        )  # fmt: skip
+    protocol_run.loggers = loggers(out)
     print(f"coplay train: {protocol_run.protocol.name} -> {out}", file=sys.stderr)
     history = protocol_run.run()
     _report(history, out)
     return 0
-
-
-def _new_run(protocol: Any, args: argparse.Namespace, out: Path) -> Any:
-    import torch
-
-    from coplay.env import SEATS, MazeEnv
-    from partners.registry import make_partner
-    from trainers.checkpoint import load_trainer
-    from trainers.config import SACConfig
-    from trainers.runner import ProtocolRun
-    from trainers.sac import SACTrainer
-
-    env = MazeEnv(preset=args.preset)
-    learner_seats = list(SEATS) if args.seat == "both" else [args.seat]
-    if protocol.start == "checkpoint" and not args.start:
-        raise ValueError(
-            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
-            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
-        )
-    if args.start and len(learner_seats) != 1:
-        raise ValueError("--from starts one learner; it cannot be used with --seat both")
-    if args.seat == "both" and args.partner:
-        raise ValueError("with --seat both both seats learn: there is no --partner")
-    overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
-    overrides["compile"] = not args.eager
-    torch.manual_seed(args.seed)  # the networks' initial weights
-    seats: dict[str, Any] = {}
-    for seat in learner_seats:
-        if args.start:
-            trainer, _ = load_trainer(args.start)
-            if trainer.seat != seat:
-                raise ValueError(f"{args.start} is an agent for {trainer.seat}, not {seat}")
-            if trainer.maze != env.config:
-                raise ValueError(f"{args.start} was trained on another maze config than --preset {args.preset}")
-            trainer.set_compile(not args.eager)
-        else:
-            config = SACConfig.from_dict({**protocol.sac, **overrides, "buffer_size": protocol.buffer_size})
-            trainer = SACTrainer(config, seat=seat, maze=env.config, name=f"sac-{seat}")
-        seats[seat] = trainer
-    specs = {}
-    for seat in SEATS:
-        if seat not in seats:
-            specs[seat] = args.partner or protocol.partner or "scripted:expert"
-            seats[seat] = make_partner(specs[seat], env.config, seat=seat)
-    return ProtocolRun(
-        protocol, seats, env=env, seed=args.seed, out=out, partner_specs=specs, progress=not args.no_progress
-    )
-
-
-def _loggers(out: Path) -> list[Any]:
-    from torchrl.record.loggers.csv import CSVLogger
-    from torchrl.record.loggers.tensorboard import TensorboardLogger
-
-    return [CSVLogger("csv", log_dir=str(out / "logs")), TensorboardLogger("tensorboard", log_dir=str(out / "logs"))]
 
 
 def _report(history: list[dict[str, Any]], out: Path) -> None:

@@ -4,7 +4,9 @@ It recognises what coplay writes: training runs (``run.json`` with
 ``trials.csv`` and ``learning_curve.png``), test-drives (``grid.json``) and
 cross-plays (``settings.json``). Each section is captioned with what was run.
 With two or more co-learning runs it also draws the co-learning curve over
-them. Figures are embedded as base64 PNG, so the page needs nothing else.
+them; for a cross-play with own agents (``--own``) and a test-drive of them,
+the score against the correlation with the own agent. Figures are embedded
+as base64 PNG, so the page needs nothing else.
 """
 
 from __future__ import annotations
@@ -20,7 +22,15 @@ from typing import Any
 import pandas as pd
 
 import coplay
-from coplay.analysis.curves import agent_vs_expert, colearning_curve, plot_agent_vs_expert, plot_colearning_curve
+from coplay.analysis.curves import (
+    agent_vs_expert,
+    colearning_curve,
+    fit,
+    plot_agent_vs_expert,
+    plot_colearning_curve,
+    plot_relation,
+    relation,
+)
 
 
 def _image(path: Path, alt: str) -> str:
@@ -126,20 +136,52 @@ def _testdrive_section(folder: Path, root: Path) -> list[str]:
     return parts
 
 
-def _crossplay_section(folder: Path, root: Path) -> list[str]:
+def _crossplay_section(folder: Path, root: Path, drives: list[Path], scratch: Path) -> list[str]:
     settings = json.loads((folder / "settings.json").read_text())
     parts = [f"<h2>Cross-play: {html.escape(str(folder.relative_to(root)))}</h2>"]
     for name in ("heatmap.png", "boxplot.png"):
         if (folder / name).exists():
             parts.append(_image(folder / name, name))
     parts.append(_table(pd.read_csv(folder / "summary.csv")))
+    own = settings.get("own") or {}
+    order = "own agent first and last, the others " if own else ""
     parts.append(
         _caption(
-            f"agents in {settings['seat']}, {settings['trials']} trials a pairing, order {settings['order']}, "
+            f"agents in {settings['seat']}, {settings['trials']} trials a pairing, order {order}{settings['order']}, "
             f"seed {settings['seed']}, seats swapped too: {settings['swap']}; orders: {settings['orders']}"
         )
     )
+    if (folder / "agents.csv").exists():
+        parts.append("<h3>Each agent over partners</h3>")
+        parts.append(_table(pd.read_csv(folder / "agents.csv")))
+        parts.append(_caption("each partner's mean score with the agent; mean and SEM of those over the partners"))
+    if own:
+        parts += _relation_part(folder, own, drives, root, scratch)
     return parts
+
+
+def _relation_part(folder: Path, own: dict[str, str], drives: list[Path], root: Path, scratch: Path) -> list[str]:
+    """Score against the test-drive correlation with the own agent, from the first test-drive that has them all."""
+    for drive in drives:
+        matrix = pd.read_csv(drive / "correlation.csv", index_col=0)
+        if set(own.values()) <= set(matrix.index):
+            break
+    else:
+        return [_caption("no test-drive here holds every own agent: the score-correlation relation is not drawn")]
+    points = relation(pd.read_csv(folder / "trials.csv"), matrix, own)
+    try:
+        slope, _, r = fit(points)
+    except ValueError as error:
+        return [_caption(f"score against correlation with the own agent not drawn: {error}")]
+    path = plot_relation(points, scratch / f"relation-{len(list(scratch.iterdir()))}.png")
+    return [
+        "<h3>Score against correlation with the participant's own agent</h3>",
+        _image(path, "cross-play score against test-drive correlation with the own agent"),
+        _caption(
+            f"{len(points)} (participant, agent) points, correlations from {drive.relative_to(root)}: "
+            f"fitted slope {slope:.1f} score per unit correlation, Pearson r = {r:.2f}"
+        ),
+    ]
 
 
 STYLE = """
@@ -177,6 +219,6 @@ def build_report(root: str | Path) -> str:
         for folder in drives:
             body += _testdrive_section(folder, root)
         for folder in plays:
-            body += _crossplay_section(folder, root)
+            body += _crossplay_section(folder, root, drives, Path(scratch))
     head = f"<meta charset='utf-8'><title>coplay report: {html.escape(root.name)}</title><style>{STYLE}</style>"
     return f"<!DOCTYPE html>\n<html><head>{head}</head><body>\n" + "\n".join(body) + "\n</body></html>\n"

@@ -82,6 +82,9 @@ def plot_matrix(names: list[str], matrix: np.ndarray, path: Path) -> Path:
     return save(fig, path)
 
 
+PANELS_PER_ROW = 5
+
+
 def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, config: MazeConfig) -> Path:
     """Per agent, its correlation with ``reference`` in each tray cell, over the tray with its walls and goal."""
     plt = pyplot()
@@ -90,9 +93,11 @@ def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, co
     xs, ys = GRID[0].values, GRID[1].values
     half_cell = (xs[1] - xs[0]) / 2
     extent = (xs[0] - half_cell, xs[-1] + half_cell, ys[0] - half_cell, ys[-1] + half_cell)
-    fig, axes = plt.subplots(1, len(cells), figsize=(3.6 * len(cells) + 0.8, 3.8), dpi=110, squeeze=False)
+    rows, columns = -(-len(cells) // PANELS_PER_ROW), min(len(cells), PANELS_PER_ROW)
+    size = (3.2 * columns + 1.0, 3.2 * rows + 0.2)
+    fig, axes = plt.subplots(rows, columns, figsize=size, dpi=110, squeeze=False, layout="constrained")
     image = None
-    for axis, (name, grid) in zip(axes[0], cells.items(), strict=True):
+    for axis, (name, grid) in zip(axes.flat, cells.items(), strict=False):
         # grid is [x, y]: imshow wants rows = y, with y up.
         image = axis.imshow(grid.T, origin="lower", extent=extent, vmin=-1, vmax=1, cmap="RdBu_r")
         h = config.half_size
@@ -105,6 +110,9 @@ def plot_spatial(cells: Mapping[str, np.ndarray], reference: str, path: Path, co
         axis.set_aspect("equal")
         axis.set_title(f"{name} vs {reference}", fontsize=8)
         axis.set_xlabel("x (m)")
-    axes[0][0].set_ylabel("y (m)")
-    fig.colorbar(image, ax=axes[0].tolist(), label="correlation within the cell")
-    return save(fig, path, tight=False)  # the colour bar spans the panels: tight_layout would fight it
+    for axis in axes.flat[len(cells) :]:
+        axis.set_visible(False)
+    for row in axes:
+        row[0].set_ylabel("y (m)")
+    fig.colorbar(image, ax=axes.ravel().tolist(), label="correlation within the cell")
+    return save(fig, path, tight=False)  # constrained layout places the shared colour bar; tight_layout would fight it

@@ -1,0 +1,117 @@
+"""Setting up a protocol run from specs: what ``coplay train`` and ``coplay study`` both do.
+
+``new_run`` builds the learners (untrained, or from a checkpoint) and the
+partners for a protocol; ``train`` runs one to the end in a folder, resuming
+it if the folder holds an unfinished run and leaving it alone if it holds a
+finished one, so a long study can be restarted where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from coplay.env import SEATS, MazeEnv
+from partners.registry import make_partner
+from trainers.checkpoint import load_trainer
+from trainers.config import SACConfig
+from trainers.protocol import Protocol
+from trainers.runner import RUN_FILE, ProtocolRun
+from trainers.sac import SACTrainer
+
+SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
+
+
+def new_run(
+    protocol: Protocol,
+    out: str | Path | None,
+    *,
+    seat: str = "tilt_x",
+    partner: str | None = None,
+    start: str | Path | None = None,
+    seed: int = 0,
+    preset: str = "paper",
+    sac: Mapping[str, Any] | None = None,
+    compile: bool = True,
+    progress: bool = True,
+) -> ProtocolRun:
+    """A ``ProtocolRun`` of ``protocol`` with a learner in ``seat`` (or ``both``) and ``partner`` in the other.
+
+    ``start`` is an agent checkpoint to start from (a protocol with ``start =
+    "checkpoint"`` needs one); ``sac`` overrides the protocol's SAC settings.
+    """
+    if seat not in SEAT_CHOICES:
+        raise ValueError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
+    env = MazeEnv(preset=preset)
+    learner_seats = list(SEATS) if seat == "both" else [seat]
+    if protocol.start == "checkpoint" and not start:
+        raise ValueError(
+            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
+            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
+        )
+    if start and len(learner_seats) != 1:
+        raise ValueError("--from starts one learner; it cannot be used with --seat both")
+    if seat == "both" and partner:
+        raise ValueError("with --seat both both seats learn: there is no --partner")
+    torch.manual_seed(seed)  # the networks' initial weights
+    seats: dict[str, Any] = {}
+    for learner_seat in learner_seats:
+        if start:
+            trainer, _ = load_trainer(start)
+            if trainer.seat != learner_seat:
+                raise ValueError(f"{start} is an agent for {trainer.seat}, not {learner_seat}")
+            if trainer.maze != env.config:
+                raise ValueError(f"{start} was trained on another maze config than --preset {preset}")
+            trainer.set_compile(compile)
+        else:
+            settings = {**protocol.sac, **(sac or {}), "compile": compile, "buffer_size": protocol.buffer_size}
+            trainer = SACTrainer(
+                SACConfig.from_dict(settings), seat=learner_seat, maze=env.config, name=f"sac-{learner_seat}"
+            )
+        seats[learner_seat] = trainer
+    specs = {}
+    for other in SEATS:
+        if other not in seats:
+            specs[other] = partner or protocol.partner or "scripted:expert"
+            seats[other] = make_partner(specs[other], env.config, seat=other)
+    return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress)
+
+
+def loggers(out: Path) -> list[Any]:
+    """TorchRL's CSV and TensorBoard loggers, writing into ``out/logs``."""
+    from torchrl.record.loggers.csv import CSVLogger
+    from torchrl.record.loggers.tensorboard import TensorboardLogger
+
+    return [CSVLogger("csv", log_dir=str(out / "logs")), TensorboardLogger("tensorboard", log_dir=str(out / "logs"))]
+
+
+def finished(out: str | Path) -> bool:
+    """Whether ``out`` holds a run that has done every step of its protocol."""
+    about = Path(out) / "run.json"
+    if not about.exists():
+        return False
+    facts = json.loads(about.read_text())
+    return facts["steps_done"] == facts["steps"]
+
+
+def train(protocol: Protocol, out: str | Path, *, compile: bool = True, **setup: Any) -> str:
+    """Run ``protocol`` to its end in ``out``: ``"done"`` if it already was, ``"resumed"`` or ``"new"``.
+
+    ``setup`` is ``new_run``'s keywords; a resumed run keeps the set-up it was started with.
+    """
+    out = Path(out)
+    if finished(out):
+        return "done"
+    if (out / RUN_FILE).exists():
+        run, how = ProtocolRun.resume(out, progress=setup.get("progress", True)), "resumed"
+        for learner in run.learners.values():
+            learner.set_compile(compile)
+    else:
+        run, how = new_run(protocol, out, compile=compile, **setup), "new"
+    run.loggers = loggers(out)
+    run.run()
+    return how
