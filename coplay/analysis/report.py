@@ -15,6 +15,7 @@ import base64
 import html
 import json
 import platform
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -43,11 +44,36 @@ def _caption(text: str) -> str:
 
 
 def _table(frame: pd.DataFrame, *, index: bool = False) -> str:
-    return frame.to_html(float_format=lambda v: f"{v:.3f}", border=0, classes="table", index=index)
+    table = frame.to_html(float_format=lambda v: f"{v:.3f}", border=0, classes="table", index=index, na_rep="")
+    return f'<div class="wide">{table}</div>'  # a 20-agent matrix scrolls instead of running off the page
+
+
+def _natural(path: Path) -> list[Any]:
+    """A sort key that puts S2 before S10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", str(path))]
+
+
+def _study_section(study: dict[str, Any]) -> list[str]:
+    """What ``coplay study`` ran: its config, its agents and the wall time of each part."""
+    agents = pd.DataFrame([{"agent": name, **facts} for name, facts in study["agents"].items()])
+    agents["protocol"] = [Path(p).stem for p in agents["protocol"]]
+    for name, facts in study.get("runs", {}).items():
+        agents.loc[agents["agent"] == name, "seconds"] = f"{facts['seconds']:.0f}"
+    seconds = ", ".join(f"{part} {value:.0f} s" for part, value in study.get("seconds", {}).items())
+    return [
+        "<h2>The study</h2>",
+        _caption(
+            f"config {study['config_source']}, coplay {study['coplay_version']}, {study.get('jobs')} processes; "
+            f"wall time: {seconds or 'not finished'}"
+        ),
+        _table(agents),
+        f"<details><summary>config</summary><pre>{html.escape(study['config_text'])}</pre></details>",
+    ]
 
 
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
-    folders = sorted({p.parent for p in root.rglob("run.json")} | {p.parent for p in root.rglob("run.pt")})
+    found = {p.parent for p in root.rglob("run.json")} | {p.parent for p in root.rglob("run.pt")}
+    folders = sorted(found, key=_natural)
     return [(folder, _about(folder)) for folder in folders if (folder / "trials.csv").exists()]
 
 
@@ -74,8 +100,10 @@ def _about(folder: Path) -> dict[str, Any]:
     }
 
 
-def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path) -> list[str]:
-    parts = ["<h2>Training runs</h2>"]
+def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path, heading: str) -> list[str]:
+    if not runs:
+        return []
+    parts = [f"<h2>{html.escape(heading)}</h2>"]
     for folder, about in runs:
         seats = ", ".join(f"{s}: {who}" for s, who in about["seats"].items())
         parts.append(f"<h3>{html.escape(str(folder.relative_to(root)))}</h3>")
@@ -105,7 +133,7 @@ def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) 
         "<h2>Co-learning over participants</h2>",
         _image(path, "co-learning curve"),
         _table(curve),
-        _caption(f"success per 10-trial block, mean and SEM over the co-learning runs {sorted(co)}"),
+        _caption(f"success per 10-trial block, mean and SEM over the co-learning runs {list(co)}"),
     ]
 
 
@@ -119,7 +147,7 @@ def _pilot_group_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path)
         "<h2>Pilot group: with the agent, and with the expert in its seat</h2>",
         _image(path, "score with the agent against with the expert"),
         _table(table),
-        _caption(f"the last test of each kind in the pilot-group runs {sorted(group)}"),
+        _caption(f"the last test of each kind in the pilot-group runs {list(group)}"),
     ]
 
 
@@ -188,6 +216,7 @@ STYLE = """
 body { font-family: sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
 img { max-width: 100%; display: block; margin: 1em 0; }
 .caption { color: #555; font-size: 0.9em; }
+.wide { overflow-x: auto; }
 table.table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
 table.table td, table.table th { padding: 2px 8px; border-bottom: 1px solid #ddd; text-align: right; }
 """
@@ -211,14 +240,18 @@ def build_report(root: str | Path) -> str:
     versions = f"coplay {coplay.__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
     versions += f"Python {platform.python_version()}"
     body = [f"<h1>coplay report: {html.escape(root.name)}</h1>", _caption(f"{root.resolve()}; {versions}")]
+    if (root / "study.json").exists():
+        body += _study_section(json.loads((root / "study.json").read_text()))
+    pilots = [(folder, about) for folder, about in runs if about["protocol"] == "pilot"]
     with tempfile.TemporaryDirectory() as scratch:
-        if runs:
-            body += _training_section(runs, root)
-            body += _pilot_group_section(runs, Path(scratch))
-            body += _colearning_section(runs, Path(scratch))
-        for folder in drives:
-            body += _testdrive_section(folder, root)
+        # The paper's figures first (SPEC item 7), in the order of its experiments; every other run last.
+        body += _training_section(pilots, root, "The pilot: learning curve")
+        body += _pilot_group_section(runs, Path(scratch))
+        body += _colearning_section(runs, Path(scratch))
         for folder in plays:
             body += _crossplay_section(folder, root, drives, Path(scratch))
+        for folder in drives:
+            body += _testdrive_section(folder, root)
+        body += _training_section([r for r in runs if r not in pilots], root, "Training runs")
     head = f"<meta charset='utf-8'><title>coplay report: {html.escape(root.name)}</title><style>{STYLE}</style>"
     return f"<!DOCTYPE html>\n<html><head>{head}</head><body>\n" + "\n".join(body) + "\n</body></html>\n"
