@@ -143,6 +143,54 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _curves(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from coplay.analysis.curves import colearning_curve, history_of, plot_colearning_curve
+    from trainers.curves import block_success, plot_runs
+
+    if args.block <= 0:
+        raise ValueError(f"--block must be > 0, got {args.block}")
+    named = {}
+    for item in args.sources:
+        name, sep, folder = item.partition("=")
+        name, folder = (name, folder) if sep else (Path(item).name, item)
+        if name in named:
+            raise ValueError(f"two sources are named {name!r}: name them, as in NAME=DIR")
+        named[name] = folder
+    histories = {name: history_of(folder) for name, folder in named.items()}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    blocks = [{"source": n, "block": k + 1, "success": b} for n, h in histories.items()
+              for k, b in enumerate(block_success(h, args.block))]  # fmt: skip
+    pd.DataFrame(blocks).to_csv(out / "blocks.csv", index=False)
+    curve = colearning_curve(histories, args.block)
+    curve.to_csv(out / "colearning_curve.csv", index=False)
+    written = [out / "blocks.csv", out / "colearning_curve.csv"]
+    if not curve.empty:
+        written.append(plot_colearning_curve(curve, out / "colearning_curve.png"))
+    tests = plot_runs(histories, out / "test_curves.png", title="mean test score over training")
+    written += [tests] if tests else []
+    print(curve.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from coplay.analysis.study_config import config_path, load_study_config
+
+    if args.show_config:
+        print(config_path(args.show_config).read_text(), end="")
+        return 0
+    if not args.config:
+        raise ValueError("give --config NAME|FILE (or --show-config NAME)")
+    config = load_study_config(args.config)
+    from coplay.analysis.study import run_study
+
+    run_study(config, args.out or f"runs/study-{config.name}", jobs=args.jobs, progress=not args.no_progress)
+    return 0
+
+
 def partner_help() -> str:
     from partners import registry
 
@@ -219,6 +267,28 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("folder", metavar="DIR", help="a folder of training runs, test-drives and cross-plays")
     report.add_argument("-o", "--output", default="report.html", help="the HTML file (default %(default)s)")
     report.set_defaults(run=_report)
+
+    curves = commands.add_parser(
+        "curves", help="learning curves over training runs or recorded sessions: success per block, test scores"
+    )
+    curves.add_argument("sources", nargs="+", metavar="[NAME=]DIR", help="training-run or recording folders")
+    curves.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    curves.add_argument("--block", type=int, default=10, help="training trials per block (default %(default)s)")
+    curves.set_defaults(run=_curves)
+
+    study = commands.add_parser(
+        "study",
+        help="the paper's whole study in simulation: training runs, cross-play, test-drive and the report",
+        description="Runs a study config: `paper` (the paper's study; about TODO on 2 cores), `small` (every part, "
+        "a few trials each) or a TOML file of your own (start from --show-config paper). Running it again into the "
+        "same --out continues an interrupted study.",
+    )
+    study.add_argument("--config", metavar="NAME|FILE", help="a shipped study (paper, small) or a TOML file")
+    study.add_argument("--out", metavar="DIR", help="output folder (default runs/study-NAME)")
+    study.add_argument("--jobs", type=int, help="processes for the training runs (default: the config's)")
+    study.add_argument("--show-config", metavar="NAME", help="print a shipped study config and exit")
+    study.add_argument("--no-progress", action="store_true", help="no progress bars")
+    study.set_defaults(run=_study)
 
     from trainers.command import add_parser as add_train_parser
 

@@ -55,3 +55,29 @@ def test_agent_vs_expert_takes_the_last_test_of_each_kind(tmp_path):
     assert got == {("S1", "learner"): (110.0, 2), ("S1", "scripted:expert"): (160.0, 2), ("S2", "learner"): (110.0, 2)}
     assert table["sem"].iloc[0] == pytest.approx(10.0)
     assert plot_agent_vs_expert(table, tmp_path / "g.png").stat().st_size > 5_000
+
+
+def test_coplay_curves_reads_training_runs_and_recordings(tmp_path, capsys):
+    from coplay import recording
+    from coplay.cli import main
+
+    recorded = tmp_path / "session"
+    assert main(["play", "--trials", "4", "--record", str(recorded), "--no-render", "--out", str(tmp_path)]) == 0
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"kind": "train", "step": 0, "agent": "learner", "success": w, "score": 150.0 * w} for w in (0, 0, 1, 1)]
+    rows += [{"kind": "test", "step": 1, "agent": "learner", "success": 1, "score": 160.0, "agent_frames": 400}] * 2
+    pd.DataFrame(rows).to_csv(run / "trials.csv", index=False)
+    assert main(["curves", f"human={recorded}", str(run), "--block", "2", "--out", str(tmp_path / "c")]) == 0
+    blocks = pd.read_csv(tmp_path / "c" / "blocks.csv")
+    assert blocks[blocks["source"] == "run"]["success"].tolist() == [0.0, 1.0]
+    wins = [bool(t.entry["success"]) for t in recording.load(recorded).trials]
+    expected = [np.mean(wins[:2]), np.mean(wins[2:])]
+    assert blocks[blocks["source"] == "human"]["success"].tolist() == expected
+    curve = pd.read_csv(tmp_path / "c" / "colearning_curve.csv")
+    assert curve["mean_success"].tolist() == pytest.approx([expected[0] / 2, (expected[1] + 1) / 2])
+    assert curve["n"].tolist() == [2, 2]
+    for figure in ("colearning_curve.png", "test_curves.png"):
+        assert (tmp_path / "c" / figure).stat().st_size > 5_000
+    assert main(["curves", str(tmp_path), "--out", str(tmp_path / "d")]) == 2
+    assert "neither a training run (trials.csv) nor a recording" in capsys.readouterr().err

@@ -3,6 +3,8 @@
 - ``colearning_curve``: success per 10-trial block of training, mean and SEM
   over participants (SPEC item 7), from each participant's trial history
   (a training run's ``trials.csv``).
+- ``history_of``: a trial history from a training run's folder or from a
+  recorded session (every complete recorded trial counts as training play).
 - ``relation``: per participant and test agent, the participant's cross-play
   score with that agent against the test-drive correlation of that agent
   with the participant's own agent; with the fitted line and Pearson's r.
@@ -19,6 +21,20 @@ import pandas as pd
 
 from coplay.plotting import pyplot, save
 from trainers.curves import block_success
+
+
+def history_of(folder: str | Path) -> list[dict[str, Any]]:
+    """The trial history in ``folder``: a training run's ``trials.csv``, or a recording's complete trials."""
+    from coplay import recording
+
+    folder = Path(folder)
+    if (folder / "trials.csv").exists():
+        return pd.read_csv(folder / "trials.csv").to_dict("records")
+    if (folder / recording.MANIFEST).exists():
+        trials = [t for t in recording.load(folder).trials if t.complete]
+        return [{"kind": "train", "trial": t.index, "score": t.entry["score"], "success": bool(t.entry["success"])}
+                for t in trials]  # fmt: skip
+    raise ValueError(f"{folder}: neither a training run (trials.csv) nor a recording ({recording.MANIFEST})")
 
 
 def colearning_curve(histories: Mapping[str, Sequence[dict[str, Any]]], block: int = 10) -> pd.DataFrame:
@@ -59,7 +75,8 @@ def fit(points: pd.DataFrame) -> tuple[float, float, float]:
     if len(points) < 2 or np.ptp(x) == 0:
         raise ValueError("a trend needs at least two points with different correlations")
     slope, intercept = np.polyfit(x, y, 1)
-    return float(slope), float(intercept), float(np.corrcoef(x, y)[0, 1])
+    r = float(np.corrcoef(x, y)[0, 1]) if np.ptp(y) > 0 else float("nan")  # all scores equal: r is undefined
+    return float(slope), float(intercept), r
 
 
 def plot_colearning_curve(curve: pd.DataFrame, path: str | Path) -> Path:

@@ -1,0 +1,155 @@
+"""``coplay study``: the paper's whole study in simulation, scripted personas as its participants.
+
+From a config (``coplay.analysis.study_config``) it runs, in ``out``:
+
+1. the training runs, in parallel over processes: the pilot, the pilot
+   group (agents S1..S10), the expert's agent, the pre-trained agent, and,
+   once that exists, co-learning per participant starting from it;
+2. the cross-play test: each co-learning participant with their own agent
+   first and last and the listed agents (S1, S5, S7, the expert's) between;
+3. the test-drive of every agent, against the pre-trained one;
+4. ``report.html`` over all of it.
+
+Every training run checkpoints itself, so running the same config into the
+same folder again continues where it stopped and skips what is finished.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from coplay.analysis.study_config import Run, StudyConfig
+
+STUDY_FILE = "study.json"
+
+
+def _agent_file(out: Path, run: Run, seat: str) -> Path:
+    return out / run.folder / f"agent-{seat}.pt"
+
+
+def _train_one(
+    run: Run, start: Path | None, out: str, seat: str, preset: str, sac: dict[str, Any], compile: bool
+) -> tuple[str, float]:
+    """One training run (in a worker process): how it went (new, resumed, done) and its wall time."""
+    import logging
+
+    import torch
+
+    from trainers.launch import train
+    from trainers.protocol import load_protocol
+
+    torch.set_num_threads(1)  # one core per run: the networks are tiny and the runs are many
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    began = time.perf_counter()
+    how = train(
+        load_protocol(run.protocol), Path(out) / run.folder, seat=seat, partner=run.partner, start=start,
+        seed=run.seed, preset=preset, sac=sac, compile=compile, progress=False,
+    )  # fmt: skip
+    return how, time.perf_counter() - began
+
+
+def _check_folder(config: StudyConfig, out: Path) -> None:
+    """A folder holds one study: the same config may continue it, another may not overwrite it."""
+    path = out / STUDY_FILE
+    if path.exists():
+        before = json.loads(path.read_text())
+        if before.get("config_text") != config.text:
+            raise FileExistsError(
+                f"{out} holds a study of another config ({before.get('config_source')}): choose another --out"
+            )
+
+
+def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:
+    import coplay
+
+    facts = {
+        "config_source": config.source, "config_text": config.text, "coplay_version": coplay.__version__,
+        "agents": {r.agent: {"folder": r.folder, "protocol": r.protocol, "partner": r.partner, "seed": r.seed,
+                             "start_from": r.start_from} for r in config.runs},
+        **state,
+    }  # fmt: skip
+    tmp = out / f"{STUDY_FILE}.tmp"
+    tmp.write_text(json.dumps(facts, indent=1))
+    tmp.replace(out / STUDY_FILE)
+
+
+def _train_all(config: StudyConfig, out: Path, jobs: int, say: Callable[[str], None], progress: bool) -> dict:
+    """Every training run, each as soon as the run it starts from is done; {agent: facts}."""
+    from tqdm import tqdm
+
+    done: dict[str, dict[str, Any]] = {}
+    needed = {run.start_from for run in config.runs}
+    waiting = sorted(config.runs, key=lambda run: run.agent not in needed)  # what others start from goes first
+    bar = tqdm(total=len(waiting), desc="training runs", unit="run", disable=not progress)
+    arguments = (str(out), config.seat, config.preset, config.sac, config.compile)
+    context = get_context("spawn")  # a fresh interpreter per worker: no forked torch threads or open files
+    with ProcessPoolExecutor(jobs, mp_context=context) as pool:
+        running: dict[Future, Run] = {}
+        while waiting or running:
+            for run in [r for r in waiting if r.start_from is None or r.start_from in done]:
+                waiting.remove(run)
+                start = _agent_file(out, config.run(run.start_from), config.seat) if run.start_from else None
+                running[pool.submit(_train_one, run, start, *arguments)] = run
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                run = running.pop(future)
+                how, seconds = future.result()  # a failed run stops the study with its own error
+                done[run.agent] = {"folder": run.folder, "how": how, "seconds": round(seconds, 1)}
+                bar.update(1)
+                say(f"{run.agent}: {run.folder} {how if how == 'done' else f'trained in {seconds:.0f} s'}")
+    bar.close()
+    return done
+
+
+def run_study(
+    config: StudyConfig, out: str | Path, *, jobs: int | None = None, progress: bool = True
+) -> dict[str, Any]:
+    """Run the whole study into ``out``; the facts written to ``out/study.json`` (wall times included)."""
+    from coplay.analysis.crossplay_output import run_crossplay
+    from coplay.analysis.report import build_report
+    from coplay.analysis.testdrive_output import run_testdrive
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_folder(config, out)
+    jobs = jobs or config.jobs or os.cpu_count() or 1
+
+    def say(text: str) -> None:
+        print(f"coplay study: {text}", file=sys.stderr)
+
+    state: dict[str, Any] = {"jobs": jobs, "seconds": {}}
+    began = time.perf_counter()
+    say(f"{config.name}: {len(config.runs)} training runs on {jobs} processes -> {out}")
+    _write_state(out, config, state)
+    state["runs"] = _train_all(config, out, jobs, say, progress)
+    state["seconds"]["training"] = round(time.perf_counter() - began, 1)
+    _write_state(out, config, state)
+    files = {r.agent: _agent_file(out, r, config.seat) for r in config.runs}
+    if config.crossplay is not None:
+        began_part = time.perf_counter()
+        cp = config.crossplay
+        agents = {name: f"learned:{files[name]}" for name in (*config.participants, *cp["agents"])}
+        written = run_crossplay(
+            agents, config.participants, out / "crossplay", trials=cp["trials"], seat=config.seat, seed=cp["seed"],
+            order=cp["order"], own={p: p for p in config.participants}, preset=config.preset, progress=progress,
+        )  # fmt: skip
+        state["seconds"]["crossplay"] = round(time.perf_counter() - began_part, 1)
+        say(f"cross-play written to {written['summary'].parent}")
+    if config.testdrive is not None:
+        began_part = time.perf_counter()
+        run_testdrive(files, out / "testdrive", reference=config.testdrive.get("reference"), progress=progress)
+        state["seconds"]["testdrive"] = round(time.perf_counter() - began_part, 1)
+        say(f"test-drive of {len(files)} agents written to {out / 'testdrive'}")
+    (out / "report.html").write_text(build_report(out))
+    state["seconds"]["total"] = round(time.perf_counter() - began, 1)
+    _write_state(out, config, state)
+    say(f"report: {out / 'report.html'}; {state['seconds']['total']:.0f} s in all")
+    return state

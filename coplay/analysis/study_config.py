@@ -1,0 +1,189 @@
+"""A study's config (TOML): who the participants are, which protocol each part runs, what is compared.
+
+Shipped configs are in ``coplay/analysis/studies/``: ``paper`` (the paper's
+whole study) and ``small`` (the same parts, a few trials each, for CI and a
+first look). ``coplay study --show-config NAME`` prints one to copy. Every
+part is optional; a protocol is a shipped protocol's name or a TOML file's
+path, relative to the config's folder. A participant is a persona's name
+(``S1``, played as ``scripted:S1``) or ``NAME=SPEC`` for any partner spec.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from coplay.env import SEATS
+
+# Each training part: its config table, the agent name (None: the participant's name), the folder.
+TRAINING_PARTS = {
+    "pilot": ("pilot", "pilot"),
+    "pilot_group": (None, "pilot-group"),
+    "expert": ("expert", "expert-agent"),
+    "pretrained": ("pretrained", "pretrain"),
+    "co_learning": (None, "co-learning"),
+}
+SINGLE = ("pilot", "expert", "pretrained")  # parts with one participant; the others have a list
+TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "preset", "sac", *TRAINING_PARTS,
+            "crossplay", "testdrive"}  # fmt: skip
+PART_KEYS = {"protocol", "participant", "participants"}
+CROSSPLAY_KEYS = {"agents", "trials", "order", "seed"}
+TESTDRIVE_KEYS = {"reference"}
+
+
+class StudyConfigError(ValueError):
+    """A study config that is missing, not TOML, or not a valid study."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of the study: ``agent`` is the name its agent goes by in cross-play and test-drive."""
+
+    agent: str
+    part: str
+    folder: str
+    protocol: str  # a name or a resolved path
+    partner: str
+    seed: int
+    start_from: str | None = None  # the agent whose checkpoint it starts from
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    name: str
+    runs: tuple[Run, ...]
+    participants: dict[str, str]  # co-learning participants: name -> spec (cross-play partners)
+    seed: int = 0
+    seat: str = "tilt_x"
+    jobs: int = 0
+    compile: bool = True
+    preset: str = "paper"
+    sac: dict[str, Any] = field(default_factory=dict)
+    crossplay: dict[str, Any] | None = None
+    testdrive: dict[str, Any] | None = None
+    description: str = ""
+    source: str = ""
+    text: str = ""
+
+    def agents(self) -> list[str]:
+        return [run.agent for run in self.runs]
+
+    def run(self, agent: str) -> Run:
+        return next(run for run in self.runs if run.agent == agent)
+
+
+def shipped() -> list[str]:
+    folder = resources.files("coplay.analysis") / "studies"
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def config_path(name_or_path: str | Path) -> Path:
+    if str(name_or_path) in shipped():
+        return Path(str(resources.files("coplay.analysis") / "studies" / f"{name_or_path}.toml"))
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise StudyConfigError(f"{path}: no such study config (shipped: {', '.join(shipped())})")
+    return path
+
+
+def load_study_config(name_or_path: str | Path) -> StudyConfig:
+    path = config_path(name_or_path)
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise StudyConfigError(f"{path}: not valid TOML: {error}") from None
+    return parse_study_config(data, str(path), text, base=path.parent)
+
+
+def _participant(item: Any, where: str) -> tuple[str, str]:
+    if not isinstance(item, str) or not item:
+        raise StudyConfigError(f"{where}: a participant is a persona's name or NAME=SPEC, got {item!r}")
+    name, sep, spec = item.partition("=")
+    return (name, spec) if sep else (item, f"scripted:{item}")
+
+
+def _protocol(value: Any, default: str, where: str, base: Path) -> str:
+    from trainers.protocol import load_protocol, names
+
+    value = default if value is None else value
+    if not isinstance(value, str):
+        raise StudyConfigError(f"{where}: protocol must be a protocol's name or a file, got {value!r}")
+    resolved = value if value in names() else str((base / value).resolve())
+    load_protocol(resolved)  # a bad protocol fails now, not an hour into the study
+    return resolved
+
+
+def _known(table: Any, keys: set[str], where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise StudyConfigError(f"{where} must be a table")
+    unknown = sorted(set(table) - keys)
+    if unknown:
+        raise StudyConfigError(f"{where}: unknown key(s) {unknown}; it takes {sorted(keys)}")
+    return table
+
+
+def parse_study_config(
+    data: dict[str, Any], source: str = "<study>", text: str = "", *, base: Path | None = None
+) -> StudyConfig:
+    import numpy as np
+
+    _known(data, TOP_KEYS, source)
+    base = base or Path.cwd()
+    seed = data.get("seed", 0)
+    seat = data.get("seat", "tilt_x")
+    if seat not in SEATS:
+        raise StudyConfigError(f"{source}: seat must be one of {SEATS}, got {seat!r}")
+    runs: list[Run] = []
+    participants: dict[str, str] = {}
+    for part, (agent_name, folder) in TRAINING_PARTS.items():
+        if part not in data:
+            continue
+        where = f"{source} [{part}]"
+        table = _known(data[part], PART_KEYS, where)
+        protocol = _protocol(table.get("protocol"), folder, where, base)
+        if part in SINGLE:
+            people = [_participant(table.get("participant", "expert"), where)]
+        else:
+            raw = table.get("participants")
+            if not isinstance(raw, list) or not raw:
+                raise StudyConfigError(f"{where}: participants must be a non-empty list")
+            people = [_participant(item, where) for item in raw]
+        for person, spec in people:
+            agent = agent_name or person
+            if agent in {r.agent for r in runs}:
+                raise StudyConfigError(f"{where}: two agents are named {agent!r}; rename a participant (NAME=SPEC)")
+            run_seed = int(np.random.SeedSequence([seed, len(runs)]).generate_state(1)[0] % 2**31)
+            start = "pretrained" if part == "co_learning" else None
+            run_folder = folder if agent_name else f"{folder}/{person}"
+            runs.append(Run(agent, part, run_folder, protocol, spec, run_seed, start))
+            if part == "co_learning":
+                participants[person] = spec
+    if "co_learning" in data and "pretrained" not in data:
+        raise StudyConfigError(f"{source}: co_learning starts from the pre-trained agent: add a [pretrained] part")
+    if not runs:
+        raise StudyConfigError(f"{source}: a study needs at least one training part ({', '.join(TRAINING_PARTS)})")
+    agents = {r.agent for r in runs}
+    crossplay = testdrive = None
+    if "crossplay" in data:
+        crossplay = {"trials": 10, "order": "random", "seed": seed, **_known(data["crossplay"], CROSSPLAY_KEYS,
+                     f"{source} [crossplay]")}  # fmt: skip
+        missing = sorted(set(crossplay.get("agents", [])) - agents)
+        if not crossplay.get("agents") or missing or not participants:
+            raise StudyConfigError(
+                f"{source} [crossplay]: agents must name the study's agents {sorted(agents)} "
+                f"(missing: {missing}), and the co-learning participants play them"
+            )
+    if "testdrive" in data:
+        testdrive = _known(data["testdrive"], TESTDRIVE_KEYS, f"{source} [testdrive]")
+        if testdrive.get("reference") not in agents | {None}:
+            raise StudyConfigError(f"{source} [testdrive]: reference must be one of the agents {sorted(agents)}")
+    return StudyConfig(
+        name=str(data.get("name", Path(source).stem)), runs=tuple(runs), participants=participants, seed=seed,
+        seat=seat, jobs=int(data.get("jobs", 0)), compile=bool(data.get("compile", True)),
+        preset=data.get("preset", "paper"), sac=dict(data.get("sac", {})), crossplay=crossplay, testdrive=testdrive,
+        description=data.get("description", ""), source=source, text=text,
+    )  # fmt: skip

@@ -1,0 +1,113 @@
+"""coplay study: the whole study from a config, continued when run again, and its config checked up front."""
+
+import json
+import re
+
+import pandas as pd
+import pytest
+
+from coplay.analysis.study_config import (
+    StudyConfigError,
+    config_path,
+    load_study_config,
+    parse_study_config,
+    shipped,
+)
+from coplay.cli import main
+
+# The alt text of each figure SPEC item 7 lists, and of the relation the issue asks for, as the report writes it.
+FIGURES = {
+    "the pilot's learning curve": "learning curve of pilot",
+    "score with own agent vs with the expert": "score with the agent against with the expert",
+    "box plots of participants with agents": "boxplot.png",
+    "the correlation matrix": "correlation.png",
+    "the spatial heat map": "spatial_correlation.png",
+    "success per 10-trial block over participants": "co-learning curve",
+    "score against correlation with the own agent": "cross-play score against test-drive correlation",
+}
+
+
+@pytest.mark.slow
+def test_small_study_runs_every_part_continues_and_reports_every_figure(tmp_path, capsys):
+    out = tmp_path / "study"
+    assert main(["study", "--config", "small", "--out", str(out), "--no-progress"]) == 0
+    study = json.loads((out / "study.json").read_text())
+    config = load_study_config("small")
+    assert set(study["runs"]) == set(config.agents()) == {"pilot", "S1", "S5", "S7", "expert", "pretrained", "P1", "P2"}
+    assert {run["how"] for run in study["runs"].values()} == {"new"}
+    assert {"training", "crossplay", "testdrive", "total"} <= set(study["seconds"])
+    for run in config.runs:
+        assert (out / run.folder / "agent-tilt_x.pt").is_file(), run.folder
+        facts = json.loads((out / run.folder / "run.json").read_text())
+        assert facts["seed"] == run.seed and facts["seats"]["tilt_y"] == run.partner
+    co = json.loads((out / "co-learning" / "P1" / "run.json").read_text())
+    assert co["protocol"] == "co-learning" and co["steps_done"] == co["steps"] == 2
+
+    trials = pd.read_csv(out / "crossplay" / "trials.csv")
+    for participant in ("P1", "P2"):
+        mine = trials[trials["partner"] == participant].drop_duplicates("position").sort_values("position")
+        assert list(mine["agent"]) == [participant, *mine["agent"][1:-1], participant]
+        assert sorted(mine["agent"][1:-1]) == ["S1", "S5", "S7", "expert"], "nobody else's own agent"
+    assert len(trials) == 2 * 6 * 2
+    matrix = pd.read_csv(out / "testdrive" / "correlation.csv", index_col=0)
+    assert list(matrix.index) == config.agents()
+
+    page = (out / "report.html").read_text()
+    alts = re.findall(r'<img alt="([^"]*)" src="data:image/png;base64,[A-Za-z0-9+/=]{1000,}"', page)
+    for figure, alt in FIGURES.items():
+        assert any(alt in a for a in alts), f"{figure} is missing from the report"
+    assert "The study" in page and "small.toml" in page
+
+    capsys.readouterr()
+    assert main(["study", "--config", "small", "--out", str(out), "--no-progress"]) == 0, "run again: it continues"
+    again = json.loads((out / "study.json").read_text())
+    assert {run["how"] for run in again["runs"].values()} == {"done"}, "finished runs are not run twice"
+    assert pd.read_csv(out / "crossplay" / "trials.csv").equals(trials), "the same seeds give the same games"
+
+    other = tmp_path / "other.toml"
+    shipped_protocols = f'"{config_path("small").parent}/small/'
+    other.write_text(config.text.replace('name = "small"', 'name = "other"').replace('"small/', shipped_protocols))
+    assert main(["study", "--config", str(other), "--out", str(out), "--no-progress"]) == 2
+    assert "holds a study of another config" in capsys.readouterr().err
+
+
+def study(**parts):
+    return {"pretrained": {"protocol": "pretrain"}, "co_learning": {"participants": ["P1", "P2"]}, **parts}
+
+
+def test_the_shipped_studies_parse_and_name_the_paper_s_agents(capsys):
+    assert {"paper", "small"} <= set(shipped())
+    paper = load_study_config("paper")
+    expected = ["pilot", *[f"S{k}" for k in range(1, 11)], "expert", "pretrained", *[f"P{k}" for k in range(1, 8)]]
+    assert paper.agents() == expected
+    assert paper.run("P3").start_from == "pretrained" and paper.run("P3").partner == "scripted:P3"
+    assert paper.crossplay["agents"] == ["S1", "S5", "S7", "expert"] and paper.testdrive["reference"] == "pretrained"
+    assert len({run.seed for run in paper.runs}) == len(paper.runs), "every run has its own seed"
+    assert main(["study", "--show-config", "paper"]) == 0
+    assert capsys.readouterr().out == paper.text
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"pilot": {}, "colour": "red"}, "unknown key\\(s\\) \\['colour'\\]"),
+        ({"pilot": {"participant": "expert", "trials": 3}}, "\\[pilot\\]: unknown key\\(s\\) \\['trials'\\]"),
+        ({"co_learning": {"participants": ["P1"]}}, "starts from the pre-trained agent"),
+        ({"pilot_group": {"participants": ["S1", "S1"]}}, "two agents are named 'S1'"),
+        ({"pilot_group": {"participants": []}}, "participants must be a non-empty list"),
+        ({"pilot": {"protocol": "nowhere.toml"}}, "nowhere.toml"),
+        (study(crossplay={"agents": ["S9"]}), "missing: \\['S9'\\]"),
+        (study(testdrive={"reference": "nobody"}), "reference must be one of"),
+        ({"seat": "tilt_z", "pilot": {}}, "seat must be one of"),
+        ({}, "at least one training part"),
+    ],
+)
+def test_a_bad_study_config_is_refused_naming_what_is_wrong(tmp_path, data, message):
+    with pytest.raises(StudyConfigError if "nowhere" not in message else ValueError, match=message):
+        parse_study_config(data, "my.toml", base=tmp_path)
+
+
+def test_participants_may_be_any_partner_spec():
+    config = parse_study_config(study(pilot_group={"participants": ["S1", "still=zero"]}))
+    assert config.run("still").partner == "zero" and config.run("still").folder == "pilot-group/still"
+    assert config.participants == {"P1": "scripted:P1", "P2": "scripted:P2"}
