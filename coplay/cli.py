@@ -279,9 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     study = commands.add_parser(
         "study",
         help="the paper's whole study in simulation: training runs, cross-play, test-drive and the report",
-        description="Runs a study config: `paper` (the paper's study; about TODO on 2 cores), `small` (every part, "
-        "a few trials each) or a TOML file of your own (start from --show-config paper). Running it again into the "
-        "same --out continues an interrupted study.",
+        description="Runs a study config: `paper` (the paper's study; 13.4 minutes on 2 cores here), `small` "
+        "(every part, a few trials each) or a TOML file of your own (start from --show-config paper). Running it "
+        "again into the same --out continues an interrupted study.",
     )
     study.add_argument("--config", metavar="NAME|FILE", help="a shipped study (paper, small) or a TOML file")
     study.add_argument("--out", metavar="DIR", help="output folder (default runs/study-NAME)")

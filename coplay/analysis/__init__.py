@@ -1,5 +1,4 @@
-"""The paper's analysis. Built: the test-drive grid, agent correlations, cross-play, the co-learning
-curve over participants, the score-against-correlation relation and the HTML report.
-
-Not built yet: the whole study in simulation (``coplay study``).
+"""The paper's analysis: the test-drive grid and agent correlations, cross-play (with the paper's
+own-agent-first-and-last order), learning curves over participants, the score-against-correlation
+relation, the HTML report, and the whole study in simulation (``coplay study``).
 """
