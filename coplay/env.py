@@ -80,6 +80,7 @@ class MazeEnv(ParallelEnv):
         self._action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._next_corner = 0
         self._frame = 0
+        self._events: list[dict] = []  # safety events of the trial, from a real tray
         self._start_corner: int | None = None
         self._obs = np.zeros(8, dtype=np.float32)
         self.np_random, _ = seeding.np_random(None)
@@ -129,6 +130,7 @@ class MazeEnv(ParallelEnv):
         self._start_corner = corner
         s = self.tray.reset(start)
         self._frame = 0
+        self._events = []
         self.agents = list(SEATS)
         self._obs = s.astype(np.float32)
         info = self._info(False, False, (False, False), (False, False), (0.0, 0.0))
@@ -149,11 +151,17 @@ class MazeEnv(ParallelEnv):
         top = cfg.limits.max_rate
         result = self.tray.apply(theta_cmd * top, phi_cmd * top)
         self._frame += 1
-        success = result.in_goal
-        truncated = not success and self._frame >= cfg.max_frames
+        success = result.in_goal and result.fault is None
+        truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
         reward = cfg.goal_reward if success else cfg.step_reward
         self._obs = obs = np.array(result.state, dtype=np.float32)  # kept private: seats get copies
         info = self._info(success, truncated, (theta_clipped, phi_clipped), result.limited, result.applied)
+        if result.fault is not None:
+            info["truncation_reason"] = result.fault
+        if result.events:
+            self._events.extend(result.events)
+        if self._events:
+            info["safety_events"] = list(self._events)  # the trial's so far: the recorder keeps the last
         if success or truncated:
             self.agents = []
         return (

@@ -289,6 +289,8 @@ class Recorder:
                 "error": error,
                 "score": summary.get("score"),
                 "success": summary.get("success"),
+                # A lab trial's safety events (limits cut, tracking lost, stops), with their times.
+                "safety_events": _jsonable(summary.get("safety_events", [])),
                 "final_state": None if final is None else final.tolist(),
             }
         )

@@ -11,7 +11,7 @@ import numpy as np
 from coplay.config import MazeConfig
 from coplay.limits import safe_rate
 from coplay.physics.mjcf import build_mjcf
-from coplay.physics.tray import STATE_NAMES, FrameResult
+from coplay.physics.tray import STATE_NAMES, FrameResult, captured, tray_rotation
 
 # Bound on the ball's in-plane acceleration relative to the tray (m/s^2): gravity
 # on the steepest tilt (~1.3), plus the Euler and Coriolis terms of the tray's own
@@ -26,12 +26,6 @@ MAX_START_SPEED = 2.0
 # Positions in qpos / qvel (fixed by the MJCF: two hinges, then the ball's free joint).
 _THETA, _PHI, _BALL_POS, _BALL_QUAT = 0, 1, slice(2, 5), slice(5, 9)
 _BALL_LINVEL, _BALL_ANGVEL = slice(2, 5), slice(5, 8)
-
-
-def tray_rotation(theta: float, phi: float) -> np.ndarray:
-    """Rotation of the tray frame in the world: Rx(theta) @ Ry(phi)."""
-    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
-    return np.array([[cp, 0.0, sp], [st * sp, ct, -st * cp], [-ct * sp, st, ct * cp]])
 
 
 class MujocoTray:
@@ -81,9 +75,7 @@ class MujocoTray:
         return np.array(self._state)
 
     def _in_goal(self, s: list[float]) -> bool:
-        cfg = self.config
-        gx, gy = cfg.goal_position
-        return math.hypot(s[0] - gx, s[1] - gy) < cfg.capture_radius and math.hypot(s[2], s[3]) < cfg.capture_speed
+        return captured(self.config, s[0], s[1], s[2], s[3])
 
     def _steps_clear_of_goal(self, s: list[float]) -> int:
         """Physics steps the ball surely needs before it could meet the capture rule.

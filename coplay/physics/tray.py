@@ -8,6 +8,7 @@ backend drives a UR10. The state is always, in SI units and the tray's frame,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple, Protocol, runtime_checkable
 
@@ -29,6 +30,23 @@ class FrameResult(NamedTuple):
     # delay these are an earlier frame's commands.
     applied: tuple[float, float]
     limited: tuple[bool, bool]
+    # A real tray can end a trial on its own: "tracking_lost", "protective_stop", ... (the
+    # trial is truncated with that reason). A simulated one never does.
+    fault: str | None = None
+    # Safety events during the frame, each a dict with at least "time", "kind" and "detail".
+    events: tuple[dict, ...] = ()
+
+
+def tray_rotation(theta: float, phi: float) -> np.ndarray:
+    """Rotation of the tray frame in the world: Rx(theta) @ Ry(phi), the hinges' order."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    return np.array([[cp, 0.0, sp], [st * sp, ct, -st * cp], [-ct * sp, st, ct * cp]])
+
+
+def captured(config: MazeConfig, x: float, y: float, x_dot: float, y_dot: float) -> bool:
+    """The capture rule: ball centre within the capture radius of the goal, slower than the capture speed."""
+    gx, gy = config.goal_position
+    return math.hypot(x - gx, y - gy) < config.capture_radius and math.hypot(x_dot, y_dot) < config.capture_speed
 
 
 @runtime_checkable
