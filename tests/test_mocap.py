@@ -1,0 +1,351 @@
+"""coplay.hardware.mocap against real Motive packets and a Motive stand-in in its own process."""
+
+import json
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from coplay.hardware.mocap import (
+    AxisMap,
+    OptiTrackMocap,
+    TrackingLost,
+    decode_frame,
+    decode_packet,
+    quaternion_matrix,
+)
+from tests.standins.motive import (
+    CLOCK_HZ,
+    EXPOSURE_TO_TRANSMIT,
+    RECORDED,
+    Body,
+    Marker,
+    MotiveStandIn,
+    Orbit,
+    Scene,
+    encode_frame,
+    recorded_packets,
+)
+
+needs_recordings = pytest.mark.skipif(not RECORDED.is_dir(), reason=f"recorded NatNet packets not found at {RECORDED}")
+Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+
+
+def rotate(q, v):
+    """v rotated by the quaternion q = (qx, qy, qz, qw), by the Hamilton product q v q*: independent of the matrix."""
+
+    def mul(a, b):
+        (ax, ay, az, aw), (bx, by, bz, bw) = a, b
+        return (
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        )
+
+    q = np.asarray(q, float) / np.linalg.norm(q)
+    conj = (-q[0], -q[1], -q[2], q[3])
+    return np.array(mul(mul(q, (*v, 0.0)), conj)[:3])
+
+
+def assert_rotation_matches(rotation, q_motive, axes=Y_UP):
+    """rotation (coplay's frame) turns every mapped vector as q turns it in Motive's frame."""
+    for v in np.eye(3):
+        np.testing.assert_allclose(rotation @ (axes @ v), axes @ rotate(q_motive, v), atol=1e-6)
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+
+
+def packets_by_frame():
+    return {int.from_bytes(p[4:8], "little"): p for p in recorded_packets()}
+
+
+def server_clock_frequency():
+    """Motive's high-resolution clock rate, from the recorded SERVERINFO (natnet 0.3.0 does not read it)."""
+    payload = (RECORDED / "serverinfo_packet_v3.bin").read_bytes()[4:]
+    return struct.unpack_from("<Q", payload, 264)[0]
+
+
+# --- the real Motive frames, decoded by natnet ------------------------------------------------------------
+
+
+@needs_recordings
+def test_real_frame_decodes_and_maps_y_up_to_z_up():
+    raw = packets_by_frame()[162734]
+    frame = decode_packet(raw, (3, 0), received=100.0, clock_frequency=server_clock_frequency())
+    assert frame.frame_number == 162734
+    assert list(frame.bodies) == [2]
+    body = frame.bodies[2]
+    assert body.tracking_valid and body.frame_number == 162734
+    # Motive (0.174, 1.447, -0.734), y up -> coplay (0.174, 0.734, 1.447): 1.447 m up is z
+    np.testing.assert_allclose(body.position, [0.174, 0.734, 1.447], atol=5e-4)
+    q = frame.raw.rigid_bodies[0].rot
+    np.testing.assert_allclose(q, [-0.055, 0.510, 0.044, -0.857], atol=5e-4)
+    assert_rotation_matches(body.rotation, q)
+    assert len(frame.markers) == 6 and not any(m.occluded for m in frame.markers)
+    assert body.mocap_timestamp == pytest.approx(1356.1167, abs=1e-4)
+    assert body.received == 100.0 and body.age(now=100.25) == pytest.approx(0.25)
+    # the suffix's clock stamps: mid-exposure to transmit, 18204 ticks at 3.31 MHz
+    assert body.stamp_transmit - body.stamp_mid_exposure == 18204
+    assert body.latency == pytest.approx(18204 / 3312787) and 0.005 < body.latency < 0.006
+    assert body.exposure == pytest.approx(100.0 - body.latency)
+
+
+@needs_recordings
+def test_real_frame_with_an_occluded_marker():
+    frame = decode_frame(packets_by_frame()[269007][4:], (3, 0))
+    assert frame.frame_number == 269007 and list(frame.bodies) == [7]
+    body = frame.bodies[7]
+    assert body.tracking_valid
+    np.testing.assert_allclose(body.position, [-0.154, -0.471, 0.283], atol=5e-4)
+    q = frame.raw.rigid_bodies[0].rot
+    np.testing.assert_allclose(q, [0.0, 0.0, 0.005, -1.0], atol=5e-4)
+    assert_rotation_matches(body.rotation, q)
+    assert [m.occluded for m in frame.markers] == [True, False, False, False]
+    assert frame.markers[0].id == 458754
+    assert frame.mocap_timestamp == pytest.approx(8966.9)
+    assert body.latency is None  # no clock frequency given
+
+
+@needs_recordings
+def test_z_up_axes_leave_motive_coordinates_alone():
+    frame = decode_frame(packets_by_frame()[162734][4:], (3, 0), axes=AxisMap.z_up())
+    np.testing.assert_allclose(frame.bodies[2].position, [0.174, 1.447, -0.734], atol=5e-4)
+
+
+@needs_recordings
+def test_decode_packet_checks_the_header():
+    raw = packets_by_frame()[162734]
+    with pytest.raises(ValueError, match="not FRAMEOFDATA"):
+        decode_packet((RECORDED / "modeldef_packet_v3.bin").read_bytes())
+    with pytest.raises(ValueError, match="payload bytes"):
+        decode_packet(raw[:-3])
+
+
+def test_a_short_version_is_not_read_as_a_later_one():
+    """natnet's Version(4) compares equal to Version(4, 1); decode_frame pads versions so 4 means 4.0."""
+    payload = encode_frame(5, [Body(1, (0.1, 0.2, 0.3))], [], (4, 0))
+    frame = decode_frame(payload, (4,), axes=AxisMap.z_up())
+    np.testing.assert_allclose(frame.bodies[1].position, [0.1, 0.2, 0.3], atol=1e-6)
+    frame = decode_frame(encode_frame(6, [Body(1, (0.1, 0.2, 0.3))], [], (4, 1)), "4.1", axes=AxisMap.z_up())
+    assert frame.frame_number == 6 and 1 in frame.bodies
+
+
+# --- AxisMap ---------------------------------------------------------------------------------------------
+
+
+def test_axis_map_y_up_is_a_quarter_turn_about_x():
+    axes = AxisMap.y_up()
+    np.testing.assert_array_equal(axes.matrix, Y_UP)
+    np.testing.assert_allclose(axes.position([0, 1, 0]), [0, 0, 1])  # Motive's up is coplay's up
+    np.testing.assert_allclose(axes.position([0, 0, 1]), [0, -1, 0])
+    np.testing.assert_allclose(axes.position([1, 0, 0]), [1, 0, 0])
+    # a turn about Motive's up (y) is a turn about coplay's up (z), same sense
+    half = np.sqrt(0.5)
+    np.testing.assert_allclose(axes.rotation([0, half, 0, half]) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(axes.rotation([0, 0, 0, 1]), np.eye(3))
+    assert AxisMap(np.eye(3)) == AxisMap.z_up() != axes
+
+
+@pytest.mark.parametrize(
+    "matrix, problem",
+    [
+        (np.eye(3) * 2, "not orthonormal"),
+        ([[1, 0, 0], [0, 1, 0], [0, 0, -1]], "determinant -1"),
+        ([[1, 0], [0, 1]], "3x3"),
+        ([[1, 0, 0], [0, 1, 0], [0, 0, np.nan]], "non-finite"),
+        ([[1, 0, 0], [0, 0.9, -0.1], [0, 0.1, 0.9]], "not orthonormal"),
+    ],
+)
+def test_axis_map_rejects_what_is_not_a_rotation(matrix, problem):
+    with pytest.raises(ValueError, match=problem):
+        AxisMap(matrix)
+
+
+def test_axis_map_round_trips_through_a_calibration_file():
+    c, s = np.cos(0.3), np.sin(0.3)
+    yawed = AxisMap(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ Y_UP)
+    for axes in (AxisMap.y_up(), AxisMap.z_up(), yawed):
+        again = AxisMap.from_dict(json.loads(json.dumps(axes.to_dict())))
+        assert again == axes
+    with pytest.raises(ValueError, match="motive_to_coplay"):
+        AxisMap.from_dict({"matrix": np.eye(3).tolist()})
+    with pytest.raises(ValueError, match="determinant"):
+        AxisMap.from_dict({"motive_to_coplay": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]})
+
+
+def test_quaternion_matrix_normalises_and_refuses_a_zero_quaternion():
+    np.testing.assert_allclose(quaternion_matrix([0, 0, 0, 2]), np.eye(3))
+    with pytest.raises(ValueError, match="no orientation"):
+        quaternion_matrix([0, 0, 0, 0])
+
+
+def test_an_untracked_body_with_a_zero_quaternion_decodes_as_not_valid():
+    frame = decode_frame(encode_frame(1, [Body(4, (1, 2, 3), (0, 0, 0, 0))], [], (3, 0)), (3, 0))
+    assert not frame.bodies[4].tracking_valid and np.isnan(frame.bodies[4].rotation).all()
+
+
+# --- OptiTrackMocap against the stand-in -----------------------------------------------------------------
+
+Q_YAW = (0.0, float(np.sin(0.2)), 0.0, float(np.cos(0.2)))  # 0.4 rad about Motive's y (up)
+Q_TILT = tuple(float(v) for v in np.array([0.3, -0.2, 0.1, 0.9]) / np.linalg.norm([0.3, -0.2, 0.1, 0.9]))
+SCENE = Scene(
+    bodies=(Body(1, (0.5, 1.2, -0.3), Q_YAW, name="tray"), Body(3, (-0.2, 0.9, 0.4), Q_TILT, name="ball")),
+    markers=(Marker(65537, (0.51, 1.21, -0.29)), Marker(65538, (0.49, 1.19, -0.31), occluded=True)),
+)
+
+
+def connect(standin, **kwargs):
+    return OptiTrackMocap(**standin.client_kwargs(), **kwargs).start(timeout=5.0)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    "version, multicast",
+    [((3, 0), True), ((3, 0), False), ((3, 1), True), ((4, 0), False), ((4, 1), True), ((4, 1), False), ((4, 2), True)],
+    ids=lambda p: ".".join(map(str, p)) if isinstance(p, tuple) else ("multicast" if p else "unicast"),
+)
+def test_receives_the_poses_the_standin_sends(version, multicast):
+    with MotiveStandIn(version, multicast, ports=(0, 0), scene=SCENE) as standin, connect(standin) as mocap:
+        frame = mocap.wait_for_frame(5.0)
+        assert mocap.server_info.nat_net_protocol_version.components == (*version, 0, 0)
+        assert set(frame.bodies) == {1, 3}
+        for sent in SCENE.bodies:
+            pose = mocap.require(sent.id)
+            np.testing.assert_allclose(pose.position, Y_UP @ sent.position, atol=1e-6)
+            assert_rotation_matches(pose.rotation, sent.quaternion)
+            assert pose.tracking_valid and pose.age() < 1.0
+            assert pose.latency is None and pose.exposure is None  # no clock frequency given
+        np.testing.assert_allclose(mocap.require(1).position, [0.5, 0.3, 1.2], atol=1e-6)  # y up -> z up
+        markers = mocap.markers()
+        assert [(m.id, m.occluded) for m in markers] == [(65537, False), (65538, True)]
+        np.testing.assert_allclose(markers[0].position, Y_UP @ [0.51, 1.21, -0.29], atol=1e-6)
+        # frames keep coming, in order
+        later = mocap.wait_for_frame(2.0, after=frame.frame_number + 5)
+        assert later.frame_number > frame.frame_number + 5
+        deadline = time.monotonic() + 2.0
+        while mocap.body_names != {1: "tray", 3: "ball"} and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert mocap.body_names == {1: "tray", 3: "ball"}
+        assert mocap.errors == 0
+
+
+@needs_recordings
+@pytest.mark.timeout(60)
+def test_receives_the_replayed_motive_frames():
+    packets = packets_by_frame()
+    with MotiveStandIn((3, 0), ports=(0, 0), replay=[packets[162734]]) as standin, connect(standin) as mocap:
+        mocap.wait_for_frame(5.0)
+        pose = mocap.require(2)
+        assert pose.frame_number == 162734
+        assert pose.position[2] == pytest.approx(1.447, abs=5e-4)
+        standin.replay([packets[269007]])
+        frame = mocap.wait_for_frame(2.0, after=200000)
+        assert frame.frame_number == 269007 and frame.markers[0].occluded
+
+
+@pytest.mark.timeout(60)
+def test_moving_a_body_moves_its_pose():
+    with (
+        MotiveStandIn((4, 1), True, ports=(0, 0), scene=SCENE) as standin,
+        connect(standin, axes=AxisMap.z_up(), clock_frequency=CLOCK_HZ) as m,
+    ):
+        m.wait_for_frame(5.0)
+        assert m.require(1).latency == pytest.approx(EXPOSURE_TO_TRANSMIT)  # the suffix stamps, in seconds
+        applied = standin.set_body(3, position=(0.25, 0.5, 0.75))
+        m.wait_for_frame(2.0, after=applied - 1)
+        np.testing.assert_allclose(m.require(3).position, [0.25, 0.5, 0.75], atol=1e-6)
+        applied = standin.set_body(9, position=(1.0, 2.0, 3.0))  # a new body appears
+        m.wait_for_frame(2.0, after=applied - 1)
+        np.testing.assert_allclose(m.require(9).position, [1.0, 2.0, 3.0], atol=1e-6)
+        with pytest.raises(ValueError, match="no field"):
+            standin.set_body(3, colour="red")
+
+
+@pytest.mark.timeout(60)
+def test_a_scene_callable_drives_the_bodies_in_the_server_process():
+    orbit = Orbit(5, center=(0.1, 1.0, -0.2), radius=0.3, period=1.0)
+    with MotiveStandIn((4, 0), ports=(0, 0), scene=orbit) as standin, connect(standin) as mocap:
+        first = mocap.wait_for_frame(5.0).bodies[5]
+        later = mocap.wait_for_frame(2.0, after=first.frame_number + 20).bodies[5]
+        for pose in (first, later):  # on the circle about the up axis, which is coplay's z
+            np.testing.assert_allclose(pose.position[2], 1.0, atol=1e-6)
+            assert np.hypot(pose.position[0] - 0.1, pose.position[1] - 0.2) == pytest.approx(0.3, abs=1e-5)
+            heading = pose.rotation @ [1, 0, 0]  # the body turns as it goes round: its x axis stays radial
+            np.testing.assert_allclose(heading * 0.3, pose.position - [0.1, 0.2, 1.0], atol=1e-5)
+        assert np.linalg.norm(later.position - first.position) > 0.05
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("multicast", [True, False], ids=["multicast", "unicast"])
+def test_tracking_loss_stops_require(multicast):
+    with MotiveStandIn((3, 0), multicast, ports=(0, 0), scene=SCENE) as standin, connect(standin) as mocap:
+        mocap.wait_for_frame(5.0)
+        assert mocap.require(3).tracking_valid
+
+        applied = standin.set_body(3, tracking_valid=False)
+        mocap.wait_for_frame(2.0, after=applied - 1)
+        with pytest.raises(TrackingLost, match="body 3 not tracked") as lost:
+            mocap.require(3)
+        assert lost.value.body_id == 3 and "not tracked" in lost.value.reason
+        assert mocap.body(3) is not None and not mocap.body(3).tracking_valid
+        mocap.require(1)  # the other body is fine
+
+        applied = standin.remove_body(3)
+        mocap.wait_for_frame(2.0, after=applied - 1)
+        with pytest.raises(TrackingLost, match="body 3 not in frame"):
+            mocap.require(3)
+        assert mocap.body(3) is None
+        with pytest.raises(TrackingLost, match="body 42 not in frame"):
+            mocap.require(42)
+
+        applied = standin.set_body(3, tracking_valid=True)  # back in view
+        mocap.wait_for_frame(2.0, after=applied - 1)
+        assert mocap.require(3).tracking_valid
+
+        standin.pause()  # Motive stops sending
+        time.sleep(0.05)
+        last = mocap.frame_number
+        time.sleep(mocap.max_age + 0.05)
+        assert mocap.frame_number == last
+        with pytest.raises(TrackingLost, match=r"body 1 frame 0\.\d+ s old \(limit 0\.1 s\)"):
+            mocap.require(1)
+        with pytest.raises(TimeoutError, match="no new frame"):
+            mocap.wait_for_frame(0.2)
+
+        standin.resume()
+        mocap.wait_for_frame(2.0)
+        assert mocap.require(1).tracking_valid
+
+
+def test_require_before_any_frame_and_on_an_old_frame():
+    mocap = OptiTrackMocap(max_age=0.1)
+    with pytest.raises(TrackingLost, match="no frame yet"):
+        mocap.require(1)
+    assert mocap.body(1) is None and mocap.markers() == [] and mocap.frame_number is None
+    frame = decode_frame(encode_frame(7, [Body(1, (0, 1, 0))], [], (3, 0)), (3, 0))
+    mocap._on_frame(frame.raw)  # as natnet's receive thread would
+    pose = mocap.require(1)
+    assert pose.frame_number == 7 and mocap.frame_number == 7
+    assert mocap.require(1, now=pose.received + 0.05) is pose
+    with pytest.raises(TrackingLost, match=r"body 1 frame 0\.25 s old \(limit 0\.1 s\)"):
+        mocap.require(1, now=pose.received + 0.25)
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("multicast", [True, False], ids=["multicast", "unicast"])
+def test_a_clear_error_when_no_server_answers(multicast):
+    port = free_udp_port()
+    mocap = OptiTrackMocap(command_port=port, data_port=free_udp_port(), multicast=multicast)
+    t0 = time.monotonic()
+    with pytest.raises(TimeoutError, match=rf"no answer from NatNet server 127\.0\.0\.1 \(command port {port}, data"):
+        mocap.start(timeout=0.3)
+    assert time.monotonic() - t0 < 3.0
+    mocap.close()
