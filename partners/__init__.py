@@ -1,6 +1,7 @@
 """Partners: whatever fills a seat of the maze.
 
-``ProxyPartner`` and ``LearnedPartner`` need torch and are imported on first use.
+``ProxyPartner`` and ``LearnedPartner`` need torch, ``OptiTrackHuman`` the NatNet client: each is imported on
+first use.
 """
 
 from typing import Any
@@ -14,6 +15,7 @@ from partners.waypoint import WaypointController, WaypointGains
 __all__ = [
     "PERSONAS",
     "LearnedPartner",
+    "OptiTrackHuman",
     "Partner",
     "PartnerBase",
     "Persona",
@@ -38,4 +40,8 @@ def __getattr__(name: str) -> Any:
         from partners.learned import LearnedPartner
 
         return LearnedPartner
+    if name == "OptiTrackHuman":
+        from partners.optitrack import OptiTrackHuman
+
+        return OptiTrackHuman
     raise AttributeError(f"module 'partners' has no attribute {name!r}")

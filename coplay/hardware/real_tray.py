@@ -1,0 +1,284 @@
+"""``RealTray``: the ``Tray`` backend of the lab, a UR10 holding the tray and OptiTrack watching it.
+
+``MazeEnv(backend=RealTray(robot, mocap, calibration))`` is the same game with
+the same rules code as in simulation. Per control frame the tray:
+
+1. reads the state from mocap: ball x, y in the tray frame, the tray's two
+   angles, and their velocities by low-pass-filtered finite differences;
+2. cuts the two rate commands with the same governor as the simulated tray
+   (``coplay.limits.safe_rate``: rate, acceleration, and the angle limit the
+   tray then stops at), whatever a partner or agent asked for;
+3. sends them, and until the frame's deadline watches tracking at mocap rate
+   and feeds the robot's watchdog. Tracking lost (a body invalid, or its
+   latest frame older than the mocap's ``max_age``) stops the robot at once
+   and ends the trial (``tracking_lost``); a protective or emergency stop
+   ends it with that reason and is never cleared here.
+
+``reset`` rolls the ball to the start by tilting the tray to +-0.1 rad
+combinations towards it, as the authors did, waits until it has settled, and
+levels the tray.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.hardware.calibration import Calibration, tray_angles
+from coplay.hardware.mocap import TrackingLost
+from coplay.hardware.safety import FrameClock, safety_event
+from coplay.limits import safe_rate
+from coplay.physics.tray import FrameResult, captured
+
+
+class Mocap(Protocol):
+    def require(self, body_id: int, now: float | None = None) -> Any: ...
+
+
+class Robot(Protocol):
+    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool: ...
+    def kick(self) -> None: ...
+    def stop(self) -> None: ...
+    def status(self) -> Any: ...
+
+
+class TrayFault(RuntimeError):
+    """The real tray could not do what was asked (a reset that did not settle, a stop, tracking lost)."""
+
+
+class StateEstimator:
+    """Ball position and tray angles from mocap poses, and their velocities by filtered finite differences."""
+
+    def __init__(self, calibration: Calibration, filter_time: float = 0.05) -> None:
+        self.calibration, self.filter_time = calibration, filter_time
+        self.state = np.zeros(8)
+        self._last: tuple[float, int] | None = None  # (time, frame number) of the pose last used
+
+    def reset(self) -> None:
+        self._last = None
+        self.state[2:4] = self.state[6:8] = 0.0
+
+    def update(self, tray: Any, ball: Any) -> np.ndarray:
+        """Fold in the latest poses (BodyPose of the tray body and the ball); the state (8,)."""
+        stamp = (tray.received, tray.frame_number)
+        if self._last is not None and stamp[1] == self._last[1]:
+            return self.state  # the same mocap frame as before: nothing new
+        origin, rotation = self.calibration.tray_pose(tray.position, tray.rotation)
+        x, y, _ = rotation.T @ (np.asarray(ball.position) - origin)
+        theta, phi = tray_angles(self.calibration.level.T @ rotation)
+        values = np.array([x, y, theta, phi])
+        previous = self.state[[0, 1, 4, 5]].copy()
+        if self._last is not None and stamp[0] > self._last[0]:
+            dt = stamp[0] - self._last[0]
+            alpha = dt / (self.filter_time + dt)
+            rates = self.state[[2, 3, 6, 7]]
+            self.state[[2, 3, 6, 7]] = rates + alpha * ((values - previous) / dt - rates)
+        self.state[[0, 1, 4, 5]] = values
+        self._last = stamp
+        return self.state
+
+
+class RealTray:
+    """The lab's tray. ``robot`` is a ``URRobot``, ``mocap`` an ``OptiTrackMocap`` (or stand-ins with their calls)."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        mocap: Mocap,
+        calibration: Calibration,
+        *,
+        config: MazeConfig | None = None,
+        clock: FrameClock | None = None,
+        settle_speed: float = 0.01,
+        settle_time: float = 1.0,
+        reset_timeout: float = 30.0,
+        reset_period: float = 0.05,
+        now: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.robot, self.mocap, self.calibration = robot, mocap, calibration
+        base = config or MazeConfig()
+        if calibration.goal_position is not None:
+            from dataclasses import replace
+
+            base = replace(base, goal_position=tuple(calibration.goal_position))  # the measured goal
+        self.config = base
+        self.clock = clock or FrameClock(period=base.frame_duration, clock=now, sleep=sleep)
+        self.estimator = StateEstimator(calibration)
+        self.settle_speed, self.settle_time = settle_speed, settle_time
+        self.reset_timeout, self.reset_period = reset_timeout, reset_period
+        self._now, self._sleep = now, sleep
+        self._rates = (0.0, 0.0)  # the rates last sent, which the drive follows
+        self.latencies: list[float] = []  # per frame: mocap exposure (or arrival) to command sent, s
+        self._watched = [calibration.tray_body, calibration.ball_body, *calibration.handheld_bodies.values()]
+
+    # -- reading --------------------------------------------------------------------------------
+    def _read(self) -> tuple[np.ndarray, Any]:
+        """The state from the latest poses; TrackingLost if any watched body is lost or stale."""
+        now = self._now()
+        poses = {body: self.mocap.require(body, now) for body in self._watched}
+        tray = poses[self.calibration.tray_body]
+        return self.estimator.update(tray, poses[self.calibration.ball_body]).copy(), tray
+
+    def state(self) -> np.ndarray:
+        return self._read()[0]
+
+    def _stop_reason(self) -> str | None:
+        return self.robot.status().stop_reason
+
+    # -- one frame ------------------------------------------------------------------------------
+    def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
+        self.clock.begin()
+        events: list[dict] = []
+        period = self.clock.period
+        try:
+            s, tray_pose = self._read()
+        except TrackingLost as lost:
+            return self._fault("tracking_lost", str(lost.reason), events)
+        reason = self._stop_reason()
+        if reason is not None:
+            return self._fault(reason, f"the robot reports a {reason.replace('_', ' ')}", events)
+        commands = (theta_rate, phi_rate)
+        rates, sent = self._send(commands, s, period)
+        limited = (bool(rates[0] != commands[0]), bool(rates[1] != commands[1]))
+        if not sent:
+            reason = self._stop_reason() or "robot_refused"
+            return self._fault(reason, "the robot refused the command", events)
+        exposed = getattr(tray_pose, "exposure", None) or tray_pose.received
+        self.latencies.append(self._now() - exposed)
+        outcome: dict[str, Any] = {}
+
+        def watch() -> bool:
+            try:
+                state, _ = self._read()
+            except TrackingLost as lost:
+                outcome["fault"] = ("tracking_lost", str(lost.reason))
+                return True
+            self.robot.kick()  # the controller's watchdog stops the robot if coplay goes quiet
+            if captured(self.config, *state[:4]):
+                outcome["in_goal"] = True
+                return True
+            return False
+
+        self.clock.wait(watch)
+        if "fault" in outcome:
+            return self._fault(*outcome["fault"], events)
+        if outcome.get("in_goal"):
+            self._stop()
+        return FrameResult(
+            self.estimator.state.copy(), bool(outcome.get("in_goal")), rates, limited, None, tuple(events)
+        )
+
+    def _send(self, commands: Any, s: np.ndarray, duration: float) -> tuple[tuple[float, float], bool]:
+        """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).
+
+        The governor's model of the drive's rate is the rate last sent, which the robot follows within
+        its short response time, not the mocap estimate, whose filter lags: that keeps the cut exact.
+        """
+        limits = self.config.limits
+        rates = tuple(float(safe_rate(s[4 + k], self._rates[k], commands[k], duration, limits)) for k in range(2))
+        sent = self.robot.send_tray_rates(*rates)
+        self._rates = rates if sent else (0.0, 0.0)
+        return rates, sent
+
+    def _stop(self) -> None:
+        self.robot.stop()
+        self._rates = (0.0, 0.0)
+
+    def _fault(self, kind: str, detail: str, events: list[dict]) -> FrameResult:
+        """Stop the robot first, then say why: the trial ends with ``kind`` as its truncation reason."""
+        self._stop()
+        events.append(safety_event(kind, detail))
+        return FrameResult(self.estimator.state.copy(), False, (0.0, 0.0), (True, True), kind, tuple(events))
+
+    # -- between trials -------------------------------------------------------------------------
+    def check_state(self, state: np.ndarray) -> None:
+        s = np.asarray(state, dtype=float)
+        if s.shape != (8,) or not np.all(np.isfinite(s)):
+            raise ValueError(f"a state is 8 finite numbers, got {state!r}")
+        if np.any(s[2:] != 0.0):
+            raise ValueError("the real tray starts with the ball at rest and the tray level: velocities and angles 0")
+        inner = self.config.half_size - self.config.ball_radius
+        if max(abs(s[0]), abs(s[1])) > inner:
+            raise ValueError(f"start ({s[0]:.3f}, {s[1]:.3f}) is off the tray (|x|, |y| <= {inner:.3f} m)")
+
+    def reset(self, state: np.ndarray) -> np.ndarray:
+        """Roll the ball to ``state``'s position by tilting, let it settle, level the tray; the state then.
+
+        The ball is steered by tilts (a PD rule on its position, within +-0.1 rad) past waypoints that keep
+        it clear of the diagonal walls: from below them to the opening, through it, to the start; then the
+        tray is tilted to +-0.1 rad into the start's corner, as the authors did, until the ball is still,
+        and levelled. The state returned is the one measured then.
+        """
+        self.check_state(state)
+        self.estimator.reset()
+        target = np.asarray(state[:2], dtype=float)
+        began = self._now()
+        s = self._reset_step((0.0, 0.0))
+        for waypoint in self._route(s[:2], target):
+            while True:
+                error = waypoint - s[:2]
+                if np.hypot(*error) < 0.015 and np.hypot(s[2], s[3]) < 0.05:
+                    break
+                s = self._reset_step(self._steer(error, s[2:4]), began)
+        tilt = self.config.limits.max_angle
+        corner = any(np.hypot(*(target - start)) < 1e-3 for start in self.config.starts)
+        press = (-math.copysign(tilt, target[1]), math.copysign(tilt, target[0]))  # +phi rolls to +x, +theta to -y
+        settled_since = None
+        while settled_since is None or self._now() - settled_since < self.settle_time:
+            # A start corner lies against walls: tilting into it holds the ball there. Elsewhere the PD rule
+            # holds it, and the ball may drift a little while the tray levels.
+            s = self._reset_step(press if corner else self._steer(target - s[:2], s[2:4]), began)
+            near = float(np.hypot(*(s[:2] - target))) < self.config.ball_radius
+            settled_since = (
+                (settled_since or self._now()) if near and np.hypot(s[2], s[3]) < self.settle_speed else None
+            )
+        while max(abs(s[4]), abs(s[5])) > 1e-3 or max(abs(s[6]), abs(s[7])) > 1e-2:
+            s = self._reset_step((0.0, 0.0), began)  # level, the ball held in its corner by the walls
+        self._stop()
+        return self._read()[0]
+
+    def _route(self, ball: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
+        """Waypoints from ``ball`` to ``target`` that no wall blocks: via the opening if the diagonal parts them."""
+        if not self.config.walls:
+            return [target]
+        above = np.sign(ball[1] - ball[0]), np.sign(target[1] - target[0])  # sides of the y = x diagonal
+        if above[0] == above[1]:
+            return [target]
+        near = above[0] * 0.05 * np.array([-1.0, 1.0]) / math.sqrt(2)  # 5 cm off the opening, on the ball's side
+        return [near, -near, target]
+
+    def _steer(self, error: np.ndarray, velocity: np.ndarray) -> tuple[float, float]:
+        """Tilts (theta, phi) that bring the ball to rest ``error`` away: PD on position, ball accel ~ g sin(tilt)."""
+        wanted = 4.0 * error - 3.0 * np.asarray(velocity)  # m/s^2: natural frequency 2/s, damping 0.75
+        tilt, g = self.config.limits.max_angle, 0.6 * 9.81
+        return float(np.clip(-wanted[1] / g, -tilt, tilt)), float(np.clip(wanted[0] / g, -tilt, tilt))
+
+    def _reset_step(self, angles: tuple[float, float], began: float | None = None) -> np.ndarray:
+        """One reset control period towards the given angles (P control through the governor)."""
+        if began is not None and self._now() - began > self.reset_timeout:
+            self._stop()
+            s = self.estimator.state
+            raise TrayFault(
+                f"the reset did not finish within {self.reset_timeout} s (ball at ({s[0]:.3f}, {s[1]:.3f}), "
+                f"moving {math.hypot(s[2], s[3]):.3f} m/s)"
+            )
+        try:
+            s, _ = self._read()
+        except TrackingLost as lost:
+            self._stop()
+            raise TrayFault(f"tracking lost while resetting: {lost.reason}") from None
+        reason = self._stop_reason()
+        if reason is not None:
+            raise TrayFault(f"the robot reports a {reason.replace('_', ' ')}: an operator must clear it")
+        self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+        self._sleep(self.reset_period)
+        return self.estimator.state.copy()
+
+    def close(self) -> None:
+        self._stop()

@@ -1,0 +1,84 @@
+"""The lab's safety events and its real-time frame clock.
+
+Every event (a limit cut, tracking lost, a protective stop, an overrun) is
+logged with its wall time and goes into the trial's recording through the
+env's ``safety_events`` info. The frame clock keeps control frames on a
+monotonic deadline, so a late frame does not push every later one back, and
+counts how late each frame's work ran.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+log = logging.getLogger("coplay.lab")
+
+
+def safety_event(kind: str, detail: str, **facts: object) -> dict:
+    """A safety event as recordings keep it: wall time, monotonic time, kind, detail and any facts."""
+    event = {"time": time.time(), "monotonic": time.monotonic(), "kind": kind, "detail": detail, **facts}
+    log.warning("%s: %s", kind, detail)
+    return event
+
+
+@dataclass
+class FrameClock:
+    """Control frames of ``period`` seconds on a monotonic deadline clock.
+
+    ``begin()`` starts a frame; ``wait(poll)`` returns at its deadline, calling
+    ``poll()`` every ``poll_interval`` while it waits (the tray watches tracking
+    and feeds the robot's watchdog there); ``poll`` returning True ends the
+    wait early. A frame whose work ran past its deadline is an overrun: it is
+    counted, warned about, and the next deadline restarts from now.
+    """
+
+    period: float = 0.2
+    poll_interval: float = 0.01
+    clock: Callable[[], float] = time.monotonic
+    sleep: Callable[[float], None] = time.sleep
+    frames: int = 0
+    overruns: int = 0
+    jitter: list[float] = field(default_factory=list)  # how late each wait woke, s
+    _deadline: float | None = None
+
+    def begin(self) -> float:
+        """Start a frame; its start time."""
+        now = self.clock()
+        if self._deadline is None or now > self._deadline + self.period:
+            self._deadline = now  # the first frame, or after a pause (a rest between trials)
+        start = self._deadline
+        self._deadline = start + self.period
+        self.frames += 1
+        return start
+
+    def wait(self, poll: Callable[[], bool] | None = None) -> bool:
+        """Wait for the frame's deadline; True if ``poll`` ended it early."""
+        if self._deadline is None:
+            raise RuntimeError("FrameClock.wait() before begin()")
+        now = self.clock()
+        if now > self._deadline:
+            self.overruns += 1
+            log.warning("control frame %d overran its deadline by %.1f ms", self.frames, 1e3 * (now - self._deadline))
+            self._deadline = now
+            return bool(poll and poll())
+        while True:
+            if poll is not None and poll():
+                return True
+            left = self._deadline - self.clock()
+            if left <= 0:
+                self.jitter.append(-left)
+                return False
+            self.sleep(min(left, self.poll_interval))
+
+    def stats(self) -> dict[str, float]:
+        """Frames, overruns, and the wake-up jitter (mean and max, ms)."""
+        late = self.jitter or [0.0]
+        return {
+            "frames": self.frames,
+            "overruns": self.overruns,
+            "jitter_mean_ms": 1e3 * sum(late) / len(late),
+            "jitter_max_ms": 1e3 * max(late),
+        }

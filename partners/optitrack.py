@@ -1,0 +1,59 @@
+"""``OptiTrackHuman``: a person in a seat, steering with a handheld tray that OptiTrack tracks.
+
+As in the paper, the handheld tray's tilt about the seat's axis is the
+person's intent, and the big tray follows it through the P-law
+``a = clip(k_p (intent - angle), -1, 1)`` (k_p = 2; the authors' code used
+5). The intent is recorded, so a session can be replayed closed-loop. If the
+handheld tray is lost the seat holds still and says so in its step info;
+the real tray ends the trial on the same loss, since it watches the
+handheld bodies too.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from coplay.hardware.calibration import Calibration
+from coplay.hardware.mocap import TrackingLost
+from partners.base import PartnerBase
+from partners.waypoint import p_law
+
+ANGLE_INDEX = {"tilt_x": 4, "tilt_y": 5}  # the state's theta and phi
+
+
+class OptiTrackHuman(PartnerBase):
+    def __init__(self, mocap: Any, calibration: Calibration, *, k_p: float = 2.0, name: str = "optitrack-human"):
+        if not k_p > 0:
+            raise ValueError(f"k_p must be > 0, got {k_p}")
+        self.mocap, self.calibration, self.k_p, self.name = mocap, calibration, float(k_p), name
+        self.seat: str | None = None
+        self._info: dict[str, Any] = {}
+
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        if seat not in self.calibration.handheld_bodies:
+            raise ValueError(
+                f"no handheld tray is calibrated for {seat} (calibrated: {sorted(self.calibration.handheld_bodies)})"
+            )
+        self.calibration.handheld_angle(seat, np.eye(3))  # fails now, not mid-trial, without a zero
+        self.seat = seat
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        if self.seat is None:
+            raise RuntimeError("OptiTrackHuman.act before reset(seat)")
+        try:
+            pose = self.mocap.require(self.calibration.handheld_bodies[self.seat])
+        except TrackingLost as lost:
+            self._info = {"intent": None, "tracking_lost": lost.reason}
+            return np.zeros(1, dtype=np.float32)
+        intent = self.calibration.handheld_angle(self.seat, pose.rotation)
+        self._info = {"intent": intent}
+        return np.array([p_law(intent, float(observation[ANGLE_INDEX[self.seat]]), self.k_p)], dtype=np.float32)
+
+    def step_info(self) -> dict[str, Any]:
+        return dict(self._info)
+
+    def describe(self) -> dict[str, Any]:
+        body = None if self.seat is None else self.calibration.handheld_bodies.get(self.seat)
+        return {"kind": "optitrack-human", "name": self.name, "k_p": self.k_p, "rigid_body": body}
