@@ -98,6 +98,7 @@ def iter_trials(
     seed: int | None = None,
     on_step: Callable[[MazeEnv, int], None] | None = None,
     first_trial: int = 0,
+    on_trial_start: Callable[[int], None] | None = None,
 ) -> Iterator[TrialResult]:
     """Play trials with ``partners[seat]`` in each seat, yielding each result as it ends.
 
@@ -105,8 +106,9 @@ def iter_trials(
     transitions. With a ``recorder`` every frame is recorded; a trial cut short
     by an exception (a partner's bad action, Ctrl-C) is still written, marked
     incomplete, before the exception goes on. ``on_step(env, trial)`` is called
-    after each reset and step (to render, for instance). With a ``seed`` the
-    whole run is reproducible.
+    after each reset and step (to render, for instance); ``on_trial_start(trial)``
+    once the tray is reset, before the first frame (a lab session's cue). With
+    a ``seed`` the whole run is reproducible.
 
     Trials are numbered from ``first_trial``: with a seed, trial t starts in
     corner t mod 3 and its partners get the seeds of trial t, so a run played
@@ -129,6 +131,8 @@ def iter_trials(
             obs, infos = env.reset(options={"start_corner": trial % n_starts})
         for seat, partner in partners.items():
             partner.reset(seat, seed=partner_seed(seed, trial, seat))
+        if on_trial_start is not None:
+            on_trial_start(trial)
         if recorder is not None:
             recorder.begin_trial(seed=seed, run_trial=trial, start_corner=infos["tilt_x"]["start_corner"])
         try:

@@ -23,7 +23,7 @@ import torch
 import coplay
 from coplay.env import SEATS, MazeEnv
 from coplay.play import Summary, TrialResult, iter_trials
-from coplay.recording import config_from_dict, config_to_dict
+from coplay.recording import Recorder, config_from_dict, config_to_dict
 from partners.base import Partner
 from trainers.checkpoint import (
     CheckpointError,
@@ -70,6 +70,10 @@ class ProtocolRun:
         progress: bool = True,
         on_rest: Callable[[int], None] | None = None,
         loggers: list[Any] | None = None,
+        recorder: Recorder | None = None,
+        on_trial_start: Callable[[int], None] | None = None,
+        on_trial_end: Callable[[dict[str, Any]], None] | None = None,
+        checkpoint_every_trial: bool = False,
     ) -> None:
         self.protocol, self.env, self.seed = protocol, env, int(seed)
         self.seats = dict(seats)
@@ -87,6 +91,9 @@ class ProtocolRun:
         self.progress, self.on_rest, self.loggers = progress, on_rest, list(loggers or [])
         self.position = 0  # steps of the schedule completed
         self.trials_played = 0  # training trials so far: each one's number picks its seeds
+        self.step_trials = self.step_frames = 0  # of the step in progress, for a checkpoint inside it
+        self.recorder, self.on_trial_start, self.on_trial_end = recorder, on_trial_start, on_trial_end
+        self.checkpoint_every_trial = checkpoint_every_trial
         self.history: list[dict[str, Any]] = []
         self._bar: Any = None
         if self.out is not None and (self.out / RUN_FILE).exists():
@@ -105,6 +112,7 @@ class ProtocolRun:
                 self._bar_text(f"step {index + 1}/{len(schedule)}: {step.kind}")
                 getattr(self, f"_{step.kind}")(step, index)
                 self.position = index + 1
+                self.step_trials = self.step_frames = 0
                 self.checkpoint()
                 if self._bar is not None:
                     self._bar.update(1)
@@ -123,12 +131,22 @@ class ProtocolRun:
         for learner in self.learners.values():
             learner.training = True
             learner.updates_per_frame, learner.updates_per_trial = step.updates_per_frame, step.updates_per_trial
-        frames = 0
-        trials = iter_trials(self.env, self.seats, step.trials or 10**9, seed=self.seed, first_trial=self.trials_played)
+        frames = self.step_frames  # a run resumed inside this step has played some of it
+        if step.frames and frames >= step.frames:
+            return
+        trials = iter_trials(
+            self.env, self.seats, step.trials - self.step_trials if step.trials else 10**9, seed=self.seed,
+            first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.on_trial_start,
+        )  # fmt: skip
         for result in trials:
             self.trials_played += 1
             frames += result.frames
-            self._add("train", index, result)
+            self.step_trials, self.step_frames = self.step_trials + 1, frames
+            row = self._add("train", index, result)
+            if self.on_trial_end is not None:
+                self.on_trial_end(row)
+            if self.checkpoint_every_trial:
+                self.checkpoint()  # a lab session that crashes resumes at the next trial
             if step.frames and frames >= step.frames:
                 break
 
@@ -150,7 +168,11 @@ class ProtocolRun:
             learner.training = False
         try:
             # The same seeds for every test: each point of the learning curve meets the same starts and partners.
-            results = list(iter_trials(self.env, seats, step.trials, seed=_stream_seed(self.seed, 1)))
+            trials = iter_trials(
+                self.env, seats, step.trials, seed=_stream_seed(self.seed, 1), recorder=self.recorder,
+                on_trial_start=self.on_trial_start,
+            )  # fmt: skip
+            results = list(trials)
         finally:
             for learner in self.learners.values():
                 learner.training = True
@@ -229,6 +251,8 @@ class ProtocolRun:
                 "partners": {s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
                 "position": self.position,
                 "trials_played": self.trials_played,
+                "step_trials": self.step_trials,
+                "step_frames": self.step_frames,
                 "history": self.history,
                 "torch_rng": torch.get_rng_state(),
             },
@@ -262,8 +286,16 @@ class ProtocolRun:
         progress: bool = True,
         on_rest: Callable[[int], None] | None = None,
         loggers: list[Any] | None = None,
+        env: MazeEnv | None = None,
+        seats: Mapping[str, Partner] | None = None,
+        **hooks: Any,
     ) -> ProtocolRun:
-        """The run saved in ``out/run.pt``, ready to ``run()`` its remaining steps."""
+        """The run saved in ``out/run.pt``, ready to ``run()`` its remaining steps.
+
+        A lab session gives its own ``env`` (the real tray; its config must be the run's) and ``seats`` for
+        partners not made from a spec (the live human). ``hooks`` are the constructor's ``recorder``,
+        ``on_trial_start``, ``on_trial_end`` and ``checkpoint_every_trial``.
+        """
         out = Path(out)
         path = out / RUN_FILE
         data = read_torch_file(path, "run checkpoint")
@@ -271,22 +303,30 @@ class ProtocolRun:
         if not data.get("protocol_text"):
             raise CheckpointError(f"{path}: the run's protocol was not read from TOML, so it cannot be resumed")
         protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"], data["protocol_text"])
-        env = MazeEnv(config_from_dict(data["maze_config"]))
-        seats: dict[str, Partner] = {}
+        config = config_from_dict(data["maze_config"])
+        if env is not None and env.config != config:
+            raise CheckpointError(f"{path}: the run was played on another maze config than the env given to resume it")
+        env = env or MazeEnv(config)
+        given = dict(seats or {})
+        players: dict[str, Partner] = {}
         for seat, state in data["learners"].items():
-            seats[seat], _ = trainer_from_dict(check_checkpoint(state, f"{path} [{seat}]"), f"{path} [{seat}]")
+            players[seat], _ = trainer_from_dict(check_checkpoint(state, f"{path} [{seat}]"), f"{path} [{seat}]")
         from partners.registry import make_partner
 
         for seat, spec in data["partners"].items():
-            if spec is None:
+            if seat in given:
+                players[seat] = given[seat]
+            elif spec is None:
                 raise CheckpointError(f"{path}: the {seat} partner was not made from a spec, so it cannot be rebuilt")
-            seats[seat] = make_partner(spec, env.config, seat=seat)
+            else:
+                players[seat] = make_partner(spec, env.config, seat=seat)
         run = cls(
-            protocol, seats, env=env, seed=data["seed"], partner_specs=data["partners"],
-            progress=progress, on_rest=on_rest, loggers=loggers,
+            protocol, players, env=env, seed=data["seed"], partner_specs=data["partners"],
+            progress=progress, on_rest=on_rest, loggers=loggers, **hooks,
         )  # fmt: skip
         run.out = out  # set after construction, which refuses an out that already holds a run
         run.position, run.trials_played = int(data["position"]), int(data["trials_played"])
+        run.step_trials, run.step_frames = int(data.get("step_trials", 0)), int(data.get("step_frames", 0))
         run.history = list(data["history"])
         torch.set_rng_state(data["torch_rng"])
         return run
