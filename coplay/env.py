@@ -158,6 +158,8 @@ class MazeEnv(ParallelEnv):
         info = self._info(success, truncated, (theta_clipped, phi_clipped), result.limited, result.applied)
         if result.fault is not None:
             info["truncation_reason"] = result.fault
+        if result.timing is not None:
+            info["timing"] = {"latency_ms": 1e3 * result.timing[0], "late_ms": 1e3 * result.timing[1]}
         if result.events:
             self._events.extend(result.events)
         if self._events:

@@ -178,6 +178,7 @@ def _frame(
             truncated=truncations["tilt_x"],
             truncation_reason=info.get("truncation_reason"),
             next_observation=next_obs["tilt_x"],
+            timing=info.get("timing"),
         )
     for seat, partner in learners.items():
         partner.observe(

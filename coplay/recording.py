@@ -244,6 +244,7 @@ class Recorder:
         truncated: bool,
         truncation_reason: str | None,
         next_observation: np.ndarray,
+        timing: Mapping[str, float] | None = None,
     ) -> None:
         """Buffer one frame (one row, in the column order of ``SCHEMA``)."""
         if self._rows is None:
@@ -268,6 +269,8 @@ class Recorder:
         )
         self._reasons.append(truncation_reason)
         self._summary["final_state"] = next_observation
+        if timing is not None:  # a real-time frame's latency and lateness, kept in the trial's summary
+            self._summary.setdefault("frame_timing", []).append([frame, timing["latency_ms"], timing["late_ms"]])
 
     def end_trial(self, summary: Mapping[str, Any], *, complete: bool = True, error: str | None = None) -> Path:
         """Write the buffered trial. ``summary`` gives score and success; ``complete=False`` marks a cut-short trial."""

@@ -150,7 +150,8 @@ class RealTray:
             reason = self._stop_reason() or "robot_refused"
             return self._fault(reason, "the robot refused the command", events)
         exposed = getattr(tray_pose, "exposure", None) or tray_pose.received
-        self.latencies.append(self._now() - exposed)
+        latency = self._now() - exposed
+        self.latencies.append(latency)
         outcome: dict[str, Any] = {}
 
         def watch() -> bool:
@@ -165,14 +166,14 @@ class RealTray:
                 return True
             return False
 
-        self.clock.wait(watch)
+        ended_early = self.clock.wait(watch)
+        late = 0.0 if ended_early or not self.clock.jitter else self.clock.jitter[-1]
         if "fault" in outcome:
             return self._fault(*outcome["fault"], events)
         if outcome.get("in_goal"):
             self._stop()
-        return FrameResult(
-            self.estimator.state.copy(), bool(outcome.get("in_goal")), rates, limited, None, tuple(events)
-        )
+        in_goal, timing = bool(outcome.get("in_goal")), (latency, late)
+        return FrameResult(self.estimator.state.copy(), in_goal, rates, limited, None, tuple(events), timing)
 
     def _send(self, commands: Any, s: np.ndarray, duration: float) -> tuple[tuple[float, float], bool]:
         """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).

@@ -35,6 +35,8 @@ class FrameResult(NamedTuple):
     fault: str | None = None
     # Safety events during the frame, each a dict with at least "time", "kind" and "detail".
     events: tuple[dict, ...] = ()
+    # A real-time frame's timing: mocap exposure to command sent, and how late the frame ended (s).
+    timing: tuple[float, float] | None = None
 
 
 def tray_rotation(theta: float, phi: float) -> np.ndarray:
