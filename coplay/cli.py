@@ -290,7 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--no-progress", action="store_true", help="no progress bars")
     study.set_defaults(run=_study)
 
+    from coplay.hardware.command import add_parser as add_lab_parser
     from trainers.command import add_parser as add_train_parser
+
+    add_lab_parser(commands)
 
     add_train_parser(commands)
     return parser
@@ -300,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileExistsError) as error:
+    except (ValueError, FileExistsError, FileNotFoundError, ConnectionError, TimeoutError) as error:
         print(f"coplay {args.command}: {error}", file=sys.stderr)
         return 2
 

@@ -31,6 +31,7 @@ import numpy as np
 from coplay.config import MazeConfig
 from coplay.hardware.calibration import Calibration, tray_angles
 from coplay.hardware.mocap import TrackingLost
+from coplay.hardware.robot import RobotStopped
 from coplay.hardware.safety import FrameClock, safety_event
 from coplay.limits import safe_rate
 from coplay.physics.tray import FrameResult, captured
@@ -144,7 +145,10 @@ class RealTray:
         if reason is not None:
             return self._fault(reason, f"the robot reports a {reason.replace('_', ' ')}", events)
         commands = (theta_rate, phi_rate)
-        rates, sent = self._send(commands, s, period)
+        try:
+            rates, sent = self._send(commands, s, period)
+        except RobotStopped as stop:
+            return self._fault(stop.reason, f"the robot refused the command: {stop.reason.replace('_', ' ')}", events)
         limited = (bool(rates[0] != commands[0]), bool(rates[1] != commands[1]))
         if not sent:
             reason = self._stop_reason() or "robot_refused"
@@ -277,7 +281,10 @@ class RealTray:
         reason = self._stop_reason()
         if reason is not None:
             raise TrayFault(f"the robot reports a {reason.replace('_', ' ')}: an operator must clear it")
-        self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+        try:
+            self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+        except RobotStopped as stop:
+            raise TrayFault(f"the robot reports a {stop.reason.replace('_', ' ')}: an operator must clear it") from None
         self._sleep(self.reset_period)
         return self.estimator.state.copy()
 

@@ -1,0 +1,264 @@
+"""The UR10 that holds the tray, driven through ur_rtde.
+
+The maze's two actions are tilt rates of the tray about its own x (theta) and y (phi) axes. The robot is driven in
+TCP speed (``speedL``) so that the tray turns about its centre: ``TrayMount`` is the calibrated geometry that turns
+tilt rates into that TCP twist, and ``URRobot`` sends it and reports the robot's state.
+
+Safety is layered on the controller, not on this process: ``connect()`` arms the controller's watchdog, so the robot
+stops by itself if coplay stops sending (crash, hang, cable); every exit path sends ``speedStop``; a protective or
+emergency stop is never cleared from here (no unlock calls: recovering is the operator's decision).
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+
+import numpy as np
+
+DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004  # fixed on the controller; ur_rtde takes no port
+
+
+class RobotStopped(RuntimeError):
+    """The robot is protective- or emergency-stopped: the run cannot go on until the operator has cleared it."""
+
+    def __init__(self, reason: str):
+        super().__init__(f"robot is stopped ({reason}); clear it on the teach pendant, coplay never unlocks it")
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)  # numpy fields: compare with np.array_equal
+class TrayMount:
+    """Where the tray sits on the robot, from calibration, at the level (calibrated) pose.
+
+    ``base_from_tray``: 3x3 rotation whose columns are the tray's x, y, z axes in the robot base frame.
+    ``center_offset``: the tray centre minus the TCP position, in the base frame (m).
+    Both are taken as constant, which holds for the small tilts of the maze.
+    """
+
+    base_from_tray: np.ndarray
+    center_offset: np.ndarray
+
+    def __post_init__(self):
+        R = np.array(self.base_from_tray, dtype=float)
+        c = np.array(self.center_offset, dtype=float)
+        if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.isclose(np.linalg.det(R), 1):
+            raise ValueError(f"base_from_tray must be a rotation (orthonormal, det +1), got {R.tolist()}")
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"center_offset must be 3 finite numbers (m), got {c.tolist()}")
+        R.setflags(write=False)
+        c.setflags(write=False)
+        object.__setattr__(self, "base_from_tray", R)
+        object.__setattr__(self, "center_offset", c)
+
+    @classmethod
+    def identity(cls) -> TrayMount:
+        """Tray axes = base axes, centre at the TCP."""
+        return cls(np.eye(3), np.zeros(3))
+
+    def to_dict(self) -> dict:
+        return {"base_from_tray": self.base_from_tray.tolist(), "center_offset": self.center_offset.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrayMount:
+        return cls(np.asarray(d["base_from_tray"], float), np.asarray(d["center_offset"], float))
+
+    def tcp_speed(self, theta_rate: float, phi_rate: float) -> np.ndarray:
+        """The speedL twist [vx, vy, vz, wx, wy, wz] (base frame) that turns the tray about its centre.
+
+        The tray's angular velocity is ``base_from_tray @ [theta_rate, phi_rate, 0]``; a rigid body turning about
+        the centre moves the TCP at ``omega x (p_tcp - p_centre) = -omega x center_offset``.
+        """
+        omega = self.base_from_tray @ np.array([theta_rate, phi_rate, 0.0])
+        return np.concatenate([-np.cross(omega, self.center_offset), omega])
+
+
+@dataclass(frozen=True, eq=False)  # numpy fields: compare with np.array_equal
+class RobotStatus:
+    """One reading of the controller's state (RTDE, base frame, m, rad, s)."""
+
+    tcp_pose: np.ndarray  # x, y, z, rotation vector
+    tcp_speed: np.ndarray  # vx, vy, vz, wx, wy, wz
+    timestamp: float  # controller time since it started
+    safety_mode: int  # 1 normal, 3 protective stop, 6/7 system/robot emergency stop ...
+    protective_stopped: bool
+    emergency_stopped: bool
+    program_running: bool  # ur_rtde's control script; False after a watchdog trip, stopScript or a stop
+
+    @property
+    def stop_reason(self) -> str | None:
+        if self.emergency_stopped:
+            return "emergency_stop"
+        if self.protective_stopped:
+            return "protective_stop"
+        return None
+
+
+class URRobot:
+    """The UR10 through ``rtde_control.RTDEControlInterface`` and ``rtde_receive.RTDEReceiveInterface``.
+
+    Use it as a context manager: leaving the block for any reason (an exception, Ctrl-C) stops the robot::
+
+        with URRobot("192.168.1.10", mount) as robot:
+            while running:
+                robot.send_tray_rates(theta_rate, phi_rate)  # faster than watchdog_hz, or kick()
+
+    ``frequency``: RTDE rate (-1: ur_rtde's default, 125 Hz on CB3, 500 Hz on e-Series). ``watchdog_hz``: the
+    least rate at which the controller must hear from us before it stops the program (and the robot).
+    ``acceleration`` and ``command_time``: speedL's ``a`` (m/s^2, also used for rad/s^2) and ``t``.
+    ``connect_timeout``: how long to wait for the controller's ports before giving up (s).
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        mount: TrayMount | None = None,
+        *,
+        frequency: float = -1.0,
+        watchdog_hz: float = 10.0,
+        acceleration: float = 0.5,
+        command_time: float = 0.0,
+        connect_timeout: float = 2.0,
+    ):
+        if mount is None:
+            raise TypeError("URRobot needs the calibrated TrayMount (TrayMount.identity() only for tests)")
+        if watchdog_hz <= 0:
+            raise ValueError("watchdog_hz must be > 0: the controller-side watchdog is not optional")
+        self.host, self.mount = host, mount
+        self.frequency, self.watchdog_hz = frequency, watchdog_hz
+        self.acceleration, self.command_time = acceleration, command_time
+        self.connect_timeout = connect_timeout
+        self._control = None
+        self._receive = None
+
+    # ---- connection
+    @property
+    def connected(self) -> bool:
+        """Between connect() and close() (the link itself may have dropped since: commands then raise)."""
+        return self._control is not None and self._receive is not None
+
+    def connect(self) -> URRobot:
+        """Connect, refuse a robot that is already stopped, upload ur_rtde's control script, arm the watchdog.
+
+        From its return the controller expects ``send_tray_rates`` or ``kick`` at more than ``watchdog_hz``.
+        """
+        if self.connected:
+            return self
+        import rtde_control  # the compiled client is only needed with a robot (or its stand-in)
+        import rtde_receive
+
+        self._check_ports()
+        try:
+            try:
+                self._receive = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
+                self._raise_if_stopped()  # before the control script: a stopped robot would not start it
+                self._control = rtde_control.RTDEControlInterface(self.host, self.frequency)
+            except RobotStopped:
+                raise
+            except RuntimeError as e:
+                raise ConnectionError(f"UR controller at {self.host}: ur_rtde could not connect ({e})") from e
+            # Armed last: from here on the controller stops the program if we fall silent for 1 / watchdog_hz.
+            if not self._control.setWatchdog(self.watchdog_hz):
+                raise ConnectionError(f"UR controller at {self.host} refused setWatchdog({self.watchdog_hz})")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _check_ports(self) -> None:
+        """Fail fast and clearly: ur_rtde's own error names one port and can wait long on an unreachable host."""
+        for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
+            try:
+                socket.create_connection((self.host, port), timeout=self.connect_timeout).close()
+            except OSError as e:
+                raise ConnectionError(
+                    f"UR controller at {self.host} does not answer on port {port} ({e}); it needs Dashboard "
+                    f"{DASHBOARD_PORT}, RTDE {RTDE_PORT} and script {SCRIPT_PORT} (robot on, network, remote control)"
+                ) from e
+
+    def close(self) -> None:
+        """speedStop, stopScript, disconnect. Never raises and is safe to repeat: it runs in finally blocks.
+
+        With the connection lost it only disconnects: ur_rtde's commands then retry reconnecting without end, and
+        the controller's watchdog has stopped the robot already. The interfaces are released here too: ur_rtde's
+        destructor sleeps 0.5 s holding the GIL, which must not happen later at a random garbage collection (no
+        method keeps them in a local that a traceback could hold). Takes about 2 s.
+        """
+        control, receive = self._control, self._receive
+        self._control = self._receive = None
+        steps = []
+        if control is not None:
+            steps = [control.speedStop, control.stopScript] if _alive(control) else []
+            steps.append(control.disconnect)
+        if receive is not None:
+            steps.append(receive.disconnect)
+        for step in steps:
+            try:
+                step()
+            except Exception:  # one failing step must not keep the next from running
+                pass
+        del steps, control, receive
+
+    def __enter__(self) -> URRobot:
+        return self.connect()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()  # on any exit, KeyboardInterrupt included; the exception then propagates
+
+    # ---- commands
+    def _require(self) -> None:
+        """Check the link: on a dead one ur_rtde would answer True (kick) or hang (speedStop)."""
+        if not self.connected:
+            raise RuntimeError("URRobot is not connected (use connect() or a with block)")
+        if not (_alive(self._control) and _alive(self._receive)):
+            raise ConnectionError(f"lost the connection to the UR controller at {self.host}")
+
+    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool:
+        """Turn the tray at these rates (rad/s) until the next call; this also feeds the watchdog.
+
+        Returns whether the controller took the command (False: its program is not running, e.g. after a
+        watchdog trip). Raises ``RobotStopped`` on a protective or emergency stop: the run is over until the
+        operator clears it, so it must not be mistaken for a dropped command.
+        """
+        self._require()
+        self._raise_if_stopped()
+        twist = self.mount.tcp_speed(theta_rate, phi_rate).tolist()
+        ok = self._control.speedL(twist, self.acceleration, self.command_time)
+        if not ok:
+            self._raise_if_stopped()
+        return bool(ok)
+
+    def _raise_if_stopped(self) -> None:
+        if self._receive.isEmergencyStopped():
+            raise RobotStopped("emergency_stop")
+        if self._receive.isProtectiveStopped():
+            raise RobotStopped("protective_stop")
+
+    def kick(self) -> bool:
+        """Feed the watchdog without moving (while the run is paused but coplay is alive)."""
+        self._require()
+        return bool(self._control.kickWatchdog())
+
+    def stop(self) -> bool:
+        """Decelerate the tray to rest (speedStop); the control script keeps running."""
+        self._require()
+        return bool(self._control.speedStop())
+
+    def status(self) -> RobotStatus:
+        self._require()  # a lost connection leaves the last state in place: never report it as current
+        return RobotStatus(
+            tcp_pose=np.array(self._receive.getActualTCPPose()),
+            tcp_speed=np.array(self._receive.getActualTCPSpeed()),
+            timestamp=float(self._receive.getTimestamp()),
+            safety_mode=int(self._receive.getSafetyMode()),
+            protective_stopped=bool(self._receive.isProtectiveStopped()),
+            emergency_stopped=bool(self._receive.isEmergencyStopped()),
+            program_running=bool(self._control.isProgramRunning()),
+        )
+
+
+def _alive(interface) -> bool:
+    try:
+        return bool(interface.isConnected())
+    except Exception:
+        return False

@@ -1,0 +1,256 @@
+"""``coplay lab run``: a live session, a person in one seat through OptiTrack and a SAC agent in the other.
+
+A session config (TOML) names the participant, the seats, the protocol (from
+``trainers/protocols``, such as ``co-learning``), the agent to start from,
+the calibration file and the hardware's addresses::
+
+    participant = "P3"
+    human_seat = "tilt_y"              # the agent takes the other seat
+    protocol = "co-learning"
+    agent = "runs/pretrain/agent-tilt_x.pt"
+    calibration = "lab-calibration.json"
+    [robot]
+    host = "192.168.1.10"
+    [mocap]
+    server = "192.168.1.20"
+    local = "192.168.1.30"
+
+Optional: ``seed``, ``notes``, ``compile``, ``[robot] watchdog_hz, acceleration,
+frequency``, ``[mocap] multicast, command_port, data_port, max_age``,
+``[human] k_p``, ``[cue] kind`` (bell, wav, none) and ``[maze]`` (MazeConfig
+fields to change, such as ``max_frames``). Paths are relative to the config. The session plays the protocol's blocks
+with rests between them (the operator presses Enter to go on), three beeps
+before each trial and one at its end, a status line after each trial, every
+frame recorded (``DIR/recording``), and the agent and its buffer checkpointed
+after every trial, so that ``--resume`` continues a session that crashed at
+the next trial. Whatever happens, the robot is stopped (``speedStop``,
+``stopScript``) before the process exits.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coplay.env import SEATS
+
+TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
+            "mocap", "human", "cue", "maze"}  # fmt: skip
+SECTION_KEYS = {
+    "robot": {"host", "watchdog_hz", "acceleration", "frequency"},
+    "mocap": {
+        "server",
+        "local",
+        "multicast",
+        "multicast_address",
+        "command_port",
+        "data_port",
+        "max_age",
+        "clock_frequency",
+    },  # fmt: skip
+    "human": {"k_p"},
+    "cue": {"kind"},
+}
+
+
+class SessionConfigError(ValueError):
+    """A session config that is missing, not TOML, or not a valid session."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    participant: str
+    human_seat: str
+    protocol: str
+    calibration: Path
+    agent: Path | None = None
+    seed: int = 0
+    notes: str = ""
+    compile: bool = False  # a compiled update's warm-up would stall the first rest by 15-45 s
+    robot: dict[str, Any] = field(default_factory=dict)
+    mocap: dict[str, Any] = field(default_factory=dict)
+    human: dict[str, Any] = field(default_factory=dict)
+    cue: str = "bell"
+    maze: dict[str, Any] = field(default_factory=dict)  # MazeConfig fields to change (a shorter trial, ...)
+    source: str = ""
+
+    @property
+    def agent_seat(self) -> str:
+        return SEATS[1 - SEATS.index(self.human_seat)]
+
+    @classmethod
+    def load(cls, path: str | Path) -> SessionConfig:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise SessionConfigError(f"{path}: no such session config") from None
+        except tomllib.TOMLDecodeError as error:
+            raise SessionConfigError(f"{path}: not valid TOML: {error}") from None
+        return cls.parse(data, str(path), base=path.parent)
+
+    @classmethod
+    def parse(cls, data: dict[str, Any], source: str = "<session>", *, base: Path | None = None) -> SessionConfig:
+        base = base or Path.cwd()
+        unknown = sorted(set(data) - TOP_KEYS)
+        if unknown:
+            raise SessionConfigError(f"{source}: unknown key(s) {unknown}; a session has {sorted(TOP_KEYS)}")
+        for key in ("participant", "human_seat", "protocol", "calibration"):
+            if not isinstance(data.get(key), str) or not data[key]:
+                raise SessionConfigError(f"{source}: {key} is required (a string)")
+        if data["human_seat"] not in SEATS:
+            raise SessionConfigError(f"{source}: human_seat must be one of {SEATS}, got {data['human_seat']!r}")
+        for section, keys in SECTION_KEYS.items():
+            extra = sorted(set(data.get(section, {})) - keys)
+            if extra:
+                raise SessionConfigError(f"{source} [{section}]: unknown key(s) {extra}; it takes {sorted(keys)}")
+        if "host" not in data.get("robot", {}) or "server" not in data.get("mocap", {}):
+            raise SessionConfigError(f"{source}: give [robot] host and [mocap] server (the hardware's addresses)")
+        return cls(
+            participant=data["participant"], human_seat=data["human_seat"], protocol=data["protocol"],
+            calibration=base / data["calibration"], agent=base / data["agent"] if data.get("agent") else None,
+            seed=int(data.get("seed", 0)), notes=str(data.get("notes", "")), compile=bool(data.get("compile", False)),
+            robot=dict(data["robot"]), mocap=dict(data["mocap"]), human=dict(data.get("human", {})),
+            cue=str(data.get("cue", {}).get("kind", "bell")), maze=dict(data.get("maze", {})), source=source,
+        )  # fmt: skip
+
+
+def _wait_for_enter(step: int) -> None:
+    input(f"\nrest after step {step + 1}: press Enter to go on ")
+
+
+class LabSession:
+    """One session of ``config`` in the folder ``out``. ``run()`` plays it; ``resume=True`` continues it."""
+
+    def __init__(
+        self,
+        config: SessionConfig,
+        out: str | Path,
+        *,
+        cue: Any = None,
+        on_rest: Callable[[int], None] = _wait_for_enter,
+        progress: bool = True,
+    ) -> None:
+        from coplay.hardware.cues import make_cue
+
+        self.config, self.out, self.on_rest, self.progress = config, Path(out), on_rest, progress
+        self.cue = cue if cue is not None else make_cue(config.cue)
+        self.tray: Any = None
+        self.summary: dict[str, Any] = {}
+
+    def run(self, *, resume: bool = False) -> list[dict[str, Any]]:
+        """Play the session; its trial history. The robot is stopped on the way out, whatever happened."""
+        from coplay.hardware.calibration import Calibration
+        from coplay.hardware.mocap import AxisMap, OptiTrackMocap
+        from coplay.hardware.robot import TrayMount, URRobot
+
+        cfg = self.config
+        calibration = Calibration.load(cfg.calibration)
+        axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
+        if not calibration.mount:
+            raise SessionConfigError(f"{cfg.calibration}: no robot mount calibrated (the tray's axes in the base)")
+        mount = TrayMount.from_dict(calibration.mount)
+        mocap = OptiTrackMocap(**cfg.mocap, axes=axes)
+        robot = URRobot(cfg.robot["host"], mount, **{k: v for k, v in cfg.robot.items() if k != "host"})
+        with robot:  # connects; stops the robot (speedStop, stopScript) on any way out, Ctrl-C included
+            mocap.start()
+            try:
+                return self._play(robot, mocap, calibration, resume)
+            finally:
+                mocap.close()
+
+    def _play(self, robot: Any, mocap: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
+        from coplay.env import MazeEnv
+        from coplay.hardware.real_tray import RealTray
+        from coplay.recording import Recorder
+        from partners.optitrack import OptiTrackHuman
+        from trainers.launch import loggers
+        from trainers.runner import RUN_FILE, ProtocolRun
+
+        cfg = self.config
+        self.tray = RealTray(robot, mocap, calibration, config=self._maze())
+        env = MazeEnv(backend=self.tray)
+        human = OptiTrackHuman(mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
+        if resume and not (self.out / RUN_FILE).exists():
+            raise FileNotFoundError(f"{self.out / RUN_FILE}: no session to resume there")
+        if not resume and (self.out / RUN_FILE).exists():
+            raise FileExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
+        hooks = {
+            "recorder": None, "on_trial_start": self._trial_start, "on_trial_end": self._trial_end,
+            "checkpoint_every_trial": True,
+        }  # fmt: skip
+        if resume:
+            run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=env,
+                                     seats={cfg.human_seat: human}, **hooks)  # fmt: skip
+        else:
+            run = ProtocolRun(self._protocol(), self._seats(env, human), env=env, seed=cfg.seed, out=self.out,
+                              partner_specs={cfg.human_seat: f"optitrack-human:{cfg.participant}"},
+                              progress=self.progress, on_rest=self.on_rest, **hooks)  # fmt: skip
+        seats = dict(run.seats)
+        run.recorder = Recorder(self.out / "recording", config=env.config, partners=seats,
+                                participant=cfg.participant, notes=cfg.notes, append=resume, durable=True)  # fmt: skip
+        run.loggers = loggers(self.out)
+        self._history = run.history
+        return run.run()
+
+    def _maze(self) -> Any:
+        import dataclasses
+
+        from coplay.config import MazeConfig
+
+        known = {f.name for f in dataclasses.fields(MazeConfig)}
+        unknown = sorted(set(self.config.maze) - known)
+        if unknown:
+            raise SessionConfigError(f"{self.config.source} [maze]: unknown MazeConfig field(s) {unknown}")
+        return MazeConfig(**self.config.maze)
+
+    def _protocol(self) -> Any:
+        from trainers.protocol import load_protocol
+
+        return load_protocol(self.config.protocol)
+
+    def _seats(self, env: Any, human: Any) -> dict[str, Any]:
+        from trainers.checkpoint import load_trainer
+        from trainers.config import SACConfig
+        from trainers.sac import SACTrainer
+
+        cfg, protocol = self.config, self._protocol()
+        if protocol.start == "checkpoint" and cfg.agent is None:
+            raise SessionConfigError(f"{cfg.source}: protocol {protocol.name!r} starts from an agent: give agent")
+        if cfg.agent is not None:
+            agent, _ = load_trainer(cfg.agent)
+            if agent.seat != cfg.agent_seat:
+                raise SessionConfigError(f"{cfg.agent} is an agent for {agent.seat}, not {cfg.agent_seat}")
+            agent.set_compile(cfg.compile)
+        else:
+            settings = {**protocol.sac, "buffer_size": protocol.buffer_size, "compile": cfg.compile}
+            agent = SACTrainer(SACConfig.from_dict(settings), seat=cfg.agent_seat, maze=env.config, name="sac")
+        return {cfg.human_seat: human, cfg.agent_seat: agent}
+
+    # -- hooks ----------------------------------------------------------------------------------
+    def _trial_start(self, trial: int) -> None:
+        self.cue.countdown()
+
+    def _trial_end(self, row: dict[str, Any]) -> None:
+        self.cue.end()
+        history = [r for r in self._history if r["kind"] == "train"]
+        wins = sum(bool(r["success"]) for r in history)
+        latencies = self.tray.latencies or [0.0]
+        clock = self.tray.clock.stats()
+        self.summary = {
+            "trials": len(history), "successes": wins, "last_score": row["score"],
+            "latency_mean_ms": 1e3 * sum(latencies) / len(latencies), "latency_max_ms": 1e3 * max(latencies),
+            **clock,
+        }  # fmt: skip
+        (self.out / "session.json").write_text(json.dumps(self.summary, indent=1))
+        print(
+            f"trial {row['trial'] + 1}: score {row['score']}, success {wins}/{len(history)}, latency "
+            f"{self.summary['latency_mean_ms']:.1f} ms (max {self.summary['latency_max_ms']:.1f}), "
+            f"overruns {clock['overruns']}",
+            file=sys.stderr,
+        )

@@ -1,0 +1,280 @@
+"""coplay.hardware.robot: the tray geometry by hand, and URRobot through the real ur_rtde against a controller stand-in.
+
+Every test has a timeout: a stand-in that answers wrongly makes ur_rtde wait up to 300 s for "done", and a call on
+a dead link can retry forever inside C++. Those never return to Python, so the ur_rtde tests use the "thread"
+method, which ends the whole run, where the "signal" one would never fire.
+"""
+
+import functools
+import time
+
+import numpy as np
+import pytest
+
+from coplay.hardware.robot import RobotStatus, RobotStopped, TrayMount, URRobot
+from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, rotvec_to_matrix
+
+# The tray turned 90 degrees about base z (tray x = base y, tray y = -base x), centre 5 cm along x and 10 cm above.
+ROTATED = TrayMount(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.array([0.05, 0.0, 0.1]))
+
+
+# ---- the geometry, against hand computation
+
+
+@pytest.mark.timeout(10)
+def test_identity_mount_turns_the_tcp_in_place():
+    np.testing.assert_allclose(TrayMount.identity().tcp_speed(0.2, -0.1), [0, 0, 0, 0.2, -0.1, 0])
+
+
+@pytest.mark.timeout(10)
+def test_offset_centre_moves_the_tcp_around_it():
+    mount = TrayMount(np.eye(3), np.array([0.0, 0.0, 0.1]))  # centre 10 cm above the TCP
+    # omega = (0.2, 0, 0); TCP at (0, 0, -0.1) from the centre: omega x r = (0, 0.02, 0).
+    np.testing.assert_allclose(mount.tcp_speed(0.2, 0.0), [0, 0.02, 0, 0.2, 0, 0], atol=1e-12)
+    # omega = (0, 0.3, 0): omega x (0, 0, -0.1) = (-0.03, 0, 0).
+    np.testing.assert_allclose(mount.tcp_speed(0.0, 0.3), [-0.03, 0, 0, 0, 0.3, 0], atol=1e-12)
+
+
+@pytest.mark.timeout(10)
+def test_rotated_mount_with_offset_centre():
+    # theta about tray x = base y: omega = (0, 0.3, 0); r = -c = (-0.05, 0, -0.1); omega x r = (-0.03, 0, 0.015).
+    np.testing.assert_allclose(ROTATED.tcp_speed(0.3, 0.0), [-0.03, 0, 0.015, 0, 0.3, 0], atol=1e-12)
+    # phi about tray y = -base x: omega = (-0.2, 0, 0); omega x r = (0, -0.02, 0).
+    np.testing.assert_allclose(ROTATED.tcp_speed(0.0, 0.2), [0, -0.02, 0, -0.2, 0, 0], atol=1e-12)
+
+
+@pytest.mark.timeout(10)
+@pytest.mark.parametrize(
+    "matrix",
+    [np.diag([1.0, 1.0, -1.0]), 2 * np.eye(3), np.array([[1.0, 0.1, 0], [0, 1, 0], [0, 0, 1]]), np.eye(2)],
+    ids=["reflection", "scaled", "sheared", "2x2"],
+)
+def test_mount_rejects_a_non_rotation(matrix):
+    with pytest.raises(ValueError, match="rotation"):
+        TrayMount(matrix, np.zeros(3))
+
+
+@pytest.mark.timeout(10)
+def test_mount_round_trips_through_a_dict():
+    again = TrayMount.from_dict(ROTATED.to_dict())
+    np.testing.assert_array_equal(again.base_from_tray, ROTATED.base_from_tray)
+    np.testing.assert_array_equal(again.center_offset, ROTATED.center_offset)
+    with pytest.raises(ValueError):
+        ROTATED.base_from_tray[0, 0] = 1.0  # frozen means frozen
+
+
+@pytest.mark.timeout(10)
+def test_stop_reason():
+    def status(protective, emergency):
+        return RobotStatus(np.zeros(6), np.zeros(6), 0.0, 1, protective, emergency, True)
+
+    assert status(False, False).stop_reason is None
+    assert status(True, False).stop_reason == "protective_stop"
+    assert status(False, True).stop_reason == "emergency_stop"
+    assert status(True, True).stop_reason == "emergency_stop"
+
+
+@pytest.mark.timeout(10)
+def test_robot_needs_a_mount():
+    with pytest.raises(TypeError, match="TrayMount"):
+        URRobot("127.0.0.1")
+
+
+# ---- the real ur_rtde clients against the stand-in
+
+
+@pytest.fixture
+def standin():
+    with URControllerStandIn(host=None) as s:  # a free 127/8 address: the ports are fixed, other runs may hold them
+        yield s
+
+
+def drive(robot, theta_rate, phi_rate, seconds, hz=50.0):
+    """Send the rates at hz for this long, the way the play loop does."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        assert robot.send_tray_rates(theta_rate, phi_rate)
+        time.sleep(1.0 / hz)
+
+
+def idle(robot, seconds, hz=50.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        robot.kick()
+        time.sleep(1.0 / hz)
+
+
+def pose_still(standin, seconds=0.2, robot=None):
+    """Whether the stand-in's TCP stays put for this long (kicking the watchdog meanwhile if robot is given)."""
+    before = np.array(standin.state()["pose"])
+    if robot:
+        idle(robot, seconds)
+    else:
+        time.sleep(seconds)
+    return np.allclose(np.array(standin.state()["pose"]), before, atol=1e-9)
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_tray_turns_at_the_commanded_rates(standin):
+    theta, phi = 0.3, -0.2
+    with URRobot(standin.host, ROTATED, acceleration=2.0) as robot:
+        drive(robot, theta, phi, 0.3)  # past the acceleration ramp
+        s0 = robot.status()
+        drive(robot, theta, phi, 0.5)
+        s1 = robot.status()
+        twist = ROTATED.tcp_speed(theta, phi)
+        dt = s1.timestamp - s0.timestamp
+        assert 0.4 < dt < 0.8
+        np.testing.assert_allclose(s1.tcp_speed, twist, atol=1e-9)
+        # Orientation: R1 = exp(omega dt) R0 with omega in the base frame; position: p1 = p0 + v dt (speedL).
+        turned = rotvec_to_matrix(s1.tcp_pose[3:]) @ rotvec_to_matrix(s0.tcp_pose[3:]).T
+        np.testing.assert_allclose(turned, rotvec_to_matrix(twist[3:] * dt), atol=0.01 * np.linalg.norm(twist) * dt)
+        np.testing.assert_allclose(s1.tcp_pose[:3] - s0.tcp_pose[:3], twist[:3] * dt, atol=0.02 * 0.04 * dt)
+        assert s1.program_running and s1.stop_reason is None and s1.safety_mode == 1
+    speedls = [e for e in standin.log() if e["event"] == "command" and e["name"] == "speedL"]
+    np.testing.assert_allclose(speedls[-1]["doubles"], [*twist, 2.0, 0.0])  # xd, acceleration, time
+    assert standin.commands()[0] == "setWatchdog"
+    assert [e["doubles"][0] for e in standin.log() if e.get("name") == "setWatchdog"] == [10.0]
+    assert standin.commands()[-2:] == ["speedStop", "stopScript"]
+    robot.close()  # a second close is harmless
+    with pytest.raises(RuntimeError, match="not connected"):
+        robot.send_tray_rates(0.1, 0.0)
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_stop_brings_the_tray_to_rest(standin):
+    with URRobot(standin.host, TrayMount.identity(), acceleration=2.0) as robot:
+        drive(robot, 0.3, 0.0, 0.3)
+        assert np.linalg.norm(standin.state()["speed"]) > 0.2
+        assert robot.stop()
+        idle(robot, 0.2)  # kicked: the watchdog is not what stops it
+        state = standin.state()
+        assert state["program_running"] and state["speed"] == [0.0] * 6
+        assert pose_still(standin, robot=robot)
+        assert robot.status().program_running
+        assert standin.commands()[-1] == "speedStop"
+        assert robot.send_tray_rates(0.1, 0.0)  # and it can go on
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_watchdog_stops_the_robot_when_coplay_falls_silent(standin):
+    with URRobot(standin.host, TrayMount.identity(), acceleration=2.0, watchdog_hz=10.0) as robot:
+        drive(robot, 0.3, 0.0, 0.3)
+        time.sleep(0.15)  # silent for more than 1 / 10 Hz
+        log = standin.log()
+        trip = next(e for e in log if e["event"] == "watchdog")
+        last_sent = max(e["t"] for e in log if e.get("name") == "speedL")
+        assert 0.1 <= trip["t"] - last_sent < 0.1 + 0.02
+        assert pose_still(standin)
+        assert standin.state()["speed"] == [0.0] * 6
+        assert not robot.status().program_running
+        assert robot.send_tray_rates(0.3, 0.0) is False  # the program is stopped: commands are refused
+
+
+@pytest.mark.timeout(30, method="thread")
+@pytest.mark.parametrize("kind, safety_mode", [("protective_stop", 3), ("emergency_stop", 7)])
+def test_safety_stop_is_reported_refuses_commands_and_stays(standin, kind, safety_mode):
+    with URRobot(standin.host, TrayMount.identity(), acceleration=2.0) as robot:
+        drive(robot, 0.3, 0.0, 0.2)
+        standin.request(kind)
+        time.sleep(0.05)
+        status = robot.status()
+        assert status.stop_reason == kind and status.safety_mode == safety_mode
+        assert (status.protective_stopped, status.emergency_stopped) == (
+            kind == "protective_stop",
+            kind == "emergency_stop",
+        )
+        with pytest.raises(RobotStopped) as stopped:
+            robot.send_tray_rates(0.3, 0.0)
+        assert stopped.value.reason == kind
+        assert not robot.stop()  # refused as well
+        assert pose_still(standin, 0.3)
+        time.sleep(0.3)
+        assert robot.status().stop_reason == kind  # never cleared
+    assert standin.state()["safety"] == kind
+    assert not [e for e in standin.log() if e["event"] == "dashboard" and "unlock" in e["command"]]
+    assert standin.commands()[-1] == "speedL"  # nothing went through after the stop
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_connect_refuses_a_robot_that_is_already_stopped(standin):
+    standin.protective_stop()
+    robot = URRobot(standin.host, TrayMount.identity())
+    with pytest.raises(RobotStopped, match="protective_stop"):
+        robot.connect()
+    assert not robot.connected
+    assert standin.state()["safety"] == "protective_stop"
+
+
+@pytest.mark.timeout(30, method="thread")
+@pytest.mark.parametrize("error", [ZeroDivisionError, KeyboardInterrupt])
+def test_any_exception_in_the_with_block_stops_the_robot(standin, error):
+    with pytest.raises(error):
+        with URRobot(standin.host, TrayMount.identity(), acceleration=2.0) as robot:
+            drive(robot, 0.3, 0.0, 0.2)
+            raise error()
+    assert standin.commands()[-3:] == ["speedL", "speedStop", "stopScript"], standin.log()[-6:]
+    state = standin.state()
+    assert not state["program_running"] and state["speed"] == [0.0] * 6
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_clear_error_when_no_controller_answers():
+    t = time.monotonic()
+    with pytest.raises(ConnectionError, match=r"127\.254\.254\.254.*29999.*30004"):
+        URRobot("127.254.254.254", TrayMount.identity()).connect()  # a loopback address nobody listens on
+    # An address nobody answers: the port check gives up after connect_timeout, not ur_rtde's long wait.
+    with pytest.raises(ConnectionError, match=r"10\.255\.255\.1"):
+        URRobot("10.255.255.1", TrayMount.identity(), connect_timeout=0.3).connect()
+    assert time.monotonic() - t < 3.0
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_standin_honours_the_clients_protective_stop(standin):
+    import rtde_control
+    import rtde_receive
+
+    receive = rtde_receive.RTDEReceiveInterface(standin.host)
+    control = rtde_control.RTDEControlInterface(standin.host)
+    try:
+        assert control.speedL([0, 0, 0, 0.2, 0, 0], 2.0, 0.0)
+        control.triggerProtectiveStop()
+        time.sleep(0.05)
+        assert receive.isProtectiveStopped() and not receive.isEmergencyStopped()
+        assert not control.speedL([0, 0, 0, 0.2, 0, 0], 2.0, 0.0)
+        assert standin.state()["speed"] == [0.0] * 6
+    finally:
+        control.disconnect()
+        receive.disconnect()
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_e_series_and_the_plant_hook():
+    start = (0.4, -0.1, 0.5, 0.0, 3.0, 0.0)
+    plant = functools.partial(IntegratingPlant, start)  # built in the stand-in's process
+    with URControllerStandIn(None, plant, controller_version=E_SERIES) as s:
+        with URRobot(s.host, TrayMount.identity()) as robot:
+            np.testing.assert_allclose(robot.status().tcp_pose, start, atol=1e-12)
+            assert robot.send_tray_rates(0.0, 0.0), s.log()[-4:]
+        asked = {e["command"] for e in s.log() if e["event"] == "dashboard"}
+        assert {"PolyscopeVersion", "get serial number", "is in remote control"} <= asked  # e-Series, not localhost
+        assert [e["frequency"] for e in s.log() if e["event"] == "rtde_outputs"] == [500.0, 500.0]
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_a_vanished_controller_raises_and_close_does_not_hang():
+    standin = URControllerStandIn(host=None).start()
+    try:
+        with URRobot(standin.host, TrayMount.identity()) as robot:
+            assert robot.send_tray_rates(0.1, 0.0)
+            standin.stop()
+            time.sleep(0.5)  # ur_rtde notices the closed sockets
+            with pytest.raises(ConnectionError, match="lost the connection"):
+                robot.send_tray_rates(0.1, 0.0)
+            with pytest.raises(ConnectionError):
+                robot.kick()  # ur_rtde itself would answer True
+        t = time.monotonic()
+        robot.close()
+        assert time.monotonic() - t < 3.0  # disconnect and release, 0.5 s each per interface in ur_rtde
+    finally:
+        standin.stop()
