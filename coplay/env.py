@@ -67,6 +67,7 @@ class MazeEnv(ParallelEnv):
             config = named_preset(preset) if preset is not None else (config or MazeConfig())
             backend = MujocoTray(config, render_size=render_size)
         self.tray = backend
+        self._end_trial = getattr(backend, "end_trial", None)  # optional: a simulated tray has nothing to do
         self.config = cfg = backend.config
         self.render_mode = render_mode
         self._render_size = render_size
@@ -166,6 +167,8 @@ class MazeEnv(ParallelEnv):
             info["safety_events"] = list(self._events)  # the trial's so far: the recorder keeps the last
         if success or truncated:
             self.agents = []
+            if self._end_trial is not None:
+                self._end_trial()  # a real tray stops here, before any learner spends time on the trial
         return (
             {"tilt_x": obs.copy(), "tilt_y": obs.copy()},
             {"tilt_x": reward, "tilt_y": reward},

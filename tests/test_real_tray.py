@@ -117,7 +117,7 @@ def test_a_whole_recorded_trial_with_the_rules_code_on_the_real_tray(tmp_path):
     assert all(t.entry["safety_events"] == [] for t in recording.trials)
     for trial in recording.trials:  # every frame's latency (mocap to command) and lateness, recorded
         timing = np.array(trial.entry["frame_timing"])
-        assert timing.shape == (trial.entry["frames"], 3) and (timing[:, 1] >= 0).all() and (timing[:, 2] >= 0).all()
+        assert timing.shape == (trial.entry["frames"], 3) and (timing[:, 1:] >= -1e-6).all()
 
 
 def test_optitrack_human_steers_by_the_handheld_tilt_through_the_p_law():

@@ -143,10 +143,10 @@ class ProtocolRun:
             frames += result.frames
             self.step_trials, self.step_frames = self.step_trials + 1, frames
             row = self._add("train", index, result)
+            if self.checkpoint_every_trial:
+                self.checkpoint()  # first: a lab session that crashes from here on resumes at the next trial
             if self.on_trial_end is not None:
                 self.on_trial_end(row)
-            if self.checkpoint_every_trial:
-                self.checkpoint()  # a lab session that crashes resumes at the next trial
             if step.frames and frames >= step.frames:
                 break
 

@@ -99,6 +99,8 @@ class RealTray:
         settle_time: float = 1.0,
         reset_timeout: float = 30.0,
         reset_period: float = 0.05,
+        command_delay: float = 0.01,
+        command_gap: float = 0.05,
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -113,6 +115,8 @@ class RealTray:
         self.estimator = StateEstimator(calibration)
         self.settle_speed, self.settle_time = settle_speed, settle_time
         self.reset_timeout, self.reset_period = reset_timeout, reset_period
+        self.command_delay = command_delay  # from sending a command to the drive acting on it (s)
+        self.command_gap = command_gap  # the most a command may outlast its frame before the next one (s)
         self._now, self._sleep = now, sleep
         self._rates = (0.0, 0.0)  # the rates last sent, which the drive follows
         self.latencies: list[float] = []  # per frame: mocap exposure (or arrival) to command sent, s
@@ -146,15 +150,15 @@ class RealTray:
             return self._fault(reason, f"the robot reports a {reason.replace('_', ' ')}", events)
         commands = (theta_rate, phi_rate)
         try:
-            rates, sent = self._send(commands, s, period)
+            measured = getattr(tray_pose, "exposure", None) or tray_pose.received
+            rates, sent = self._send(commands, s, period, measured)
         except RobotStopped as stop:
             return self._fault(stop.reason, f"the robot refused the command: {stop.reason.replace('_', ' ')}", events)
         limited = (bool(rates[0] != commands[0]), bool(rates[1] != commands[1]))
         if not sent:
             reason = self._stop_reason() or "robot_refused"
             return self._fault(reason, "the robot refused the command", events)
-        exposed = getattr(tray_pose, "exposure", None) or tray_pose.received
-        latency = self._now() - exposed
+        latency = self._now() - measured
         self.latencies.append(latency)
         outcome: dict[str, Any] = {}
 
@@ -179,14 +183,23 @@ class RealTray:
         in_goal, timing = bool(outcome.get("in_goal")), (latency, late)
         return FrameResult(self.estimator.state.copy(), in_goal, rates, limited, None, tuple(events), timing)
 
-    def _send(self, commands: Any, s: np.ndarray, duration: float) -> tuple[tuple[float, float], bool]:
+    def _send(
+        self, commands: Any, s: np.ndarray, duration: float, measured: float | None = None
+    ) -> tuple[tuple[float, float], bool]:
         """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).
 
         The governor's model of the drive's rate is the rate last sent, which the robot follows within
-        its short response time, not the mocap estimate, whose filter lags: that keeps the cut exact.
+        its short response time, not the mocap estimate, whose filter lags. The angle it starts from is the
+        measured one carried forward at that rate to when the command takes effect: the measurement's age
+        (since ``measured``) plus ``command_delay``, the robot's own. The command is cut so that the tray
+        stops at the limit even if it is held ``command_gap`` longer than ``duration``.
         """
         limits = self.config.limits
-        rates = tuple(float(safe_rate(s[4 + k], self._rates[k], commands[k], duration, limits)) for k in range(2))
+        # The command holds until the next one is sent: a frame, plus however long the partners take then.
+        duration += self.command_gap
+        lead = self.command_delay + (0.0 if measured is None else max(0.0, self._now() - measured))
+        angles = [s[4 + k] + self._rates[k] * lead for k in range(2)]
+        rates = tuple(float(safe_rate(angles[k], self._rates[k], commands[k], duration, limits)) for k in range(2))
         sent = self.robot.send_tray_rates(*rates)
         self._rates = rates if sent else (0.0, 0.0)
         return rates, sent
@@ -224,6 +237,7 @@ class RealTray:
         self.estimator.reset()
         target = np.asarray(state[:2], dtype=float)
         began = self._now()
+        self._wait_for_tracking(began)  # a body hidden as the reset begins (a hand placing the ball) may come back
         s = self._reset_step((0.0, 0.0))
         for waypoint in self._route(s[:2], target):
             while True:
@@ -247,6 +261,17 @@ class RealTray:
             s = self._reset_step((0.0, 0.0), began)  # level, the ball held in its corner by the walls
         self._stop()
         return self._read()[0]
+
+    def _wait_for_tracking(self, began: float) -> None:
+        while True:
+            try:
+                self._read()
+                return
+            except TrackingLost as lost:
+                if self._now() - began > self.reset_timeout:
+                    detail = f"tracking did not come back within {self.reset_timeout} s: {lost.reason}"
+                    raise TrayFault(detail) from None
+            self._sleep(self.reset_period)
 
     def _route(self, ball: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
         """Waypoints from ``ball`` to ``target`` that no wall blocks: via the opening if the diagonal parts them."""
@@ -282,11 +307,18 @@ class RealTray:
         if reason is not None:
             raise TrayFault(f"the robot reports a {reason.replace('_', ' ')}: an operator must clear it")
         try:
-            self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+            _, sent = self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+            if not sent:
+                self._stop()
+                raise TrayFault("the robot refused a reset command (its program is not running: a watchdog trip?)")
         except RobotStopped as stop:
             raise TrayFault(f"the robot reports a {stop.reason.replace('_', ' ')}: an operator must clear it") from None
         self._sleep(self.reset_period)
         return self.estimator.state.copy()
+
+    def end_trial(self) -> None:
+        """The env's hook when a trial ends: stop the tray where it is (it holds its last rates otherwise)."""
+        self._stop()
 
     def close(self) -> None:
         self._stop()

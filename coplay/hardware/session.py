@@ -141,6 +141,7 @@ class LabSession:
         self.config, self.out, self.on_rest, self.progress = config, Path(out), on_rest, progress
         self.cue = cue if cue is not None else make_cue(config.cue)
         self.tray: Any = None
+        self.feeder: Any = None
         self.summary: dict[str, Any] = {}
 
     def run(self, *, resume: bool = False) -> list[dict[str, Any]]:
@@ -148,7 +149,9 @@ class LabSession:
         from coplay.hardware.calibration import Calibration
         from coplay.hardware.mocap import AxisMap, OptiTrackMocap
         from coplay.hardware.robot import TrayMount, URRobot
+        from coplay.hardware.safety import WatchdogFeeder
 
+        self._warm_up()
         cfg = self.config
         calibration = Calibration.load(cfg.calibration)
         axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
@@ -156,13 +159,48 @@ class LabSession:
             raise SessionConfigError(f"{cfg.calibration}: no robot mount calibrated (the tray's axes in the base)")
         mount = TrayMount.from_dict(calibration.mount)
         mocap = OptiTrackMocap(**cfg.mocap, axes=axes)
-        robot = URRobot(cfg.robot["host"], mount, **{k: v for k, v in cfg.robot.items() if k != "host"})
-        with robot:  # connects; stops the robot (speedStop, stopScript) on any way out, Ctrl-C included
+        # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
+        # The controller stops the robot if coplay is silent for one control frame (watchdog_hz = 1 / frame).
+        maze = self._maze()
+        options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 1.0 / maze.frame_duration, **cfg.robot}
+        robot = URRobot(options.pop("host"), mount, **options)
+        with robot, WatchdogFeeder(robot) as fed:  # the robot is stopped on any way out, Ctrl-C included
+            self.feeder = fed
             mocap.start()
             try:
-                return self._play(robot, mocap, calibration, resume)
+                return self._play(fed, mocap, calibration, resume)
             finally:
                 mocap.close()
+
+    def _warm_up(self) -> None:
+        """Do once, in simulation, everything a session does, before the robot's watchdog is armed.
+
+        A first use (an import, torch's first forward pass and update, pyarrow's first write) can hold the
+        interpreter for hundreds of ms, long enough to starve the thread that feeds the watchdog.
+        """
+        import dataclasses
+        import tempfile
+
+        import torchrl.record.loggers.tensorboard  # noqa: F401
+
+        from coplay.env import MazeEnv
+        from coplay.play import run_trials
+        from coplay.plotting import pyplot
+        from coplay.recording import Recorder
+        from partners import Zero
+        from trainers.checkpoint import save_checkpoint
+        from trainers.config import SACConfig
+        from trainers.sac import SACTrainer
+
+        pyplot()  # matplotlib, for the learning curve the run draws at its end
+        cfg, maze = self.config, self._maze()
+        agent = SACTrainer(SACConfig.from_dict({"compile": cfg.compile}), seat=cfg.agent_seat, maze=maze)
+        agent.updates_per_trial = 2
+        players = {cfg.agent_seat: agent, cfg.human_seat: Zero()}
+        with tempfile.TemporaryDirectory() as scratch:
+            env = MazeEnv(config=dataclasses.replace(maze, max_frames=20))
+            run_trials(env, players, 1, recorder=Recorder(f"{scratch}/warm-up", config=env.config, partners=players))
+            save_checkpoint(f"{scratch}/agent.pt", agent)
 
     def _play(self, robot: Any, mocap: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
         from coplay.env import MazeEnv
