@@ -151,7 +151,6 @@ class LabSession:
         from coplay.hardware.robot import TrayMount, URRobot
         from coplay.hardware.safety import WatchdogFeeder
 
-        self._warm_up()
         cfg = self.config
         calibration = Calibration.load(cfg.calibration)
         axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
@@ -164,13 +163,14 @@ class LabSession:
         maze = self._maze()
         options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 1.0 / maze.frame_duration, **cfg.robot}
         robot = URRobot(options.pop("host"), mount, **options)
-        with robot, WatchdogFeeder(robot) as fed:  # the robot is stopped on any way out, Ctrl-C included
-            self.feeder = fed
-            mocap.start()
-            try:
+        self._warm_up()
+        mocap.start()  # before the robot: its watchdog is armed the moment it connects
+        try:
+            with robot, WatchdogFeeder(robot) as fed:  # the robot is stopped on any way out, Ctrl-C included
+                self.feeder = fed
                 return self._play(fed, mocap, calibration, resume)
-            finally:
-                mocap.close()
+        finally:
+            mocap.close()
 
     def _warm_up(self) -> None:
         """Do once, in simulation, everything a session does, before the robot's watchdog is armed.

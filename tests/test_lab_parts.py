@@ -1,0 +1,126 @@
+"""The lab's small parts: the frame clock, the cues, the session config, and the watchdog feeder's rule."""
+
+import wave
+
+import pytest
+
+from coplay.cli import main
+from coplay.hardware.cues import Bell, WavCue, beep_wav, make_cue
+from coplay.hardware.safety import FrameClock, WatchdogFeeder
+from coplay.hardware.session import SessionConfig, SessionConfigError
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, dt):
+        self.t += dt
+
+
+def test_frames_keep_a_deadline_and_an_overrun_is_counted_and_restarts_it():
+    clock = Clock()
+    frames = FrameClock(period=0.2, poll_interval=0.01, clock=clock, sleep=clock.sleep)
+    assert frames.begin() == 0.0
+    clock.t += 0.05  # the frame's work
+    assert frames.wait() is False and clock.t == pytest.approx(0.2), "it sleeps to the deadline, not 0.2 s more"
+    assert frames.begin() == pytest.approx(0.2)
+    clock.t += 0.3  # the work overran the frame
+    frames.wait()
+    assert frames.overruns == 1 and clock.t == pytest.approx(0.5)
+    assert frames.begin() == pytest.approx(0.5), "the next frame starts from now, not from the missed deadline"
+    polls = []
+    assert frames.wait(lambda: polls.append(clock.t) or len(polls) == 3) is True, "a poll can end the frame"
+    assert len(polls) == 3 and clock.t == pytest.approx(0.52)
+    stats = frames.stats()
+    assert stats["frames"] == 3 and stats["overruns"] == 1
+
+
+def test_cues_beep_three_times_before_and_once_after():
+    rings = []
+    bell = Bell(gap=0.0, sleep=lambda dt: None)
+    bell._ring = lambda: rings.append(1)
+    bell.countdown()
+    bell.end()
+    assert len(rings) == 4
+    with pytest.raises(ValueError, match="no WAV player found"):
+        WavCue(player="no-such-player-here")
+    with pytest.raises(ValueError, match="cue must be"):
+        make_cue("trumpet")
+
+
+def test_the_beep_is_a_playable_wav(tmp_path):
+    with wave.open(str(beep_wav(tmp_path / "b.wav", duration=0.1, rate=8000)), "rb") as w:
+        assert (w.getnchannels(), w.getsampwidth(), w.getframerate(), w.getnframes()) == (1, 2, 8000, 800)
+
+
+SESSION = {"participant": "P1", "human_seat": "tilt_y", "protocol": "co-learning", "calibration": "lab.json",
+           "robot": {"host": "10.0.0.2"}, "mocap": {"server": "10.0.0.3"}}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"seat": "tilt_x"}, "unknown key\\(s\\) \\['seat'\\]"),
+        ({"human_seat": "tilt_z"}, "human_seat must be one of"),
+        ({"participant": None}, "participant is required"),
+        ({"robot": {"host": "x", "speed": 3}}, "\\[robot\\]: unknown key\\(s\\) \\['speed'\\]"),
+        ({"mocap": {}}, "give \\[robot\\] host and \\[mocap\\] server"),
+    ],
+)
+def test_a_bad_session_config_is_refused_naming_what_is_wrong(change, message):
+    data = {k: v for k, v in {**SESSION, **change}.items() if v is not None}
+    with pytest.raises(SessionConfigError, match=message):
+        SessionConfig.parse(data, "session.toml")
+
+
+def test_a_session_config_resolves_paths_and_seats(tmp_path):
+    config = SessionConfig.parse({**SESSION, "agent": "pre/agent-tilt_x.pt"}, "s.toml", base=tmp_path)
+    assert config.agent_seat == "tilt_x" and config.calibration == tmp_path / "lab.json"
+    assert config.agent == tmp_path / "pre" / "agent-tilt_x.pt" and config.cue == "bell"
+
+
+def test_coplay_lab_run_names_a_missing_session_and_a_missing_calibration(tmp_path, capsys):
+    assert main(["lab", "run", "--session", str(tmp_path / "none.toml")]) == 2
+    assert "none.toml: no such session config" in capsys.readouterr().err
+    (tmp_path / "s.toml").write_text(
+        'participant = "P1"\nhuman_seat = "tilt_y"\nprotocol = "co-learning"\ncalibration = "lab.json"\n'
+        '[robot]\nhost = "127.0.0.1"\n[mocap]\nserver = "127.0.0.1"\n[cue]\nkind = "none"\n'
+    )
+    assert main(["lab", "run", "--session", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out")]) == 2
+    assert "lab.json: no such calibration file" in capsys.readouterr().err
+
+
+class Robot:
+    def __init__(self):
+        self.calls = []
+
+    def kick(self):
+        self.calls.append("kick")
+
+    def stop(self):
+        self.calls.append("stop")
+
+    def send_tray_rates(self, theta, phi):
+        self.calls.append("speed")
+        return True
+
+
+def test_the_feeder_kicks_only_while_the_tray_is_stopped():
+    import time
+
+    robot = Robot()
+    with WatchdogFeeder(robot, period=0.01) as feeder:
+        time.sleep(0.1)
+        idle_kicks = robot.calls.count("kick")
+        feeder.send_tray_rates(0.1, 0.0)
+        robot.calls.clear()
+        time.sleep(0.1)
+        moving_kicks = robot.calls.count("kick")
+        feeder.stop()
+        time.sleep(0.1)
+    assert idle_kicks >= 3 and moving_kicks == 0, "never while the tray moves: a hung coplay must trip the watchdog"
+    assert robot.calls.count("kick") >= 3
