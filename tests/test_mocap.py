@@ -29,7 +29,6 @@ from tests.standins.motive import (
     recorded_packets,
 )
 
-needs_recordings = pytest.mark.skipif(not RECORDED.is_dir(), reason=f"recorded NatNet packets not found at {RECORDED}")
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
 
 
@@ -70,7 +69,6 @@ def server_clock_frequency():
 # --- the real Motive frames, decoded by natnet ------------------------------------------------------------
 
 
-@needs_recordings
 def test_real_frame_decodes_and_maps_y_up_to_z_up():
     raw = packets_by_frame()[162734]
     frame = decode_packet(raw, (3, 0), received=100.0, clock_frequency=server_clock_frequency())
@@ -92,7 +90,6 @@ def test_real_frame_decodes_and_maps_y_up_to_z_up():
     assert body.exposure == pytest.approx(100.0 - body.latency)
 
 
-@needs_recordings
 def test_real_frame_with_an_occluded_marker():
     frame = decode_frame(packets_by_frame()[269007][4:], (3, 0))
     assert frame.frame_number == 269007 and list(frame.bodies) == [7]
@@ -108,13 +105,11 @@ def test_real_frame_with_an_occluded_marker():
     assert body.latency is None  # no clock frequency given
 
 
-@needs_recordings
 def test_z_up_axes_leave_motive_coordinates_alone():
     frame = decode_frame(packets_by_frame()[162734][4:], (3, 0), axes=AxisMap.z_up())
     np.testing.assert_allclose(frame.bodies[2].position, [0.174, 1.447, -0.734], atol=5e-4)
 
 
-@needs_recordings
 def test_decode_packet_checks_the_header():
     raw = packets_by_frame()[162734]
     with pytest.raises(ValueError, match="not FRAMEOFDATA"):
@@ -231,7 +226,6 @@ def test_receives_the_poses_the_standin_sends(version, multicast):
         assert mocap.errors == 0
 
 
-@needs_recordings
 @pytest.mark.timeout(60)
 def test_receives_the_replayed_motive_frames():
     packets = packets_by_frame()

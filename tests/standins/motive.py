@@ -41,12 +41,9 @@ REQUEST_FRAMEOFDATA, FRAMEOFDATA, MESSAGESTRING, DISCONNECT, KEEPALIVE = 6, 7, 8
 CLOCK_HZ = 10_000_000  # the stand-in's "high-resolution clock", reported in SERVERINFO
 EXPOSURE_TO_TRANSMIT = 0.004  # s, the latency its suffix stamps claim
 CLIENT_SILENCE = 10.0  # s without a keep-alive before a unicast client is dropped
-_ROOT = Path(__file__).resolve().parents[2]
-# shared/ sits beside the checkout here, inside it on some machines
-RECORDED = next(
-    (p for p in (_ROOT / "shared" / "data" / "natnet", _ROOT.parent / "shared" / "data" / "natnet") if p.is_dir()),
-    _ROOT.parent / "shared" / "data" / "natnet",
-)
+# The real Motive packets (from python_natnet, BSD-3-Clause: see tests/data/natnet/LICENSE), kept with the tests
+# so that they run on any clone.
+RECORDED = Path(__file__).resolve().parent.parent / "data" / "natnet"
 
 
 @dataclass(frozen=True)
