@@ -197,6 +197,11 @@ class MazeEnv(ParallelEnv):
             "applied_rate": {"tilt_x": applied[0], "tilt_y": applied[1]},
         }
 
+    def halt(self) -> None:
+        """Stop a real tray where it is now (a trial cut short by an error); nothing to do in simulation."""
+        if self._end_trial is not None:
+            self._end_trial()
+
     def state(self) -> np.ndarray:
         """The global state: the same 8 numbers every seat observes (float32)."""
         return self._obs.copy()

@@ -99,6 +99,7 @@ def iter_trials(
     on_step: Callable[[MazeEnv, int], None] | None = None,
     first_trial: int = 0,
     on_trial_start: Callable[[int], None] | None = None,
+    step: int | None = None,
 ) -> Iterator[TrialResult]:
     """Play trials with ``partners[seat]`` in each seat, yielding each result as it ends.
 
@@ -108,7 +109,8 @@ def iter_trials(
     incomplete, before the exception goes on. ``on_step(env, trial)`` is called
     after each reset and step (to render, for instance); ``on_trial_start(trial)``
     once the tray is reset, before the first frame (a lab session's cue). With
-    a ``seed`` the whole run is reproducible.
+    a ``seed`` the whole run is reproducible; ``step`` goes into the recording,
+    to tell apart protocol steps that replay the same seeds.
 
     Trials are numbered from ``first_trial``: with a seed, trial t starts in
     corner t mod 3 and its partners get the seeds of trial t, so a run played
@@ -134,7 +136,7 @@ def iter_trials(
         if on_trial_start is not None:
             on_trial_start(trial)
         if recorder is not None:
-            recorder.begin_trial(seed=seed, run_trial=trial, start_corner=infos["tilt_x"]["start_corner"])
+            recorder.begin_trial(seed=seed, run_trial=trial, start_corner=infos["tilt_x"]["start_corner"], step=step)
         try:
             if on_step:
                 on_step(env, trial)
@@ -143,6 +145,7 @@ def iter_trials(
                 if on_step:
                     on_step(env, trial)
         except BaseException as error:
+            env.halt()  # a real tray stops before anything else is done about the error
             if recorder is not None:
                 info = infos["tilt_x"]
                 recorder.end_trial(info, complete=False, error=f"{type(error).__name__}: {error}")

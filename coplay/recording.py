@@ -29,7 +29,7 @@ import os
 import re
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,6 +70,10 @@ COLUMNS = SCHEMA.names
 
 # What every trial file's summary must say.
 _SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")
+
+
+def _played_key(entry: dict[str, Any]) -> tuple[Any, Any, Any]:
+    return entry.get("seed"), entry.get("run_trial"), entry.get("step")
 
 
 class RecordingError(ValueError):
@@ -166,7 +170,8 @@ class Recorder:
                 {"started": now, "participant": participant, "notes": notes, "seats": self.seats(partners)}
             )
             self._next = max((t.index for t in existing.trials), default=-1) + 1
-            self._played = {(t.entry.get("seed"), t.entry.get("run_trial")) for t in existing.trials}
+            # A trial cut short may be played again (a lab session resumed after a crash): it stays recorded.
+            self._played = {_played_key(t.entry) for t in existing.trials if t.complete}
         else:
             self.directory.mkdir(parents=True, exist_ok=True)
             self.manifest = {
@@ -204,20 +209,25 @@ class Recorder:
         """The index the next trial will get in this session."""
         return self._next
 
-    def begin_trial(self, *, seed: int | None, run_trial: int, start_corner: int | None) -> int:
+    def begin_trial(
+        self, *, seed: int | None, run_trial: int, start_corner: int | None, step: int | None = None
+    ) -> int:
         """Start buffering a trial; returns its index in the session.
 
         ``seed`` and ``run_trial`` say how to play it again: the seed of the
-        ``run_trials`` call and the trial's place in it.
+        ``run_trials`` call and the trial's place in it; ``step`` tells apart
+        the steps of a protocol that replay the same seeds (its tests).
         """
         if self._rows is not None:
             raise RuntimeError("begin_trial called while a trial is being recorded")
-        if seed is not None and (seed, run_trial) in self._played:
+        key = (seed, run_trial, step)
+        if seed is not None and key in self._played:
+            where = f"trial {run_trial} of a run with seed {seed}" + ("" if step is None else f" in step {step}")
             raise RecordingError(
-                f"{self.directory} already holds trial {run_trial} of a run with seed {seed}: playing it again "
-                "would record the same trial twice; resume with another seed"
+                f"{self.directory} already holds {where}: playing it again would record the same trial twice; "
+                "resume with another seed"
             )
-        self._played.add((seed, run_trial))
+        self._played.add(key)
         if self._manifest_pending:
             self._write_manifest()
             self._manifest_pending = False
@@ -226,11 +236,21 @@ class Recorder:
             "index": self._next,
             "seed": seed,
             "run_trial": run_trial,
+            "step": step,
             "start_corner": start_corner,
             "seats": self._seats,
         }
         self._next += 1
         return self._summary["index"]
+
+    def allow_replay(self, replayed: Callable[[int | None, int, int | None], bool]) -> None:
+        """Let the trials for which ``replayed(seed, run_trial, step)`` holds be played again.
+
+        A resumed session replays what its last checkpoint had not seen; the
+        trials already recorded from there stay in the recording, and the new
+        ones are added after them.
+        """
+        self._played = {key for key in self._played if not replayed(*key)}
 
     def record_frame(
         self,

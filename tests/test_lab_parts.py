@@ -103,8 +103,9 @@ class Robot:
 
     def stop(self):
         self.calls.append("stop")
+        return True
 
-    def send_tray_rates(self, theta, phi):
+    def send_tray_rates(self, theta, phi, *angles):
         self.calls.append("speed")
         return True
 

@@ -153,3 +153,33 @@ def test_calibration_round_trips_and_refuses_bad_files(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(CalibrationError, match="bad.json: not a calibration file"):
         Calibration.load(tmp_path / "bad.json")
+
+
+def test_a_tray_measured_past_its_limits_is_stopped_and_the_trial_ends():
+    sim, time, robot, _, tray = lab()
+    tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    sim.tray.data.qpos[0] = 0.125  # as if the mount were calibrated wrong: the tray went past the limit
+    time.t += 0.02  # a new mocap frame sees it
+    result = tray.apply(0.0, 0.0)
+    assert result.fault == "limit_exceeded" and "theta = 0.125" in result.events[0]["detail"]
+    assert robot.log[-1] == ("stop",)
+
+
+def test_protocol_steps_that_replay_seeds_record_side_by_side_and_a_resume_replays_a_cut_trial(tmp_path):
+    from coplay.recording import RecordingError
+    from trainers.protocol import parse_protocol
+    from trainers.runner import ProtocolRun
+    from trainers.sac import SACTrainer
+
+    protocol = parse_protocol({"name": "two-tests", "steps": [{"kind": "test", "trials": 1}] * 2})
+    env = MazeEnv(config=MazeConfig(max_frames=10))
+    seats = {"tilt_x": SACTrainer(), "tilt_y": make_partner("scripted:expert", seat="tilt_y")}
+    recorder = Recorder(tmp_path / "rec", config=env.config, partners=seats)
+    ProtocolRun(protocol, seats, env=env, recorder=recorder, progress=False).run()
+    assert [t.entry["step"] for t in load(tmp_path / "rec").trials] == [0, 1], "the same seeds, in two steps"
+
+    again = Recorder(tmp_path / "rec", config=env.config, partners=seats, append=True)
+    with pytest.raises(RecordingError, match="already holds trial 0 of a run with seed"):
+        again.begin_trial(seed=recorder._summary["seed"], run_trial=0, start_corner=0, step=1)
+    again.allow_replay(lambda seed, trial, step: step == 1)
+    again.begin_trial(seed=recorder._summary["seed"], run_trial=0, start_corner=0, step=1)

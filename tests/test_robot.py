@@ -278,3 +278,18 @@ def test_a_vanished_controller_raises_and_close_does_not_hang():
         assert time.monotonic() - t < 3.0  # disconnect and release, 0.5 s each per interface in ur_rtde
     finally:
         standin.stop()
+
+
+def test_tilting_through_the_twist_follows_the_hinges_without_yaw():
+    """Integrating speedL's angular velocity over a loop of tilts gives Rx(theta) Ry(phi): no yaw builds up."""
+    from coplay.physics.tray import tray_rotation
+
+    mount, rotation, dt = TrayMount.identity(), np.eye(3), 1e-3
+    times = np.arange(0, 4, dt)
+    thetas, phis = 0.1 * np.sin(2 * np.pi * times / 4), 0.1 * (1 - np.cos(2 * np.pi * times / 4))
+    for k in range(len(times) - 1):
+        rates = (thetas[k + 1] - thetas[k]) / dt, (phis[k + 1] - phis[k]) / dt
+        w = mount.tcp_speed(*rates, thetas[k], phis[k])[3:] * dt
+        cross = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        rotation = (np.eye(3) + cross + cross @ cross / 2) @ rotation
+    np.testing.assert_allclose(rotation, tray_rotation(thetas[-1], phis[-1]), atol=2e-4)

@@ -136,7 +136,7 @@ class ProtocolRun:
             return
         trials = iter_trials(
             self.env, self.seats, step.trials - self.step_trials if step.trials else 10**9, seed=self.seed,
-            first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.on_trial_start,
+            first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.on_trial_start, step=index,
         )  # fmt: skip
         for result in trials:
             self.trials_played += 1
@@ -170,7 +170,7 @@ class ProtocolRun:
             # The same seeds for every test: each point of the learning curve meets the same starts and partners.
             trials = iter_trials(
                 self.env, seats, step.trials, seed=_stream_seed(self.seed, 1), recorder=self.recorder,
-                on_trial_start=self.on_trial_start,
+                on_trial_start=self.on_trial_start, step=index,
             )  # fmt: skip
             results = list(trials)
         finally:

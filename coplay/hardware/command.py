@@ -44,7 +44,14 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"sessions/{config.participant}")
     session = LabSession(config, out, progress=not args.no_progress)
     print(f"coplay lab: {config.participant} in {config.human_seat}, {config.protocol} -> {out}", file=sys.stderr)
-    history = session.run(resume=args.resume)
+    from coplay.hardware.real_tray import TrayFault
+    from coplay.hardware.robot import RobotStopped
+
+    try:
+        history = session.run(resume=args.resume)
+    except (TrayFault, RobotStopped) as fault:  # the robot is stopped by now; say why, without a traceback
+        print(f"coplay lab: stopped: {fault} (log: {out / 'lab.log'})", file=sys.stderr)
+        return 2
     wins = sum(bool(r["success"]) for r in history if r["kind"] == "train")
     print(f"coplay lab: done, {wins} successes; recording in {out / 'recording'}", file=sys.stderr)
     return 0

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -85,7 +85,11 @@ class StateEstimator:
 
 
 class RealTray:
-    """The lab's tray. ``robot`` is a ``URRobot``, ``mocap`` an ``OptiTrackMocap`` (or stand-ins with their calls)."""
+    """The lab's tray. ``robot`` is a ``URRobot``, ``mocap`` an ``OptiTrackMocap`` (or stand-ins with their calls).
+
+    It watches the tray, the ball and the handheld trays of ``human_seats`` (default: every calibrated one):
+    losing any of them ends the trial.
+    """
 
     def __init__(
         self,
@@ -100,7 +104,9 @@ class RealTray:
         reset_timeout: float = 30.0,
         reset_period: float = 0.05,
         command_delay: float = 0.01,
-        command_gap: float = 0.05,
+        command_gap: float = 0.1,
+        angle_margin: float = 0.01,
+        human_seats: Sequence[str] | None = None,
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -116,11 +122,14 @@ class RealTray:
         self.settle_speed, self.settle_time = settle_speed, settle_time
         self.reset_timeout, self.reset_period = reset_timeout, reset_period
         self.command_delay = command_delay  # from sending a command to the drive acting on it (s)
-        self.command_gap = command_gap  # the most a command may outlast its frame before the next one (s)
+        self.command_gap = command_gap  # the most a command may outlast its frame: the watchdog's period (s)
+        self.angle_margin = angle_margin  # measured past the limit by this much, the tray is stopped (rad)
         self._now, self._sleep = now, sleep
         self._rates = (0.0, 0.0)  # the rates last sent, which the drive follows
         self.latencies: list[float] = []  # per frame: mocap exposure (or arrival) to command sent, s
-        self._watched = [calibration.tray_body, calibration.ball_body, *calibration.handheld_bodies.values()]
+        seats = calibration.handheld_bodies if human_seats is None else human_seats
+        self._watched = [calibration.tray_body, calibration.ball_body,
+                         *(calibration.handheld_bodies[seat] for seat in seats)]  # fmt: skip
 
     # -- reading --------------------------------------------------------------------------------
     def _read(self) -> tuple[np.ndarray, Any]:
@@ -148,6 +157,9 @@ class RealTray:
         reason = self._stop_reason()
         if reason is not None:
             return self._fault(reason, f"the robot reports a {reason.replace('_', ' ')}", events)
+        beyond = self._beyond_limits(s)
+        if beyond:
+            return self._fault("limit_exceeded", beyond, events)
         commands = (theta_rate, phi_rate)
         try:
             measured = getattr(tray_pose, "exposure", None) or tray_pose.received
@@ -183,6 +195,16 @@ class RealTray:
         in_goal, timing = bool(outcome.get("in_goal")), (latency, late)
         return FrameResult(self.estimator.state.copy(), in_goal, rates, limited, None, tuple(events), timing)
 
+    def _beyond_limits(self, s: np.ndarray) -> str | None:
+        """Why the measured tray is past its limits (a wrong mount or calibration, a drive that lags), or None."""
+        limits = self.config.limits
+        for name, angle, rate in (("theta", s[4], s[6]), ("phi", s[5], s[7])):
+            if abs(angle) > limits.max_angle + self.angle_margin:
+                return f"{name} = {angle:.4f} rad is past the limit +-{limits.max_angle} (+{self.angle_margin})"
+            if abs(rate) > 1.5 * limits.max_rate:
+                return f"{name}_dot = {rate:.3f} rad/s is past 1.5 x the rate limit {limits.max_rate}"
+        return None
+
     def _send(
         self, commands: Any, s: np.ndarray, duration: float, measured: float | None = None
     ) -> tuple[tuple[float, float], bool]:
@@ -200,7 +222,7 @@ class RealTray:
         lead = self.command_delay + (0.0 if measured is None else max(0.0, self._now() - measured))
         angles = [s[4 + k] + self._rates[k] * lead for k in range(2)]
         rates = tuple(float(safe_rate(angles[k], self._rates[k], commands[k], duration, limits)) for k in range(2))
-        sent = self.robot.send_tray_rates(*rates)
+        sent = self.robot.send_tray_rates(*rates, float(s[4]), float(s[5]))
         self._rates = rates if sent else (0.0, 0.0)
         return rates, sent
 
@@ -306,6 +328,10 @@ class RealTray:
         reason = self._stop_reason()
         if reason is not None:
             raise TrayFault(f"the robot reports a {reason.replace('_', ' ')}: an operator must clear it")
+        beyond = self._beyond_limits(s)
+        if beyond:
+            self._stop()
+            raise TrayFault(f"while resetting, {beyond}: check the calibration and the robot's mount")
         try:
             _, sent = self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
             if not sent:

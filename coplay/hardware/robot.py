@@ -63,14 +63,21 @@ class TrayMount:
     def from_dict(cls, d: dict) -> TrayMount:
         return cls(np.asarray(d["base_from_tray"], float), np.asarray(d["center_offset"], float))
 
-    def tcp_speed(self, theta_rate: float, phi_rate: float) -> np.ndarray:
+    def tcp_speed(self, theta_rate: float, phi_rate: float, theta: float = 0.0, phi: float = 0.0) -> np.ndarray:
         """The speedL twist [vx, vy, vz, wx, wy, wz] (base frame) that turns the tray about its centre.
 
-        The tray's angular velocity is ``base_from_tray @ [theta_rate, phi_rate, 0]``; a rigid body turning about
-        the centre moves the TCP at ``omega x (p_tcp - p_centre) = -omega x center_offset``.
+        The tray's orientation is Rx(theta) Ry(phi) from level, as in the simulation: its angular velocity
+        in the level tray frame is [theta_rate, phi_rate cos(theta), phi_rate sin(theta)] (phi turns about
+        the y axis that theta has tilted; [theta_rate, phi_rate, 0] would yaw the tray a little every
+        tilt, and the yaw would add up). A rigid body turning about the centre moves the TCP at
+        ``omega x (p_tcp - p_centre)``, the offset turned with the tray.
         """
-        omega = self.base_from_tray @ np.array([theta_rate, phi_rate, 0.0])
-        return np.concatenate([-np.cross(omega, self.center_offset), omega])
+        from coplay.physics.tray import tray_rotation
+
+        c, s = np.cos(theta), np.sin(theta)
+        omega = self.base_from_tray @ np.array([theta_rate, phi_rate * c, phi_rate * s])
+        tilt = self.base_from_tray @ tray_rotation(theta, phi) @ self.base_from_tray.T
+        return np.concatenate([-np.cross(omega, tilt @ self.center_offset), omega])
 
 
 @dataclass(frozen=True, eq=False)  # numpy fields: compare with np.array_equal
@@ -177,7 +184,8 @@ class URRobot:
                 ) from e
 
     def close(self) -> None:
-        """speedStop, stopScript, disconnect. Never raises and is safe to repeat: it runs in finally blocks.
+        """speedStop, stopScript, disconnect. Raises nothing but a Ctrl-C that came during it, and that only once
+        every step has run; safe to repeat: it runs in finally blocks.
 
         With the connection lost it only disconnects: ur_rtde's commands then retry reconnecting without end, and
         the controller's watchdog has stopped the robot already. The interfaces are released here too: ur_rtde's
@@ -192,12 +200,17 @@ class URRobot:
             steps.append(control.disconnect)
         if receive is not None:
             steps.append(receive.disconnect)
+        interrupted: BaseException | None = None
         for step in steps:
             try:
                 step()
             except Exception:  # one failing step must not keep the next from running
                 pass
+            except BaseException as error:  # a second Ctrl-C: finish stopping first, then let it through
+                interrupted = interrupted or error
         del steps, control, receive
+        if interrupted is not None:
+            raise interrupted
 
     def __enter__(self) -> URRobot:
         return self.connect()
@@ -213,7 +226,7 @@ class URRobot:
         if not (_alive(self._control) and _alive(self._receive)):
             raise ConnectionError(f"lost the connection to the UR controller at {self.host}")
 
-    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool:
+    def send_tray_rates(self, theta_rate: float, phi_rate: float, theta: float = 0.0, phi: float = 0.0) -> bool:
         """Turn the tray at these rates (rad/s) until the next call; this also feeds the watchdog.
 
         Returns whether the controller took the command (False: its program is not running, e.g. after a
@@ -222,7 +235,7 @@ class URRobot:
         """
         self._require()
         self._raise_if_stopped()
-        twist = self.mount.tcp_speed(theta_rate, phi_rate).tolist()
+        twist = self.mount.tcp_speed(theta_rate, phi_rate, theta, phi).tolist()
         ok = self._control.speedL(twist, self.acceleration, self.command_time)
         if not ok:
             self._raise_if_stopped()

@@ -62,6 +62,7 @@ class FrameClock:
         if now > self._deadline:
             self.overruns += 1
             log.warning("control frame %d overran its deadline by %.1f ms", self.frames, 1e3 * (now - self._deadline))
+            self.jitter.append(now - self._deadline)  # this frame's lateness, recorded with it
             self._deadline = now
             return bool(poll and poll())
         while True:
@@ -126,15 +127,16 @@ class WatchdogFeeder:
                     self.errors.append(f"{type(error).__name__}: {error}")
                     log.warning("watchdog kick failed: %s", error)
 
-    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool:
+    def send_tray_rates(self, theta_rate: float, phi_rate: float, *angles: float) -> bool:
         with self._lock:
             self._idle = False
-            return self.robot.send_tray_rates(theta_rate, phi_rate)
+            return self.robot.send_tray_rates(theta_rate, phi_rate, *angles)
 
     def stop(self) -> bool:
         with self._lock:
-            self._idle = True
-            return self.robot.stop()
+            stopped = self.robot.stop()
+            self._idle = bool(stopped)  # a stop that failed leaves the watchdog to stop the robot
+            return stopped
 
     def kick(self) -> object:
         with self._lock:

@@ -30,6 +30,7 @@ the next trial. Whatever happens, the robot is stopped (``speedStop``,
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import tomllib
 from collections.abc import Callable
@@ -159,18 +160,37 @@ class LabSession:
         mount = TrayMount.from_dict(calibration.mount)
         mocap = OptiTrackMocap(**cfg.mocap, axes=axes)
         # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
-        # The controller stops the robot if coplay is silent for one control frame (watchdog_hz = 1 / frame).
+        # The controller stops the robot if coplay is silent for 100 ms: commands are cut so that the
+        # limits hold even if one is held that long past its frame (RealTray.command_gap).
         maze = self._maze()
-        options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 1.0 / maze.frame_duration, **cfg.robot}
+        options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 10.0, **cfg.robot}
+        if options["acceleration"] < maze.limits.max_accel:
+            raise SessionConfigError(
+                f"{cfg.source} [robot]: acceleration {options['acceleration']} is below the {maze.limits.max_accel} "
+                "rad/s^2 the limits assume (TrayLimits.max_accel): the tray could not stop where they expect"
+            )
+        if options["watchdog_hz"] < 10.0:
+            raise SessionConfigError(
+                f"{cfg.source} [robot]: watchdog_hz must be >= 10: commands are cut for a stop within 100 ms"
+            )
         robot = URRobot(options.pop("host"), mount, **options)
         self._warm_up()
+        self.out.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(self.out / "lab.log")  # every safety event and overrun, with its time
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        logging.getLogger("coplay.lab").addHandler(handler)
         mocap.start()  # before the robot: its watchdog is armed the moment it connects
         try:
             with robot, WatchdogFeeder(robot) as fed:  # the robot is stopped on any way out, Ctrl-C included
                 self.feeder = fed
                 return self._play(fed, mocap, calibration, resume)
+        except Exception as error:
+            logging.getLogger("coplay.lab").error("session ended: %s: %s", type(error).__name__, error)
+            raise
         finally:
             mocap.close()
+            logging.getLogger("coplay.lab").removeHandler(handler)
+            handler.close()
 
     def _warm_up(self) -> None:
         """Do once, in simulation, everything a session does, before the robot's watchdog is armed.
@@ -211,7 +231,7 @@ class LabSession:
         from trainers.runner import RUN_FILE, ProtocolRun
 
         cfg = self.config
-        self.tray = RealTray(robot, mocap, calibration, config=self._maze())
+        self.tray = RealTray(robot, mocap, calibration, config=self._maze(), human_seats=[cfg.human_seat])
         env = MazeEnv(backend=self.tray)
         human = OptiTrackHuman(mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
@@ -232,6 +252,10 @@ class LabSession:
         seats = dict(run.seats)
         run.recorder = Recorder(self.out / "recording", config=env.config, partners=seats,
                                 participant=cfg.participant, notes=cfg.notes, append=resume, durable=True)  # fmt: skip
+        if resume:  # what the checkpoint had not seen is played again; what was recorded of it stays
+            done, trials = run.position, run.trials_played
+            run.recorder.allow_replay(lambda seed, trial, step: step is not None and step >= done and
+                                      not (seed == run.seed and trial < trials))  # fmt: skip
         run.loggers = loggers(self.out)
         self._history = run.history
         return run.run()

@@ -120,7 +120,7 @@ class FakeRobot:
         self.log: list[tuple] = []
         self.stopped: str | None = None
 
-    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool:
+    def send_tray_rates(self, theta_rate: float, phi_rate: float, *angles: float) -> bool:
         self.log.append(("speed", theta_rate, phi_rate))
         if self.stopped:
             return False
@@ -130,9 +130,10 @@ class FakeRobot:
     def kick(self) -> None:
         self.log.append(("kick",))
 
-    def stop(self) -> None:
+    def stop(self) -> bool:
         self.log.append(("stop",))
         self.lab.command(0.0, 0.0)
+        return True
 
     def status(self) -> Status:
         return Status(self.stopped)

@@ -73,7 +73,10 @@ class TwinPlant:
         frame, step = lab.tray.config.frame_duration, lab.tray.config.timestep
 
         def plant(dt: float, tcp_speed: np.ndarray) -> np.ndarray:
-            lab.command(float(tcp_speed[3]), float(tcp_speed[4]))  # identity mount: base omega = tray rates
+            # Identity mount: omega = [theta_dot, phi_dot cos(theta), phi_dot sin(theta)] (TrayMount.tcp_speed).
+            theta = float(lab.tray.data.qpos[0])
+            phi_rate = float(tcp_speed[4]) * math.cos(theta) + float(tcp_speed[5]) * math.sin(theta)
+            lab.command(float(tcp_speed[3]), phi_rate)
             clock["pending"] += dt
             steps = int(clock["pending"] / step)
             if steps:
