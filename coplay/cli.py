@@ -242,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     cross = commands.add_parser(
         "crossplay",
         help="every agent with every partner, agents in a random order per partner",
-        description=partner_help(),
+        description=partner_help().replace("for --tilt-x and --tilt-y", "for --agents and --partners"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     cross.add_argument("--seat", default="tilt_x", choices=["tilt_x", "tilt_y"], help="the agents' seat")
