@@ -11,8 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from coplay.hardware.calibrate import rotation_vector_matrix
 from coplay.hardware.robot import RobotStatus, RobotStopped, TrayMount, URRobot
-from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, rotvec_to_matrix
+from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn
 
 # The tray turned 90 degrees about base z (tray x = base y, tray y = -base x), centre 5 cm along x and 10 cm above.
 ROTATED = TrayMount(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.array([0.05, 0.0, 0.1]))
@@ -127,8 +128,10 @@ def test_tray_turns_at_the_commanded_rates(standin):
         assert 0.4 < dt < 0.8
         np.testing.assert_allclose(s1.tcp_speed, twist, atol=1e-9)
         # Orientation: R1 = exp(omega dt) R0 with omega in the base frame; position: p1 = p0 + v dt (speedL).
-        turned = rotvec_to_matrix(s1.tcp_pose[3:]) @ rotvec_to_matrix(s0.tcp_pose[3:]).T
-        np.testing.assert_allclose(turned, rotvec_to_matrix(twist[3:] * dt), atol=0.01 * np.linalg.norm(twist) * dt)
+        turned = rotation_vector_matrix(s1.tcp_pose[3:]) @ rotation_vector_matrix(s0.tcp_pose[3:]).T
+        np.testing.assert_allclose(
+            turned, rotation_vector_matrix(twist[3:] * dt), atol=0.01 * np.linalg.norm(twist) * dt
+        )
         np.testing.assert_allclose(s1.tcp_pose[:3] - s0.tcp_pose[:3], twist[:3] * dt, atol=0.02 * 0.04 * dt)
         assert s1.program_running and s1.stop_reason is None and s1.safety_mode == 1
     speedls = [e for e in standin.log() if e["event"] == "command" and e["name"] == "speedL"]

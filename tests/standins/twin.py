@@ -26,6 +26,7 @@ from coplay.hardware.mocap import AxisMap
 from coplay.physics.tray import tray_rotation
 from tests.standins.motive import Body
 from tests.standins.sim_lab import BALL, HANDHELD_X, HANDHELD_Y, TRAY, SimLab
+from tests.standins.ur_controller import matrix_to_rotvec
 
 # Shared memory layout (float64): theta, phi, ball x, y, z, handheld tilt_x, handheld tilt_y, sim time.
 FIELDS = 8
@@ -92,17 +93,9 @@ class TwinPlant:
             theta, phi = lab.tray.data.qpos[:2]
             shared[:] = [theta, phi, *lab.tray.data.qpos[2:5], lab.handheld["tilt_x"], lab.handheld["tilt_y"],
                          clock["t"]]  # fmt: skip
-            return np.concatenate([np.zeros(3), _rotvec(tray_rotation(theta, phi))])
+            return np.concatenate([np.zeros(3), matrix_to_rotvec(tray_rotation(theta, phi))])
 
         return plant
-
-
-def _rotvec(m: np.ndarray) -> np.ndarray:
-    angle = math.acos(max(-1.0, min(1.0, (np.trace(m) - 1) / 2)))
-    if angle < 1e-12:
-        return np.zeros(3)
-    axis = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / (2 * math.sin(angle))
-    return axis * angle
 
 
 @dataclass

@@ -41,6 +41,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from coplay.hardware.calibrate import rotation_vector_matrix
+
 HOST = "127.0.0.1"
 DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004
 # A CB3 (the paper's UR10) by default: ur_rtde then streams at 125 Hz and asks the Dashboard nothing. From major
@@ -110,16 +112,6 @@ def _zero(kind: str):
 
 
 # Rotation vectors (UR poses carry orientation as axis * angle).
-def rotvec_to_matrix(r) -> np.ndarray:
-    r = np.asarray(r, float)
-    angle = np.linalg.norm(r)
-    if angle < 1e-12:
-        return np.eye(3)
-    k = r / angle
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
-
-
 def matrix_to_rotvec(R) -> np.ndarray:
     R = np.asarray(R, float)
     angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
@@ -142,11 +134,11 @@ class IntegratingPlant:
 
     def __init__(self, initial_pose=DEFAULT_POSE):
         self.position = np.array(initial_pose[:3], float)
-        self.rotation = rotvec_to_matrix(initial_pose[3:])
+        self.rotation = rotation_vector_matrix(initial_pose[3:])
 
     def __call__(self, dt: float, tcp_speed: np.ndarray) -> np.ndarray:
         self.position = self.position + tcp_speed[:3] * dt
-        self.rotation = rotvec_to_matrix(tcp_speed[3:] * dt) @ self.rotation  # angular velocity in the base frame
+        self.rotation = rotation_vector_matrix(tcp_speed[3:] * dt) @ self.rotation  # angular velocity in the base frame
         return np.concatenate([self.position, matrix_to_rotvec(self.rotation)])
 
 
