@@ -58,14 +58,15 @@ def calibrate(
     ball_body: int,
     handheld_bodies: Mapping[str, int],
     yaw: float = 0.0,
-    ask: Callable[[str], Any] = input,
+    ask: Callable[[str], Any] | None = None,
     samples: int = 60,
     config: MazeConfig | None = None,
     tcp_pose: Sequence[float] | None = None,
     centre_offset: Sequence[float] = (0.0, 0.0, 0.0),
     axes: Mapping[str, Any] | None = None,
 ) -> Calibration:
-    """Walk the operator through the steps (``ask`` shows each prompt and waits); the calibration."""
+    """Walk the operator through the steps (``ask``, by default ``input``, shows each prompt and waits)."""
+    ask = ask or input  # looked up now, not when the module was imported
     ball_radius = (config or MazeConfig()).ball_radius
     ask("Level the tray and put the ball at its centre, then press Enter ")
     body_position, body_rotation = _mean_pose(mocap, tray_body, samples)
