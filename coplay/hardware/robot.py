@@ -40,10 +40,10 @@ class TrayMount:
     center_offset: np.ndarray
 
     def __post_init__(self):
-        R = np.array(self.base_from_tray, dtype=float)
+        from coplay.hardware.calibration import check_rotation
+
+        R = check_rotation("base_from_tray", self.base_from_tray).copy()  # a copy: it is made read-only below
         c = np.array(self.center_offset, dtype=float)
-        if R.shape != (3, 3) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or not np.isclose(np.linalg.det(R), 1):
-            raise ValueError(f"base_from_tray must be a rotation (orthonormal, det +1), got {R.tolist()}")
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"center_offset must be 3 finite numbers (m), got {c.tolist()}")
         R.setflags(write=False)

@@ -141,6 +141,7 @@ class LabSession:
 
         self.config, self.out, self.on_rest, self.progress = config, Path(out), on_rest, progress
         self.cue = cue if cue is not None else make_cue(config.cue)
+        self.maze = self._maze()  # the config's [maze] checked now, before any hardware is touched
         self.tray: Any = None
         self.feeder: Any = None
         self.summary: dict[str, Any] = {}
@@ -162,7 +163,7 @@ class LabSession:
         # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
         # The controller stops the robot if coplay is silent for 100 ms: commands are cut so that the
         # limits hold even if one is held that long past its frame (RealTray.command_gap).
-        maze = self._maze()
+        maze = self.maze
         options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 10.0, **cfg.robot}
         if options["acceleration"] < maze.limits.max_accel:
             raise SessionConfigError(
@@ -213,7 +214,7 @@ class LabSession:
         from trainers.sac import SACTrainer
 
         pyplot()  # matplotlib, for the learning curve the run draws at its end
-        cfg, maze = self.config, self._maze()
+        cfg, maze = self.config, self.maze
         agent = SACTrainer(SACConfig.from_dict({"compile": cfg.compile}), seat=cfg.agent_seat, maze=maze)
         agent.updates_per_trial = 2
         players = {cfg.agent_seat: agent, cfg.human_seat: Zero()}
@@ -231,7 +232,7 @@ class LabSession:
         from trainers.runner import RUN_FILE, ProtocolRun
 
         cfg = self.config
-        self.tray = RealTray(robot, mocap, calibration, config=self._maze(), human_seats=[cfg.human_seat])
+        self.tray = RealTray(robot, mocap, calibration, config=self.maze, human_seats=[cfg.human_seat])
         env = MazeEnv(backend=self.tray)
         human = OptiTrackHuman(mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
@@ -246,7 +247,8 @@ class LabSession:
             run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=env,
                                      seats={cfg.human_seat: human}, **hooks)  # fmt: skip
         else:
-            run = ProtocolRun(self._protocol(), self._seats(env, human), env=env, seed=cfg.seed, out=self.out,
+            protocol = self._protocol()
+            run = ProtocolRun(protocol, self._seats(protocol, env, human), env=env, seed=cfg.seed, out=self.out,
                               partner_specs={cfg.human_seat: f"optitrack-human:{cfg.participant}"},
                               progress=self.progress, on_rest=self.on_rest, **hooks)  # fmt: skip
         seats = dict(run.seats)
@@ -276,12 +278,12 @@ class LabSession:
 
         return load_protocol(self.config.protocol)
 
-    def _seats(self, env: Any, human: Any) -> dict[str, Any]:
+    def _seats(self, protocol: Any, env: Any, human: Any) -> dict[str, Any]:
         from trainers.checkpoint import load_trainer
         from trainers.config import SACConfig
         from trainers.sac import SACTrainer
 
-        cfg, protocol = self.config, self._protocol()
+        cfg = self.config
         if protocol.start == "checkpoint" and cfg.agent is None:
             raise SessionConfigError(f"{cfg.source}: protocol {protocol.name!r} starts from an agent: give agent")
         if cfg.agent is not None:
