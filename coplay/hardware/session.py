@@ -161,19 +161,23 @@ class LabSession:
         mount = TrayMount.from_dict(calibration.mount)
         mocap = OptiTrackMocap(**cfg.mocap, axes=axes)
         # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
-        # The controller stops the robot if coplay is silent for 100 ms: commands are cut so that the
-        # limits hold even if one is held that long past its frame (RealTray.command_gap).
+        # The controller stops the robot if coplay is silent for 1 / watchdog_hz (one frame by default):
+        # commands are cut so that the limits hold even if one is held that long past its frame. A shorter
+        # watchdog tripped now and then on a loaded machine, when a stall of the interpreter held the
+        # thread that feeds it past 100 ms.
         maze = self.maze
-        options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 10.0, **cfg.robot}
+        options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 1.0 / maze.frame_duration, **cfg.robot}
         if options["acceleration"] < maze.limits.max_accel:
             raise SessionConfigError(
                 f"{cfg.source} [robot]: acceleration {options['acceleration']} is below the {maze.limits.max_accel} "
                 "rad/s^2 the limits assume (TrayLimits.max_accel): the tray could not stop where they expect"
             )
-        if options["watchdog_hz"] < 10.0:
+        if options["watchdog_hz"] < 1.0 / maze.frame_duration:
             raise SessionConfigError(
-                f"{cfg.source} [robot]: watchdog_hz must be >= 10: commands are cut for a stop within 100 ms"
+                f"{cfg.source} [robot]: watchdog_hz must be >= {1.0 / maze.frame_duration:g}: the robot must stop "
+                "within one control frame if coplay falls silent"
             )
+        self.command_gap = 1.0 / options["watchdog_hz"]
         robot = URRobot(options.pop("host"), mount, **options)
         self._warm_up()
         self.out.mkdir(parents=True, exist_ok=True)
@@ -232,7 +236,8 @@ class LabSession:
         from trainers.runner import RUN_FILE, ProtocolRun
 
         cfg = self.config
-        self.tray = RealTray(robot, mocap, calibration, config=self.maze, human_seats=[cfg.human_seat])
+        self.tray = RealTray(robot, mocap, calibration, config=self.maze, human_seats=[cfg.human_seat],
+                             command_gap=self.command_gap)  # fmt: skip
         env = MazeEnv(backend=self.tray)
         human = OptiTrackHuman(mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
