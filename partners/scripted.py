@@ -89,19 +89,22 @@ class ScriptedHuman(PartnerBase):
         frames_late = persona.reaction_delay / self.config.frame_duration
         self._late, self._blend = int(frames_late), frames_late - int(frames_late)
         self._decay = math.exp(-self.config.frame_duration / AIM_DRIFT_TIME)
+        self._spread = persona.target_noise * math.sqrt(1 - self._decay**2)  # the drift's step, for spread target_noise
         self._rng = np.random.default_rng(seed)
         self.seat = "tilt_y"
+        self._angle = AXIS[self.seat][1]
         self._seen: deque[list[float]] = deque(maxlen=self._late + 2)
         self._noise: list[list[float]] = []
-        self._aim = [0.0, 0.0]
+        self._aim = (0.0, 0.0)
         self._intent: float | None = None
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         self.seat = check_seat(seat)
+        self._angle = AXIS[seat][1]
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._seen.clear()
-        self._aim = (self.persona.target_noise * self._rng.standard_normal(2)).tolist()
+        self._aim = tuple((self.persona.target_noise * self._rng.standard_normal(2)).tolist())
         self._noise = []
         self._intent = None
 
@@ -114,29 +117,24 @@ class ScriptedHuman(PartnerBase):
         seen, b = self._seen, self._blend
         newer = seen[max(0, len(seen) - 1 - self._late)]
         older = seen[max(0, len(seen) - 2 - self._late)]
-        return [(1 - b) * newer[i] + b * older[i] for i in range(4)]
+        a = 1 - b
+        return [a * newer[0] + b * older[0], a * newer[1] + b * older[1], a * newer[2] + b * older[2],
+                a * newer[3] + b * older[3]]  # fmt: skip
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        # Plain Python floats and no per-frame numpy calls: this runs every frame, for tiny vectors.
         p = self.persona
-        state = observation.tolist()  # Python floats: this runs every frame, for tiny vectors
+        state = observation.tolist()
         self._seen.append(state)
-        if not self._noise:  # a trial's worth of draws at once: one numpy call instead of one a frame
+        if not self._noise:  # a trial's worth of draws at once
             self._noise = self._rng.standard_normal((self.config.max_frames, 3)).tolist()
         tremor, drift_x, drift_y = self._noise.pop()
         # The aim drifts as an Ornstein-Uhlenbeck process with spread target_noise.
-        spread = p.target_noise * math.sqrt(1 - self._decay**2)
-        self._aim = [self._decay * self._aim[0] + spread * drift_x, self._decay * self._aim[1] + spread * drift_y]
-        tilt = target_tilt(
-            self._perceived(),
-            self.seat,
-            self.config,
-            self.gains,
-            aim_offset=(self._aim[0], self._aim[1]),
-            steer=p.steer,
-            anticipation=p.anticipation,
-        )
+        decay, spread = self._decay, self._spread
+        self._aim = aim = (decay * self._aim[0] + spread * drift_x, decay * self._aim[1] + spread * drift_y)
+        tilt = target_tilt(self._perceived(), self.seat, self.config, self.gains, aim, p.steer, p.anticipation)
         self._intent = tilt + p.motor_noise * tremor
-        return np.array([p_law(self._intent, state[AXIS[self.seat][1]], self.gain)], dtype=np.float32)
+        return np.array([p_law(self._intent, state[self._angle], self.gain)], dtype=np.float32)
 
     def step_info(self) -> dict[str, Any]:
         return {"intent": self._intent}

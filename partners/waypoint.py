@@ -28,6 +28,7 @@ from partners.base import PartnerBase
 # Per seat: the ball coordinate it moves, its angle and rate in the state, and the
 # rolling direction (phi > 0 sends the ball to +x, theta > 0 to -y).
 AXIS = {"tilt_x": (1, 4, 6, -1.0), "tilt_y": (0, 5, 7, 1.0)}
+SQRT2 = math.sqrt(2)
 G_ROLL = 0.6 * 9.81  # m/s^2 of ball acceleration per rad of tilt, near enough for steering
 
 
@@ -48,12 +49,12 @@ def wanted_velocity(
     """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m)."""
     x, y = float(observation[0]) - aim[0], float(observation[1]) - aim[1]
     if y - x > 0:  # start side of the diagonal: work in the opening's frame
-        along = (x + y) / math.sqrt(2)  # along the diagonal, 0 on the opening's axis
-        across = (x - y) / math.sqrt(2)  # across it, negative on the start side
+        along = (x + y) / SQRT2  # along the diagonal, 0 on the opening's axis
+        across = (x - y) / SQRT2  # across it, negative on the start side
         lined_up = max(0.0, 1.0 - abs(along) / gains.lined_up) if abs(across) < gains.entry * 1.5 else 0.0
         v_along = -gains.approach * along
         v_across = lined_up * gains.pass_speed + (1.0 - lined_up) * gains.approach * (-gains.entry - across)
-        vx, vy = (v_along + v_across) / math.sqrt(2), (v_along - v_across) / math.sqrt(2)
+        vx, vy = (v_along + v_across) / SQRT2, (v_along - v_across) / SQRT2
     else:
         gx, gy = config.goal_position
         vx, vy = gains.approach * (gx - x), gains.approach * (gy - y)
@@ -68,7 +69,6 @@ def target_tilt(
     seat: str,
     config: MazeConfig,
     gains: WaypointGains,
-    *,
     aim_offset: tuple[float, float] = (0.0, 0.0),
     steer: float = 1.0,
     anticipation: float = 1.0,
