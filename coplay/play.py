@@ -174,7 +174,7 @@ def _frame(
             frame=info["frame"] - 1,
             observation=obs["tilt_x"],
             actions=actions,
-            intents={seat: steps[seat].get("intent") for seat in SEATS},
+            intents={"tilt_x": steps["tilt_x"].get("intent"), "tilt_y": steps["tilt_y"].get("intent")},
             applied_rates=info["applied_rate"],
             reward=rewards["tilt_x"],
             terminated=terminations["tilt_x"],

@@ -61,7 +61,10 @@ _NUMERIC = [
     pa.field("terminated", pa.bool_()),
     pa.field("truncated", pa.bool_()),
 ]
-_KINDS = [f.type.to_pandas_dtype() for f in _NUMERIC]
+# The numeric columns grouped by type: a trial converts each group in one call.
+_KIND_GROUPS: dict[np.dtype, list[int]] = {}
+for _column, _field in enumerate(_NUMERIC):
+    _KIND_GROUPS.setdefault(np.dtype(_field.type.to_pandas_dtype()), []).append(_column)
 SCHEMA = pa.schema([*_NUMERIC, pa.field("truncation_reason", pa.string())])
 # Every trial file carries these, and its summary as JSON under "coplay.trial".
 FORMAT_TAGS = {"coplay.format": FORMAT, "coplay.format_version": str(FORMAT_VERSION)}
@@ -116,13 +119,18 @@ def config_from_dict(data: Mapping[str, Any]) -> MazeConfig:
 # -- writing ---------------------------------------------------------------------------
 
 
-def _write_atomically(path: Path, write: Any, durable: bool) -> None:
-    """Write through ``write(tmp_path)``, then rename over ``path``: readers see all or nothing."""
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    if durable:
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
+def _write_atomically(path: Path, data: bytes | memoryview, durable: bool) -> None:
+    """Write ``data`` to a temporary name, then rename it over ``path``: readers see all or nothing."""
+    tmp = f"{path}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        view = memoryview(data)
+        while view:  # os.write may write less than asked
+            view = view[os.write(fd, view) :]
+        if durable:
+            os.fsync(fd)
+    finally:
+        os.close(fd)
     os.replace(tmp, path)
     if durable:
         fd = os.open(path.parent, os.O_RDONLY)
@@ -187,17 +195,18 @@ class Recorder:
             self._next = 0
             self._played = set()
         self._seats = self.seats(partners)
+        self._seats_json = json.dumps(self._seats)  # the same in every trial file of this run
         # A resumed session is noted in the manifest when its first trial is accepted.
         self._manifest_pending = append and (self.directory / MANIFEST).exists()
         if not self._manifest_pending:
             self._write_manifest()
-        self._rows: list[tuple] | None = None
+        self._values: list[float] | None = None  # the trial's numeric cells, row after row
         self._reasons: list[str | None] = []
         self._summary: dict[str, Any] = {}
 
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest, indent=2, allow_nan=False)
-        _write_atomically(self.directory / MANIFEST, lambda tmp: tmp.write_text(text), self.durable)
+        _write_atomically(self.directory / MANIFEST, text.encode(), self.durable)
 
     @staticmethod
     def seats(partners: Mapping[str, Any]) -> dict[str, Any]:
@@ -218,7 +227,7 @@ class Recorder:
         ``run_trials`` call and the trial's place in it; ``step`` tells apart
         the steps of a protocol that replay the same seeds (its tests).
         """
-        if self._rows is not None:
+        if self._values is not None:
             raise RuntimeError("begin_trial called while a trial is being recorded")
         key = (seed, run_trial, step)
         if seed is not None and key in self._played:
@@ -231,14 +240,13 @@ class Recorder:
         if self._manifest_pending:
             self._write_manifest()
             self._manifest_pending = False
-        self._rows, self._reasons = [], []
+        self._values, self._reasons = [], []
         self._summary = {
             "index": self._next,
             "seed": seed,
             "run_trial": run_trial,
             "step": step,
             "start_corner": start_corner,
-            "seats": self._seats,
         }
         self._next += 1
         return self._summary["index"]
@@ -267,10 +275,10 @@ class Recorder:
         timing: Mapping[str, float] | None = None,
     ) -> None:
         """Buffer one frame (one row, in the column order of ``SCHEMA``)."""
-        if self._rows is None:
+        if self._values is None:
             raise RuntimeError("record_frame called outside a trial: call begin_trial first")
-        ix, iy = (_intent(intents.get(seat), seat) for seat in SEATS)
-        self._rows.append(
+        ix, iy = _intent(intents.get("tilt_x"), "tilt_x"), _intent(intents.get("tilt_y"), "tilt_y")
+        self._values.extend(
             (
                 self._summary["index"],
                 frame,
@@ -294,20 +302,26 @@ class Recorder:
 
     def end_trial(self, summary: Mapping[str, Any], *, complete: bool = True, error: str | None = None) -> Path:
         """Write the buffered trial. ``summary`` gives score and success; ``complete=False`` marks a cut-short trial."""
-        if self._rows is None:
+        if self._values is None:
             raise RuntimeError("end_trial called outside a trial")
-        rows, reasons, entry = self._rows, self._reasons, self._summary
-        self._rows = None
-        # Column by column from one contiguous block: far cheaper than row-wise conversion.
-        block = np.ascontiguousarray(np.array(rows, dtype=np.float64).reshape(len(rows), len(_NUMERIC)).T)
-        columns = [
-            pa.array(col if kind == np.float64 else col.astype(kind)) for col, kind in zip(block, _KINDS, strict=True)
-        ]
-        columns.append(pa.array(reasons, type=pa.string()))
+        values, reasons, entry = self._values, self._reasons, self._summary
+        self._values = None
+        frames = len(reasons)
+        block = np.array(values, dtype=np.float64).reshape(frames, len(_NUMERIC))
+        columns: list[pa.Array] = [pa.nulls(0)] * len(_NUMERIC)
+        for kind, group in _KIND_GROUPS.items():
+            # A group's columns back to back in one Arrow array, each column a slice of it: one
+            # conversion per type instead of one per column, and slicing copies nothing.
+            cells = pa.array(np.ascontiguousarray(block[:, group].T, dtype=kind).ravel())
+            for place, column in enumerate(group):
+                columns[column] = cells.slice(place * frames, frames)
+        # Most frames end no trial: a column without any reason is made without reading one.
+        no_reason = reasons.count(None) == frames
+        columns.append(pa.nulls(frames, pa.string()) if no_reason else pa.array(reasons, type=pa.string()))
         final = entry.pop("final_state", None)
         entry.update(
             {
-                "frames": len(rows),
+                "frames": frames,
                 "complete": complete,
                 "error": error,
                 "score": summary.get("score"),
@@ -317,7 +331,8 @@ class Recorder:
                 "final_state": None if final is None else final.tolist(),
             }
         )
-        metadata = {**FORMAT_TAGS, "coplay.trial": json.dumps(_jsonable(entry))}
+        summary_json = json.dumps(_jsonable(entry))[:-1] + f', "seats": {self._seats_json}}}'
+        metadata = {**FORMAT_TAGS, "coplay.trial": summary_json}
         table = pa.Table.from_arrays(columns, schema=SCHEMA.with_metadata(metadata))
         # Serialised in memory, then written with one call: pyarrow's own file
         # handling costs more than the encoding for files this small.
@@ -325,7 +340,7 @@ class Recorder:
         pq.write_table(table, sink, compression="none", write_statistics=False, use_dictionary=False)
         data = sink.getvalue()
         path = self.directory / trial_file(entry["index"])
-        _write_atomically(path, lambda tmp: tmp.write_bytes(memoryview(data)), self.durable)
+        _write_atomically(path, data, self.durable)
         return path
 
 
@@ -337,6 +352,8 @@ def _describe(partner: Any) -> dict[str, Any]:
 
 def _intent(value: Any, seat: str) -> float:
     """An intent as a float (NaN when unknown), or a ValueError naming the seat."""
+    if type(value) is float:  # the usual case, every frame: no conversion to try
+        return value
     if value is None:
         return math.nan
     try:
