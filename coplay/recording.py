@@ -308,7 +308,7 @@ class Recorder:
         self._values = None
         frames = len(reasons)
         block = np.array(values, dtype=np.float64).reshape(frames, len(_NUMERIC))
-        columns: list[pa.Array] = [pa.nulls(0)] * len(_NUMERIC)
+        columns: list[pa.Array | None] = [None] * len(_NUMERIC)
         for kind, group in _KIND_GROUPS.items():
             # A group's columns back to back in one Arrow array, each column a slice of it: one
             # conversion per type instead of one per column, and slicing copies nothing.
@@ -331,6 +331,7 @@ class Recorder:
                 "final_state": None if final is None else final.tolist(),
             }
         )
+        # The seats go in as the JSON made once, spliced in before the closing brace.
         summary_json = json.dumps(_jsonable(entry))[:-1] + f', "seats": {self._seats_json}}}'
         metadata = {**FORMAT_TAGS, "coplay.trial": summary_json}
         table = pa.Table.from_arrays(columns, schema=SCHEMA.with_metadata(metadata))
