@@ -12,6 +12,8 @@ angle inside the limit at every instant.
 
 from __future__ import annotations
 
+import math
+
 from coplay.config import TrayLimits
 
 
@@ -31,7 +33,17 @@ def safe_rate(angle: float, rate: float, command: float, duration: float, limits
     acceleration is (command - rate) / response_time), then the angle limit,
     which wins if they conflict; a command that would cross the angle limit is
     cut so that the axis comes to rest exactly at it.
+
+    Finite or stop: a non-finite ``command`` is taken as a request to stop (braked within the acceleration
+    limit), and a non-finite ``angle`` or ``rate`` (the axis's state is unknown) gives 0, a stop. Every
+    comparison with NaN is false, so without these a NaN would pass every clip below.
     """
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"safe_rate needs a positive, finite duration (s), got {duration!r}")
+    if not (math.isfinite(angle) and math.isfinite(rate)):
+        return 0.0
+    if not math.isfinite(command):
+        command = 0.0
     top, tau = limits.max_rate, limits.response_time
     step = limits.max_accel * tau
     u = _clip(_clip(command, -top, top), rate - step, rate + step)

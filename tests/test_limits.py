@@ -3,6 +3,9 @@
 import math
 
 import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from coplay.config import TrayLimits
 from coplay.limits import safe_rate
@@ -63,3 +66,42 @@ def test_rate_and_acceleration_limits():
     assert math.isclose(safe_rate(0.05, -1.0, 1.0, 0.01, slow), 0.0), "a reversal is cut to a 1 rad/s step"
     slower = TrayLimits(max_accel=4.0, response_time=0.25)
     assert math.isclose(safe_rate(0.05, -0.2, 1.0, 0.01, slower), 0.8)
+
+
+# -- finite or stop: the governor over arbitrary floats -------------------------------------------------------------
+
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(angle=any_float, rate=any_float, command=any_float, duration=st.sampled_from([0.01, 0.05, 0.2, 0.3]))
+def test_whatever_it_is_given_the_governor_answers_a_finite_rate_within_the_rate_limit(angle, rate, command, duration):
+    u = safe_rate(angle, rate, command, duration, LIMITS)
+    assert math.isfinite(u) and abs(u) <= LIMITS.max_rate
+    if not (math.isfinite(angle) and math.isfinite(rate)):
+        assert u == 0.0, "an axis in an unknown state is told to stop"
+    elif not math.isfinite(command):
+        assert u == safe_rate(angle, rate, 0.0, duration, LIMITS), "a non-finite command is a stop"
+
+
+@settings(max_examples=2000, deadline=None)
+@given(
+    angle=st.floats(-LIMITS.max_angle, LIMITS.max_angle),
+    rate=st.floats(-LIMITS.max_rate, LIMITS.max_rate),
+    commands=st.lists(any_float, min_size=1, max_size=8),
+)
+def test_no_sequence_of_commands_nan_and_inf_included_takes_the_axis_past_its_limit(angle, rate, commands):
+    lim, tau = LIMITS, LIMITS.response_time
+    assume(abs(angle + tau * rate) <= lim.max_angle)  # a state the governor keeps: it can still stop inside
+    for command in commands:
+        u = safe_rate(angle, rate, command, 0.2, lim)
+        angles, rates = lag_path(angle, rate, u, 0.2, tau)
+        assert np.abs(angles).max() <= lim.max_angle + 1e-12, f"command {command!r} passed the limit"
+        assert abs(u - rate) <= lim.max_accel * tau + 1e-9, "and no faster than the acceleration limit"
+        angle, rate = angles[-1], rates[-1]
+
+
+@pytest.mark.parametrize("duration", [0.0, -0.2, math.nan, math.inf])
+def test_a_duration_that_is_not_a_positive_number_is_refused(duration):
+    with pytest.raises(ValueError, match="duration"):
+        safe_rate(0.0, 0.0, 0.5, duration, LIMITS)
