@@ -6,14 +6,18 @@ method, which ends the whole run, where the "signal" one would never fire.
 """
 
 import functools
+import math
+import threading
 import time
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from coplay.hardware.calibrate import rotation_vector_matrix
-from coplay.hardware.robot import RobotStatus, RobotStopped, TrayMount, URRobot
-from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn
+from coplay.hardware.robot import BadCommand, RobotLost, RobotStatus, RobotStopped, TrayMount, URRobot
+from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, _listen_somewhere
 
 # The tray turned 90 degrees about base z (tray x = base y, tray y = -base x), centre 5 cm along x and 10 cm above.
 ROTATED = TrayMount(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.array([0.05, 0.0, 0.1]))
@@ -226,10 +230,36 @@ def test_clear_error_when_no_controller_answers():
     t = time.monotonic()
     with pytest.raises(ConnectionError, match=r"127\.254\.254\.254.*29999.*30004"):
         URRobot("127.254.254.254", TrayMount.identity()).connect()  # a loopback address nobody listens on
-    # An address nobody answers: the port check gives up after connect_timeout, not ur_rtde's long wait.
-    with pytest.raises(ConnectionError, match=r"10\.255\.255\.1"):
-        URRobot("10.255.255.1", TrayMount.identity(), connect_timeout=0.3).connect()
     assert time.monotonic() - t < 3.0
+
+
+@pytest.fixture
+def silent_ports():
+    """A loopback address whose three controller ports accept connections and then say nothing."""
+    host, servers = _listen_somewhere(None)
+    accepted = []
+
+    def accept(server):
+        while True:
+            try:
+                accepted.append(server.accept()[0])
+            except OSError:
+                return
+
+    for server in servers:
+        threading.Thread(target=accept, args=(server,), daemon=True).start()
+    yield host
+    for sock in servers + accepted:
+        sock.close()
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_connect_to_ports_that_accept_and_stay_silent_gives_up_within_its_timeout(silent_ports):
+    robot = URRobot(silent_ports, TrayMount.identity(), connect_timeout=0.3)
+    t = time.monotonic()
+    with pytest.raises(ConnectionError, match=r"port 29999 within 0\.3 s"):
+        robot.connect()  # ur_rtde itself would wait for the Dashboard's greeting for ever
+    assert time.monotonic() - t < 1.5 and not robot.connected
 
 
 @pytest.mark.timeout(30, method="thread")
@@ -272,7 +302,7 @@ def test_a_vanished_controller_raises_and_close_does_not_hang():
             assert robot.send_tray_rates(0.1, 0.0)
             standin.stop()
             time.sleep(0.5)  # ur_rtde notices the closed sockets
-            with pytest.raises(ConnectionError, match="lost the connection"):
+            with pytest.raises(RobotLost, match="lost the connection"):
                 robot.send_tray_rates(0.1, 0.0)
             with pytest.raises(ConnectionError):
                 robot.kick()  # ur_rtde itself would answer True
@@ -296,3 +326,40 @@ def test_tilting_through_the_twist_follows_the_hinges_without_yaw():
         cross = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
         rotation = (np.eye(3) + cross + cross @ cross / 2) @ rotation
     np.testing.assert_allclose(rotation, tray_rotation(thetas[-1], phis[-1]), atol=2e-4)
+
+
+@pytest.mark.timeout(120, method="thread")
+def test_no_command_that_is_not_finite_or_is_past_the_limits_reaches_the_controller(standin):
+    """The last line of defence, over arbitrary floats: whatever the caller sends, speedL only carries a finite
+    twist within the limits; anything else is refused and the robot is told to stop."""
+    floats = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1.2, 1.2)
+    refused = []
+    # A slow watchdog: hypothesis's own work between examples must not trip it (that is tested elsewhere).
+    with URRobot(standin.host, ROTATED, acceleration=20.0, watchdog_hz=0.5) as robot:
+        top = robot.limits.max_rate
+
+        @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+        @given(rates=st.tuples(floats, floats), angles=st.tuples(floats, floats))
+        def check(rates, angles):
+            within = all(math.isfinite(r) and abs(r) <= top for r in rates) and all(
+                math.isfinite(a) and abs(a) <= robot.limits.max_angle + 0.05 for a in angles
+            )
+            if within:
+                assert robot.send_tray_rates(*rates, *angles)
+            else:
+                with pytest.raises(BadCommand, match="refused"):
+                    robot.send_tray_rates(*rates, *angles)
+                refused.append(rates + angles)
+
+        check()
+        for bad in (100.0, -100.0, math.nan, math.inf):
+            assert robot.send_tray_rates(0.2, 0.0)
+            with pytest.raises(BadCommand):
+                robot.send_tray_rates(bad, 0.0)
+            assert standin.commands()[-1] == "speedStop", "a refused command stops the robot"
+    assert len(refused) > 20 and standin.commands().count("speedStop") >= len(refused) + 4
+    speedls = [e["doubles"][:6] for e in standin.log() if e.get("name") == "speedL"]
+    assert speedls, "the valid commands went through"
+    twists = np.array(speedls)
+    assert np.isfinite(twists).all()
+    assert np.linalg.norm(twists[:, 3:], axis=1).max() <= math.sqrt(2) * top + 1e-9

@@ -6,17 +6,29 @@ tilt rates into that TCP twist, and ``URRobot`` sends it and reports the robot's
 
 Safety is layered on the controller, not on this process: ``connect()`` arms the controller's watchdog, so the robot
 stops by itself if coplay stops sending (crash, hang, cable); every exit path sends ``speedStop``; a protective or
-emergency stop is never cleared from here (no unlock calls: recovering is the operator's decision).
+emergency stop is never cleared from here (no unlock calls: recovering is the operator's decision). And
+``send_tray_rates`` is the last line of defence: it trusts no caller, and refuses (and stops the robot on) a rate or
+angle that is not finite or is past the tray's limits, whatever the governor upstream did.
 """
 
 from __future__ import annotations
 
+import math
 import socket
+import struct
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from coplay.config import TrayLimits
+
 DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004  # fixed on the controller; ur_rtde takes no port
+DASHBOARD_GREETING = b"Connected: Universal Robots Dashboard Server"
+RTDE_REQUEST_PROTOCOL_VERSION = 86  # 'V'; the controller answers with the same type and one byte: accepted
+# How far past the tray's angle limit a measured angle may be for the twist's kinematics to be trusted at all (rad):
+# the tray itself stops at a 0.01 rad margin (RealTray.angle_margin); this only catches what slipped through.
+ANGLE_SLACK = 0.05
 
 
 class RobotStopped(RuntimeError):
@@ -25,6 +37,14 @@ class RobotStopped(RuntimeError):
     def __init__(self, reason: str):
         super().__init__(f"robot is stopped ({reason}); clear it on the teach pendant, coplay never unlocks it")
         self.reason = reason
+
+
+class RobotLost(ConnectionError):
+    """The connection to the controller is gone: its watchdog stops the robot; coplay cannot command it any more."""
+
+
+class BadCommand(ValueError):
+    """A tray command that is not finite or is past the limits: refused, and the robot told to stop."""
 
 
 @dataclass(frozen=True, eq=False)  # numpy fields: compare with np.array_equal
@@ -113,7 +133,8 @@ class URRobot:
     ``frequency``: RTDE rate (-1: ur_rtde's default, 125 Hz on CB3, 500 Hz on e-Series). ``watchdog_hz``: the
     least rate at which the controller must hear from us before it stops the program (and the robot).
     ``acceleration`` and ``command_time``: speedL's ``a`` (m/s^2, also used for rad/s^2) and ``t``.
-    ``connect_timeout``: how long to wait for the controller's ports before giving up (s).
+    ``connect_timeout``: how long each of the controller's three ports may take to answer before connect() gives
+    up (s). ``limits``: the tray's limits; a command past them (or not finite) is refused.
     """
 
     def __init__(
@@ -126,6 +147,7 @@ class URRobot:
         acceleration: float = 0.5,
         command_time: float = 0.0,
         connect_timeout: float = 2.0,
+        limits: TrayLimits | None = None,
     ):
         if mount is None:
             raise TypeError("URRobot needs the calibrated TrayMount (TrayMount.identity() only for tests)")
@@ -135,6 +157,7 @@ class URRobot:
         self.frequency, self.watchdog_hz = frequency, watchdog_hz
         self.acceleration, self.command_time = acceleration, command_time
         self.connect_timeout = connect_timeout
+        self.limits = limits or TrayLimits()
         self._control = None
         self._receive = None
 
@@ -154,7 +177,7 @@ class URRobot:
         import rtde_control  # the compiled client is only needed with a robot (or its stand-in)
         import rtde_receive
 
-        self._check_ports()
+        self._probe()
         try:
             try:
                 self._receive = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
@@ -172,15 +195,31 @@ class URRobot:
             raise
         return self
 
-    def _check_ports(self) -> None:
-        """Fail fast and clearly: ur_rtde's own error names one port and can wait long on an unreachable host."""
+    def _probe(self) -> None:
+        """Fail fast and clearly, within about 3 x ``connect_timeout`` in all.
+
+        ur_rtde's constructors wait without limit for a controller that accepts a connection and then says nothing
+        (and hold the interpreter while they do), so each port must first show it is a UR controller's: the
+        Dashboard server greets, RTDE answers a protocol-version request, the script port accepts.
+        """
         for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
             try:
-                socket.create_connection((self.host, port), timeout=self.connect_timeout).close()
-            except OSError as e:
+                with socket.create_connection((self.host, port), timeout=self.connect_timeout) as conn:
+                    conn.settimeout(self.connect_timeout)
+                    if port == DASHBOARD_PORT:
+                        answer = _read_line(conn, time.monotonic() + self.connect_timeout)
+                        if not answer.startswith(DASHBOARD_GREETING):
+                            raise ConnectionError(f"it greeted with {answer[:60]!r}, not as a UR Dashboard server")
+                    elif port == RTDE_PORT:
+                        conn.sendall(struct.pack(">HBH", 5, RTDE_REQUEST_PROTOCOL_VERSION, 2))
+                        size, kind = struct.unpack(">HB", _read_exactly(conn, 3))
+                        if kind != RTDE_REQUEST_PROTOCOL_VERSION:
+                            raise ConnectionError(f"it answered an RTDE protocol request with message type {kind}")
+            except OSError as e:  # socket.timeout and ConnectionError included
                 raise ConnectionError(
-                    f"UR controller at {self.host} does not answer on port {port} ({e}); it needs Dashboard "
-                    f"{DASHBOARD_PORT}, RTDE {RTDE_PORT} and script {SCRIPT_PORT} (robot on, network, remote control)"
+                    f"UR controller at {self.host} does not answer as one on port {port} within "
+                    f"{self.connect_timeout} s ({e or type(e).__name__}); it needs Dashboard {DASHBOARD_PORT}, "
+                    f"RTDE {RTDE_PORT} and script {SCRIPT_PORT} (robot on, network, remote control)"
                 ) from e
 
     def close(self) -> None:
@@ -224,22 +263,39 @@ class URRobot:
         if not self.connected:
             raise RuntimeError("URRobot is not connected (use connect() or a with block)")
         if not (_alive(self._control) and _alive(self._receive)):
-            raise ConnectionError(f"lost the connection to the UR controller at {self.host}")
+            raise RobotLost(f"lost the connection to the UR controller at {self.host}")
 
     def send_tray_rates(self, theta_rate: float, phi_rate: float, theta: float = 0.0, phi: float = 0.0) -> bool:
         """Turn the tray at these rates (rad/s) until the next call; this also feeds the watchdog.
 
         Returns whether the controller took the command (False: its program is not running, e.g. after a
         watchdog trip). Raises ``RobotStopped`` on a protective or emergency stop: the run is over until the
-        operator clears it, so it must not be mistaken for a dropped command.
+        operator clears it, so it must not be mistaken for a dropped command. Raises ``BadCommand``, having told
+        the robot to stop, for a rate or an angle that is not finite or is past the limits.
         """
         self._require()
+        problem = self._bad_command(theta_rate, phi_rate, theta, phi)
+        if problem is None:
+            twist = self.mount.tcp_speed(theta_rate, phi_rate, theta, phi).tolist()
+            if not all(math.isfinite(v) for v in twist):
+                problem = f"the twist {twist} is not finite"
+        if problem is not None:
+            self._control.speedStop()
+            raise BadCommand(f"refused to send the tray command: {problem}; the robot was told to stop")
         self._raise_if_stopped()
-        twist = self.mount.tcp_speed(theta_rate, phi_rate, theta, phi).tolist()
         ok = self._control.speedL(twist, self.acceleration, self.command_time)
         if not ok:
             self._raise_if_stopped()
         return bool(ok)
+
+    def _bad_command(self, theta_rate: float, phi_rate: float, theta: float, phi: float) -> str | None:
+        """What is wrong with a command, or None. Comparisons written so that NaN fails them."""
+        top, tilt = self.limits.max_rate * (1 + 1e-9), self.limits.max_angle + ANGLE_SLACK
+        for name, value, bound, unit in (("theta_rate", theta_rate, top, "rad/s"), ("phi_rate", phi_rate, top, "rad/s"),
+                                         ("theta", theta, tilt, "rad"), ("phi", phi, tilt, "rad")):  # fmt: skip
+            if not (isinstance(value, int | float | np.floating) and abs(value) <= bound):
+                return f"{name} = {value!r} is not a number within +-{bound:.4g} {unit}"
+        return None
 
     def _raise_if_stopped(self) -> None:
         if self._receive.isEmergencyStopped():
@@ -268,6 +324,27 @@ class URRobot:
             emergency_stopped=bool(self._receive.isEmergencyStopped()),
             program_running=bool(self._control.isProgramRunning()),
         )
+
+
+def _read_line(conn: socket.socket, deadline: float) -> bytes:
+    """One line from the socket, or what came before the deadline (socket.timeout if nothing did)."""
+    data = b""
+    while b"\n" not in data and time.monotonic() < deadline:
+        chunk = conn.recv(256)
+        if not chunk:
+            break
+        data += chunk
+    return data.split(b"\n", 1)[0]
+
+
+def _read_exactly(conn: socket.socket, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = conn.recv(n - len(data))
+        if not chunk:
+            raise ConnectionError(f"the connection closed after {len(data)} of {n} bytes")
+        data += chunk
+    return data
 
 
 def _alive(interface) -> bool:
