@@ -16,16 +16,25 @@ Decoding is the ``natnet`` package's (``DataFrame.read_from_buffer``); this
 module only converts its frames. ``OptiTrackMocap`` runs a ``NatNetClient``
 in the background and keeps the latest frame; ``require(id)`` is what a
 control loop calls: it returns the pose or raises ``TrackingLost`` when the
-body is absent, not tracked, or its frame is older than ``max_age``, the
-signals that must stop the robot.
+body is absent, not tracked, or its frame is older than ``max_age``; its
+subclasses ``BadMeasurement`` when Motive's numbers cannot be a real pose
+(non-finite, or absurdly far away) and ``MocapFailed`` when a receive thread
+has died. Each is a signal that must stop the robot, and each class's ``kind``
+is the truncation reason a trial ends with.
+
+What reaches natnet's decoder is checked first (``_GuardedClient``): packets
+from any host but the configured server are dropped (``foreign``), and a packet
+that fails to decode is dropped (``errors``) instead of ending the receive
+thread. A frame not newer than the latest is dropped too (``out_of_order``).
 """
 
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +43,13 @@ from natnet import DataDescriptions, DataFrame, NatNetClient, Version
 from natnet.packet_buffer import PacketBuffer
 
 NAT_FRAMEOFDATA = 7
+# m from Motive's origin. A capture volume spans a few metres, so a body reported farther than this is a
+# corrupt packet or a diverged solve, never a place the tray or the ball can be.
+MAX_DISTANCE = 100.0
+# s from the cameras' exposure to the frame's arrival here, assumed when Motive's clock rate is not known (natnet
+# does not read it). Motive's own exposure-to-transmit is a few ms (5.5 ms in the recorded frames); this is a
+# pessimistic bound that also covers the network and a busy Motive host, so a measurement's age errs old.
+ASSUMED_LATENCY = 0.15
 _TOLERANCE = 1e-6  # on R R^T = I and det R = 1; a calibration file may round its numbers
 
 
@@ -94,11 +110,17 @@ class AxisMap:
 
 def quaternion_matrix(q: Iterable[float]) -> np.ndarray:
     """The rotation matrix of a quaternion given as (qx, qy, qz, qw), Motive's order; normalised first."""
-    x, y, z, w = (float(v) for v in q)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not n > 1e-9:  # also catches NaN
-        raise ValueError(f"quaternion {(x, y, z, w)} has no orientation (norm {n:.3g})")
-    x, y, z, w = x / n, y / n, z / n, w / n
+    given = tuple(float(v) for v in q)
+    if not all(math.isfinite(v) for v in given):
+        raise ValueError(f"quaternion {given} is not finite")
+    # Scaled by its largest component before squaring: squares of huge components would overflow to inf,
+    # and inf / inf is NaN.
+    scale = max(abs(v) for v in given)
+    x, y, z, w = (v / scale for v in given) if scale > 0 else given
+    unit = math.sqrt(x * x + y * y + z * z + w * w)
+    if not scale * unit > 1e-9:
+        raise ValueError(f"quaternion {given} has no orientation (norm {scale * unit:.3g})")
+    x, y, z, w = x / unit, y / unit, z / unit, w / unit
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -120,8 +142,11 @@ class BodyPose:
     ``received`` is ``time.monotonic()`` when the frame arrived here; ``mocap_timestamp`` is
     Motive's frame time (s). ``stamp_*`` are Motive's high-resolution clock ticks (NatNet 3.0+)
     at the cameras' mid-exposure, at data arrival in Motive and at transmit; ``latency`` is
-    mid-exposure to transmit in seconds, known only when the server's clock frequency is given.
-    An untracked body may carry no orientation: its ``rotation`` is then all NaN.
+    mid-exposure to transmit in seconds, known only when the server's clock frequency is given;
+    ``assumed_latency`` stands in for it when it is not (see ``measured``).
+    An untracked body may carry no orientation: its ``rotation`` is then all NaN. ``problem`` says why
+    Motive's numbers cannot be a real pose (non-finite, or farther than ``MAX_DISTANCE``); such a body
+    carries NaN ``position`` and ``rotation`` and is never ``trusted``.
     """
 
     id: int
@@ -136,6 +161,13 @@ class BodyPose:
     stamp_data_received: int | None = None
     stamp_transmit: int | None = None
     latency: float | None = None
+    assumed_latency: float = ASSUMED_LATENCY
+    problem: str | None = None
+
+    @property
+    def trusted(self) -> bool:
+        """Motive says it is tracked and its numbers are a possible pose."""
+        return self.tracking_valid and self.problem is None
 
     def age(self, now: float | None = None) -> float:
         """Seconds since the frame arrived (``now`` on the ``time.monotonic()`` clock)."""
@@ -145,6 +177,12 @@ class BodyPose:
     def exposure(self) -> float | None:
         """When the cameras took the frame, on the ``time.monotonic()`` clock (network transit not counted)."""
         return None if self.latency is None else self.received - self.latency
+
+    @property
+    def measured(self) -> float:
+        """When the cameras took the frame, on the ``time.monotonic()`` clock: from ``latency`` when known,
+        else from ``assumed_latency`` (a worst case, so the measurement is taken to be older, not newer)."""
+        return self.received - (self.assumed_latency if self.latency is None else self.latency)
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,12 +208,33 @@ class Frame:
 
 
 class TrackingLost(Exception):
-    """The pose a caller needs is not there, not tracked, or too old; ``reason`` says which."""
+    """The pose a caller needs is not there, not tracked, or too old; ``reason`` says which.
+
+    ``kind`` is the truncation reason a trial ends with; the subclasses name theirs.
+    """
+
+    kind = "tracking_lost"
 
     def __init__(self, reason: str, body_id: int | None = None):
         super().__init__(reason)
         self.reason = reason
         self.body_id = body_id
+
+
+class BadMeasurement(TrackingLost):
+    """Motive sent numbers for the body that cannot be a real pose (non-finite, or absurdly far away)."""
+
+    kind = "bad_measurement"
+
+
+class MocapFailed(TrackingLost):
+    """The mocap itself has stopped working: a NatNet receive thread has died, so no frame can arrive.
+
+    Not restarted automatically: the thread died for a reason coplay did not foresee and the client's state
+    is unknown, so the session ends (``mocap_failed``) and the operator looks at it before starting again.
+    """
+
+    kind = "mocap_failed"
 
 
 def _version(version: Version | str | Iterable[int]) -> Version:
@@ -190,30 +249,69 @@ def _version(version: Version | str | Iterable[int]) -> Version:
     return Version(*(tuple(parts) + (0, 0, 0, 0))[:4])
 
 
+def _seconds(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number of seconds >= 0, got {value!r}")
+    return value
+
+
+def _numbers(values: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in values) + ")"  # float32 0.9 reads 0.9, not 0.8999999761581421
+
+
+def measurement_problem(position: Iterable[float], quaternion: Iterable[float]) -> str | None:
+    """Why a body's position (m) and quaternion, as Motive sent them, cannot be a real pose; None if they can."""
+    p, q = tuple(float(v) for v in position), tuple(float(v) for v in quaternion)
+    if not all(math.isfinite(v) for v in p):
+        return f"position {_numbers(p)} is not finite"
+    if not all(math.isfinite(v) for v in q):
+        return f"quaternion {_numbers(q)} is not finite"
+    distance = math.hypot(*p)  # hypot does not overflow where the sum of squares would
+    if distance > MAX_DISTANCE:
+        return f"position {distance:.3g} m from the origin (limit {MAX_DISTANCE:g} m)"
+    return None
+
+
+def _latency(suffix: Any, clock_frequency: float | None) -> float | None:
+    mid, transmit = suffix.stamp_camera_mid_exposure, suffix.stamp_transmit
+    if not clock_frequency or mid is None or transmit is None or transmit < mid:
+        return None  # unknown; stamps that run backwards say nothing either
+    return (transmit - mid) / clock_frequency
+
+
 def convert_frame(
     df: DataFrame,
     axes: AxisMap | None = None,
     *,
     received: float | None = None,
     clock_frequency: float | None = None,
+    assumed_latency: float = ASSUMED_LATENCY,
 ) -> Frame:
-    """natnet's DataFrame as coplay's Frame (coplay's axes, monotonic arrival time)."""
+    """natnet's DataFrame as coplay's Frame (coplay's axes, monotonic arrival time).
+
+    A body whose numbers cannot be a real pose gets a ``problem`` and NaN position and rotation.
+    """
     axes = AxisMap.y_up() if axes is None else axes
     received = time.monotonic() if received is None else received
+    assumed_latency = _seconds("assumed_latency", assumed_latency)
     s = df.suffix
-    latency = None
-    if clock_frequency and s.stamp_transmit is not None and s.stamp_camera_mid_exposure is not None:
-        latency = (s.stamp_transmit - s.stamp_camera_mid_exposure) / clock_frequency
+    latency = _latency(s, clock_frequency)
     bodies = {}
     for rb in df.rigid_bodies or ():
         valid = bool(rb.tracking_valid) if rb.tracking_valid is not None else True  # NatNet < 2.6 does not say
-        try:
-            rotation = axes.rotation(rb.rot)
-        except ValueError:  # Motive may send a zero quaternion for a body it lost
-            rotation, valid = np.full((3, 3), np.nan), False
+        problem = measurement_problem(rb.pos, rb.rot)
+        if problem is not None:
+            position, rotation = np.full(3, np.nan), np.full((3, 3), np.nan)
+        else:
+            position = axes.position(rb.pos)
+            try:
+                rotation = axes.rotation(rb.rot)
+            except ValueError:  # Motive may send a zero quaternion for a body it lost
+                rotation, valid = np.full((3, 3), np.nan), False
         bodies[rb.id_num] = BodyPose(
             id=rb.id_num,
-            position=_frozen(axes.position(rb.pos)),
+            position=_frozen(position),
             rotation=_frozen(rotation),
             tracking_valid=valid,
             frame_number=df.prefix.frame_number,
@@ -224,6 +322,8 @@ def convert_frame(
             stamp_data_received=s.stamp_data_received,
             stamp_transmit=s.stamp_transmit,
             latency=latency,
+            assumed_latency=assumed_latency,
+            problem=problem,
         )
     markers = tuple(
         LabeledMarker(m.id_num, _frozen(axes.position(m.pos)), bool(m.param is not None and m.occluded))
@@ -239,10 +339,11 @@ def decode_frame(
     axes: AxisMap | None = None,
     received: float | None = None,
     clock_frequency: float | None = None,
+    assumed_latency: float = ASSUMED_LATENCY,
 ) -> Frame:
     """Decode a FRAMEOFDATA payload (the packet without its 4-byte header) with natnet's parser."""
     df = DataFrame.read_from_buffer(PacketBuffer(bytes(payload)), _version(version))
-    return convert_frame(df, axes, received=received, clock_frequency=clock_frequency)
+    return convert_frame(df, axes, received=received, clock_frequency=clock_frequency, assumed_latency=assumed_latency)
 
 
 def decode_packet(packet: bytes, version: Version | str | Iterable[int] = (3, 0), **kwargs: Any) -> Frame:
@@ -258,13 +359,88 @@ def decode_packet(packet: bytes, version: Version | str | Iterable[int] = (3, 0)
     return decode_frame(packet[4:], version, **kwargs)
 
 
+class _GuardedClient(NatNetClient):
+    """natnet's client, checking each packet before natnet decodes it, and keeping what ended a receive thread.
+
+    natnet 0.3.0 receives and decodes a packet in one private method, ``__process_socket``: it throws the
+    source address away, and a packet that fails to decode (struct.error on a truncated frame,
+    UnicodeDecodeError on a malformed name) raises out of it and ends the receive thread for good. natnet is
+    pinned (0.3.0, pyproject.toml), so this overrides that method by its name-mangled name,
+    ``_NatNetClient__process_socket``, and calls natnet's ``__process_message`` the same way; a natnet
+    upgrade must re-check both.
+    """
+
+    def __init__(self, *, server_host: str, on_drop: Callable[[str], None], **kwargs: Any):
+        super().__init__(server_ip_address=server_host, **kwargs)
+        self._server_host = server_host
+        self._on_drop = on_drop  # called with the counter a dropped packet goes to: "foreign" or "errors"
+        self.failures: dict[str, BaseException] = {}  # by socket ("data", "command"): what ended its thread
+
+    def _NatNetClient__process_socket(
+        self, in_socket: socket.socket, recv_buffer_size: int = 64 * 1024, send_keep_alive: bool = False
+    ) -> bool:
+        try:
+            return self._receive(in_socket, recv_buffer_size, send_keep_alive)
+        except BaseException as exc:  # not a bad packet (a socket error, a failed keep-alive): the thread ends
+            self.failures[self._socket_name(in_socket)] = exc
+            raise
+
+    def _receive(self, in_socket: socket.socket, recv_buffer_size: int, send_keep_alive: bool) -> bool:
+        """natnet's per-packet step, with the checks; True when a packet was taken (kept or dropped)."""
+        if send_keep_alive:
+            self.send_request(self.NAT_KEEPALIVE)
+        try:
+            data, (host, _port) = in_socket.recvfrom(recv_buffer_size)
+        except (BlockingIOError, TimeoutError):
+            return False
+        if not data:
+            return False
+        if host != self._server_host:
+            self._on_drop("foreign")  # another host on the network, or another Motive on the same group
+        elif len(data) < 4 or len(data) - 4 < int.from_bytes(data[2:4], "little"):
+            self._on_drop("errors")  # shorter than its header says: truncated
+        else:
+            try:
+                self._NatNetClient__process_message(PacketBuffer(data))
+            except Exception:  # a packet natnet cannot decode: dropped, the thread lives on
+                self._on_drop("errors")
+        return True
+
+    def _socket_name(self, in_socket: socket.socket) -> str:
+        return "data" if in_socket is self._NatNetClient__data_socket else "command"
+
+    def shutdown(self) -> None:
+        """natnet's shutdown, which raises on a socket that has already failed; every socket is closed either way."""
+        try:
+            super().shutdown()
+        except OSError:
+            for sock in (self._NatNetClient__command_socket, self._NatNetClient__data_socket):
+                if sock is not None:
+                    sock.close()
+
+    def stopped_thread(self) -> str | None:
+        """The socket ("data" or "command") whose receive thread is not running, or None while both are."""
+        threads = {"data": self._NatNetClient__data_thread, "command": self._NatNetClient__command_thread}
+        for name, thread in threads.items():
+            if thread is None or not thread.is_alive():
+                return name
+        return None
+
+
 class OptiTrackMocap:
     """A NatNet client keeping Motive's latest frame, in coplay's axes.
 
     ``start()`` connects and leaves natnet's own receive threads running (``run_async``: blocking
-    receives, so a frame is converted as soon as it arrives); the frame callback never raises into
-    them. Everything read from here is a snapshot taken under a lock. If the stream stops, for any
-    reason, frames age and ``require`` refuses: the safe failure.
+    receives, so a frame is converted as soon as it arrives). Everything read from here is a snapshot
+    taken under a lock. Dropped, and counted: packets from any host but ``server`` (``foreign``), packets
+    that fail to decode and frames that fail to convert (``errors``), frames not newer than the latest
+    (``out_of_order``: serving one would hand out an older pose as the newest). If the stream stops, frames
+    age and ``require`` refuses: the safe failure. If a receive thread dies anyway, ``require`` raises
+    ``MocapFailed`` and the session must end with ``mocap_failed``: nothing restarts the thread, because why
+    it died and what state the client is in are unknown, and that is for the operator to look at.
+
+    ``assumed_latency`` (s) is the delay from the cameras' exposure to arrival here that ``BodyPose.measured``
+    assumes when Motive's clock rate (``clock_frequency``) is not given: a worst case, ``ASSUMED_LATENCY``.
     """
 
     def __init__(
@@ -279,6 +455,7 @@ class OptiTrackMocap:
         axes: AxisMap | None = None,
         max_age: float = 0.1,
         clock_frequency: float | None = None,
+        assumed_latency: float = ASSUMED_LATENCY,
     ):
         self.server, self.local = server, local
         self.multicast, self.multicast_address = multicast, multicast_address
@@ -286,23 +463,34 @@ class OptiTrackMocap:
         self.axes = AxisMap.y_up() if axes is None else axes
         self.max_age = float(max_age)
         self.clock_frequency = clock_frequency  # Motive's tick rate, for BodyPose.latency; natnet does not report it
+        self.assumed_latency = _seconds("assumed_latency", assumed_latency)
         self.body_names: dict[int, str] = {}
-        self.errors = 0  # frames whose conversion failed (dropped)
-        self._client: NatNetClient | None = None
+        self.errors = 0  # packets that failed to decode, frames or descriptions that failed to convert (dropped)
+        self.out_of_order = 0  # frames numbered no higher than the latest (dropped)
+        self.foreign = 0  # packets from a host other than the server (dropped)
+        self._client: _GuardedClient | None = None
         self._frame: Frame | None = None
-        self._count = 0  # frames received, for wait_for_frame (frame numbers may repeat on replay)
+        self._count = 0  # frames kept, for wait_for_frame
         self._cond = threading.Condition()
 
     def _where(self) -> str:
         mode = f"multicast {self.multicast_address}" if self.multicast else "unicast"
         return f"NatNet server {self.server} (command port {self.command_port}, data port {self.data_port}, {mode})"
 
+    def _server_host(self) -> str:
+        # Once, at start: recvfrom reports the sender as an IPv4 address, so that is what packets are checked against.
+        try:
+            return socket.gethostbyname(self.server)
+        except OSError as exc:
+            raise OSError(f"cannot resolve the NatNet server {self.server!r} to an IPv4 address: {exc}") from exc
+
     def start(self, timeout: float = 5.0) -> OptiTrackMocap:
         """Connect (waiting up to ``timeout`` s for SERVERINFO), ask for model names, start receiving."""
         if self._client is not None:
             return self
-        client = NatNetClient(
-            server_ip_address=self.server,
+        client = _GuardedClient(
+            server_host=self._server_host(),
+            on_drop=self._drop,
             local_ip_address=self.local,
             multicast_address=self.multicast_address,
             command_port=self.command_port,
@@ -311,6 +499,8 @@ class OptiTrackMocap:
         )
         client.on_data_frame_received_event.handlers.append(self._on_frame)
         client.on_data_description_received_event.handlers.append(self._on_descriptions)
+        with self._cond:
+            self._frame = None  # a new connection is a new stream: its frame numbers may start over
         try:
             client.connect(timeout=timeout)
         except TimeoutError:
@@ -343,15 +533,28 @@ class OptiTrackMocap:
         """natnet's ServerInfo (application name, server and NatNet versions) once connected."""
         return None if self._client is None else self._client.server_info
 
+    def _drop(self, counter: str) -> None:
+        """Count a dropped packet or frame under ``counter`` ("errors", "out_of_order" or "foreign")."""
+        with self._cond:
+            setattr(self, counter, getattr(self, counter) + 1)
+
     def _on_frame(self, df: DataFrame) -> None:
         received = time.monotonic()
         try:
-            frame = convert_frame(df, self.axes, received=received, clock_frequency=self.clock_frequency)
+            frame = convert_frame(
+                df,
+                self.axes,
+                received=received,
+                clock_frequency=self.clock_frequency,
+                assumed_latency=self.assumed_latency,
+            )
         except Exception:  # a raise here would end natnet's receive thread
-            with self._cond:
-                self.errors += 1
+            self._drop("errors")
             return
         with self._cond:
+            if self._frame is not None and frame.frame_number <= self._frame.frame_number:
+                self.out_of_order += 1
+                return
             self._frame = frame
             self._count += 1
             self._cond.notify_all()
@@ -401,21 +604,51 @@ class OptiTrackMocap:
 
             if not self._cond.wait_for(ready, timeout=max(0.0, deadline - time.monotonic())):
                 what = "new frame" if after is None else f"frame after {after}"
-                raise TimeoutError(f"no {what} from {self._where()} within {timeout} s")
+                raise TimeoutError(f"no {what} from {self._where()} within {timeout} s{self._dropped()}")
             return self._frame
 
+    def _dropped(self) -> str:
+        """The drop counts, when any, for a refusal's message: they often say why no frame came."""
+        counts = {"foreign": self.foreign, "undecodable": self.errors, "out of order": self.out_of_order}
+        parts = [f"{n} {what}" for what, n in counts.items() if n]
+        return f" (dropped so far: {', '.join(parts)})" if parts else ""
+
+    def _check_receiving(self, body_id: int) -> None:
+        """MocapFailed if a receive thread of the running client has died: no frame can arrive any more."""
+        client = self._client
+        name = None if client is None else client.stopped_thread()
+        if name is None:
+            return
+        failure = client.failures.get(name)
+        cause = f"it raised {failure!r}" if failure is not None else "it was stopped without an error"
+        raise MocapFailed(
+            f"the NatNet receive thread for the {name} socket of {self._where()} has died ({cause}); "
+            "it is not restarted: end the session and have the operator look",
+            body_id,
+        )
+
     def require(self, body_id: int, now: float | None = None) -> BodyPose:
-        """The body's pose from the latest frame, or TrackingLost if it cannot be trusted now."""
+        """The body's pose from the latest frame, or TrackingLost (or a subclass) if it cannot be trusted now.
+
+        MocapFailed: a receive thread has died. TrackingLost: no frame yet, the latest arrived more than
+        ``max_age`` ago (the stream stopped), the body is missing or not tracked. BadMeasurement: Motive's
+        numbers for it cannot be a real pose.
+        """
+        self._check_receiving(body_id)
         frame = self.latest()
         if frame is None:
-            raise TrackingLost("no frame yet", body_id)
+            raise TrackingLost(f"no frame yet{self._dropped()}", body_id)
         now = time.monotonic() if now is None else now
         age = now - frame.received
         if age > self.max_age:
-            raise TrackingLost(f"body {body_id} frame {age:.3g} s old (limit {self.max_age:.3g} s)", body_id)
+            raise TrackingLost(
+                f"body {body_id} frame {age:.3g} s old (limit {self.max_age:.3g} s){self._dropped()}", body_id
+            )
         pose = frame.bodies.get(body_id)
         if pose is None:
             raise TrackingLost(f"body {body_id} not in frame {frame.frame_number}", body_id)
         if not pose.tracking_valid:
             raise TrackingLost(f"body {body_id} not tracked (frame {frame.frame_number})", body_id)
+        if pose.problem is not None:
+            raise BadMeasurement(f"body {body_id} {pose.problem} (frame {frame.frame_number})", body_id)
         return pose

@@ -15,9 +15,14 @@ one. A twin mode can pass a callable object that builds a MuJoCo model on its fi
 running server through ``MotiveStandIn``: ``set_body(3, tracking_valid=False)``, ``set_body(2, position=(...))``,
 ``remove_body(3)``, ``set_markers([...])``, ``pause()`` / ``resume()`` (stop and restart frames),
 ``set_scene(...)``, ``replay(packets)``. Each returns the number of the first frame that shows the change.
+``send_raw(*packets, to=..., source=...)`` sends bytes once, verbatim, where frames go or to each client's
+command socket, from the server's sockets or from another local address: truncated, malformed, out-of-order
+or foreign packets for the client to refuse.
 
 It can also replay recorded packets (``recorded_packets()``: the real Motive 2.1 FRAMEOFDATA packets in
 ``shared/data/natnet``) verbatim, cycling through them; those are NatNet 3.0, so serve them as (3, 0).
+Verbatim means their frame numbers start over with each cycle: a client that drops frames no newer than its
+latest serves only the first cycle.
 
 Run by hand: ``python -m tests.standins.motive --version 4.1 --unicast`` streams one body until Ctrl-C.
 """
@@ -250,6 +255,26 @@ class _Server:
             elif not self.c["multicast"]:
                 self.cmd.sendto(raw, addr)  # from the command port, where natnet's unicast client listens
 
+    def send_raw(self, packets: Sequence[bytes], to: str, source: str | None) -> str | None:
+        """Send packets once, verbatim; an error message when there is no one to send them to."""
+        multicast = to == "stream" and self.c["multicast"]
+        targets = [(self.c["multicast_address"], self.c["data_port"])] if multicast else list(self.clients)
+        if not targets:
+            return "no client has connected to the Motive stand-in"
+        if source is None:
+            sock = self.data if multicast else self.cmd
+            for raw in packets:
+                for addr in targets:
+                    sock.sendto(raw, addr)
+            return None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as foreign:
+            foreign.bind((source, 0))
+            foreign.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(self.c["host"]))
+            for raw in packets:
+                for addr in targets:
+                    foreign.sendto(raw, addr)
+        return None
+
     def on_request(self, raw: bytes, addr) -> None:
         if len(raw) < 4:
             return
@@ -304,6 +329,11 @@ class _Server:
             self.replay = None if args[0] is None else list(args[0])
         elif kind == "rate":
             self.rate = float(args[0])
+        elif kind == "raw":
+            problem = self.send_raw(*args)
+            if problem is not None:
+                self.control.send(("error", problem))
+                return True
         self.control.send(("ok", self.frame_number))
         return True
 
@@ -484,6 +514,17 @@ class MotiveStandIn:
 
     def set_rate(self, rate: float) -> int:
         return self._call("rate", rate)
+
+    def send_raw(self, *packets: bytes, to: str = "stream", source: str | None = None) -> int:
+        """Send whole packets once, verbatim, in order, between the generated frames.
+
+        ``to="stream"``: where frames go (the multicast group, or each unicast client); ``to="clients"``: each
+        client's command socket, where SERVERINFO and MODELDEF go. ``source``: a local address to send from
+        (e.g. "127.0.0.2", another host as far as the client can tell) instead of the server's own sockets.
+        """
+        if to not in ("stream", "clients"):
+            raise ValueError(f"send_raw sends to 'stream' or 'clients', not {to!r}")
+        return self._call("raw", [bytes(p) for p in packets], to, source)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
