@@ -35,8 +35,13 @@ def test_frames_keep_a_deadline_and_an_overrun_is_counted_and_restarts_it():
     polls = []
     assert frames.wait(lambda: polls.append(clock.t) or len(polls) == 3) is True, "a poll can end the frame"
     assert len(polls) == 3 and clock.t == pytest.approx(0.52)
+    # A frame after one that ended early starts now and lasts one period, not up to two from the old deadline:
+    # the governor counts on a command being held no longer than that.
+    assert frames.begin() == pytest.approx(0.52)
+    frames.wait()
+    assert clock.t == pytest.approx(0.72)
     stats = frames.stats()
-    assert stats["frames"] == 3 and stats["overruns"] == 1
+    assert stats["frames"] == 4 and stats["overruns"] == 1
 
 
 def test_cues_beep_three_times_before_and_once_after():

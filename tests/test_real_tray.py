@@ -159,7 +159,7 @@ def test_a_tray_measured_past_its_limits_is_stopped_and_the_trial_ends():
     sim, time, robot, _, tray = lab()
     tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
     sim.tray.data.qpos[0] = 0.125  # as if the mount were calibrated wrong: the tray went past the limit
-    time.t += 0.02  # a new mocap frame sees it
+    time.t += 0.1  # a new mocap frame sees it (later than 20 ms: a jump of 0.125 rad in 20 ms is no tray's)
     result = tray.apply(0.0, 0.0)
     assert result.fault == "limit_exceeded" and "theta = 0.125" in result.events[0]["detail"]
     assert robot.log[-1] == ("stop",)

@@ -9,10 +9,22 @@ the same rules code as in simulation. Per control frame the tray:
    (``coplay.limits.safe_rate``: rate, acceleration, and the angle limit the
    tray then stops at), whatever a partner or agent asked for;
 3. sends them, and until the frame's deadline watches tracking at mocap rate
-   and feeds the robot's watchdog. Tracking lost (a body invalid, or its
-   latest frame older than the mocap's ``max_age``) stops the robot at once
-   and ends the trial (``tracking_lost``); a protective or emergency stop
-   ends it with that reason and is never cleared here.
+   and feeds the robot's watchdog.
+
+Finite or stop: whatever goes wrong stops the robot at once and ends the
+trial with a truncation reason, recorded as a safety event:
+
+- ``tracking_lost``: a watched body invalid, or its latest frame older than the
+  mocap's ``max_age``; ``mocap_failed``: the mocap's receiver died;
+- ``bad_measurement``: a pose that is not finite, or a jump no ball or tray can
+  make (``MAX_BALL_SPEED``, ``MAX_TILT_RATE``);
+- ``bad_command``: a rate command that is not finite (the robot refuses one
+  past the limits itself);
+- ``limit_exceeded``: the tray measured past its angle or rate limits, or
+  turned about its normal (yaw) by more than ``yaw_limit``;
+- ``protective_stop``, ``emergency_stop``: the robot's own, never cleared here;
+  ``robot_refused``: the controller refused a command (its program is not
+  running: a watchdog trip); ``robot_lost``: the connection to it is gone.
 
 ``reset`` rolls the ball to the start by tilting the tray to +-0.1 rad
 combinations towards it, as the authors did, waits until it has settled, and
@@ -30,15 +42,37 @@ import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.hardware.calibration import Calibration, tray_angles
-from coplay.hardware.mocap import TrackingLost
-from coplay.hardware.robot import RobotStopped
+from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
+from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
 from coplay.hardware.safety import FrameClock, safety_event
 from coplay.limits import safe_rate
 from coplay.physics.tray import FrameResult, captured
 
+# Faster than this, a measured ball or tray did not move: the measurement is wrong (a swapped marker, a glitch). A
+# ball on a tray tilted 0.1 rad reaches about 1 m/s; the drive turns at most 1 rad/s.
+MAX_BALL_SPEED = 5.0  # m/s
+MAX_TILT_RATE = 5.0  # rad/s
+
+
+class Pose(Protocol):
+    """What the tray reads of a body, with times on the monotonic clock (s): ``received`` when it arrived,
+    ``exposure`` when the cameras took it if Motive's clock says so (else None), and ``measured`` the time the
+    governor counts from: ``exposure`` when known, else the arrival less the worst delay assumed."""
+
+    position: Any
+    rotation: Any
+    received: float
+    frame_number: int
+
+    @property
+    def exposure(self) -> float | None: ...
+
+    @property
+    def measured(self) -> float: ...
+
 
 class Mocap(Protocol):
-    def require(self, body_id: int, now: float | None = None) -> Any: ...
+    def require(self, body_id: int, now: float | None = None) -> Pose: ...
 
 
 class Robot(Protocol):
@@ -58,28 +92,46 @@ class StateEstimator:
     def __init__(self, calibration: Calibration, filter_time: float = 0.05) -> None:
         self.calibration, self.filter_time = calibration, filter_time
         self.state = np.zeros(8)
+        self.yaw = 0.0  # the tray's turn about its normal from level (rad): the hinges allow none
         self._last: tuple[float, int] | None = None  # (time, frame number) of the pose last used
 
     def reset(self) -> None:
         self._last = None
         self.state[2:4] = self.state[6:8] = 0.0
 
-    def update(self, tray: Any, ball: Any) -> np.ndarray:
-        """Fold in the latest poses (BodyPose of the tray body and the ball); the state (8,)."""
-        stamp = (tray.received, tray.frame_number)
+    def update(self, tray: Pose, ball: Pose) -> np.ndarray:
+        """Fold in the latest poses of the tray body and the ball; the state (8,).
+
+        Raises ``BadMeasurement``, leaving the state as it was, for a pose that is not finite or a jump from the
+        last one that neither the ball nor the tray can make: one bad sample must not poison the filter.
+        """
+        stamp = (tray.measured, tray.frame_number)
         if self._last is not None and stamp[1] == self._last[1]:
             return self.state  # the same mocap frame as before: nothing new
+        for name, pose in (("tray", tray), ("ball", ball)):
+            if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.rotation))):
+                raise BadMeasurement(f"the {name}'s pose is not finite (frame {pose.frame_number})")
         origin, rotation = self.calibration.tray_pose(tray.position, tray.rotation)
         x, y, _ = rotation.T @ (np.asarray(ball.position) - origin)
-        theta, phi = tray_angles(self.calibration.level.T @ rotation)
+        relative = self.calibration.level.T @ rotation
+        theta, phi = tray_angles(relative)
         values = np.array([x, y, theta, phi])
+        if not np.all(np.isfinite(values)):
+            raise BadMeasurement(f"the state from frame {tray.frame_number} is not finite: {values.tolist()}")
         previous = self.state[[0, 1, 4, 5]].copy()
         if self._last is not None and stamp[0] > self._last[0]:
             dt = stamp[0] - self._last[0]
+            raw = (values - previous) / dt
+            if math.hypot(raw[0], raw[1]) > MAX_BALL_SPEED or np.abs(raw[2:]).max() > MAX_TILT_RATE:
+                raise BadMeasurement(
+                    f"frame {tray.frame_number} jumps from the last: ball {math.hypot(raw[0], raw[1]):.2f} m/s "
+                    f"(at most {MAX_BALL_SPEED}), tray {np.abs(raw[2:]).max():.2f} rad/s (at most {MAX_TILT_RATE})"
+                )
             alpha = dt / (self.filter_time + dt)
             rates = self.state[[2, 3, 6, 7]]
-            self.state[[2, 3, 6, 7]] = rates + alpha * ((values - previous) / dt - rates)
+            self.state[[2, 3, 6, 7]] = rates + alpha * (raw - rates)
         self.state[[0, 1, 4, 5]] = values
+        self.yaw = math.atan2(-float(relative[0, 1]), float(relative[0, 0]))  # Rx Ry Rz(yaw): 0 for the hinges
         self._last = stamp
         return self.state
 
@@ -106,6 +158,7 @@ class RealTray:
         command_delay: float = 0.01,
         command_gap: float = 0.1,
         angle_margin: float = 0.01,
+        yaw_limit: float = 0.05,
         human_seats: Sequence[str] | None = None,
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
@@ -124,16 +177,20 @@ class RealTray:
         self.command_delay = command_delay  # from sending a command to the drive acting on it (s)
         self.command_gap = command_gap  # the most a command may outlast its frame: the watchdog's period (s)
         self.angle_margin = angle_margin  # measured past the limit by this much, the tray is stopped (rad)
+        self.yaw_limit = yaw_limit  # turned about its normal by this much (a slipping mount), the tray is stopped
         self._now, self._sleep = now, sleep
         self._rates = (0.0, 0.0)  # the rates last sent, which the drive follows
+        # (when the drive began to follow, rates) of every command since the oldest measurement that may be used:
+        # a measurement is as old as mocap's delay, and the tray turned at these rates since.
+        self._history: list[tuple[float, tuple[float, float]]] = [(-math.inf, (0.0, 0.0))]
         self.latencies: list[float] = []  # per frame: mocap exposure (or arrival) to command sent, s
         seats = calibration.handheld_bodies if human_seats is None else human_seats
         self._watched = [calibration.tray_body, calibration.ball_body,
                          *(calibration.handheld_bodies[seat] for seat in seats)]  # fmt: skip
 
     # -- reading --------------------------------------------------------------------------------
-    def _read(self) -> tuple[np.ndarray, Any]:
-        """The state from the latest poses; TrackingLost if any watched body is lost or stale."""
+    def _read(self) -> tuple[np.ndarray, Pose]:
+        """The state from the latest poses; TrackingLost (or its kinds) if a watched body is lost, stale or wrong."""
         now = self._now()
         poses = {body: self.mocap.require(body, now) for body in self._watched}
         tray = poses[self.calibration.tray_body]
@@ -142,6 +199,17 @@ class RealTray:
     def state(self) -> np.ndarray:
         return self._read()[0]
 
+    @property
+    def moving(self) -> bool:
+        """Whether the last command sent was a motion (not a stop)."""
+        return self._rates != (0.0, 0.0)
+
+    @property
+    def hold_until(self) -> float:
+        """The latest time the command of the last frame may still be carried out: the governor cut it for its
+        frame plus ``command_gap``, so past this the tray must be stopped (``RealtimeTray``'s loop does)."""
+        return (self.clock.deadline or -math.inf) + self.command_gap
+
     def _stop_reason(self) -> str | None:
         return self.robot.status().stop_reason
 
@@ -149,28 +217,38 @@ class RealTray:
     def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
         self.clock.begin()
         events: list[dict] = []
+        try:
+            return self._frame((theta_rate, phi_rate), events)
+        except RobotLost as lost:
+            return self._fault("robot_lost", str(lost), events)
+
+    def _frame(self, commands: tuple[float, float], events: list[dict]) -> FrameResult:
         period = self.clock.period
+        if not all(isinstance(c, int | float | np.floating) and math.isfinite(c) for c in commands):
+            return self._fault("bad_command", f"the rate commands {commands!r} are not finite numbers", events)
         try:
             s, tray_pose = self._read()
         except TrackingLost as lost:
-            return self._fault("tracking_lost", str(lost.reason), events)
+            return self._fault(lost.kind, str(lost.reason), events)
         reason = self._stop_reason()
         if reason is not None:
             return self._fault(reason, f"the robot reports a {reason.replace('_', ' ')}", events)
         beyond = self._beyond_limits(s)
         if beyond:
             return self._fault("limit_exceeded", beyond, events)
-        commands = (theta_rate, phi_rate)
+        measured = tray_pose.measured
         try:
-            measured = getattr(tray_pose, "exposure", None) or tray_pose.received
             rates, sent = self._send(commands, s, period, measured)
         except RobotStopped as stop:
             return self._fault(stop.reason, f"the robot refused the command: {stop.reason.replace('_', ' ')}", events)
+        except BadCommand as bad:
+            return self._fault("bad_command", str(bad), events)
         limited = (bool(rates[0] != commands[0]), bool(rates[1] != commands[1]))
         if not sent:
             reason = self._stop_reason() or "robot_refused"
             return self._fault(reason, "the robot refused the command", events)
-        latency = self._now() - measured
+        # Recorded as measured: from the exposure when Motive's clock gives it, else from the arrival.
+        latency = self._now() - (tray_pose.exposure or tray_pose.received)
         self.latencies.append(latency)
         outcome: dict[str, Any] = {}
 
@@ -178,7 +256,7 @@ class RealTray:
             try:
                 state, _ = self._read()
             except TrackingLost as lost:
-                outcome["fault"] = ("tracking_lost", str(lost.reason))
+                outcome["fault"] = (lost.kind, str(lost.reason))
                 return True
             self.robot.kick()  # the controller's watchdog stops the robot if coplay goes quiet
             if captured(self.config, *state[:4]):
@@ -203,32 +281,57 @@ class RealTray:
                 return f"{name} = {angle:.4f} rad is past the limit +-{limits.max_angle} (+{self.angle_margin})"
             if abs(rate) > 1.5 * limits.max_rate:
                 return f"{name}_dot = {rate:.3f} rad/s is past 1.5 x the rate limit {limits.max_rate}"
+        if abs(self.estimator.yaw) > self.yaw_limit:
+            yaw = self.estimator.yaw
+            return f"the tray turned {yaw:.4f} rad about its normal (limit +-{self.yaw_limit}): check the mount"
         return None
 
-    def _send(
-        self, commands: Any, s: np.ndarray, duration: float, measured: float | None = None
-    ) -> tuple[tuple[float, float], bool]:
+    def _send(self, commands: Any, s: np.ndarray, duration: float, measured: float) -> tuple[tuple[float, float], bool]:
         """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).
 
         The governor's model of the drive's rate is the rate last sent, which the robot follows within
         its short response time, not the mocap estimate, whose filter lags. The angle it starts from is the
-        measured one carried forward at that rate to when the command takes effect: the measurement's age
-        (since ``measured``) plus ``command_delay``, the robot's own. The command is cut so that the tray
-        stops at the limit even if it is held ``command_gap`` longer than ``duration``.
+        measured one (taken by the cameras at ``measured``) carried forward by every rate sent since, to when
+        this command takes effect, ``command_delay`` (the robot's own) from now. The command is cut so that
+        the tray stops at the limit even if it is held ``command_gap`` longer than ``duration``.
         """
         limits = self.config.limits
         # The command holds until the next one is sent: a frame, plus however long the partners take then.
         duration += self.command_gap
-        lead = self.command_delay + (0.0 if measured is None else max(0.0, self._now() - measured))
-        angles = [s[4 + k] + self._rates[k] * lead for k in range(2)]
+        effect = self._now() + self.command_delay
+        turned = self._turned(min(measured, effect), effect)
+        angles = [s[4 + k] + turned[k] for k in range(2)]
         rates = tuple(float(safe_rate(angles[k], self._rates[k], commands[k], duration, limits)) for k in range(2))
         sent = self.robot.send_tray_rates(*rates, float(s[4]), float(s[5]))
-        self._rates = rates if sent else (0.0, 0.0)
+        self._follow(rates if sent else (0.0, 0.0), effect)
         return rates, sent
 
+    def _turned(self, since: float, until: float) -> tuple[float, float]:
+        """How far each axis turned from ``since`` to ``until`` at the rates sent (each from when it took effect)."""
+        turned = [0.0, 0.0]
+        ends = [start for start, _ in self._history[1:]] + [math.inf]
+        for (start, rates), end in zip(self._history, ends, strict=True):
+            overlap = min(end, until) - max(start, since)
+            if overlap > 0:
+                turned[0] += rates[0] * overlap
+                turned[1] += rates[1] * overlap
+        return turned[0], turned[1]
+
+    def _follow(self, rates: tuple[float, float], effect: float) -> None:
+        """The drive follows ``rates`` from ``effect`` on; history older than any usable measurement is dropped."""
+        self._rates = rates
+        self._history.append((effect, rates))
+        horizon = effect - 2.0  # s: far older than any measurement that passes the mocap's staleness check
+        while len(self._history) > 1 and self._history[1][0] < horizon:
+            self._history.pop(0)
+
     def _stop(self) -> None:
-        self.robot.stop()
-        self._rates = (0.0, 0.0)
+        """Stop the drive; with the robot's link gone its watchdog does (and the reason is reported elsewhere)."""
+        try:
+            self.robot.stop()
+        except RobotLost:
+            pass
+        self._follow((0.0, 0.0), self._now() + self.command_delay)
 
     def _fault(self, kind: str, detail: str, events: list[dict]) -> FrameResult:
         """Stop the robot first, then say why: the trial ends with ``kind`` as its truncation reason."""
@@ -253,9 +356,16 @@ class RealTray:
         The ball is steered by tilts (a PD rule on its position, within +-0.1 rad) past waypoints that keep
         it clear of the diagonal walls: from below them to the opening, through it, to the start; then the
         tray is tilted to +-0.1 rad into the start's corner, as the authors did, until the ball is still,
-        and levelled. The state returned is the one measured then.
+        and levelled. The state returned is the one measured then. Raises ``TrayFault``, with the robot told to
+        stop, when it cannot.
         """
         self.check_state(state)
+        try:
+            return self._roll_to(state)
+        except RobotLost as lost:
+            raise TrayFault(f"while resetting, {lost}") from None
+
+    def _roll_to(self, state: np.ndarray) -> np.ndarray:
         self.estimator.reset()
         target = np.asarray(state[:2], dtype=float)
         began = self._now()
@@ -289,6 +399,8 @@ class RealTray:
             try:
                 self._read()
                 return
+            except MocapFailed as failed:
+                raise TrayFault(f"mocap failed: {failed.reason}") from None
             except TrackingLost as lost:
                 if self._now() - began > self.reset_timeout:
                     detail = f"tracking did not come back within {self.reset_timeout} s: {lost.reason}"
@@ -321,10 +433,10 @@ class RealTray:
                 f"moving {math.hypot(s[2], s[3]):.3f} m/s)"
             )
         try:
-            s, _ = self._read()
+            s, pose = self._read()
         except TrackingLost as lost:
             self._stop()
-            raise TrayFault(f"tracking lost while resetting: {lost.reason}") from None
+            raise TrayFault(f"{lost.kind.replace('_', ' ')} while resetting: {lost.reason}") from None
         reason = self._stop_reason()
         if reason is not None:
             raise TrayFault(f"the robot reports a {reason.replace('_', ' ')}: an operator must clear it")
@@ -333,12 +445,15 @@ class RealTray:
             self._stop()
             raise TrayFault(f"while resetting, {beyond}: check the calibration and the robot's mount")
         try:
-            _, sent = self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period)
+            _, sent = self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period, pose.measured)
             if not sent:
                 self._stop()
                 raise TrayFault("the robot refused a reset command (its program is not running: a watchdog trip?)")
         except RobotStopped as stop:
             raise TrayFault(f"the robot reports a {stop.reason.replace('_', ' ')}: an operator must clear it") from None
+        except BadCommand as bad:
+            self._stop()
+            raise TrayFault(f"while resetting, {bad}") from None
         self._sleep(self.reset_period)
         return self.estimator.state.copy()
 

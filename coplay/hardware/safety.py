@@ -13,8 +13,17 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 log = logging.getLogger("coplay.lab")
+
+
+def lab_log(path: str | Path) -> logging.Handler:
+    """Append the lab's log (``coplay.lab``: safety events, overruns, how a session ended) to ``path``."""
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(process)d %(levelname)s %(message)s"))
+    logging.getLogger("coplay.lab").addHandler(handler)
+    return handler
 
 
 def safety_event(kind: str, detail: str, **facts: object) -> dict:
@@ -47,12 +56,19 @@ class FrameClock:
     def begin(self) -> float:
         """Start a frame; its start time."""
         now = self.clock()
-        if self._deadline is None or now > self._deadline + self.period:
-            self._deadline = now  # the first frame, or after a pause (a rest between trials)
+        if self._deadline is None or now > self._deadline + self.period or now < self._deadline:
+            # The first frame, after a pause (a rest between trials), or after a frame that ended early (a fault):
+            # from the old deadline the frame would last up to two periods, longer than the governor assumes.
+            self._deadline = now
         start = self._deadline
         self._deadline = start + self.period
         self.frames += 1
         return start
+
+    @property
+    def deadline(self) -> float | None:
+        """The current frame's deadline (None before the first frame)."""
+        return self._deadline
 
     def wait(self, poll: Callable[[], bool] | None = None) -> bool:
         """Wait for the frame's deadline; True if ``poll`` ended it early."""

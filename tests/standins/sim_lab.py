@@ -36,8 +36,14 @@ def identity_calibration(**changes) -> Calibration:
 
 
 class SimLab:
-    def __init__(self, config: MazeConfig | None = None, start=(-0.15, 0.15)) -> None:
+    """``clamped=False`` takes away the model's own hard stops (the hinges' range, the servos' control range), as
+    a robot would have none at the tray's limits: then only coplay's code keeps the tray inside them."""
+
+    def __init__(self, config: MazeConfig | None = None, start=(-0.15, 0.15), *, clamped: bool = True) -> None:
         self.tray = MujocoTray(config or MazeConfig())
+        if not clamped:
+            self.tray.model.jnt_limited[:2] = 0
+            self.tray.model.actuator_ctrllimited[:] = 0
         self.tray.reset(np.array([*start, 0, 0, 0, 0, 0, 0], dtype=float))
         self.rates = (0.0, 0.0)
         self.handheld = {"tilt_x": 0.0, "tilt_y": 0.0}  # the handheld trays' tilts, set by a test or a persona
@@ -70,10 +76,13 @@ class SimLab:
 
 
 class VirtualTime:
-    """Simulated seconds: ``sleep`` advances the lab, ``now`` reads the clock."""
+    """Simulated seconds: ``sleep`` advances the lab, ``now`` reads the clock; ``angles`` keeps the tray's angles
+    after every step of it, so a test can check them at every instant it simulated."""
 
     def __init__(self, lab: SimLab) -> None:
         self.lab, self.t = lab, 0.0
+        self.angles: list[tuple[float, float]] = []
+        self.history: list[tuple[float, dict]] = []  # (time, poses) after every step, for a delayed mocap
 
     def now(self) -> float:
         return self.t
@@ -81,6 +90,9 @@ class VirtualTime:
     def sleep(self, dt: float) -> None:
         self.lab.advance(dt)
         self.t += dt
+        self.angles.append(tuple(float(a) for a in self.lab.tray.data.qpos[:2]))
+        self.history.append((self.t, self.lab.poses()))
+        del self.history[:-200]
 
 
 @dataclass
@@ -90,6 +102,14 @@ class Pose:
     received: float
     frame_number: int
     tracking_valid: bool = True
+
+    @property
+    def exposure(self) -> float:
+        return self.received  # simulated mocap: the frame is taken as it arrives
+
+    @property
+    def measured(self) -> float:
+        return self.received
 
 
 class FakeMocap:
@@ -137,3 +157,29 @@ class FakeRobot:
 
     def status(self) -> Status:
         return Status(self.stopped)
+
+
+class DelayedMocap(FakeMocap):
+    """Poses that arrive ``delay(now)`` s after the cameras took them, stamped only with their arrival, as natnet
+    delivers them when Motive's clock rate is not known."""
+
+    def __init__(self, lab: SimLab, time: VirtualTime, delay, assumed_latency: float, rate: float = 100.0) -> None:
+        super().__init__(lab, time, rate)
+        self.delay, self.assumed_latency = delay, assumed_latency
+        self.bad: set[int] = set()  # bodies whose next pose is NaN (then cleared)
+
+    def require(self, body_id: int, now: float | None = None):
+        from coplay.hardware.mocap import BodyPose
+
+        if body_id in self.lost:
+            raise TrackingLost(f"body {body_id} not tracked")
+        t = self.time.now()
+        taken = t - self.delay(t)
+        poses = next((p for at, p in reversed(self.time.history) if at <= taken), None) or self.lab.poses()
+        position, rotation = poses[body_id]
+        if body_id in self.bad:  # one NaN sample, as a mocap that does not check would pass it on
+            self.bad.discard(body_id)
+            position = np.full(3, np.nan)
+        frame = int(t * self.rate)
+        return BodyPose(body_id, position, rotation, True, frame, frame / self.rate, taken,
+                        assumed_latency=self.assumed_latency)  # fmt: skip

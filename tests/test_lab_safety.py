@@ -1,0 +1,174 @@
+"""Finite or stop: every number on its way to the robot, in simulated time on a tray with no hard stops of its own.
+
+Each test is one defect an independent review found (issue 12): a NaN or inf command, a NaN measurement, late
+mocap, a lost controller, a tray that yaws. The plant is ``SimLab(clamped=False)``: nothing but coplay's code keeps
+the tray inside its limits, and ``VirtualTime.angles`` holds its angles after every step, so "never past the limit"
+is checked at every instant simulated, not only at the frames' ends.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from coplay.config import MazeConfig
+from coplay.env import MazeEnv
+from coplay.hardware.real_tray import RealTray, TrayFault
+from coplay.hardware.robot import RobotLost
+from coplay.physics.tray import tray_rotation
+from tests.standins.sim_lab import BALL, TRAY, DelayedMocap, FakeRobot, SimLab, VirtualTime, identity_calibration
+
+LIMIT = MazeConfig().limits.max_angle
+TOLERANCE = 2e-3  # rad: the ball's torque on the servo and the drive's lag inside one 10 ms step
+
+
+def lab(*, delay=lambda t: 0.0, assumed_latency=0.0, start=(-0.15, 0.15), **tray_options):
+    sim = SimLab(start=start, clamped=False)
+    time = VirtualTime(sim)
+    robot, mocap = FakeRobot(sim), DelayedMocap(sim, time, delay, assumed_latency)
+    tray = RealTray(robot, mocap, identity_calibration(), now=time.now, sleep=time.sleep, **tray_options)
+    return sim, time, robot, mocap, tray
+
+
+def sent_rates(robot) -> np.ndarray:
+    return np.array([entry[1:] for entry in robot.log if entry[0] == "speed"], dtype=float)
+
+
+def worst_angle(time) -> float:
+    return float(np.abs(np.array(time.angles)).max())
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-3.0, 3.0)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(commands=st.lists(st.tuples(any_float, any_float), min_size=1, max_size=12))
+def test_no_commands_nan_and_inf_included_take_the_tray_past_its_limit(commands):
+    sim, time, robot, _, tray = lab()
+    for theta_rate, phi_rate in [(1.0, -1.0)] * 3 + commands:  # first towards the limits, then anything
+        result = tray.apply(theta_rate, phi_rate)
+        finite = all(math.isfinite(c) for c in (theta_rate, phi_rate))
+        assert (result.fault == "bad_command") == (not finite)
+        if not finite:
+            assert robot.log[-1] == ("stop",) and result.events[0]["kind"] == "bad_command"
+    rates = sent_rates(robot)
+    assert np.isfinite(rates).all() and np.abs(rates).max() <= 1.0
+    assert worst_angle(time) <= LIMIT + TOLERANCE
+
+
+def test_a_nan_command_ends_the_trial_as_bad_command_and_stops_the_tray():
+    sim, time, robot, _, tray = lab()
+    env = MazeEnv(backend=tray)
+    env.reset(options={"start_corner": 0})
+    tray.apply(1.0, 1.0)
+    result = tray.apply(math.nan, 0.0)  # RealTray.apply is public: the env's own check is not the only way in
+    assert result.fault == "bad_command" and "not finite" in result.events[0]["detail"]
+    assert robot.log[-1] == ("stop",) and sim.rates == (0.0, 0.0)
+    for _ in range(5):
+        tray.apply(math.inf, -math.inf)
+    assert worst_angle(time) <= LIMIT + TOLERANCE and np.isfinite(sent_rates(robot)).all()
+
+
+def test_one_nan_ball_sample_ends_the_trial_as_bad_measurement_and_leaves_the_filter_clean():
+    sim, time, robot, mocap, tray = lab()
+    tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    tray.apply(0.2, 0.0)
+    time.sleep(0.01)  # a new mocap frame, with the ball's position NaN
+    mocap.bad.add(BALL)
+    result = tray.apply(0.2, 0.0)
+    assert result.fault == "bad_measurement" and "not finite" in result.events[0]["detail"]
+    assert np.isfinite(result.state).all() and robot.log[-1] == ("stop",)
+    later = tray.apply(0.0, 0.0)  # the next sample is good again: the state is too
+    assert later.fault is None and np.isfinite(later.state).all()
+    assert np.isfinite(sent_rates(robot)).all()
+
+
+def test_a_nan_sample_while_resetting_stops_the_tray_and_sends_nothing_but_finite_numbers():
+    sim, time, robot, mocap, tray = lab(start=(0.15, -0.15))
+    original = time.sleep
+
+    def glitch_once(dt):  # one NaN ball sample two seconds into the reset
+        original(dt)
+        if 2.0 <= time.now() < 2.0 + dt:
+            mocap.bad.add(BALL)
+
+    tray._sleep = glitch_once
+    with pytest.raises(TrayFault, match="bad measurement while resetting"):
+        tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    assert robot.log[-1] == ("stop",) and np.isfinite(sent_rates(robot)).all()
+
+
+def test_a_ball_that_jumps_faster_than_any_ball_rolls_is_a_bad_measurement():
+    sim, time, robot, mocap, tray = lab()
+    tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    tray.apply(0.0, 0.0)
+    sim.tray.data.qpos[2] += 0.2  # 20 cm in one 10 ms mocap frame: 20 m/s (an out-of-order frame, a swapped marker)
+    time.sleep(0.01)
+    result = tray.apply(0.0, 0.0)
+    assert result.fault == "bad_measurement" and "jumps" in result.events[0]["detail"]
+    assert abs(result.state[2]) < 1.0, "the jump did not reach the velocity filter"
+
+
+def bang_bang(tray, frames=60):
+    """Full rate one way and the other, switching every 4 frames: the hardest test of the angle limit."""
+    for k in range(frames):
+        sign = 1.0 if (k // 4) % 2 == 0 else -1.0
+        assert tray.apply(sign, -sign).fault is None
+
+
+def test_mocap_150_ms_late_without_motives_clock_keeps_the_limit_by_assuming_the_worst_delay():
+    # natnet stamps a frame with its arrival; without clock_frequency, coplay cannot know it is 150 ms old.
+    sim, time, robot, _, tray = lab(delay=lambda t: 0.15, assumed_latency=0.15)
+    bang_bang(tray)
+    assert worst_angle(time) <= LIMIT + TOLERANCE
+    assert worst_angle(time) > LIMIT - 0.01, "and the tray still uses its range"
+    # The same run counting the measurement's age from its arrival (as before) goes past the limit.
+    sim, time, robot, _, tray = lab(delay=lambda t: 0.15, assumed_latency=0.0, angle_margin=1.0)
+    bang_bang(tray)
+    assert worst_angle(time) > LIMIT + 0.005
+
+
+def test_mocap_50_to_150_ms_late_keeps_the_limit():
+    # A network delay that wanders between 50 and 150 ms (frames still arrive in the order they were taken).
+    sim, time, robot, _, tray = lab(delay=lambda t: 0.1 + 0.05 * math.sin(2 * math.pi * t / 1.7), assumed_latency=0.15)
+    bang_bang(tray)
+    assert worst_angle(time) <= LIMIT + TOLERANCE
+
+
+def test_a_controller_lost_mid_trial_ends_the_trial_as_robot_lost_and_the_next_reset_says_so():
+    sim, time, robot, _, tray = lab()
+    env = MazeEnv(backend=tray)
+    env.reset(options={"start_corner": 0})
+    env.step({"tilt_x": np.array([0.3], np.float32), "tilt_y": np.array([0.3], np.float32)})
+
+    def lost(*args):
+        raise RobotLost("lost the connection to the UR controller at 127.0.0.1")
+
+    robot.send_tray_rates = robot.stop = robot.status = lost
+    *_, truncated, infos = env.step({"tilt_x": np.array([0.3], np.float32), "tilt_y": np.array([0.3], np.float32)})
+    assert truncated["tilt_x"] and infos["tilt_x"]["truncation_reason"] == "robot_lost"
+    (event,) = infos["tilt_x"]["safety_events"]
+    assert event["kind"] == "robot_lost" and "lost the connection" in event["detail"]
+    with pytest.raises(TrayFault, match="lost the connection"):
+        env.reset(options={"start_corner": 1})
+
+
+def test_a_tray_that_turns_about_its_normal_is_stopped():
+    sim, time, robot, mocap, tray = lab()
+    tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    poses = sim.poses
+
+    def yawed():  # the mount slipping on the flange: the tray turns 0.08 rad about its own normal
+        bodies = poses()
+        position, rotation = bodies[TRAY]
+        bodies[TRAY] = (position, rotation @ tray_rotation(0.0, 0.0) @ np.array(
+            [[math.cos(0.08), -math.sin(0.08), 0], [math.sin(0.08), math.cos(0.08), 0], [0, 0, 1]]))  # fmt: skip
+        return bodies
+
+    sim.poses = yawed
+    time.sleep(0.1)
+    result = tray.apply(0.0, 0.0)
+    assert result.fault == "limit_exceeded" and "about its normal" in result.events[0]["detail"]
+    assert robot.log[-1] == ("stop",)
