@@ -1,4 +1,4 @@
-"""The lab's small parts: the frame clock, the cues, the session config, and the watchdog feeder's rule."""
+"""The lab's small parts: the frame clock, the cues and the session config."""
 
 import wave
 
@@ -6,7 +6,7 @@ import pytest
 
 from coplay.cli import main
 from coplay.hardware.cues import Bell, WavCue, beep_wav, make_cue
-from coplay.hardware.safety import FrameClock, WatchdogFeeder
+from coplay.hardware.safety import FrameClock
 from coplay.hardware.session import SessionConfig, SessionConfigError
 
 
@@ -97,36 +97,3 @@ def test_coplay_lab_run_names_a_missing_session_and_a_missing_calibration(tmp_pa
     )
     assert main(["lab", "run", "--session", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out")]) == 2
     assert "lab.json: no such calibration file" in capsys.readouterr().err
-
-
-class Robot:
-    def __init__(self):
-        self.calls = []
-
-    def kick(self):
-        self.calls.append("kick")
-
-    def stop(self):
-        self.calls.append("stop")
-        return True
-
-    def send_tray_rates(self, theta, phi, *angles):
-        self.calls.append("speed")
-        return True
-
-
-def test_the_feeder_kicks_only_while_the_tray_is_stopped():
-    import time
-
-    robot = Robot()
-    with WatchdogFeeder(robot, period=0.01) as feeder:
-        time.sleep(0.1)
-        idle_kicks = robot.calls.count("kick")
-        feeder.send_tray_rates(0.1, 0.0)
-        robot.calls.clear()
-        time.sleep(0.1)
-        moving_kicks = robot.calls.count("kick")
-        feeder.stop()
-        time.sleep(0.1)
-    assert idle_kicks >= 3 and moving_kicks == 0, "never while the tray moves: a hung coplay must trip the watchdog"
-    assert robot.calls.count("kick") >= 3

@@ -172,3 +172,39 @@ def test_a_tray_that_turns_about_its_normal_is_stopped():
     result = tray.apply(0.0, 0.0)
     assert result.fault == "limit_exceeded" and "about its normal" in result.events[0]["detail"]
     assert robot.log[-1] == ("stop",)
+
+
+def test_pre_flight_jogs_each_axis_and_levels_the_tray_again():
+    sim, time, robot, _, tray = lab()
+    tray.preflight()
+    speeds = sent_rates(robot)
+    assert speeds[:, 0].max() > 0 and speeds[:, 1].max() > 0, "each axis was jogged"
+    assert np.abs(sim.truth()[4:6]).max() < 2e-3 and robot.log[-1] == ("stop",)
+
+
+@pytest.mark.parametrize("swap", ["theta sign", "phi sign", "axes"])
+def test_pre_flight_refuses_a_mount_whose_signs_or_axes_are_wrong(swap):
+    sim, time, robot, _, tray = lab()
+    command = sim.command
+
+    def miswired(theta_rate, phi_rate):  # what a wrong TrayMount does to the commanded tilt rates
+        if swap == "theta sign":
+            theta_rate = -theta_rate
+        elif swap == "phi sign":
+            phi_rate = -phi_rate
+        else:
+            theta_rate, phi_rate = phi_rate, theta_rate
+        command(theta_rate, phi_rate)
+
+    sim.command = miswired
+    with pytest.raises(TrayFault, match="pre-flight: a jog .* the robot mount's signs or axes are wrong"):
+        tray.preflight()
+    assert robot.log[-1] == ("stop",) and worst_angle(time) < 0.05
+
+
+def test_pre_flight_refuses_a_pose_outside_the_robots_safety_limits():
+    sim, time, robot, _, tray = lab()
+    robot.pose_safe = False
+    with pytest.raises(TrayFault, match="outside its safety limits"):
+        tray.preflight()
+    assert sent_rates(robot).size == 0, "nothing moved"

@@ -5,6 +5,13 @@ Motive stand-in; a SAC agent learns in the other seat through the UR
 stand-in. Trials are shortened to 25 frames (5 s) to keep the test short.
 """
 
+import ctypes
+import os
+import subprocess
+import sys
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -39,7 +46,8 @@ class Crash(Exception):
 def twin():
     memory = shared_state()
     try:
-        with URControllerStandIn(plant_factory=TwinPlant(memory.name)) as ur:
+        # A free 127/8 address: the controller's ports are fixed, and another run may hold them on 127.0.0.1.
+        with URControllerStandIn(host=None, plant_factory=TwinPlant(memory.name)) as ur:
             with MotiveStandIn((3, 0), multicast=False, ports=(0, 0), scene=TwinScene(memory.name)) as motive:
                 yield ur, motive
     finally:
@@ -47,7 +55,7 @@ def twin():
         memory.unlink()
 
 
-def session_config(tmp_path, motive) -> SessionConfig:
+def session_config(tmp_path, ur, motive) -> SessionConfig:
     calibration = identity_calibration(axes=AxisMap.y_up().to_dict(), mount=TrayMount.identity().to_dict())
     calibration.save(tmp_path / "lab.json")
     (tmp_path / "protocol.toml").write_text(PROTOCOL)
@@ -55,7 +63,7 @@ def session_config(tmp_path, motive) -> SessionConfig:
     return SessionConfig.parse(
         {
             "participant": "twin-expert", "human_seat": "tilt_y", "protocol": str(tmp_path / "protocol.toml"),
-            "calibration": "lab.json", "robot": {"host": "127.0.0.1"},
+            "calibration": "lab.json", "robot": {"host": ur.host},
             "mocap": {"server": "127.0.0.1", "local": "127.0.0.1", "multicast": False,
                       "command_port": ports["command_port"], "data_port": ports["data_port"], "max_age": 0.2},
             "maze": {"max_frames": 25},
@@ -68,7 +76,7 @@ def session_config(tmp_path, motive) -> SessionConfig:
 @pytest.mark.timeout(300)
 def test_a_lab_session_in_twin_mode_learns_records_and_resumes_after_a_crash(tmp_path, twin):
     ur, motive = twin
-    config = session_config(tmp_path, motive)
+    config = session_config(tmp_path, ur, motive)
     out = tmp_path / "session"
     rests, cue = [], Silent()
     crashed = {"after": 3}
@@ -114,7 +122,7 @@ def test_a_lab_session_in_twin_mode_learns_records_and_resumes_after_a_crash(tmp
 @pytest.mark.timeout(120)
 def test_tracking_loss_in_twin_mode_stops_the_robot_and_ends_the_trial(tmp_path, twin):
     ur, motive = twin
-    config = session_config(tmp_path, motive)
+    config = session_config(tmp_path, ur, motive)
     session = LabSession(config, tmp_path / "session", cue=Silent(), on_rest=lambda step: None, progress=False)
     original_end = session._trial_end
 
@@ -135,3 +143,134 @@ def test_tracking_loss_in_twin_mode_stops_the_robot_and_ends_the_trial(tmp_path,
     assert event["kind"] == "tracking_lost" and "body 2" in event["detail"]
     commands = ur.commands()
     assert commands.count("speedStop") >= 4, "stopped at every loss"
+
+
+def cpu_hog() -> subprocess.Popen:
+    """A process that keeps one core busy until it is killed (by its PID)."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+class GilBursts:
+    """A thread of the session's process that holds the interpreter in bursts of ``burst`` s while ``on`` is set,
+    as torch's first compile or a large garbage collection does between trials.
+
+    A burst is libc's ``usleep`` called through ``ctypes.PyDLL``, which keeps the GIL for the call, as a compiled
+    extension's long call does: no other thread of this process runs until it ends, for exactly that long.
+    """
+
+    def __init__(self, burst: float = 0.3, gap: float = 0.05) -> None:
+        self.burst, self.gap, self.held = burst, gap, []
+        self.on, self.idle, self.done = threading.Event(), threading.Event(), threading.Event()
+        self.idle.set()
+        self._usleep = ctypes.PyDLL(None).usleep
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self.done.is_set():
+            if not self.on.wait(0.05):
+                continue
+            self.idle.clear()
+            began = time.perf_counter()
+            self._usleep(int(self.burst * 1e6))
+            self.held.append(time.perf_counter() - began)
+            self.idle.set()
+            time.sleep(self.gap)
+
+    def pause(self) -> None:
+        """Stop bursting; returns once no burst is running."""
+        self.on.clear()
+        self.idle.wait()
+
+    def __enter__(self) -> "GilBursts":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.done.set()
+        self.on.clear()
+        self._thread.join()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, twin):
+    """The other core busy and the interpreter held in 300 ms bursts while the session learns between trials:
+    the real-time process keeps the watchdog fed and every frame on its deadline."""
+    if os.geteuid() != 0:
+        pytest.skip("the real-time process and the stand-ins run ahead of a CPU hog with root's priority only")
+    ur, motive = twin
+    config = session_config(tmp_path, ur, motive)
+    session = LabSession(config, tmp_path / "session", cue=Silent(), on_rest=lambda step: None, progress=False)
+    hog = cpu_hog()
+    try:
+        with GilBursts() as bursts:
+            original_start, original_end = session._trial_start, session._trial_end
+
+            def trial_start(trial):
+                bursts.pause()  # a trial's own frames are the session's: learning stalls come between them
+                original_start(trial)
+
+            def trial_end(row):
+                original_end(row)
+                bursts.on.set()
+
+            session._trial_start, session._trial_end = trial_start, trial_end
+            try:
+                history = session.run()
+            except Exception:
+                log = ur.log()
+                trips = [i for i, e in enumerate(log) if e["event"] in ("watchdog", "program_stopped")]
+                for i in trips[:1]:
+                    print("DEBUG", log[max(0, i - 15) : i + 2])
+                raise
+    finally:
+        hog.kill()
+        hog.wait()
+    assert len(bursts.held) >= 8 and min(bursts.held) >= 0.3, "the interpreter was held between trials"
+    assert not [e for e in ur.log() if e["event"] == "watchdog"], "the controller's watchdog never tripped"
+    assert session.summary["overruns"] == 0 and session.summary["realtime_nice"] < 0, session.summary
+    recording = load(tmp_path / "session" / "recording")
+    assert len(recording.trials) == len(history) == 4
+    for trial in recording.trials:
+        assert trial.entry["safety_events"] == [], "no command late, no fault"
+        assert trial.entry["frames"] == 25 or trial.entry["score"] > 0, "every trial ran its frames"
+        timing = np.array(trial.entry["frame_timing"])
+        assert timing[:, 2].max() < 50, "no frame ended more than 50 ms late"
+
+
+@pytest.mark.timeout(180)
+def test_a_controller_killed_mid_trial_ends_it_as_robot_lost_and_coplay_lab_run_says_so(tmp_path, twin, capsys):
+    ur, motive = twin
+    config = session_config(tmp_path, ur, motive)
+    (tmp_path / "protocol.toml").write_text(PROTOCOL.replace("rest = true", "rest = false"))
+    session_file = tmp_path / "session.toml"
+    ports = motive.client_kwargs()
+    session_file.write_text(
+        f'participant = "twin-expert"\nhuman_seat = "tilt_y"\nprotocol = "{tmp_path / "protocol.toml"}"\n'
+        f'calibration = "lab.json"\n[robot]\nhost = "{ur.host}"\n[cue]\nkind = "none"\n[maze]\nmax_frames = 25\n'
+        f'[mocap]\nserver = "127.0.0.1"\nlocal = "127.0.0.1"\nmulticast = false\n'
+        f"command_port = {ports['command_port']}\ndata_port = {ports['data_port']}\nmax_age = 0.2\n"
+    )
+    assert config.participant == "twin-expert"
+    from coplay.cli import main
+
+    original = LabSession._trial_start
+
+    def kill_the_controller_in_trial_two(self, trial):
+        original(self, trial)
+        if trial == 1:
+            threading.Timer(1.0, ur.stop).start()
+
+    LabSession._trial_start = kill_the_controller_in_trial_two
+    try:
+        code = main(["lab", "run", "--session", str(session_file), "--out", str(tmp_path / "out"), "--no-progress"])
+    finally:
+        LabSession._trial_start = original
+    err = capsys.readouterr().err
+    assert code == 2 and "coplay lab: stopped:" in err and "lost the connection" in err, err
+    assert "Traceback" not in err
+    recording = load(tmp_path / "out" / "recording")
+    last = recording.trials[-1]
+    assert last.to_pandas()["truncation_reason"].iloc[-1] == "robot_lost"
+    assert [e["kind"] for e in last.entry["safety_events"]] == ["robot_lost"]
+    assert "robot_lost" in (tmp_path / "out" / "lab.log").read_text()

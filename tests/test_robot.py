@@ -363,3 +363,15 @@ def test_no_command_that_is_not_finite_or_is_past_the_limits_reaches_the_control
     twists = np.array(speedls)
     assert np.isfinite(twists).all()
     assert np.linalg.norm(twists[:, 3:], axis=1).max() <= math.sqrt(2) * top + 1e-9
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_the_controller_is_asked_whether_the_pose_is_within_its_safety_limits(standin):
+    with URRobot(standin.host, TrayMount.identity()) as robot:
+        pose = standin.state()["pose"]
+        assert robot.pose_within_safety_limits() is True
+        standin.request("pose_unsafe")  # as a safety plane the tray's pose is outside would answer
+        assert robot.pose_within_safety_limits() is False
+        assert robot.send_tray_rates(0.1, 0.0), "the script is ready for the next command"
+    asked = [e for e in standin.log() if e.get("name") == "isPoseWithinSafetyLimits"]
+    assert len(asked) == 2 and asked[0]["doubles"][:6] == pytest.approx(pose, abs=1e-9), "about the TCP's pose"

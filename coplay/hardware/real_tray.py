@@ -76,10 +76,11 @@ class Mocap(Protocol):
 
 
 class Robot(Protocol):
-    def send_tray_rates(self, theta_rate: float, phi_rate: float) -> bool: ...
-    def kick(self) -> None: ...
-    def stop(self) -> None: ...
+    def send_tray_rates(self, theta_rate: float, phi_rate: float, theta: float, phi: float) -> bool: ...
+    def kick(self) -> Any: ...
+    def stop(self) -> Any: ...
     def status(self) -> Any: ...
+    def pose_within_safety_limits(self) -> bool: ...
 
 
 class TrayFault(RuntimeError):
@@ -423,8 +424,10 @@ class RealTray:
         tilt, g = self.config.limits.max_angle, 0.6 * 9.81
         return float(np.clip(-wanted[1] / g, -tilt, tilt)), float(np.clip(wanted[0] / g, -tilt, tilt))
 
-    def _reset_step(self, angles: tuple[float, float], began: float | None = None) -> np.ndarray:
-        """One reset control period towards the given angles (P control through the governor)."""
+    def _reset_step(
+        self, angles: tuple[float, float], began: float | None = None, rates: tuple[float, float] | None = None
+    ) -> np.ndarray:
+        """One reset control period towards the given angles (P control through the governor), or at ``rates``."""
         if began is not None and self._now() - began > self.reset_timeout:
             self._stop()
             s = self.estimator.state
@@ -445,7 +448,8 @@ class RealTray:
             self._stop()
             raise TrayFault(f"while resetting, {beyond}: check the calibration and the robot's mount")
         try:
-            _, sent = self._send([5.0 * (angles[k] - s[4 + k]) for k in range(2)], s, self.reset_period, pose.measured)
+            commands = rates if rates is not None else [5.0 * (angles[k] - s[4 + k]) for k in range(2)]
+            _, sent = self._send(commands, s, self.reset_period, pose.measured)
             if not sent:
                 self._stop()
                 raise TrayFault("the robot refused a reset command (its program is not running: a watchdog trip?)")
@@ -456,6 +460,48 @@ class RealTray:
             raise TrayFault(f"while resetting, {bad}") from None
         self._sleep(self.reset_period)
         return self.estimator.state.copy()
+
+    def preflight(self, jog_rate: float = 0.05, jog_time: float = 0.4) -> None:
+        """Before the first motion of a session: the robot's pose within its safety limits, then a jog of each
+        axis, open loop (``jog_rate`` rad/s for ``jog_time`` s, and back), that mocap must see turn the tray that
+        way about that axis and no other. A mount whose signs or axes are wrong would make every closed-loop
+        motion run away, and the governor's model with it. The tray is levelled afterwards. Raises ``TrayFault``,
+        with the robot told to stop, on any mismatch.
+        """
+        try:
+            if not self.robot.pose_within_safety_limits():
+                raise TrayFault("pre-flight: the robot's pose is outside its safety limits (isPoseWithinSafetyLimits)")
+            self.estimator.reset()
+            self._wait_for_tracking(self._now())
+            expected = jog_rate * jog_time
+            for axis, name in enumerate(("theta (about the tray's x)", "phi (about the tray's y)")):
+                rates = (jog_rate, 0.0) if axis == 0 else (0.0, jog_rate)
+                start = self._reset_step((0.0, 0.0), rates=(0.0, 0.0))
+                moved = self._jog(rates, jog_time) - start
+                self._jog((-rates[0], -rates[1]), jog_time)  # back the same way it came, whatever the wiring
+                turned, other = moved[4 + axis], moved[5 - axis]
+                if not (turned > expected / 2 and abs(other) < expected / 2):
+                    self._stop()
+                    raise TrayFault(
+                        f"pre-flight: a jog of {expected:+.3f} rad in {name} turned the tray {turned:+.4f} rad that "
+                        f"way and {other:+.4f} rad about the other axis: the robot mount's signs or axes are wrong"
+                    )
+            began = self._now()
+            while self._now() - began < 1.0:  # level again, now that the signs are known to be right
+                self._reset_step((0.0, 0.0))
+            self._stop()
+        except RobotLost as lost:
+            raise TrayFault(f"pre-flight: {lost}") from None
+
+    def _jog(self, rates: tuple[float, float], seconds: float) -> np.ndarray:
+        """Command ``rates`` (rad/s) for ``seconds``, open loop (the governor still cuts them); the state then."""
+        self._reset_step((0.0, 0.0), rates=rates)
+        began = self._now()
+        while self._now() - began < seconds - 1e-9:
+            self._reset_step((0.0, 0.0), rates=rates)
+        self._stop()
+        self._sleep(0.1)  # the drive comes to rest
+        return self._read()[0]
 
     def end_trial(self) -> None:
         """The env's hook when a trial ends: stop the tray where it is (it holds its last rates otherwise)."""

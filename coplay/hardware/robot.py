@@ -303,6 +303,11 @@ class URRobot:
         if self._receive.isProtectiveStopped():
             raise RobotStopped("protective_stop")
 
+    def pose_within_safety_limits(self) -> bool:
+        """Whether the controller's safety configuration allows the TCP's pose now (``isPoseWithinSafetyLimits``)."""
+        self._require()
+        return bool(self._control.isPoseWithinSafetyLimits(list(self._receive.getActualTCPPose())))
+
     def kick(self) -> bool:
         """Feed the watchdog without moving (while the run is paused but coplay is alive)."""
         self._require()

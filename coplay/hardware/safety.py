@@ -1,4 +1,4 @@
-"""The lab's safety events and its real-time frame clock.
+"""The lab's safety events, its log, and its real-time frame clock.
 
 Every event (a limit cut, tracking lost, a protective stop, an overrun) is
 logged with its wall time and goes into the trial's recording through the
@@ -99,65 +99,3 @@ class FrameClock:
             "jitter_mean_ms": 1e3 * sum(late) / len(late),
             "jitter_max_ms": 1e3 * max(late),
         }
-
-
-class WatchdogFeeder:
-    """Keeps the controller's watchdog fed while the tray is stopped, and only then.
-
-    Between trials coplay is busy elsewhere (resetting is not, but learning and
-    rests are), so nothing would feed the watchdog and the controller would stop
-    the program. This proxy stands in for the robot: every call goes through one
-    lock, and a thread kicks the watchdog every ``period`` while the last
-    command was a stop. While the tray moves it never kicks: if coplay hangs
-    mid-trial, the watchdog still stops the robot.
-    """
-
-    def __init__(self, robot: object, period: float = 0.05) -> None:
-        import threading
-
-        self.robot, self.period = robot, period
-        self._lock = threading.Lock()
-        self._idle = True
-        self._stopping = threading.Event()
-        self._thread = threading.Thread(target=self._feed, name="coplay-watchdog-feeder", daemon=True)
-        self.kicks = 0
-        self.errors: list[str] = []
-
-    def __enter__(self) -> WatchdogFeeder:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stopping.set()
-        self._thread.join(timeout=2 * self.period + 1)
-
-    def _feed(self) -> None:
-        while not self._stopping.wait(self.period):
-            with self._lock:
-                if not self._idle:
-                    continue
-                try:
-                    self.robot.kick()
-                    self.kicks += 1
-                except Exception as error:  # keep feeding: one failed kick must not end the thread
-                    self.errors.append(f"{type(error).__name__}: {error}")
-                    log.warning("watchdog kick failed: %s", error)
-
-    def send_tray_rates(self, theta_rate: float, phi_rate: float, *angles: float) -> bool:
-        with self._lock:
-            self._idle = False
-            return self.robot.send_tray_rates(theta_rate, phi_rate, *angles)
-
-    def stop(self) -> bool:
-        with self._lock:
-            stopped = self.robot.stop()
-            self._idle = bool(stopped)  # a stop that failed leaves the watchdog to stop the robot
-            return stopped
-
-    def kick(self) -> object:
-        with self._lock:
-            return self.robot.kick()
-
-    def status(self) -> object:
-        with self._lock:
-            return self.robot.status()

@@ -16,7 +16,8 @@ the calibration file and the hardware's addresses::
     local = "192.168.1.30"
 
 Optional: ``seed``, ``notes``, ``compile``, ``[robot] watchdog_hz, acceleration,
-frequency``, ``[mocap] multicast, command_port, data_port, max_age``,
+frequency, connect_timeout``, ``[mocap] multicast, command_port, data_port, max_age,
+clock_frequency, assumed_latency``,
 ``[human] k_p``, ``[cue] kind`` (bell, wav, none) and ``[maze]`` (MazeConfig
 fields to change, such as ``max_frames``). Paths are relative to the config. The session plays the protocol's blocks
 with rests between them (the operator presses Enter to go on), three beeps
@@ -25,6 +26,10 @@ frame recorded (``DIR/recording``), and the agent and its buffer checkpointed
 after every trial, so that ``--resume`` continues a session that crashed at
 the next trial. Whatever happens, the robot is stopped (``speedStop``,
 ``stopScript``) before the process exits.
+
+The robot, the mocap and the frame clock run in a process of their own
+(``coplay.hardware.realtime``): learning, compiling and recording here cannot
+starve the watchdog or delay a frame's commands.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from coplay.env import SEATS
 TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
             "mocap", "human", "cue", "maze"}  # fmt: skip
 SECTION_KEYS = {
-    "robot": {"host", "watchdog_hz", "acceleration", "frequency"},
+    "robot": {"host", "watchdog_hz", "acceleration", "frequency", "connect_timeout"},
     "mocap": {
         "server",
         "local",
@@ -53,6 +58,7 @@ SECTION_KEYS = {
         "data_port",
         "max_age",
         "clock_frequency",
+        "assumed_latency",
     },  # fmt: skip
     "human": {"k_p"},
     "cue": {"kind"},
@@ -143,23 +149,18 @@ class LabSession:
         self.cue = cue if cue is not None else make_cue(config.cue)
         self.maze = self._maze()  # the config's [maze] checked now, before any hardware is touched
         self.tray: Any = None
-        self.feeder: Any = None
         self.summary: dict[str, Any] = {}
 
     def run(self, *, resume: bool = False) -> list[dict[str, Any]]:
         """Play the session; its trial history. The robot is stopped on the way out, whatever happened."""
         from coplay.hardware.calibration import Calibration
-        from coplay.hardware.mocap import AxisMap, OptiTrackMocap
-        from coplay.hardware.robot import TrayMount, URRobot
-        from coplay.hardware.safety import WatchdogFeeder
+        from coplay.hardware.realtime import LabSpec, RealtimeTray
+        from coplay.hardware.safety import lab_log
 
         cfg = self.config
         calibration = Calibration.load(cfg.calibration)
-        axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
         if not calibration.mount:
             raise SessionConfigError(f"{cfg.calibration}: no robot mount calibrated (the tray's axes in the base)")
-        mount = TrayMount.from_dict(calibration.mount)
-        mocap = OptiTrackMocap(**cfg.mocap, axes=axes)
         # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
         # The controller stops the robot if coplay is silent for 1 / watchdog_hz (one frame by default):
         # commands are cut so that the limits hold even if one is held that long past its frame. A shorter
@@ -178,22 +179,20 @@ class LabSession:
                 "within one control frame if coplay falls silent"
             )
         self.command_gap = 1.0 / options["watchdog_hz"]
-        robot = URRobot(options.pop("host"), mount, **options)
         self._warm_up()
         self.out.mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(self.out / "lab.log")  # every safety event and overrun, with its time
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        logging.getLogger("coplay.lab").addHandler(handler)
-        mocap.start()  # before the robot: its watchdog is armed the moment it connects
+        handler = lab_log(self.out / "lab.log")  # every safety event and overrun, with its time
+        spec = LabSpec(calibration, maze, options.pop("host"), robot_options=options, mocap_options=dict(cfg.mocap),
+                       tray_options={"human_seats": [cfg.human_seat], "command_gap": self.command_gap},
+                       log_file=str(self.out / "lab.log"))  # fmt: skip
         try:
-            with robot, WatchdogFeeder(robot) as fed:  # the robot is stopped on any way out, Ctrl-C included
-                self.feeder = fed
-                return self._play(fed, mocap, calibration, resume)
+            with RealtimeTray(spec) as tray:  # the robot is stopped on any way out, Ctrl-C included
+                self.tray = tray
+                return self._play(tray, calibration, resume)
         except Exception as error:
             logging.getLogger("coplay.lab").error("session ended: %s: %s", type(error).__name__, error)
             raise
         finally:
-            mocap.close()
             logging.getLogger("coplay.lab").removeHandler(handler)
             handler.close()
 
@@ -227,19 +226,16 @@ class LabSession:
             run_trials(env, players, 1, recorder=Recorder(f"{scratch}/warm-up", config=env.config, partners=players))
             save_checkpoint(f"{scratch}/agent.pt", agent)
 
-    def _play(self, robot: Any, mocap: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
+    def _play(self, tray: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
         from coplay.env import MazeEnv
-        from coplay.hardware.real_tray import RealTray
         from coplay.recording import Recorder
         from partners.optitrack import OptiTrackHuman
         from trainers.launch import loggers
         from trainers.runner import RUN_FILE, ProtocolRun
 
         cfg = self.config
-        self.tray = RealTray(robot, mocap, calibration, config=self.maze, human_seats=[cfg.human_seat],
-                             command_gap=self.command_gap)  # fmt: skip
-        env = MazeEnv(backend=self.tray)
-        human = OptiTrackHuman(mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
+        env = MazeEnv(backend=tray)
+        human = OptiTrackHuman(tray.mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
             raise FileNotFoundError(f"{self.out / RUN_FILE}: no session to resume there")
         if not resume and (self.out / RUN_FILE).exists():
@@ -309,8 +305,9 @@ class LabSession:
         self.cue.end()
         history = [r for r in self._history if r["kind"] == "train"]
         wins = sum(bool(r["success"]) for r in history)
-        latencies = self.tray.latencies or [0.0]
-        clock = self.tray.clock.stats()
+        clock = self.tray.stats()
+        latencies = clock.pop("latencies") or [0.0]
+        clock["realtime_nice"] = self.tray.niceness
         self.summary = {
             "trials": len(history), "successes": wins, "last_score": row["score"],
             "latency_mean_ms": 1e3 * sum(latencies) / len(latencies), "latency_max_ms": 1e3 * max(latencies),

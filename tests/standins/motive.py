@@ -29,6 +29,7 @@ Run by hand: ``python -m tests.standins.motive --version 4.1 --unicast`` streams
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import multiprocessing
@@ -40,6 +41,8 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from tests.standins import STANDIN_NICE
 
 CONNECT, SERVERINFO, REQUEST, RESPONSE, REQUEST_MODELDEF, MODELDEF = 0, 1, 2, 3, 4, 5
 REQUEST_FRAMEOFDATA, FRAMEOFDATA, MESSAGESTRING, DISCONNECT, KEEPALIVE = 6, 7, 8, 9, 10
@@ -362,6 +365,8 @@ class _Server:
 
 
 def _serve(config: dict, control) -> None:
+    with contextlib.suppress(OSError):
+        os.nice(STANDIN_NICE)
     try:
         server = _Server(config, control)
     except Exception as exc:

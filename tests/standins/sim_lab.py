@@ -139,6 +139,7 @@ class FakeRobot:
         self.lab = lab
         self.log: list[tuple] = []
         self.stopped: str | None = None
+        self.pose_safe = True
 
     def send_tray_rates(self, theta_rate: float, phi_rate: float, *angles: float) -> bool:
         self.log.append(("speed", theta_rate, phi_rate))
@@ -157,6 +158,9 @@ class FakeRobot:
 
     def status(self) -> Status:
         return Status(self.stopped)
+
+    def pose_within_safety_limits(self) -> bool:
+        return self.pose_safe
 
 
 class DelayedMocap(FakeMocap):

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import re
 import signal
 import socket
@@ -42,6 +43,7 @@ from collections.abc import Callable
 import numpy as np
 
 from coplay.hardware.calibrate import rotation_vector_matrix
+from tests.standins import STANDIN_NICE
 
 HOST = "127.0.0.1"
 DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004
@@ -57,7 +59,7 @@ STOP_DECELERATION = 10.0  # what the controller uses for a program stop (watchdo
 COMMANDS = {
     1: "moveJ", 3: "moveL", 6: "forceMode", 9: "speedJ", 10: "speedL", 11: "servoJ", 15: "speedStop",
     16: "servoStop", 24: "servoL", 31: "triggerProtectiveStop", 33: "stopL", 34: "stopJ", 35: "setWatchdog",
-    255: "stopScript",
+    36: "isPoseWithinSafetyLimits", 255: "stopScript",
 }  # fmt: skip
 REALTIME_COMMANDS = {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 KICK_RECIPE = 11
@@ -161,6 +163,8 @@ class _Controller:
         self.acceleration = 0.25
         self.program_running = False
         self.script_state = 0  # output_int_register_0: 1 ready, 2 done
+        self.answer = 0  # output_int_register_1: a query's answer (isPoseWithinSafetyLimits: 1 within)
+        self.pose_safe = True  # what the safety system says of any pose; the side channel "pose_unsafe" changes it
         self.executing = False  # the script's flag: a non-real-time command ran and waits for the client's clear
         self.safety = "normal"  # or "protective_stop" / "emergency_stop"
         self.watchdog_s: float | None = None
@@ -216,6 +220,8 @@ class _Controller:
             self.watchdog_s = 1.0 / f if f > 0 else None
         elif cmd == 31:
             self._safety_stop("protective_stop", "client")
+        elif cmd == 36:  # the script writes is_within_safety_limits(pose) to output_int_register_1
+            self.answer = int(self.pose_safe)
         elif cmd == 255:
             self._stop_program("stopScript")
 
@@ -270,6 +276,9 @@ class _Controller:
             if request in ("protective_stop", "emergency_stop"):
                 self._safety_stop(request, "side channel")
                 return True
+            if request in ("pose_unsafe", "pose_safe"):  # a safety configuration the robot's pose is outside of
+                self.pose_safe = request == "pose_safe"
+                return True
             if request == "state":
                 return {
                     "pose": self.pose.tolist(),
@@ -322,6 +331,8 @@ class _Controller:
             return 2 if self.program_running else 4 if t == "protective_stop" else 1
         if name == "output_int_register_0":
             return self.script_state if self.program_running else 0
+        if name == "output_int_register_1":
+            return self.answer
         if name in ("speed_scaling", "target_speed_fraction", "speed_scaling_combined"):
             return 1.0
         if name.startswith("input_"):
@@ -513,6 +524,8 @@ def _listen_somewhere(host: str | None, wait_s: float = 5.0) -> tuple[str, list[
 def _server_main(pipe, host: str | None, plant_factory, version) -> None:
     """The stand-in process: listen, then answer the test's side channel until it says stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the test process; it stops us through the pipe
+    with contextlib.suppress(OSError):
+        os.nice(STANDIN_NICE)
     clients = []
     try:
         ctl = _Controller((plant_factory or IntegratingPlant)(), version)

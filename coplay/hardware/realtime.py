@@ -1,0 +1,287 @@
+"""The lab's real-time loop, in a process of its own: no thread of the learner can starve it.
+
+A Python thread that feeds the robot's watchdog shares one interpreter with
+learning, compilation, recording and logging: a 300 ms hold of the GIL (torch's
+first compile, a garbage collection of a large buffer) starves it, the
+controller's watchdog trips, and the session stops. So the frame clock, the
+mocap reader, the governor, the commands and the watchdog live in one child
+process (``RealtimeTray``), which holds the robot and the mocap, and the session
+drives it through a pipe:
+
+- ``RealtimeTray`` is the session's ``Tray``: ``apply``, ``reset``, ``state``,
+  ``check_state``, ``end_trial``, ``close`` are requests that the child carries
+  out on its ``RealTray`` and answers; exceptions come back as they were raised.
+  ``mocap.require(body)`` gives the person's handheld tray to ``OptiTrackHuman``.
+- Between requests the child kicks the watchdog every ``idle_interval``
+  (the controller then stops the robot only if this process dies or hangs) and
+  holds the tray to the governor's promise: a command is carried out for at most
+  its frame plus ``command_gap``. A session that has not sent the next command
+  by then gets its tray stopped, with a ``command_late`` safety event in the
+  next frame's result.
+- Before it says it is ready, it runs the tray's pre-flight (``RealTray.preflight``:
+  the robot's pose within its safety limits, a jog on each axis whose sign mocap
+  must confirm).
+- The session's end, an exception, a closed pipe (the session died) or Ctrl-C
+  (ignored by the child: the session tells it) all end in ``speedStop``,
+  ``stopScript`` and disconnect, in the child.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.hardware.calibration import Calibration
+from coplay.physics.tray import FrameResult
+
+# How long the session waits for the child beyond what a request itself takes (s): past it, the child is taken to
+# have hung; it is killed, and the controller's watchdog stops the robot.
+ANSWER_MARGIN = 5.0
+
+
+@dataclass(frozen=True)
+class LabSpec:
+    """What the real-time process needs to build the lab's tray (everything picklable)."""
+
+    calibration: Calibration
+    maze: MazeConfig
+    robot_host: str
+    robot_options: dict[str, Any] = field(default_factory=dict)  # URRobot's keywords (mount and limits are added)
+    mocap_options: dict[str, Any] = field(default_factory=dict)  # OptiTrackMocap's keywords (axes are added)
+    tray_options: dict[str, Any] = field(default_factory=dict)  # RealTray's keywords (human_seats, command_gap, ...)
+    log_file: str | None = None  # the session's lab.log: the child appends its safety events there too
+    idle_interval: float = 0.02  # s between the watchdog's kicks while the session thinks
+    nice: int = -10  # the child's scheduling priority, where the OS allows it (root, CAP_SYS_NICE)
+
+
+class RealtimeFailed(RuntimeError):
+    """The real-time process did not start, did not answer in time, or died: the robot is stopped by its watchdog."""
+
+
+class _RemoteMocap:
+    """``require`` answered by the real-time process's mocap, for a partner in this process (OptiTrackHuman)."""
+
+    def __init__(self, tray: RealtimeTray) -> None:
+        self._tray = tray
+
+    def require(self, body_id: int, now: float | None = None) -> Any:
+        return self._tray._call("require", body_id, timeout=1.0)
+
+
+class RealtimeTray:
+    """The lab's tray, run by a child process that owns the robot and the mocap. Use it as a context manager.
+
+    ``config`` is the maze as the tray plays it (the calibration's measured goal included). ``stats()`` gives the
+    frame clock's figures and every frame's latency; ``events`` the late commands the child has stopped.
+    """
+
+    def __init__(self, spec: LabSpec, *, start_timeout: float = 60.0) -> None:
+        self.spec, self.start_timeout = spec, start_timeout
+        self.mocap = _RemoteMocap(self)
+        self.config: MazeConfig = spec.maze
+        self.niceness: int | None = None  # the child's scheduling priority once started (negative: ahead of others)
+        self._process: Any = None
+        self._conn: Any = None
+
+    # -- the child's life ----------------------------------------------------------------------------------------
+    def start(self) -> RealtimeTray:
+        """Start the child: it connects the mocap, then the robot (arming its watchdog), and says it is ready."""
+        if self._process is not None:
+            return self
+        context = multiprocessing.get_context("spawn")  # not fork: the session's threads (torch, natnet) stay here
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=serve, args=(child, self.spec), name="coplay-realtime", daemon=True)
+        self._process.start()
+        child.close()
+        try:
+            ready = self._answer("start", self.start_timeout)
+            self.config, self.niceness = ready["config"], ready["nice"]
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        """Stop the robot and end the child (it stops the robot on its own way out too); safe to repeat."""
+        process, conn = self._process, self._conn
+        self._process = self._conn = None
+        if process is None:
+            return
+        with contextlib.suppress(OSError, EOFError, ValueError):
+            conn.send(("close",))
+        process.join(timeout=10.0)  # URRobot.close takes about 2 s
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5.0)
+        conn.close()
+
+    def __enter__(self) -> RealtimeTray:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- requests ------------------------------------------------------------------------------------------------
+    def _call(self, name: str, *args: Any, timeout: float) -> Any:
+        if self._conn is None:
+            raise RealtimeFailed("the real-time process is not running (use start() or a with block)")
+        try:
+            self._conn.send((name, *args))
+        except (OSError, ValueError) as error:
+            raise self._failed(f"could not send {name!r} to it ({error})") from None
+        return self._answer(name, timeout + ANSWER_MARGIN)
+
+    def _answer(self, name: str, timeout: float) -> Any:
+        try:
+            ready = self._conn.poll(timeout)
+            if not ready:
+                raise self._failed(f"it did not answer {name!r} within {timeout:.1f} s")
+            kind, value = self._conn.recv()
+        except (EOFError, OSError):
+            raise self._failed(f"it died while doing {name!r}") from None
+        if kind == "error":
+            raise value
+        return value
+
+    def _failed(self, why: str) -> RealtimeFailed:
+        process = self._process
+        if process is not None and process.is_alive():
+            process.kill()  # a hung child: the controller's watchdog stops the robot within its period
+        code = None if process is None else process.exitcode
+        self._process = None
+        return RealtimeFailed(f"the real-time process failed: {why} (exit code {code}); the robot's watchdog stops it")
+
+    def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
+        return self._call("apply", float(theta_rate), float(phi_rate), timeout=self.config.frame_duration)
+
+    def reset(self, state: np.ndarray) -> np.ndarray:
+        reset_timeout = float(self.spec.tray_options.get("reset_timeout", 30.0))
+        return self._call("reset", np.asarray(state, dtype=float), timeout=reset_timeout)
+
+    def check_state(self, state: np.ndarray) -> None:
+        self._call("check_state", np.asarray(state, dtype=float), timeout=0.0)
+
+    def state(self) -> np.ndarray:
+        return self._call("state", timeout=0.0)
+
+    def end_trial(self) -> None:
+        self._call("end_trial", timeout=0.0)
+
+    def stats(self) -> dict[str, Any]:
+        """The frame clock's frames, overruns and jitter, every frame's latency (s), and the late commands."""
+        return self._call("stats", timeout=0.0)
+
+
+# -- the child ---------------------------------------------------------------------------------------------------
+
+
+def serve(conn: Any, spec: LabSpec) -> None:
+    """The real-time process: build the lab, say ready, answer requests, keep the watchdog and the hold."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the session's; it tells this process through the pipe
+    from coplay.hardware.safety import lab_log, log
+
+    if spec.log_file is not None:
+        lab_log(spec.log_file)
+    try:
+        os.nice(spec.nice)
+    except OSError as error:  # unprivileged: it still cannot be starved by the session's threads, only by the OS
+        log.warning("the real-time process runs at normal priority (%s): run as root or with CAP_SYS_NICE", error)
+    from coplay.hardware.mocap import AxisMap, OptiTrackMocap
+    from coplay.hardware.real_tray import RealTray
+    from coplay.hardware.robot import TrayMount, URRobot
+
+    calibration = spec.calibration
+    axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
+    mocap = OptiTrackMocap(**spec.mocap_options, axes=axes)
+    robot = URRobot(spec.robot_host, TrayMount.from_dict(calibration.mount), limits=spec.maze.limits,
+                    **spec.robot_options)  # fmt: skip
+    try:
+        try:
+            mocap.start()  # before the robot: its watchdog is armed the moment it connects
+            robot.connect()
+            tray = RealTray(robot, mocap, calibration, config=spec.maze, **spec.tray_options)
+            tray.preflight()
+        except Exception as error:
+            _send(conn, ("error", error))
+            return
+        _send(conn, ("ok", {"config": tray.config, "nice": os.nice(0)}))
+        _Loop(conn, tray, robot, mocap, spec.idle_interval).run()
+    finally:
+        robot.close()
+        mocap.close()
+        conn.close()
+
+
+def _send(conn: Any, message: tuple[str, Any]) -> None:
+    try:
+        conn.send(message)
+    except Exception as error:  # an answer that does not pickle must not kill the loop: say so instead
+        if isinstance(error, OSError | EOFError):
+            raise
+        conn.send(("error", RealtimeFailed(f"could not send the answer {message[1]!r}: {error}")))
+
+
+class _Loop:
+    """Requests from the session, and what must happen while none comes."""
+
+    def __init__(self, conn: Any, tray: Any, robot: Any, mocap: Any, idle_interval: float) -> None:
+        self.conn, self.tray, self.robot, self.mocap = conn, tray, robot, mocap
+        self.idle_interval = idle_interval
+        self.late: list[dict] = []  # command_late events not yet handed back with a frame
+
+    def run(self) -> None:
+        while True:
+            try:
+                ready = self.conn.poll(self.idle_interval)
+                request = self.conn.recv() if ready else None
+            except (EOFError, OSError):
+                return  # the session is gone: stop (the finally in serve)
+            if request is None:
+                self._idle()
+                continue
+            name, *args = request
+            if name == "close":
+                return
+            try:
+                answer = ("ok", self._handle(name, args))
+            except Exception as error:
+                answer = ("error", error)
+            _send(self.conn, answer)
+
+    def _handle(self, name: str, args: list[Any]) -> Any:
+        tray = self.tray
+        if name == "apply":
+            result = tray.apply(*args)
+            if self.late:
+                result = result._replace(events=(*self.late, *result.events))
+                self.late = []
+            return result
+        if name == "require":
+            return self.mocap.require(*args)
+        if name == "stats":
+            return {**tray.clock.stats(), "latencies": list(tray.latencies)}
+        if name in ("reset", "check_state", "state", "end_trial"):
+            self.late = []  # a late stop between trials is no trial's event
+            return getattr(tray, name)(*args)
+        raise ValueError(f"the real-time process has no request {name!r}")
+
+    def _idle(self) -> None:
+        """Kick the watchdog; stop a tray whose next command is later than the governor allowed for."""
+        from coplay.hardware.robot import RobotLost
+        from coplay.hardware.safety import safety_event
+
+        try:
+            if self.tray.moving and time.monotonic() + self.idle_interval > self.tray.hold_until:
+                self.tray.end_trial()
+                self.late.append(safety_event("command_late", "no command by the end of the frame's hold: stopped"))
+            self.robot.kick()
+        except RobotLost:
+            pass  # the next request reports it, as robot_lost

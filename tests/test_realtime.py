@@ -1,0 +1,107 @@
+"""The real-time process's loop on its own, in a thread over a real pipe, with a tray and robot that only take notes.
+
+The whole process (spawned, with the real ur_rtde and natnet clients) is tested in twin mode in test_lab_session.
+"""
+
+import multiprocessing
+import threading
+import time
+
+import pytest
+
+from coplay.hardware.real_tray import TrayFault
+from coplay.hardware.realtime import _Loop
+from coplay.physics.tray import FrameResult
+
+
+class Tray:
+    """What the loop uses of RealTray: a frame moves the tray for ``hold`` s past its end."""
+
+    def __init__(self, hold: float) -> None:
+        self.hold, self.moving, self.hold_until, self.calls = hold, False, 0.0, []
+
+    def apply(self, theta_rate, phi_rate):
+        self.calls.append("apply")
+        self.moving, self.hold_until = True, time.monotonic() + self.hold
+        return FrameResult([0.0] * 8, False, (theta_rate, phi_rate), (False, False))
+
+    def end_trial(self):
+        self.calls.append("stop")
+        self.moving = False
+
+    def reset(self, state):
+        raise TrayFault("the reset did not finish")
+
+
+class Robot:
+    def __init__(self) -> None:
+        self.kicks = 0
+
+    def kick(self):
+        self.kicks += 1
+        return True
+
+
+@pytest.fixture
+def loop():
+    session, child = multiprocessing.Pipe()
+    tray, robot = Tray(hold=0.05), Robot()
+    runner = _Loop(child, tray, robot, mocap=None, idle_interval=0.01)
+    thread = threading.Thread(target=runner.run, daemon=True)
+    thread.start()
+    yield session, tray, robot, thread
+    session.close()
+    thread.join(timeout=2)
+
+
+def ask(session, *request):
+    session.send(request)
+    assert session.poll(2.0), f"no answer to {request}"
+    return session.recv()
+
+
+@pytest.mark.timeout(20)
+def test_the_watchdog_is_kicked_while_the_session_thinks(loop):
+    session, tray, robot, _ = loop
+    time.sleep(0.2)
+    assert robot.kicks >= 8, "about every idle_interval (10 ms), with no request coming"
+
+
+@pytest.mark.timeout(20)
+def test_a_late_command_stops_the_tray_and_is_reported_with_the_next_frame(loop):
+    session, tray, robot, _ = loop
+    kind, first = ask(session, "apply", 0.5, 0.0)
+    assert kind == "ok" and first.events == ()
+    time.sleep(0.2)  # the session stalls past the frame's hold (50 ms here)
+    assert tray.calls == ["apply", "stop"], "stopped by the loop, not left to the controller's watchdog"
+    kind, second = ask(session, "apply", 0.5, 0.0)
+    assert [e["kind"] for e in second.events] == ["command_late"]
+    _, third = ask(session, "apply", 0.5, 0.0)
+    assert third.events == (), "reported once"
+
+
+@pytest.mark.timeout(20)
+def test_a_command_in_time_is_not_stopped(loop):
+    session, tray, robot, _ = loop
+    for _ in range(5):
+        ask(session, "apply", 0.5, 0.0)
+        time.sleep(0.01)
+    assert "stop" not in tray.calls
+
+
+@pytest.mark.timeout(20)
+def test_errors_come_back_as_raised_and_the_loop_goes_on(loop):
+    session, tray, robot, _ = loop
+    kind, error = ask(session, "reset", [0.0] * 8)
+    assert kind == "error" and isinstance(error, TrayFault) and "did not finish" in str(error)
+    kind, error = ask(session, "fly")
+    assert kind == "error" and "no request 'fly'" in str(error)
+    assert ask(session, "apply", 0.1, 0.1)[0] == "ok"
+
+
+@pytest.mark.timeout(20)
+def test_the_loop_ends_when_the_session_goes_away_or_says_close(loop):
+    session, tray, robot, thread = loop
+    session.close()  # the session died: the pipe's other end sees EOF, and serve() stops the robot
+    thread.join(timeout=2)
+    assert not thread.is_alive()
