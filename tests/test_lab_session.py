@@ -6,6 +6,7 @@ stand-in. Trials are shortened to 25 frames (5 s) to keep the test short.
 """
 
 import ctypes
+import gc
 import os
 import subprocess
 import sys
@@ -193,11 +194,23 @@ class GilBursts:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, twin):
-    """The other core busy and the interpreter held in 300 ms bursts while the session learns between trials:
-    the real-time process keeps the watchdog fed and every frame on its deadline."""
+def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, twin, monkeypatch):
+    """The other core busy, the interpreter held in 300 ms bursts while the session learns between trials, and a
+    full garbage collection in the middle of every trial: the real-time process keeps the watchdog fed, and
+    every frame's command arrives in time."""
     if os.geteuid() != 0:
         pytest.skip("the real-time process and the stand-ins run ahead of a CPU hog with root's priority only")
+    from partners.optitrack import OptiTrackHuman
+
+    act, collected = OptiTrackHuman.act, []
+
+    def act_and_collect(self, observation):  # what Python does by itself when enough objects have piled up
+        if len(collected) % 10 == 5:
+            gc.collect()
+        collected.append(1)
+        return act(self, observation)
+
+    monkeypatch.setattr(OptiTrackHuman, "act", act_and_collect)
     ur, motive = twin
     config = session_config(tmp_path, ur, motive)
     session = LabSession(config, tmp_path / "session", cue=Silent(), on_rest=lambda step: None, progress=False)
@@ -217,12 +230,8 @@ def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, tw
             session._trial_start, session._trial_end = trial_start, trial_end
             try:
                 history = session.run()
-            except Exception:
-                log = ur.log()
-                trips = [i for i, e in enumerate(log) if e["event"] in ("watchdog", "program_stopped")]
-                for i in trips[:1]:
-                    print("DEBUG", log[max(0, i - 15) : i + 2])
-                raise
+            except Exception as error:  # say what the controller saw last: a watchdog trip names itself there
+                raise AssertionError(f"the session failed; the controller's last events: {ur.log()[-12:]}") from error
     finally:
         hog.kill()
         hog.wait()

@@ -34,6 +34,7 @@ starve the watchdog or delay a frame's commands.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import sys
@@ -180,6 +181,10 @@ class LabSession:
             )
         self.command_gap = 1.0 / options["watchdog_hz"]
         self._warm_up()
+        # A full garbage collection over torch's half a million objects holds the interpreter for 0.3 to 0.7 s: in
+        # a trial that is a late command, and the tray stopped. Frozen objects are not collected again.
+        gc.collect()
+        gc.freeze()
         self.out.mkdir(parents=True, exist_ok=True)
         handler = lab_log(self.out / "lab.log")  # every safety event and overrun, with its time
         spec = LabSpec(calibration, maze, options.pop("host"), robot_options=options, mocap_options=dict(cfg.mocap),
@@ -193,6 +198,7 @@ class LabSession:
             logging.getLogger("coplay.lab").error("session ended: %s: %s", type(error).__name__, error)
             raise
         finally:
+            gc.unfreeze()
             logging.getLogger("coplay.lab").removeHandler(handler)
             handler.close()
 
