@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from coplay.config import MazeConfig
 from coplay.hardware.cues import Silent
 from coplay.hardware.mocap import AxisMap
 from coplay.hardware.robot import TrayMount
@@ -283,3 +284,30 @@ def test_a_controller_killed_mid_trial_ends_it_as_robot_lost_and_coplay_lab_run_
     assert last.to_pandas()["truncation_reason"].iloc[-1] == "robot_lost"
     assert [e["kind"] for e in last.entry["safety_events"]] == ["robot_lost"]
     assert "robot_lost" in (tmp_path / "out" / "lab.log").read_text()
+
+
+@pytest.mark.timeout(120)
+def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_stops_the_robot(tmp_path, twin):
+    import signal
+
+    from coplay.hardware.calibration import Calibration
+    from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
+
+    ur, motive = twin
+    config = session_config(tmp_path, ur, motive)
+    spec = LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=25), ur.host,
+                   robot_options={"watchdog_hz": 5.0, "acceleration": 20.0}, mocap_options=config.mocap,
+                   tray_options={"human_seats": ["tilt_y"], "command_gap": 0.2})  # fmt: skip
+    with RealtimeTray(spec) as tray:
+        assert tray.niceness is not None
+        tray.reset(np.array([*MazeConfig().starts[0], 0, 0, 0, 0, 0, 0]))
+        assert tray.apply(0.3, 0.0).fault is None
+        assert np.linalg.norm(ur.state()["speed"]) > 0, "the tray is turning"
+        os.kill(tray._process.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        with pytest.raises(RealtimeFailed, match="died"):
+            tray.apply(0.3, 0.0)
+    time.sleep(0.3)
+    trips = [e for e in ur.log() if e["event"] == "watchdog"]
+    assert trips and trips[0]["silent_s"] < 0.25, "the controller stopped the robot within its watchdog's period"
+    assert ur.state()["speed"] == [0.0] * 6 and time.monotonic() - killed < 5

@@ -105,3 +105,19 @@ def test_the_loop_ends_when_the_session_goes_away_or_says_close(loop):
     session.close()  # the session died: the pipe's other end sees EOF, and serve() stops the robot
     thread.join(timeout=2)
     assert not thread.is_alive()
+
+
+def test_the_errors_a_request_can_raise_come_back_whole_through_the_pipe():
+    import pickle
+
+    from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
+    from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
+
+    errors = [TrackingLost("body 2 not tracked", 2), BadMeasurement("not finite", 1), MocapFailed("dead", None)]
+    errors += [RobotStopped("protective_stop"), RobotLost("lost"), BadCommand("refused"), TrayFault("stuck")]
+    for error in errors:
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and str(back) == str(error)
+        assert getattr(back, "reason", None) == getattr(error, "reason", None)
+        assert getattr(back, "body_id", None) == getattr(error, "body_id", None)
+        assert getattr(back, "kind", None) == getattr(error, "kind", None)

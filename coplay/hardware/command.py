@@ -45,11 +45,12 @@ def _run(args: argparse.Namespace) -> int:
     session = LabSession(config, out, progress=not args.no_progress)
     print(f"coplay lab: {config.participant} in {config.human_seat}, {config.protocol} -> {out}", file=sys.stderr)
     from coplay.hardware.real_tray import TrayFault
+    from coplay.hardware.realtime import RealtimeFailed
     from coplay.hardware.robot import RobotStopped
 
     try:
         history = session.run(resume=args.resume)
-    except (TrayFault, RobotStopped) as fault:  # the robot is stopped by now; say why, without a traceback
+    except (TrayFault, RobotStopped, RealtimeFailed) as fault:  # the robot is stopped by now; say why, no traceback
         print(f"coplay lab: stopped: {fault} (log: {out / 'lab.log'})", file=sys.stderr)
         return 2
     wins = sum(bool(r["success"]) for r in history if r["kind"] == "train")

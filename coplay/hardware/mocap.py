@@ -220,6 +220,9 @@ class TrackingLost(Exception):
         self.reason = reason
         self.body_id = body_id
 
+    def __reduce__(self):  # whole, with its body, when it comes back from the real-time process
+        return type(self), (self.reason, self.body_id)
+
 
 class BadMeasurement(TrackingLost):
     """Motive sent numbers for the body that cannot be a real pose (non-finite, or absurdly far away)."""

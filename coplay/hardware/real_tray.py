@@ -225,8 +225,13 @@ class RealTray:
 
     def _frame(self, commands: tuple[float, float], events: list[dict]) -> FrameResult:
         period = self.clock.period
-        if not all(isinstance(c, int | float | np.floating) and math.isfinite(c) for c in commands):
+        try:
+            values = (float(commands[0]), float(commands[1]))
+        except (TypeError, ValueError):
+            values = (math.nan, math.nan)
+        if not (math.isfinite(values[0]) and math.isfinite(values[1])):
             return self._fault("bad_command", f"the rate commands {commands!r} are not finite numbers", events)
+        commands = values
         try:
             s, tray_pose = self._read()
         except TrackingLost as lost:

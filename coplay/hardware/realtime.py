@@ -80,7 +80,8 @@ class RealtimeTray:
     """The lab's tray, run by a child process that owns the robot and the mocap. Use it as a context manager.
 
     ``config`` is the maze as the tray plays it (the calibration's measured goal included). ``stats()`` gives the
-    frame clock's figures and every frame's latency; ``events`` the late commands the child has stopped.
+    frame clock's figures and every frame's latency; a late command that the child stopped comes back as a
+    ``command_late`` event of the next frame. ``mocap.require`` reads the child's mocap.
     """
 
     def __init__(self, spec: LabSpec, *, start_timeout: float = 60.0) -> None:
@@ -155,8 +156,12 @@ class RealtimeTray:
         process = self._process
         if process is not None and process.is_alive():
             process.kill()  # a hung child: the controller's watchdog stops the robot within its period
+        if process is not None:
+            process.join(timeout=2.0)
         code = None if process is None else process.exitcode
-        self._process = None
+        conn, self._process, self._conn = self._conn, None, None
+        if conn is not None:
+            conn.close()
         return RealtimeFailed(f"the real-time process failed: {why} (exit code {code}); the robot's watchdog stops it")
 
     def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:

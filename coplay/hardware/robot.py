@@ -38,6 +38,9 @@ class RobotStopped(RuntimeError):
         super().__init__(f"robot is stopped ({reason}); clear it on the teach pendant, coplay never unlocks it")
         self.reason = reason
 
+    def __reduce__(self):  # rebuilt from its reason when it comes back from the real-time process
+        return type(self), (self.reason,)
+
 
 class RobotLost(ConnectionError):
     """The connection to the controller is gone: its watchdog stops the robot; coplay cannot command it any more."""
