@@ -26,13 +26,18 @@ def _clip(value: float, low: float, high: float) -> float:
     return value
 
 
-def safe_rate(angle: float, rate: float, command: float, duration: float, limits: TrayLimits) -> float:
+def safe_rate(
+    angle: float, rate: float, command: float, duration: float, limits: TrayLimits, angle_high: float | None = None
+) -> float:
     """The rate command (rad/s) to hold for ``duration`` s instead of ``command``.
 
     Applied in order: the rate limit, the acceleration limit (the lag's initial
     acceleration is (command - rate) / response_time), then the angle limit,
     which wins if they conflict; a command that would cross the angle limit is
-    cut so that the axis comes to rest exactly at it.
+    cut so that the axis comes to rest exactly at it. With ``angle_high`` the
+    angle is only known to lie between ``angle`` and ``angle_high`` (a measurement
+    of uncertain age): the command is cut for both ends, and an uncertainty too
+    wide to keep both inside the limit gives a stop.
 
     Finite or stop: a non-finite ``command`` is taken as a request to stop (braked within the acceleration
     limit), and a non-finite ``angle`` or ``rate`` (the axis's state is unknown) gives 0, a stop. Every
@@ -40,13 +45,16 @@ def safe_rate(angle: float, rate: float, command: float, duration: float, limits
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"safe_rate needs a positive, finite duration (s), got {duration!r}")
-    if not (math.isfinite(angle) and math.isfinite(rate)):
+    high = angle if angle_high is None else angle_high
+    if not (math.isfinite(angle) and math.isfinite(high) and math.isfinite(rate)):
         return 0.0
     if not math.isfinite(command):
         command = 0.0
     top, tau = limits.max_rate, limits.response_time
     step = limits.max_accel * tau
     u = _clip(_clip(command, -top, top), rate - step, rate + step)
-    rest = angle + tau * rate
-    u = _clip(u, (-limits.max_angle - rest) / duration, (limits.max_angle - rest) / duration)
-    return _clip(u, -top, top)
+    low_bound = (-limits.max_angle - (min(angle, high) + tau * rate)) / duration
+    high_bound = (limits.max_angle - (max(angle, high) + tau * rate)) / duration
+    if low_bound > high_bound:
+        return 0.0
+    return _clip(_clip(u, low_bound, high_bound), -top, top)

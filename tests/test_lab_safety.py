@@ -130,6 +130,21 @@ def test_mocap_150_ms_late_without_motives_clock_keeps_the_limit_by_assuming_the
     assert worst_angle(time) > LIMIT + 0.005
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_fresher_mocap_than_assumed_with_a_reversal_held_late_keeps_the_limit(sign):
+    """Motive 5 ms behind, 150 ms assumed, and the session late by the whole hold after some frames. Carrying the
+    angle forward from the assumed time alone counts the reversal's last 145 ms twice and went to 0.128 rad on
+    this sequence; the rest point bounded over the whole interval of the measurement's age does not."""
+    sim, time, robot, _, tray = lab(delay=lambda t: 0.005, assumed_latency=0.15, angle_margin=1.0)
+    commands = [1.0] * 5 + [-0.2, -1.0, 0.5, 0.2, 1.0, -0.2]
+    late = [False] * 5 + [True, False, False, False, True, False]
+    for command, held in zip(commands, late, strict=True):
+        assert tray.apply(sign * command, sign * command).fault is None
+        if held:
+            time.sleep(tray.command_gap)  # the next command comes as late as the governor allows for
+    assert worst_angle(time) <= LIMIT + TOLERANCE
+
+
 def test_mocap_50_to_150_ms_late_keeps_the_limit():
     # A network delay that wanders between 50 and 150 ms (frames still arrive in the order they were taken).
     sim, time, robot, _, tray = lab(delay=lambda t: 0.1 + 0.05 * math.sin(2 * math.pi * t / 1.7), assumed_latency=0.15)
@@ -208,3 +223,22 @@ def test_pre_flight_refuses_a_pose_outside_the_robots_safety_limits():
     with pytest.raises(TrayFault, match="outside its safety limits"):
         tray.preflight()
     assert sent_rates(robot).size == 0, "nothing moved"
+
+
+def test_a_reset_that_waits_for_tracking_keeps_feeding_the_watchdog():
+    sim, time, robot, mocap, tray = lab()
+    calls = []
+    for name in ("kick", "send_tray_rates", "stop"):  # every call the controller hears, with its time
+        original = getattr(robot, name)
+        setattr(robot, name, lambda *args, _original=original: (calls.append(time.now()), _original(*args))[1])
+    mocap.lost.add(BALL)  # a hand placing the ball as the reset begins
+    sleep = time.sleep
+
+    def sleep_then_find_the_ball(dt):
+        sleep(dt)
+        if time.now() > 1.0:
+            mocap.lost.discard(BALL)
+
+    tray._sleep = sleep_then_find_the_ball
+    tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
+    assert calls[0] < 0.06 and np.diff(calls).max() <= 0.05 + 1e-9, "never silent longer than 50 ms"

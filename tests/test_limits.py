@@ -105,3 +105,25 @@ def test_no_sequence_of_commands_nan_and_inf_included_takes_the_axis_past_its_li
 def test_a_duration_that_is_not_a_positive_number_is_refused(duration):
     with pytest.raises(ValueError, match="duration"):
         safe_rate(0.0, 0.0, 0.5, duration, LIMITS)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(
+    angle=st.floats(-LIMITS.max_angle, LIMITS.max_angle),
+    spread=st.floats(0.0, 0.05),
+    rate=st.floats(-LIMITS.max_rate, LIMITS.max_rate),
+    command=any_float,
+    where=st.floats(0.0, 1.0),
+)
+def test_an_angle_known_only_within_an_interval_keeps_the_limit_wherever_in_it_the_axis_is(
+    angle, spread, rate, command, where
+):
+    lim, tau = LIMITS, LIMITS.response_time
+    high = angle + spread
+    assume(abs(high) <= lim.max_angle)
+    assume(abs(angle + tau * rate) <= lim.max_angle and abs(high + tau * rate) <= lim.max_angle)
+    u = safe_rate(angle, rate, command, 0.2, lim, angle_high=high)
+    true_angle = angle + where * spread  # anywhere in the interval
+    angles, _ = lag_path(true_angle, rate, u, 0.2, tau)
+    assert math.isfinite(u) and np.abs(angles).max() <= lim.max_angle + 1e-12
+    assert safe_rate(angle, rate, command, 0.2, lim, angle_high=angle) == safe_rate(angle, rate, command, 0.2, lim)

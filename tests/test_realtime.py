@@ -29,6 +29,11 @@ class Tray:
         self.calls.append("stop")
         self.moving = False
 
+    def check_between_frames(self):
+        return self.problem
+
+    problem = None
+
     def reset(self, state):
         raise TrayFault("the reset did not finish")
 
@@ -54,10 +59,12 @@ def loop():
     thread.join(timeout=2)
 
 
-def ask(session, *request):
-    session.send(request)
+def ask(session, *request, number=7):
+    session.send((number, *request))
     assert session.poll(2.0), f"no answer to {request}"
-    return session.recv()
+    answered, kind, value = session.recv()
+    assert answered == number, "the answer names its request"
+    return kind, value
 
 
 @pytest.mark.timeout(20)
@@ -121,3 +128,44 @@ def test_the_errors_a_request_can_raise_come_back_whole_through_the_pipe():
         assert getattr(back, "reason", None) == getattr(error, "reason", None)
         assert getattr(back, "body_id", None) == getattr(error, "body_id", None)
         assert getattr(back, "kind", None) == getattr(error, "kind", None)
+
+
+@pytest.mark.timeout(20)
+def test_a_tray_lost_during_the_hold_is_stopped_at_once(loop):
+    session, tray, robot, _ = loop
+    tray.hold = 5.0  # a long hold: only the watch can stop it
+    ask(session, "apply", 0.5, 0.0)
+    tray.problem = ("tracking_lost", "body 2 not tracked")
+    time.sleep(0.1)
+    assert tray.calls == ["apply", "stop"]
+    _, result = ask(session, "apply", 0.5, 0.0)
+    assert [e["kind"] for e in result.events] == ["tracking_lost"]
+
+
+def test_an_answer_to_an_interrupted_request_is_dropped():
+    from types import SimpleNamespace
+
+    from coplay.config import MazeConfig
+    from coplay.hardware.realtime import RealtimeTray
+
+    tray = RealtimeTray(SimpleNamespace(maze=MazeConfig(), tray_options={}))
+    tray._conn, child = multiprocessing.Pipe()
+    child.send((1, "ok", "the answer to an apply whose caller Ctrl-C interrupted"))
+    child.send((2, "ok", None))
+    tray._sequence = 1
+    assert tray._call("end_trial", timeout=1.0) is None
+    assert child.recv() == (2, "end_trial")
+
+
+def test_an_error_that_would_not_come_back_whole_comes_back_named():
+    from coplay.hardware.realtime import RealtimeFailed, _send
+
+    class Unreadable(Exception):  # like natnet's NatNetNetworkError: pickles, but does not unpickle
+        def __init__(self, what, multicast, error):
+            super().__init__(f"{what} socket: {error}")
+
+    session, child = multiprocessing.Pipe()
+    _send(child, 3, "error", Unreadable("Command", False, OSError("cannot assign requested address")))
+    number, kind, error = session.recv()
+    assert (number, kind) == (3, "error") and isinstance(error, RealtimeFailed)
+    assert "Unreadable: Command socket: cannot assign requested address" in str(error)

@@ -375,3 +375,26 @@ def test_the_controller_is_asked_whether_the_pose_is_within_its_safety_limits(st
         assert robot.send_tray_rates(0.1, 0.0), "the script is ready for the next command"
     asked = [e for e in standin.log() if e.get("name") == "isPoseWithinSafetyLimits"]
     assert len(asked) == 2 and asked[0]["doubles"][:6] == pytest.approx(pose, abs=1e-9), "about the TCP's pose"
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_a_controller_that_freezes_with_its_sockets_open_is_lost_within_max_silence():
+    import os
+    import signal
+
+    standin = URControllerStandIn(host=None).start()
+    try:
+        with URRobot(standin.host, TrayMount.identity(), watchdog_hz=1.0, max_silence=0.25) as robot:
+            assert robot.send_tray_rates(0.1, 0.0)
+            os.kill(standin._process.pid, signal.SIGSTOP)  # hung: its sockets open, nothing streamed
+            frozen = time.monotonic()
+            try:
+                with pytest.raises(RobotLost, match="has not changed for"):
+                    while time.monotonic() - frozen < 2.0:  # as the real-time loop kicks, every 20 ms
+                        robot.kick()  # ur_rtde alone still says it is connected, and answers True
+                        time.sleep(0.02)
+                assert time.monotonic() - frozen < 0.25 + 0.1, "within max_silence of the last state it sent"
+            finally:
+                os.kill(standin._process.pid, signal.SIGCONT)
+    finally:
+        standin.stop()

@@ -179,6 +179,14 @@ class BodyPose:
         return None if self.latency is None else self.received - self.latency
 
     @property
+    def taken(self) -> tuple[float, float]:
+        """The earliest and the latest time the cameras can have taken the frame (``time.monotonic()``): the
+        latest from Motive's exposure-to-transmit when its clock is known (the network's transit then uncounted),
+        the earliest from ``assumed_latency``, the worst case that covers the network too."""
+        latest = self.received - (self.latency or 0.0)
+        return min(latest, self.received - self.assumed_latency), latest
+
+    @property
     def measured(self) -> float:
         """When the cameras took the frame, on the ``time.monotonic()`` clock: from ``latency`` when known,
         else from ``assumed_latency`` (a worst case, so the measurement is taken to be older, not newer)."""

@@ -56,19 +56,21 @@ MAX_TILT_RATE = 5.0  # rad/s
 
 class Pose(Protocol):
     """What the tray reads of a body, with times on the monotonic clock (s): ``received`` when it arrived,
-    ``exposure`` when the cameras took it if Motive's clock says so (else None), and ``measured`` the time the
-    governor counts from: ``exposure`` when known, else the arrival less the worst delay assumed."""
+    ``exposure`` when the cameras took it if Motive's clock says so (else None), and ``taken`` the earliest and
+    the latest time the cameras can have taken it (the governor allows for all of it). ``mocap_timestamp`` is
+    Motive's own frame time (s), the estimator's clock."""
 
     position: Any
     rotation: Any
     received: float
     frame_number: int
+    mocap_timestamp: float
 
     @property
     def exposure(self) -> float | None: ...
 
     @property
-    def measured(self) -> float: ...
+    def taken(self) -> tuple[float, float]: ...
 
 
 class Mocap(Protocol):
@@ -106,9 +108,10 @@ class StateEstimator:
         Raises ``BadMeasurement``, leaving the state as it was, for a pose that is not finite or a jump from the
         last one that neither the ball nor the tray can make: one bad sample must not poison the filter.
         """
-        stamp = (tray.measured, tray.frame_number)
-        if self._last is not None and stamp[1] == self._last[1]:
-            return self.state  # the same mocap frame as before: nothing new
+        # Motive's frame time, free of the network's jitter (the arrival time where Motive gives none).
+        stamp = (tray.mocap_timestamp or tray.received, tray.frame_number)
+        if self._last is not None and (stamp[1] == self._last[1] or stamp[0] <= self._last[0]):
+            return self.state  # the same mocap frame as before, or no later: nothing new
         for name, pose in (("tray", tray), ("ball", ball)):
             if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.rotation))):
                 raise BadMeasurement(f"the {name}'s pose is not finite (frame {pose.frame_number})")
@@ -120,7 +123,7 @@ class StateEstimator:
         if not np.all(np.isfinite(values)):
             raise BadMeasurement(f"the state from frame {tray.frame_number} is not finite: {values.tolist()}")
         previous = self.state[[0, 1, 4, 5]].copy()
-        if self._last is not None and stamp[0] > self._last[0]:
+        if self._last is not None:
             dt = stamp[0] - self._last[0]
             raw = (values - previous) / dt
             if math.hypot(raw[0], raw[1]) > MAX_BALL_SPEED or np.abs(raw[2:]).max() > MAX_TILT_RATE:
@@ -211,6 +214,16 @@ class RealTray:
         frame plus ``command_gap``, so past this the tray must be stopped (``RealtimeTray``'s loop does)."""
         return (self.clock.deadline or -math.inf) + self.command_gap
 
+    def check_between_frames(self) -> tuple[str, str] | None:
+        """While the last command still moves the tray and no frame runs: (kind, detail) of a reason to stop it
+        now (tracking lost, a bad measurement, the tray past its limits), or None."""
+        try:
+            state, _ = self._read()
+        except TrackingLost as lost:
+            return lost.kind, str(lost.reason)
+        beyond = self._beyond_limits(state)
+        return None if beyond is None else ("limit_exceeded", beyond)
+
     def _stop_reason(self) -> str | None:
         return self.robot.status().stop_reason
 
@@ -242,9 +255,8 @@ class RealTray:
         beyond = self._beyond_limits(s)
         if beyond:
             return self._fault("limit_exceeded", beyond, events)
-        measured = tray_pose.measured
         try:
-            rates, sent = self._send(commands, s, period, measured)
+            rates, sent = self._send(commands, s, period, tray_pose.taken)
         except RobotStopped as stop:
             return self._fault(stop.reason, f"the robot refused the command: {stop.reason.replace('_', ' ')}", events)
         except BadCommand as bad:
@@ -263,6 +275,10 @@ class RealTray:
                 state, _ = self._read()
             except TrackingLost as lost:
                 outcome["fault"] = (lost.kind, str(lost.reason))
+                return True
+            beyond = self._beyond_limits(state)
+            if beyond:  # a prediction that was wrong (a drive slower than the limits say): stop it now
+                outcome["fault"] = ("limit_exceeded", beyond)
                 return True
             self.robot.kick()  # the controller's watchdog stops the robot if coplay goes quiet
             if captured(self.config, *state[:4]):
@@ -292,36 +308,82 @@ class RealTray:
             return f"the tray turned {yaw:.4f} rad about its normal (limit +-{self.yaw_limit}): check the mount"
         return None
 
-    def _send(self, commands: Any, s: np.ndarray, duration: float, measured: float) -> tuple[tuple[float, float], bool]:
+    def _send(
+        self, commands: Any, s: np.ndarray, duration: float, taken: tuple[float, float]
+    ) -> tuple[tuple[float, float], bool]:
         """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).
 
-        The governor's model of the drive's rate is the rate last sent, which the robot follows within
-        its short response time, not the mocap estimate, whose filter lags. The angle it starts from is the
-        measured one (taken by the cameras at ``measured``) carried forward by every rate sent since, to when
-        this command takes effect, ``command_delay`` (the robot's own) from now. The command is cut so that
-        the tray stops at the limit even if it is held ``command_gap`` longer than ``duration``.
+        The governor keeps the drive's rest point (angle + response_time x rate: where the axis stops if told
+        to) inside the limit. For the first-order drive the rest point moves at exactly the commanded rate, so
+        the rest point when this command takes effect (``command_delay`` from now) is the measured angle, plus
+        response_time x the drive's rate when the frame was taken (the lag run through the rates sent), plus
+        every rate sent since. The frame was taken somewhere in ``taken`` (earliest, latest): the command is cut
+        for every time in it. It is cut so that the tray stops at the limit even if it is held ``command_gap``
+        longer than ``duration``. The model of the drive's rate, as the governor's, is the rates sent, not the
+        mocap estimate, whose filter lags.
         """
         limits = self.config.limits
         # The command holds until the next one is sent: a frame, plus however long the partners take then.
         duration += self.command_gap
         effect = self._now() + self.command_delay
-        turned = self._turned(min(measured, effect), effect)
-        angles = [s[4 + k] + turned[k] for k in range(2)]
-        rates = tuple(float(safe_rate(angles[k], self._rates[k], commands[k], duration, limits)) for k in range(2))
-        sent = self.robot.send_tray_rates(*rates, float(s[4]), float(s[5]))
-        self._follow(rates if sent else (0.0, 0.0), effect)
-        return rates, sent
+        earliest, latest = min(taken[0], effect), min(taken[1], effect)
+        tau = limits.response_time
+        rates = []
+        for k in range(2):
+            low, high = self._rest_offsets(k, earliest, latest, effect)
+            # safe_rate adds tau x the rate it is given (the last sent) to the angle: take it off here.
+            base = float(s[4 + k]) - tau * self._rates[k]
+            rates.append(float(safe_rate(base + low, self._rates[k], commands[k], duration, limits, base + high)))
+        sent = self.robot.send_tray_rates(rates[0], rates[1], float(s[4]), float(s[5]))
+        self._follow((rates[0], rates[1]) if sent else (0.0, 0.0), effect)
+        return (rates[0], rates[1]), sent
 
-    def _turned(self, since: float, until: float) -> tuple[float, float]:
-        """How far each axis turned from ``since`` to ``until`` at the rates sent (each from when it took effect)."""
-        turned = [0.0, 0.0]
+    def _rest_offsets(self, axis: int, earliest: float, latest: float, effect: float) -> tuple[float, float]:
+        """The least and the most the axis's rest point at ``effect`` can be past an angle measured at a time
+        between ``earliest`` and ``latest``: response_time x the drive's rate then, plus every rate sent since.
+
+        Its derivative in the measurement's time is minus the drive's rate, so its extremes over the interval
+        are at the ends and where the drive's rate crosses zero.
+        """
+        tau = self.config.limits.response_time
+        times = {earliest, latest}
+        for start, end, rate_at_start, command in self._segments(axis):
+            if command != 0.0 and rate_at_start * command < 0.0:  # the lag crosses zero in this segment
+                crossing = start + tau * math.log(1.0 - rate_at_start / command)
+                if max(start, earliest) < crossing < min(end, latest):
+                    times.add(crossing)
+            if earliest < start < latest:
+                times.add(start)
+        values = [tau * self._drive_rate(axis, t) + self._sent_since(axis, t, effect) for t in times]
+        return min(values), max(values)
+
+    def _segments(self, axis: int) -> list[tuple[float, float, float, float]]:
+        """The rates sent as (start, end, the drive's rate at the start, rate commanded), oldest first: the drive
+        follows each command as the first-order lag of the limits, from when it took effect."""
+        tau = self.config.limits.response_time
+        segments, rate = [], self._history[0][1][axis]  # long before: settled at what was sent then
         ends = [start for start, _ in self._history[1:]] + [math.inf]
-        for (start, rates), end in zip(self._history, ends, strict=True):
+        for (start, commanded), end in zip(self._history, ends, strict=True):
+            segments.append((start, end, rate, commanded[axis]))
+            if end < math.inf:
+                rate = commanded[axis] + (rate - commanded[axis]) * math.exp(-(end - start) / tau)
+        return segments
+
+    def _drive_rate(self, axis: int, t: float) -> float:
+        tau = self.config.limits.response_time
+        for start, end, rate, command in self._segments(axis):
+            if t < end:
+                return command if start == -math.inf else command + (rate - command) * math.exp(-(t - start) / tau)
+        return 0.0
+
+    def _sent_since(self, axis: int, since: float, until: float) -> float:
+        """How far the rates sent turn the axis from ``since`` to ``until`` (each from when it took effect)."""
+        turned = 0.0
+        for start, end, _, command in self._segments(axis):
             overlap = min(end, until) - max(start, since)
             if overlap > 0:
-                turned[0] += rates[0] * overlap
-                turned[1] += rates[1] * overlap
-        return turned[0], turned[1]
+                turned += command * overlap
+        return turned
 
     def _follow(self, rates: tuple[float, float], effect: float) -> None:
         """The drive follows ``rates`` from ``effect`` on; history older than any usable measurement is dropped."""
@@ -370,6 +432,9 @@ class RealTray:
             return self._roll_to(state)
         except RobotLost as lost:
             raise TrayFault(f"while resetting, {lost}") from None
+        except TrackingLost as lost:  # as the tray levelled at the end: it is stopped by then
+            self._stop()
+            raise TrayFault(f"{lost.kind.replace('_', ' ')} while resetting: {lost.reason}") from None
 
     def _roll_to(self, state: np.ndarray) -> np.ndarray:
         self.estimator.reset()
@@ -411,7 +476,17 @@ class RealTray:
                 if self._now() - began > self.reset_timeout:
                     detail = f"tracking did not come back within {self.reset_timeout} s: {lost.reason}"
                     raise TrayFault(detail) from None
-            self._sleep(self.reset_period)
+            self._pause(self.reset_period)
+
+    def _pause(self, seconds: float) -> None:
+        """Wait with the tray stopped, feeding the watchdog every 50 ms: nothing else is sent meanwhile."""
+        end = self._now() + seconds
+        while True:
+            self.robot.kick()
+            left = end - self._now()
+            if left <= 0:
+                return
+            self._sleep(min(left, 0.05))
 
     def _route(self, ball: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
         """Waypoints from ``ball`` to ``target`` that no wall blocks: via the opening if the diagonal parts them."""
@@ -438,7 +513,8 @@ class RealTray:
             s = self.estimator.state
             raise TrayFault(
                 f"the reset did not finish within {self.reset_timeout} s (ball at ({s[0]:.3f}, {s[1]:.3f}), "
-                f"moving {math.hypot(s[2], s[3]):.3f} m/s)"
+                f"moving {math.hypot(s[2], s[3]):.3f} m/s, tray at ({s[4]:.3f}, {s[5]:.3f}) rad, asked for "
+                f"({angles[0]:.3f}, {angles[1]:.3f}))"
             )
         try:
             s, pose = self._read()
@@ -454,7 +530,7 @@ class RealTray:
             raise TrayFault(f"while resetting, {beyond}: check the calibration and the robot's mount")
         try:
             commands = rates if rates is not None else [5.0 * (angles[k] - s[4 + k]) for k in range(2)]
-            _, sent = self._send(commands, s, self.reset_period, pose.measured)
+            _, sent = self._send(commands, s, self.reset_period, pose.taken)
             if not sent:
                 self._stop()
                 raise TrayFault("the robot refused a reset command (its program is not running: a watchdog trip?)")
@@ -497,6 +573,9 @@ class RealTray:
             self._stop()
         except RobotLost as lost:
             raise TrayFault(f"pre-flight: {lost}") from None
+        except TrackingLost as lost:
+            self._stop()
+            raise TrayFault(f"pre-flight: {lost.kind.replace('_', ' ')}: {lost.reason}") from None
 
     def _jog(self, rates: tuple[float, float], seconds: float) -> np.ndarray:
         """Command ``rates`` (rad/s) for ``seconds``, open loop (the governor still cuts them); the state then."""
@@ -505,7 +584,7 @@ class RealTray:
         while self._now() - began < seconds - 1e-9:
             self._reset_step((0.0, 0.0), rates=rates)
         self._stop()
-        self._sleep(0.1)  # the drive comes to rest
+        self._pause(0.1)  # the drive comes to rest
         return self._read()[0]
 
     def end_trial(self) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import pickle
 import signal
 import time
 from dataclasses import dataclass, field
@@ -91,6 +92,8 @@ class RealtimeTray:
         self.niceness: int | None = None  # the child's scheduling priority once started (negative: ahead of others)
         self._process: Any = None
         self._conn: Any = None
+        self._sequence = 0  # each request's number: an answer to an earlier, interrupted one is dropped
+        self._failure: RealtimeFailed | None = None  # why the child is gone, for every later request
 
     # -- the child's life ----------------------------------------------------------------------------------------
     def start(self) -> RealtimeTray:
@@ -100,8 +103,15 @@ class RealtimeTray:
         context = multiprocessing.get_context("spawn")  # not fork: the session's threads (torch, natnet) stay here
         self._conn, child = context.Pipe()
         self._process = context.Process(target=serve, args=(child, self.spec), name="coplay-realtime", daemon=True)
-        self._process.start()
-        child.close()
+        try:
+            self._process.start()
+        except BaseException:
+            self._process = None
+            self._conn.close()
+            self._conn = None
+            raise
+        finally:
+            child.close()
         try:
             ready = self._answer("start", self.start_timeout)
             self.config, self.niceness = ready["config"], ready["nice"]
@@ -117,10 +127,13 @@ class RealtimeTray:
         if process is None:
             return
         with contextlib.suppress(OSError, EOFError, ValueError):
-            conn.send(("close",))
-        process.join(timeout=10.0)  # URRobot.close takes about 2 s
+            conn.send((-1, "close"))
+        process.join(timeout=1.0)
+        if process.is_alive():  # busy with a request (a reset): SIGTERM ends it there, and stops the robot
+            process.terminate()
+            process.join(timeout=10.0)  # URRobot.close takes about 2 s
         if process.is_alive():
-            process.kill()
+            process.kill()  # the controller's watchdog stops the robot
             process.join(timeout=5.0)
         conn.close()
 
@@ -133,21 +146,29 @@ class RealtimeTray:
     # -- requests ------------------------------------------------------------------------------------------------
     def _call(self, name: str, *args: Any, timeout: float) -> Any:
         if self._conn is None:
-            raise RealtimeFailed("the real-time process is not running (use start() or a with block)")
+            raise self._failure or RealtimeFailed("the real-time process is not running (use start() or a with block)")
+        self._sequence += 1
         try:
-            self._conn.send((name, *args))
+            self._conn.send((self._sequence, name, *args))
         except (OSError, ValueError) as error:
             raise self._failed(f"could not send {name!r} to it ({error})") from None
-        return self._answer(name, timeout + ANSWER_MARGIN)
+        return self._answer(name, timeout + ANSWER_MARGIN, self._sequence)
 
-    def _answer(self, name: str, timeout: float) -> Any:
-        try:
-            ready = self._conn.poll(timeout)
-            if not ready:
-                raise self._failed(f"it did not answer {name!r} within {timeout:.1f} s")
-            kind, value = self._conn.recv()
-        except (EOFError, OSError):
-            raise self._failed(f"it died while doing {name!r}") from None
+    def _answer(self, name: str, timeout: float, sequence: int = 0) -> Any:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                if not self._conn.poll(max(0.0, deadline - time.monotonic())):
+                    raise self._failed(f"it did not answer {name!r} within {timeout:.1f} s")
+                number, kind, value = self._conn.recv()
+            except (EOFError, OSError):
+                raise self._failed(f"it died while doing {name!r}") from None
+            except Exception as error:  # an answer that does not unpickle here
+                raise self._failed(
+                    f"its answer to {name!r} could not be read ({type(error).__name__}: {error})"
+                ) from None
+            if number == sequence:
+                break  # else: the answer to a request whose caller was interrupted (Ctrl-C): dropped
         if kind == "error":
             raise value
         return value
@@ -162,10 +183,14 @@ class RealtimeTray:
         conn, self._process, self._conn = self._conn, None, None
         if conn is not None:
             conn.close()
-        return RealtimeFailed(f"the real-time process failed: {why} (exit code {code}); the robot's watchdog stops it")
+        self._failure = RealtimeFailed(
+            f"the real-time process failed: {why} (exit code {code}); the robot's watchdog stops it"
+        )
+        return self._failure
 
     def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
-        return self._call("apply", float(theta_rate), float(phi_rate), timeout=self.config.frame_duration)
+        # As given: RealTray makes a command that is not a finite number its bad_command.
+        return self._call("apply", theta_rate, phi_rate, timeout=self.config.frame_duration)
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         reset_timeout = float(self.spec.tray_options.get("reset_timeout", 30.0))
@@ -178,6 +203,8 @@ class RealtimeTray:
         return self._call("state", timeout=0.0)
 
     def end_trial(self) -> None:
+        if self._conn is None:
+            return  # the child is gone (its failure was raised already): the controller's watchdog stopped the robot
         self._call("end_trial", timeout=0.0)
 
     def stats(self) -> dict[str, Any]:
@@ -191,6 +218,7 @@ class RealtimeTray:
 def serve(conn: Any, spec: LabSpec) -> None:
     """The real-time process: build the lab, say ready, answer requests, keep the watchdog and the hold."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the session's; it tells this process through the pipe
+    signal.signal(signal.SIGTERM, _exit_now)  # a close() that finds it busy, or the OS: stop the robot on the way out
     from coplay.hardware.safety import lab_log, log
 
     if spec.log_file is not None:
@@ -203,35 +231,47 @@ def serve(conn: Any, spec: LabSpec) -> None:
     from coplay.hardware.real_tray import RealTray
     from coplay.hardware.robot import TrayMount, URRobot
 
-    calibration = spec.calibration
-    axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
-    mocap = OptiTrackMocap(**spec.mocap_options, axes=axes)
-    robot = URRobot(spec.robot_host, TrayMount.from_dict(calibration.mount), limits=spec.maze.limits,
-                    **spec.robot_options)  # fmt: skip
+    calibration, robot, mocap = spec.calibration, None, None
     try:
         try:
+            axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
+            mocap = OptiTrackMocap(**spec.mocap_options, axes=axes)
+            robot = URRobot(spec.robot_host, TrayMount.from_dict(calibration.mount), limits=spec.maze.limits,
+                            **spec.robot_options)  # fmt: skip
             mocap.start()  # before the robot: its watchdog is armed the moment it connects
             robot.connect()
             tray = RealTray(robot, mocap, calibration, config=spec.maze, **spec.tray_options)
             tray.preflight()
         except Exception as error:
-            _send(conn, ("error", error))
+            _send(conn, 0, "error", error)
             return
-        _send(conn, ("ok", {"config": tray.config, "nice": os.nice(0)}))
+        _send(conn, 0, "ok", {"config": tray.config, "nice": os.nice(0)})
         _Loop(conn, tray, robot, mocap, spec.idle_interval).run()
     finally:
-        robot.close()
-        mocap.close()
+        if robot is not None:
+            robot.close()
+        if mocap is not None:
+            mocap.close()
         conn.close()
 
 
-def _send(conn: Any, message: tuple[str, Any]) -> None:
+def _exit_now(signum: int, frame: Any) -> None:
+    raise SystemExit(f"the real-time process got signal {signum}")
+
+
+def _send(conn: Any, number: int, kind: str, value: Any) -> None:
+    """Answer request ``number``; an error that would not come back whole becomes a RealtimeFailed naming it."""
+    if kind == "error":
+        try:
+            pickle.loads(pickle.dumps(value))
+        except Exception:
+            value = RealtimeFailed(f"{type(value).__name__}: {value}")
     try:
-        conn.send(message)
+        conn.send((number, kind, value))
     except Exception as error:  # an answer that does not pickle must not kill the loop: say so instead
         if isinstance(error, OSError | EOFError):
             raise
-        conn.send(("error", RealtimeFailed(f"could not send the answer {message[1]!r}: {error}")))
+        conn.send((number, "error", RealtimeFailed(f"could not send the answer {value!r}: {error}")))
 
 
 class _Loop:
@@ -240,26 +280,27 @@ class _Loop:
     def __init__(self, conn: Any, tray: Any, robot: Any, mocap: Any, idle_interval: float) -> None:
         self.conn, self.tray, self.robot, self.mocap = conn, tray, robot, mocap
         self.idle_interval = idle_interval
-        self.late: list[dict] = []  # command_late events not yet handed back with a frame
+        self.late: list[dict] = []  # events of stops between frames, not yet handed back with a frame
+        self._idled = time.monotonic()
 
     def run(self) -> None:
         while True:
             try:
-                ready = self.conn.poll(self.idle_interval)
+                ready = self.conn.poll(max(0.0, self._idled + self.idle_interval - time.monotonic()))
                 request = self.conn.recv() if ready else None
             except (EOFError, OSError):
                 return  # the session is gone: stop (the finally in serve)
-            if request is None:
+            if request is not None:
+                number, name, *args = request
+                if name == "close":
+                    return
+                try:
+                    answer = ("ok", self._handle(name, args))
+                except Exception as error:
+                    answer = ("error", error)
+                _send(self.conn, number, *answer)
+            if time.monotonic() >= self._idled + self.idle_interval:  # however often requests come
                 self._idle()
-                continue
-            name, *args = request
-            if name == "close":
-                return
-            try:
-                answer = ("ok", self._handle(name, args))
-            except Exception as error:
-                answer = ("error", error)
-            _send(self.conn, answer)
 
     def _handle(self, name: str, args: list[Any]) -> Any:
         tray = self.tray
@@ -279,14 +320,22 @@ class _Loop:
         raise ValueError(f"the real-time process has no request {name!r}")
 
     def _idle(self) -> None:
-        """Kick the watchdog; stop a tray whose next command is later than the governor allowed for."""
+        """Kick the watchdog; watch a tray that still moves, and stop it if it is lost, past its limits, or its
+        next command is later than the governor allowed for."""
         from coplay.hardware.robot import RobotLost
-        from coplay.hardware.safety import safety_event
+        from coplay.hardware.safety import log, safety_event
 
+        self._idled = time.monotonic()
         try:
-            if self.tray.moving and time.monotonic() + self.idle_interval > self.tray.hold_until:
-                self.tray.end_trial()
-                self.late.append(safety_event("command_late", "no command by the end of the frame's hold: stopped"))
+            if self.tray.moving:
+                problem = self.tray.check_between_frames()
+                if problem is None and self._idled + self.idle_interval > self.tray.hold_until:
+                    problem = ("command_late", "no command by the end of the frame's hold: stopped")
+                if problem is not None:
+                    self.tray.end_trial()
+                    self.late.append(safety_event(*problem))
             self.robot.kick()
         except RobotLost:
             pass  # the next request reports it, as robot_lost
+        except Exception:  # the loop must go on answering; lab.log says what went wrong
+            log.exception("the real-time process's idle duties failed")

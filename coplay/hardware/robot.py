@@ -137,7 +137,8 @@ class URRobot:
     least rate at which the controller must hear from us before it stops the program (and the robot).
     ``acceleration`` and ``command_time``: speedL's ``a`` (m/s^2, also used for rad/s^2) and ``t``.
     ``connect_timeout``: how long each of the controller's three ports may take to answer before connect() gives
-    up (s). ``limits``: the tray's limits; a command past them (or not finite) is refused.
+    up (s). ``max_silence``: how long the controller's state may stand still (it streams at 125 or 500 Hz)
+    before the link counts as lost (s). ``limits``: the tray's limits; a command past them (or not finite) is refused.
     """
 
     def __init__(
@@ -151,6 +152,7 @@ class URRobot:
         command_time: float = 0.0,
         connect_timeout: float = 2.0,
         limits: TrayLimits | None = None,
+        max_silence: float = 0.25,
     ):
         if mount is None:
             raise TypeError("URRobot needs the calibrated TrayMount (TrayMount.identity() only for tests)")
@@ -161,8 +163,10 @@ class URRobot:
         self.acceleration, self.command_time = acceleration, command_time
         self.connect_timeout = connect_timeout
         self.limits = limits or TrayLimits()
+        self.max_silence = max_silence
         self._control = None
         self._receive = None
+        self._stamp: tuple[float, float] | None = None  # (the controller's last timestamp, when it changed here)
 
     # ---- connection
     @property
@@ -236,6 +240,7 @@ class URRobot:
         """
         control, receive = self._control, self._receive
         self._control = self._receive = None
+        self._stamp = None
         steps = []
         if control is not None:
             steps = [control.speedStop, control.stopScript] if _alive(control) else []
@@ -262,11 +267,24 @@ class URRobot:
 
     # ---- commands
     def _require(self) -> None:
-        """Check the link: on a dead one ur_rtde would answer True (kick) or hang (speedStop)."""
+        """Check the link: on a dead one ur_rtde would answer True (kick) or hang (speedStop).
+
+        ur_rtde can go on saying it is connected to a controller that has died or hangs (its sockets are still
+        open): the controller's clock, which every state it streams carries, must also have moved within
+        ``max_silence``.
+        """
         if not self.connected:
             raise RuntimeError("URRobot is not connected (use connect() or a with block)")
         if not (_alive(self._control) and _alive(self._receive)):
             raise RobotLost(f"lost the connection to the UR controller at {self.host}")
+        stamp, now = float(self._receive.getTimestamp()), time.monotonic()
+        if self._stamp is None or stamp != self._stamp[0]:
+            self._stamp = (stamp, now)
+        elif now - self._stamp[1] > self.max_silence:
+            raise RobotLost(
+                f"lost the connection to the UR controller at {self.host}: its state has not changed for "
+                f"{now - self._stamp[1]:.2f} s (it streams every 8 ms or faster)"
+            )
 
     def send_tray_rates(self, theta_rate: float, phi_rate: float, theta: float = 0.0, phi: float = 0.0) -> bool:
         """Turn the tray at these rates (rad/s) until the next call; this also feeds the watchdog.

@@ -108,7 +108,11 @@ class Pose:
         return self.received  # simulated mocap: the frame is taken as it arrives
 
     @property
-    def measured(self) -> float:
+    def taken(self) -> tuple[float, float]:
+        return self.received, self.received
+
+    @property
+    def mocap_timestamp(self) -> float:
         return self.received
 
 
@@ -179,11 +183,11 @@ class DelayedMocap(FakeMocap):
             raise TrackingLost(f"body {body_id} not tracked")
         t = self.time.now()
         taken = t - self.delay(t)
-        poses = next((p for at, p in reversed(self.time.history) if at <= taken), None) or self.lab.poses()
+        at, poses = next(((at, p) for at, p in reversed(self.time.history) if at <= taken), (0.0, self.lab.poses()))
         position, rotation = poses[body_id]
         if body_id in self.bad:  # one NaN sample, as a mocap that does not check would pass it on
             self.bad.discard(body_id)
             position = np.full(3, np.nan)
-        frame = int(t * self.rate)
-        return BodyPose(body_id, position, rotation, True, frame, frame / self.rate, taken,
+        frame = round(at * self.rate)  # the frame the cameras took at ``at``, stamped by Motive with that time
+        return BodyPose(body_id, position, rotation, True, frame, t, at,
                         assumed_latency=self.assumed_latency)  # fmt: skip
