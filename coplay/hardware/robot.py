@@ -203,7 +203,7 @@ class URRobot:
         return self
 
     def _probe(self) -> None:
-        """Fail fast and clearly, within about 3 x ``connect_timeout`` in all.
+        """Fail fast and clearly, within 6 x ``connect_timeout`` at the most (a connect and up to two reads a port).
 
         ur_rtde's constructors wait without limit for a controller that accepts a connection and then says nothing
         (and hold the interpreter while they do), so each port must first show it is a UR controller's: the
