@@ -13,10 +13,12 @@ angle that is not finite or is past the tray's limits, whatever the governor ups
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -300,14 +302,26 @@ class URRobot:
             twist = self.mount.tcp_speed(theta_rate, phi_rate, theta, phi).tolist()
             if not all(math.isfinite(v) for v in twist):
                 problem = f"the twist {twist} is not finite"
-        if problem is not None:
-            self._control.speedStop()
-            raise BadCommand(f"refused to send the tray command: {problem}; the robot was told to stop")
-        self._raise_if_stopped()
-        ok = self._control.speedL(twist, self.acceleration, self.command_time)
-        if not ok:
+        with self._link():
+            if problem is not None:
+                self._control.speedStop()
+                raise BadCommand(f"refused to send the tray command: {problem}; the robot was told to stop")
             self._raise_if_stopped()
-        return bool(ok)
+            ok = self._control.speedL(twist, self.acceleration, self.command_time)
+            if not ok:
+                self._raise_if_stopped()
+            return bool(ok)
+
+    @contextlib.contextmanager
+    def _link(self) -> Iterator[None]:
+        """ur_rtde's own errors on a link that broke during a call (it tries to reconnect, and raises a
+        RuntimeError when that times out) are RobotLost: the controller's watchdog has stopped the robot."""
+        try:
+            yield
+        except (RobotStopped, BadCommand):
+            raise
+        except RuntimeError as error:
+            raise RobotLost(f"lost the connection to the UR controller at {self.host} ({error})") from error
 
     def _bad_command(self, theta_rate: float, phi_rate: float, theta: float, phi: float) -> str | None:
         """What is wrong with a command, or None. Comparisons written so that NaN fails them."""
@@ -327,20 +341,27 @@ class URRobot:
     def pose_within_safety_limits(self) -> bool:
         """Whether the controller's safety configuration allows the TCP's pose now (``isPoseWithinSafetyLimits``)."""
         self._require()
-        return bool(self._control.isPoseWithinSafetyLimits(list(self._receive.getActualTCPPose())))
+        with self._link():
+            return bool(self._control.isPoseWithinSafetyLimits(list(self._receive.getActualTCPPose())))
 
     def kick(self) -> bool:
         """Feed the watchdog without moving (while the run is paused but coplay is alive)."""
         self._require()
-        return bool(self._control.kickWatchdog())
+        with self._link():
+            return bool(self._control.kickWatchdog())
 
     def stop(self) -> bool:
         """Decelerate the tray to rest (speedStop); the control script keeps running."""
         self._require()
-        return bool(self._control.speedStop())
+        with self._link():
+            return bool(self._control.speedStop())
 
     def status(self) -> RobotStatus:
         self._require()  # a lost connection leaves the last state in place: never report it as current
+        with self._link():
+            return self._status()
+
+    def _status(self) -> RobotStatus:
         return RobotStatus(
             tcp_pose=np.array(self._receive.getActualTCPPose()),
             tcp_speed=np.array(self._receive.getActualTCPSpeed()),
