@@ -242,3 +242,14 @@ def test_a_reset_that_waits_for_tracking_keeps_feeding_the_watchdog():
     tray._sleep = sleep_then_find_the_ball
     tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
     assert calls[0] < 0.06 and np.diff(calls).max() <= 0.05 + 1e-9, "never silent longer than 50 ms"
+
+
+def test_a_reset_plans_again_when_the_ball_rolls_across_the_diagonal_on_its_own():
+    """The tray stays at the tilt a trial ended at, so the ball may still roll as the reset begins: one that
+    crosses the diagonal through the opening after the route was planned is routed back, not pushed into a wall."""
+    sim, time, robot, mocap, tray = lab(start=(-0.03, 0.03))  # in the start triangle, at the opening
+    sim.tray.data.qpos[:2] = (0.1, 0.1)  # left tilted to roll it into the goal triangle: +phi to +x, +theta to -y
+    time.sleep(0.3)
+    corner = np.array([*MazeConfig().starts[1], 0, 0, 0, 0, 0, 0])  # a start corner, back across the diagonal
+    tray.reset(corner)
+    assert np.hypot(*(sim.truth()[:2] - corner[:2])) < 0.03

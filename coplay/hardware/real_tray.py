@@ -442,12 +442,17 @@ class RealTray:
         began = self._now()
         self._wait_for_tracking(began)  # a body hidden as the reset begins (a hand placing the ball) may come back
         s = self._reset_step((0.0, 0.0))
-        for waypoint in self._route(s[:2], target):
-            while True:
-                error = waypoint - s[:2]
-                if np.hypot(*error) < 0.015 and np.hypot(s[2], s[3]) < 0.05:
-                    break
-                s = self._reset_step(self._steer(error, s[2:4]), began)
+        route, side = self._route(s[:2], target), np.sign(s[1] - s[0])
+        while route:
+            error = route[0] - s[:2]
+            if np.hypot(*error) < 0.015 and np.hypot(s[2], s[3]) < 0.05:
+                route.pop(0)
+                continue
+            s = self._reset_step(self._steer(error, s[2:4]), began)
+            if np.sign(s[1] - s[0]) != side:
+                # The ball crossed the diagonal, on the route or on its own (still rolling from the tilt the trial
+                # ended at): plan again from where it is, or the reset pushes it into the wall for good.
+                route, side = self._route(s[:2], target), np.sign(s[1] - s[0])
         tilt = self.config.limits.max_angle
         corner = any(np.hypot(*(target - start)) < 1e-3 for start in self.config.starts)
         press = (-math.copysign(tilt, target[1]), math.copysign(tilt, target[0]))  # +phi rolls to +x, +theta to -y
