@@ -2,7 +2,7 @@
 
 Every number the simulation honours lives here, in SI units (m, kg, s, rad),
 so another layout or another lab is a new ``MazeConfig``, not new code.
-Defaults are the paper's values (see SPEC.md); ``PRESETS`` names variants.
+Defaults are the paper's values (see docs/spec.md); ``PRESETS`` names variants.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Two seats, one per tray axis: ``tilt_x`` commands theta (rotation about the
 tray's x axis; the robot's agent in the paper), ``tilt_y`` commands phi (about
 y; the human). Both observe the full state and share the reward. The rules
-(SPEC.md, "The game") live here; what moves the tray is a ``Tray`` backend.
+(docs/spec.md, "The game") live here; what moves the tray is a ``Tray`` backend.
 """
 
 from __future__ import annotations

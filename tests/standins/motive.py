@@ -20,7 +20,7 @@ command socket, from the server's sockets or from another local address: truncat
 or foreign packets for the client to refuse.
 
 It can also replay recorded packets (``recorded_packets()``: the real Motive 2.1 FRAMEOFDATA packets in
-``shared/data/natnet``) verbatim, cycling through them; those are NatNet 3.0, so serve them as (3, 0).
+``tests/data/natnet``) verbatim, cycling through them; those are NatNet 3.0, so serve them as (3, 0).
 Verbatim means their frame numbers start over with each cycle: a client that drops frames no newer than its
 latest serves only the first cycle.
 
