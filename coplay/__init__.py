@@ -1,11 +1,10 @@
 """coplay: the collaborative maze of "Real-World Human-Robot Collaborative RL", as software."""
 
 import coplay._gl  # noqa: F401  (must run before mujoco is imported)
+from coplay._version import __version__
 from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
 from coplay.env import SEATS, MazeEnv, parallel_env
 from coplay.single_seat import SingleSeatEnv
-
-__version__ = "0.1.0"
 
 __all__ = [
     "PRESETS",

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv
-from partners.base import Partner, PartnerBase, step_info
+from coplay.partner import Partner, PartnerBase, SeatInfo, StepInfo, Transition, step_info
 
 if TYPE_CHECKING:
     from coplay.recording import Recorder
@@ -192,15 +192,15 @@ def _frame(
 
 def transition(
     seat: str,
-    obs: dict,
-    actions: dict,
-    rewards: dict,
-    next_obs: dict,
-    terminations: dict,
-    truncations: dict,
-    infos: dict,
-    partner_info: dict | None = None,
-) -> dict:
+    obs: Mapping[str, np.ndarray],
+    actions: Mapping[str, np.ndarray],
+    rewards: Mapping[str, float],
+    next_obs: Mapping[str, np.ndarray],
+    terminations: Mapping[str, bool],
+    truncations: Mapping[str, bool],
+    infos: Mapping[str, SeatInfo],
+    partner_info: StepInfo | None = None,
+) -> Transition:
     """What a partner's ``observe`` gets: one seat's share of a step of the parallel env."""
     return {
         "seat": seat,

@@ -162,7 +162,7 @@ class Recorder:
         append: bool = False,
         durable: bool = False,
     ) -> None:
-        from coplay import __version__
+        from coplay._version import __version__
 
         self.directory = Path(directory)
         self.durable = durable

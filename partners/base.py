@@ -1,57 +1,15 @@
-"""The Partner protocol: whatever fills one seat of the maze."""
+"""The simplest partners, and the Partner protocol's names where partners have always found them.
+
+The protocol itself lives in ``coplay.partner`` (the play layer), so the play loop needs no partner.
+"""
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
-
 import numpy as np
 
+from coplay.partner import Partner, PartnerBase, step_info
 
-@runtime_checkable
-class Partner(Protocol):
-    """Fills one seat: reset at a trial's start, maps an observation to an action.
-
-    ``act`` gets the seat's observation (8 floats, SI units, see
-    ``coplay.physics.STATE_NAMES``) and returns an array of shape (1,) in
-    [-1, 1]. ``observe`` sees each of the seat's transitions; learning
-    partners learn from it, the rest keep the no-op default.
-
-    Two optional hooks, with defaults in ``PartnerBase`` and used where
-    present: ``step_info()`` says what the last ``act`` wants recorded
-    (``intent``, the target angle in rad of a human or human model, and flags
-    such as a replay running out), and ``describe()`` names the partner's
-    kind and parameters for a recording's manifest.
-    """
-
-    name: str
-
-    def reset(self, seat: str, *, seed: int | None = None) -> None: ...
-
-    def act(self, observation: np.ndarray) -> np.ndarray: ...
-
-    def observe(self, transition: dict[str, Any]) -> None:
-        return None
-
-
-def step_info(partner: Any) -> dict[str, Any]:
-    """The partner's ``step_info()``, or nothing for a partner without the hook."""
-    hook = getattr(partner, "step_info", None)
-    return hook() if callable(hook) else {}
-
-
-class PartnerBase:
-    """Defaults for the optional parts of the protocol: no learning, nothing to record."""
-
-    name = "partner"
-
-    def observe(self, transition: dict[str, Any]) -> None:
-        return None
-
-    def step_info(self) -> dict[str, Any]:
-        return {}
-
-    def describe(self) -> dict[str, Any]:
-        return {"kind": type(self).__name__.lower(), "name": self.name}
+__all__ = ["Partner", "PartnerBase", "Random", "Zero", "step_info"]
 
 
 class Zero(PartnerBase):

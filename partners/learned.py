@@ -1,18 +1,19 @@
-"""LearnedPartner: a trained SAC agent from its checkpoint, frozen, acting with its mean action."""
+"""LearnedPartner: a trained SAC agent from its agent file, frozen, acting with its mean action.
+
+It reads the file through ``partners.agent_file`` and never imports the trainers.
+"""
 
 from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-from partners.base import PartnerBase
-from trainers.checkpoint import CheckpointError, load_checkpoint
-from trainers.networks import make_actor
-from trainers.sac import check_observation
+from coplay.partner import PartnerBase, PartnerDescription, check_observation
+from partners.actor import make_actor
+from partners.agent_file import CheckpointError, read_agent_file
 
 
 class LearnedPartner(PartnerBase):
@@ -20,13 +21,15 @@ class LearnedPartner(PartnerBase):
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        data = load_checkpoint(self.path)
-        self.seat = data["seat"]
-        self.config = data["sac_config"]
-        self.scales = np.asarray(data["observation_scales"], dtype=np.float32)
-        self.actor = make_actor(self.config)
+        agent = read_agent_file(self.path)
+        self.seat = agent.seat
+        self.shape = agent.shape
+        self.scales = np.asarray(agent.observation_scales, dtype=np.float32)
+        if self.scales.shape != (8,) or not np.isfinite(self.scales).all() or not (self.scales > 0).all():
+            raise CheckpointError(f"{self.path}: the observation scales are not 8 positive numbers: {self.scales}")
+        self.actor = make_actor(self.shape)
         try:
-            self.actor.load_state_dict(data["actor"])
+            self.actor.load_state_dict(agent.actor)
         except RuntimeError as error:
             raise CheckpointError(f"{self.path}: the actor's weights do not fit its networks: {error}") from None
         self.name = f"learned:{self.path.name}"
@@ -47,5 +50,5 @@ class LearnedPartner(PartnerBase):
     def act(self, observation: np.ndarray) -> np.ndarray:
         return self.actions(check_observation(observation, self.name)[None])[0]
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         return {"kind": "learned", "name": self.name, "seat": self.seat, "path": str(self.path), "sha256": self._sha256}

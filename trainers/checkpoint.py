@@ -7,28 +7,44 @@ config and the observation scales, the actor's weights on their own (what
 ``partners.LearnedPartner`` needs) and, for training to go on, the learner's
 whole state, plus whatever the caller adds (a protocol's position, RNG).
 Files are written to a temporary name and renamed, so a crash never leaves a
-half-written checkpoint under the real name.
+half-written checkpoint under the real name. The format itself (and what
+reading it checks) is ``partners.agent_file``, below the trainers.
 """
 
 from __future__ import annotations
 
 import os
-import pickle
-import zipfile
 from pathlib import Path
 from typing import Any
 
-import coplay
-from coplay.recording import config_from_dict, config_to_dict
+from coplay._version import __version__
+from coplay.recording import config_to_dict
+from partners.agent_file import (
+    FORMAT,
+    FORMAT_VERSION,
+    REQUIRED,
+    CheckpointError,
+    check_agent_file,
+    check_format,
+    read_torch_file,
+)
 from trainers.config import SACConfig
 
-FORMAT = "coplay-sac"
-FORMAT_VERSION = 1
-REQUIRED = ("format", "version", "seat", "sac_config", "maze_config", "observation_scales", "actor")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: missing, corrupt, foreign, or of another format version."""
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "REQUIRED",
+    "CheckpointError",
+    "check_checkpoint",
+    "check_format",
+    "checkpoint_dict",
+    "load_checkpoint",
+    "load_trainer",
+    "read_torch_file",
+    "save_checkpoint",
+    "trainer_from_dict",
+    "write_atomic",
+]
 
 
 def checkpoint_dict(trainer: Any, *, extra: dict[str, Any] | None = None, full: bool = True) -> dict[str, Any]:
@@ -38,7 +54,7 @@ def checkpoint_dict(trainer: Any, *, extra: dict[str, Any] | None = None, full: 
     return {
         "format": FORMAT,
         "version": FORMAT_VERSION,
-        "coplay_version": coplay.__version__,
+        "coplay_version": __version__,
         "seat": trainer.seat,
         "name": trainer.name,
         "sac_config": trainer.config.to_dict(),
@@ -67,49 +83,17 @@ def write_atomic(path: str | Path, data: dict[str, Any]) -> Path:
     return path
 
 
-def read_torch_file(path: str | Path, what: str = "checkpoint") -> Any:
-    """``torch.load`` with ``weights_only``; CheckpointError for a missing, truncated or corrupt file."""
-    import torch
-
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such {what} file")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as error:
-        raise CheckpointError(f"{path}: not a readable {what} (truncated or corrupt?): {error}") from None
-
-
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """The checkpoint's contents, checked; CheckpointError naming the file and the problem otherwise."""
     return check_checkpoint(read_torch_file(path), path)
 
 
-def check_format(data: Any, path: str | Path, fmt: str, version: int, *, kind: str, what: str) -> dict[str, Any]:
-    """``data`` if it is a dict of format ``fmt`` at ``version``; CheckpointError naming the file otherwise.
-
-    ``kind`` names the file in "not a coplay <kind>", ``what`` in "<what> format version".
-    """
-    if not isinstance(data, dict) or data.get("format") != fmt:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise CheckpointError(f"{path}: not a coplay {kind} (format {found!r}, expected {fmt!r})")
-    if data.get("version") != version:
-        raise CheckpointError(
-            f"{path}: {what} format version {data.get('version')!r}, this coplay "
-            f"({coplay.__version__}) reads version {version}"
-        )
-    return data
-
-
 def check_checkpoint(data: Any, path: str | Path) -> dict[str, Any]:
     """``data`` if it is a checkpoint of this format version, its configs parsed; CheckpointError otherwise."""
-    check_format(data, path, FORMAT, FORMAT_VERSION, kind="SAC checkpoint", what="checkpoint")
-    missing = [key for key in REQUIRED if key not in data]
-    if missing:
-        raise CheckpointError(f"{path}: the checkpoint lacks {missing}")
+    agent = check_agent_file(data, path)
     try:
         data["sac_config"] = SACConfig.from_dict(data["sac_config"])
-        data["maze_config"] = config_from_dict(data["maze_config"])
+        data["maze_config"] = agent.maze_config
     except (TypeError, ValueError, KeyError) as error:
         raise CheckpointError(f"{path}: the checkpoint's configuration is invalid: {error}") from None
     return data

@@ -18,20 +18,10 @@ from tensordict import TensorDict, TensorDictBase
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
-from partners.base import PartnerBase
+from coplay.partner import PartnerBase, Transition, check_observation
 from trainers.config import SACConfig
 from trainers.learner import SACLearner
 from trainers.networks import OBSERVATION_SIZE, observation_scales
-
-
-def check_observation(observation: Any, who: str) -> np.ndarray:
-    """The observation as 8 finite float32s; ValueError naming ``who`` otherwise."""
-    obs = np.asarray(observation, dtype=np.float32)
-    if obs.shape != (OBSERVATION_SIZE,):
-        raise ValueError(f"{who}: an observation has shape ({OBSERVATION_SIZE},), got {obs.shape}")
-    if not np.isfinite(obs).all():
-        raise ValueError(f"{who}: the observation is not finite: {obs.tolist()}")
-    return obs
 
 
 class SACTrainer(PartnerBase):
@@ -56,7 +46,7 @@ class SACTrainer(PartnerBase):
         self.updates_per_trial = 0
         self.frames_seen = 0
         self.trials_seen = 0
-        self._pending: list[dict[str, Any]] = []
+        self._pending: list[Transition] = []
         self.last_losses: dict[str, float] = {}
 
     # -- the Partner protocol -------------------------------------------------------------------
@@ -70,7 +60,7 @@ class SACTrainer(PartnerBase):
         action = self.learner.act(torch.from_numpy(obs), deterministic=not self.training)
         return action.numpy().astype(np.float32)
 
-    def observe(self, transition: dict[str, Any]) -> None:
+    def observe(self, transition: Transition) -> None:
         if not self.training:
             return
         self._pending.append(transition)
@@ -121,7 +111,7 @@ class SACTrainer(PartnerBase):
             self.last_losses = losses
         return losses
 
-    def _batch(self, transitions: list[dict[str, Any]]) -> TensorDict:
+    def _batch(self, transitions: list[Transition]) -> TensorDict:
         def column(key: str) -> np.ndarray:
             return np.stack([np.asarray(t[key], dtype=np.float32) for t in transitions])
 
