@@ -6,12 +6,13 @@ import math
 import statistics
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv
 from coplay.partner import Partner, PartnerBase, SeatInfo, StepInfo, Transition, step_info
+from coplay.seeding import derive_seed
 
 if TYPE_CHECKING:
     from coplay.recording import Recorder
@@ -57,23 +58,12 @@ def partner_seed(seed: int | None, trial: int, seat: str) -> int | None:
     """A distinct, reproducible seed for each partner in each trial."""
     if seed is None:
         return None
-    return int(np.random.SeedSequence([seed, trial, SEATS.index(seat)]).generate_state(1)[0])
+    return derive_seed(seed, trial, SEATS.index(seat))
 
 
-def run_trials(
-    env: MazeEnv,
-    partners: Mapping[str, Partner],
-    n_trials: int,
-    *,
-    recorder: Recorder | None = None,
-    seed: int | None = None,
-    on_step: Callable[[MazeEnv, int], None] | None = None,
-    first_trial: int = 0,
-) -> list[TrialResult]:
-    """Play ``n_trials`` trials with ``partners[seat]`` in each seat; see ``iter_trials``."""
-    return list(
-        iter_trials(env, partners, n_trials, recorder=recorder, seed=seed, on_step=on_step, first_trial=first_trial)
-    )
+def run_trials(env: MazeEnv, partners: Mapping[str, Partner], n_trials: int, **options: Any) -> list[TrialResult]:
+    """Play ``n_trials`` trials with ``partners[seat]`` in each seat and return their results; see ``iter_trials``."""
+    return list(iter_trials(env, partners, n_trials, **options))
 
 
 def _check_partners(partners: Mapping[str, Partner]) -> None:

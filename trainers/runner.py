@@ -24,6 +24,7 @@ import coplay
 from coplay.env import SEATS, MazeEnv
 from coplay.play import Summary, TrialResult, iter_trials
 from coplay.recording import Recorder, config_from_dict, config_to_dict
+from coplay.seeding import derive_seed
 from partners.base import Partner
 from trainers.checkpoint import (
     CheckpointError,
@@ -42,10 +43,6 @@ RUN_FORMAT = "coplay-run"
 RUN_VERSION = 1
 RUN_FILE = "run.pt"
 OFFLINE_CHUNK = 1000  # offline updates between progress refreshes
-
-
-def _stream_seed(seed: int, *words: int) -> int:
-    return int(np.random.SeedSequence([seed, *words]).generate_state(1)[0])
 
 
 class ProtocolRun:
@@ -169,7 +166,7 @@ class ProtocolRun:
         try:
             # The same seeds for every test: each point of the learning curve meets the same starts and partners.
             trials = iter_trials(
-                self.env, seats, step.trials, seed=_stream_seed(self.seed, 1), recorder=self.recorder,
+                self.env, seats, step.trials, seed=derive_seed(self.seed, 1), recorder=self.recorder,
                 on_trial_start=self.on_trial_start, step=index,
             )  # fmt: skip
             results = list(trials)

@@ -21,6 +21,7 @@ import numpy as np
 
 from coplay.env import SEATS, MazeEnv, check_seat
 from coplay.play import Summary, run_trials
+from coplay.seeding import derive_seed
 
 ORDERS = ("random", "given")
 
@@ -38,10 +39,6 @@ class Block:
     seat: str
     seed: int
     role: str = "other"
-
-
-def _seed(seed: int, *words: int) -> int:
-    return int(np.random.SeedSequence([seed, *words]).generate_state(1)[0])
 
 
 def schedule(
@@ -71,7 +68,11 @@ def schedule(
     blocks = []
     for p, partner in enumerate(partners):
         mine = shared if partner in own else list(agents)
-        ranks = np.random.default_rng(_seed(seed, p)).permutation(len(mine)) if order == "random" else range(len(mine))
+        ranks = (
+            np.random.default_rng(derive_seed(seed, p)).permutation(len(mine))
+            if order == "random"
+            else range(len(mine))
+        )
         played = [(mine[a], "other") for a in ranks]
         if partner in own:
             played = [(own[partner], "own-first"), *played, (own[partner], "own-last")]
@@ -79,7 +80,7 @@ def schedule(
             for s, agent_seat in enumerate(seats):
                 # The first block keeps the seeding of the plain schedule; the own agent's second block differs.
                 words = [p, agents.index(agent), s] + ([1] if role == "own-last" else [])
-                blocks.append(Block(partner, agent, position, agent_seat, _seed(seed, *words), role))
+                blocks.append(Block(partner, agent, position, agent_seat, derive_seed(seed, *words), role))
     return blocks
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.env import SEATS
+from coplay.seeding import derive_seed
 
 # Each training part: its config table, the agent name (None: the participant's name), the folder.
 TRAINING_PARTS = {
@@ -129,7 +130,6 @@ def _known(table: Any, keys: set[str], where: str) -> dict[str, Any]:
 def parse_study_config(
     data: dict[str, Any], source: str = "<study>", text: str = "", *, base: Path | None = None
 ) -> StudyConfig:
-    import numpy as np
 
     _known(data, TOP_KEYS, source)
     base = base or Path.cwd()
@@ -156,7 +156,7 @@ def parse_study_config(
             agent = agent_name or person
             if agent in {r.agent for r in runs}:
                 raise StudyConfigError(f"{where}: two agents are named {agent!r}; rename a participant (NAME=SPEC)")
-            run_seed = int(np.random.SeedSequence([seed, len(runs)]).generate_state(1)[0] % 2**31)
+            run_seed = derive_seed(seed, len(runs)) % 2**31
             start = "pretrained" if part == "co_learning" else None
             run_folder = folder if agent_name else f"{folder}/{person}"
             runs.append(Run(agent, part, run_folder, protocol, spec, run_seed, start))

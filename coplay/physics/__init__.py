@@ -2,6 +2,34 @@
 
 from coplay.physics.mjcf import build_mjcf
 from coplay.physics.mujoco_tray import MujocoTray
-from coplay.physics.tray import STATE_NAMES, STATE_UNITS, FrameResult, Tray
+from coplay.physics.tray import (
+    PHI,
+    PHI_DOT,
+    STATE_NAMES,
+    STATE_UNITS,
+    THETA,
+    THETA_DOT,
+    X,
+    X_DOT,
+    Y,
+    Y_DOT,
+    FrameResult,
+    Tray,
+)
 
-__all__ = ["STATE_NAMES", "STATE_UNITS", "FrameResult", "MujocoTray", "Tray", "build_mjcf"]
+__all__ = [
+    "PHI",
+    "PHI_DOT",
+    "STATE_NAMES",
+    "STATE_UNITS",
+    "THETA",
+    "THETA_DOT",
+    "X",
+    "X_DOT",
+    "Y",
+    "Y_DOT",
+    "FrameResult",
+    "MujocoTray",
+    "Tray",
+    "build_mjcf",
+]

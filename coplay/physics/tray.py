@@ -18,6 +18,8 @@ from coplay.config import MazeConfig
 
 STATE_NAMES = ("x", "y", "x_dot", "y_dot", "theta", "phi", "theta_dot", "phi_dot")
 STATE_UNITS = ("m", "m", "m/s", "m/s", "rad", "rad", "rad/s", "rad/s")
+# Where each of those numbers is in a state or an observation: ``state[THETA]``, not ``state[4]``.
+X, Y, X_DOT, Y_DOT, THETA, PHI, THETA_DOT, PHI_DOT = range(len(STATE_NAMES))
 
 
 class FrameResult(NamedTuple):
