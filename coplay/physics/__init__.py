@@ -9,12 +9,12 @@ from coplay.physics.tray import (
     STATE_UNITS,
     THETA,
     THETA_DOT,
-    X,
     X_DOT,
-    Y,
     Y_DOT,
     FrameResult,
     Tray,
+    X,
+    Y,
 )
 
 __all__ = [
