@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from typing import Any, NotRequired, TypedDict
 
 import numpy as np
 from gymnasium import spaces
@@ -31,6 +31,21 @@ SEATS = ("tilt_x", "tilt_y")
 SPEED_BOUND = 3.0
 
 
+class SeatInfo(TypedDict):
+    """A seat's ``info`` from ``MazeEnv.reset`` and ``MazeEnv.step`` (both seats get equal copies)."""
+
+    frame: int  # control frames played in this trial so far
+    score: int  # the paper's score: max_frames minus the frames used on success, else 0
+    success: bool
+    start_corner: int | None  # index into the config's starts; None for a trial started from a given state
+    truncation_reason: str | None  # "time_limit", or a real tray's fault ("tracking_lost", ...); None if not truncated
+    action_clipped: dict[str, bool]  # per seat: the action lay outside [-1, 1]
+    rate_limited: dict[str, bool]  # per seat: the tray's limits changed the commanded rate
+    applied_rate: dict[str, float]  # per seat: the rate (rad/s) the tray carried out
+    timing: NotRequired[dict[str, float]]  # a real-time frame's "latency_ms" and "late_ms"
+    safety_events: NotRequired[list[dict[str, Any]]]  # a real tray's safety events in the trial so far
+
+
 def check_seat(seat: str) -> str:
     """``seat`` if it is one of the two seats; ValueError naming it otherwise."""
     if seat not in SEATS:
@@ -41,7 +56,7 @@ def check_seat(seat: str) -> str:
 class MazeEnv(ParallelEnv):
     """The paper's two-player maze. See ``coplay.config.MazeConfig`` for every number."""
 
-    metadata = {
+    metadata: dict[str, Any] = {
         "name": "coplay_maze_v0",
         "render_modes": ["rgb_array", "human"],
         "render_fps": 5,  # one picture per 200 ms control frame
@@ -66,8 +81,7 @@ class MazeEnv(ParallelEnv):
         if backend is None:
             config = named_preset(preset) if preset is not None else (config or MazeConfig())
             backend = MujocoTray(config, render_size=render_size)
-        self.tray = backend
-        self._end_trial = getattr(backend, "end_trial", None)  # optional: a simulated tray has nothing to do
+        self.tray: Tray = backend
         self.config = cfg = backend.config
         self.render_mode = render_mode
         self._render_size = render_size
@@ -81,7 +95,7 @@ class MazeEnv(ParallelEnv):
         self._action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._next_corner = 0
         self._frame = 0
-        self._events: list[dict] = []  # safety events of the trial, from a real tray
+        self._events: list[dict[str, Any]] = []  # safety events of the trial, from a real tray
         self._start_corner: int | None = None
         self._obs = np.zeros(8, dtype=np.float32)
         self.np_random, _ = seeding.np_random(None)
@@ -99,7 +113,9 @@ class MazeEnv(ParallelEnv):
 
     # -- episode ----------------------------------------------------------------
 
-    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, SeatInfo]]:
         """Start a trial. ``options``: ``start_corner`` (index into the config's starts)
         or ``state`` (8 numbers, SI units, tray frame); otherwise the next start in turn.
         A seed also restarts the turn of starts, so the same seed gives the same trial."""
@@ -135,9 +151,11 @@ class MazeEnv(ParallelEnv):
         self.agents = list(SEATS)
         self._obs = s.astype(np.float32)
         info = self._info(False, False, (False, False), (False, False), (0.0, 0.0))
-        return {seat: self._obs.copy() for seat in SEATS}, {seat: dict(info) for seat in SEATS}
+        return {seat: self._obs.copy() for seat in SEATS}, {seat: info.copy() for seat in SEATS}
 
-    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, SeatInfo]]:
         """Apply both seats' actions (each shape (1,), in [-1, 1]) for one control frame."""
         if not self.agents:
             raise RuntimeError("the trial is over (or never started): call reset() before step()")
@@ -167,14 +185,13 @@ class MazeEnv(ParallelEnv):
             info["safety_events"] = list(self._events)  # the trial's so far: the recorder keeps the last
         if success or truncated:
             self.agents = []
-            if self._end_trial is not None:
-                self._end_trial()  # a real tray stops here, before any learner spends time on the trial
+            self.tray.end_trial()  # a real tray stops here, before any learner spends time on the trial
         return (
             {"tilt_x": obs.copy(), "tilt_y": obs.copy()},
             {"tilt_x": reward, "tilt_y": reward},
             {"tilt_x": success, "tilt_y": success},
             {"tilt_x": truncated, "tilt_y": truncated},
-            {"tilt_x": info, "tilt_y": dict(info)},
+            {"tilt_x": info, "tilt_y": info.copy()},
         )
 
     def _info(
@@ -184,7 +201,7 @@ class MazeEnv(ParallelEnv):
         clipped: tuple[bool, bool],
         limited: tuple[bool, bool],
         applied: tuple[float, float],
-    ) -> dict[str, Any]:
+    ) -> SeatInfo:
         frames = self._frame
         return {
             "frame": frames,
@@ -199,8 +216,7 @@ class MazeEnv(ParallelEnv):
 
     def halt(self) -> None:
         """Stop a real tray where it is now (a trial cut short by an error); nothing to do in simulation."""
-        if self._end_trial is not None:
-            self._end_trial()
+        self.tray.end_trial()
 
     def state(self) -> np.ndarray:
         """The global state: the same 8 numbers every seat observes (float32)."""
@@ -212,18 +228,19 @@ class MazeEnv(ParallelEnv):
         if self.render_mode is None:
             warnings.warn("MazeEnv.render() called without a render_mode; pass render_mode='rgb_array'", stacklevel=2)
             return None
-        tray = self.tray
-        if not hasattr(tray, "model"):
-            raise RuntimeError(f"{type(tray).__name__} has no MuJoCo model to render")
+        scene = self.tray.scene()
+        if scene is None:
+            raise RuntimeError(f"{type(self.tray).__name__} has no MuJoCo model to render")
+        model, data = scene
         from coplay.rendering import TopDownRenderer, Viewer
 
         if self._renderer is None:
             if self.render_mode == "rgb_array":
-                self._renderer = TopDownRenderer(tray.model, self._render_size)
+                self._renderer = TopDownRenderer(model, self._render_size)
             else:
-                self._renderer = Viewer(tray.model, tray.data)
+                self._renderer = Viewer(model, data)
         if self.render_mode == "rgb_array":
-            return self._renderer.render(tray.data)
+            return self._renderer.render(data)
         self._renderer.render()
         return None
 

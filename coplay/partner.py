@@ -6,36 +6,37 @@ single-seat env and the trainers know what a partner is without importing one.
 
 from __future__ import annotations
 
-from typing import Any, NotRequired, Protocol, TypedDict, runtime_checkable
+from typing import Any, Protocol, Required, TypedDict, runtime_checkable
 
 import numpy as np
 
+from coplay.env import SeatInfo
 from coplay.physics.tray import STATE_NAMES
 
 OBSERVATION_SIZE = len(STATE_NAMES)
 
-
-class SeatInfo(TypedDict):
-    """A seat's ``info`` from ``MazeEnv.reset`` and ``MazeEnv.step`` (both seats get equal copies)."""
-
-    frame: int  # control frames played in this trial so far
-    score: int  # the paper's score: max_frames minus the frames used on success, else 0
-    success: bool
-    start_corner: int | None  # index into the config's starts; None for a trial started from a given state
-    truncation_reason: str | None  # "time_limit", or a real tray's fault ("tracking_lost", ...); None if not truncated
-    action_clipped: dict[str, bool]  # per seat: the action lay outside [-1, 1]
-    rate_limited: dict[str, bool]  # per seat: the tray's limits changed the commanded rate
-    applied_rate: dict[str, float]  # per seat: the rate (rad/s) the tray carried out
-    timing: NotRequired[dict[str, float]]  # a real-time frame's "latency_ms" and "late_ms"
-    safety_events: NotRequired[list[dict[str, Any]]]  # a real tray's safety events in the trial so far
+__all__ = [
+    "OBSERVATION_SIZE",
+    "Partner",
+    "PartnerBase",
+    "PartnerDescription",
+    "SeatInfo",
+    "StepInfo",
+    "Transition",
+    "check_observation",
+    "step_info",
+]
 
 
 class StepInfo(TypedDict, total=False):
     """What a partner's ``step_info()`` says about its last ``act``, for the recording."""
 
-    intent: float  # the target angle (rad) of a human or human model
+    intent: float | None  # the target angle (rad) of a human or human model; None where it has none
+    replay_trial: int  # a replay partner: the recorded trial it plays
+    replay_frame: int  # a replay partner: the recorded frame it played
     replay_round: int  # a replay partner: how often it has run out and started over
     replay_exhausted: bool  # a replay partner: it ran out of recorded frames
+    tracking_lost: str  # a live human: why their handheld tray was not tracked this frame
 
 
 class PartnerDescription(TypedDict, total=False):
@@ -44,11 +45,18 @@ class PartnerDescription(TypedDict, total=False):
     ``kind`` and ``name`` are always there; the rest depends on the kind.
     """
 
-    kind: str
-    name: str
-    seat: str
-    path: str
-    sha256: str
+    kind: Required[str]
+    name: Required[str]
+    params: dict[str, Any]  # a scripted, waypoint, replay or proxy partner's parameters
+    seat: str  # the seat a learned agent fills
+    path: str  # a learned agent's file
+    file: str | None  # a proxy's file
+    sha256: str | None  # the file's hash, so a manifest names exactly the agent that played
+    config: dict[str, Any]  # a SAC learner's hyperparameters
+    updates: int  # a SAC learner's gradient updates so far
+    transitions: int  # a SAC learner's stored transitions
+    k_p: float  # a live human's P-gain
+    rigid_body: str | None  # a live human's tracked handheld tray
 
 
 class Transition(TypedDict):

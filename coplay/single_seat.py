@@ -43,15 +43,17 @@ class SingleSeatEnv(gym.Env):
         self._observe = getattr(partner, "observe", None)
         self._obs: dict[str, np.ndarray] = {}
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         obs, infos = self.maze.reset(seed=seed, options=options)
         # The partner's randomness follows this env's seed, so a seeded reset repeats the trial.
         self.partner.reset(self.partner_seat, seed=int(self.np_random.integers(2**63)))
         self._obs = obs
-        return obs[self.seat], infos[self.seat]
+        return obs[self.seat], dict(infos[self.seat])
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._obs:
             raise RuntimeError("call reset() before step()")
         p = self.partner_seat
@@ -64,7 +66,7 @@ class SingleSeatEnv(gym.Env):
             )
         self._obs = obs
         s = self.seat
-        return obs[s], rewards[s], terminations[s], truncations[s], infos[s]
+        return obs[s], rewards[s], terminations[s], truncations[s], dict(infos[s])
 
     def render(self) -> np.ndarray | None:
         return self.maze.render()

@@ -64,7 +64,7 @@ def _loaded(recordings: Sequence[str | Path | Recording]) -> list[Recording]:
 def _columns(recordings: Sequence[Recording], seat: str, history: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Windows of raw states, and the seat's recorded action, intent and angle, frame by frame."""
     windows, series = [], {"action": [], "intent": [], "angle": []}
-    angle_name = STATE_NAMES[AXIS[seat][1]]
+    angle_name = STATE_NAMES[AXIS[seat].angle]
     for recording in recordings:
         for trial in recording.trials:
             table = trial.table
@@ -218,7 +218,7 @@ class ProxyPartner(PartnerBase):
             value += self.settings.get("residual_spread", 0.0) * self._rng.standard_normal()
         if self.target == "intent":
             self._intent = value
-            value = p_law(value, float(observation[AXIS[self.seat][1]]), self.gain)
+            value = p_law(value, float(observation[AXIS[self.seat].angle]), self.gain)
         return np.array([min(max(value, -1.0), 1.0)], dtype=np.float32)
 
     def step_info(self) -> dict[str, Any]:

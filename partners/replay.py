@@ -106,7 +106,7 @@ class ReplayPartner(PartnerBase):
         if self.mode == "open-loop":
             self._info = {**replay, "replay_exhausted": False, "intent": None}
             return np.array([value], dtype=np.float32)
-        angle = float(observation[AXIS[self.seat][1]])
+        angle = float(observation[AXIS[self.seat].angle])
         self._info = {**replay, "replay_exhausted": False, "intent": value}
         return np.array([p_law(value, angle, self.gain)], dtype=np.float32)
 

@@ -16,12 +16,12 @@ from collections import deque
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
+from coplay.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, WaypointGains, p_law, target_tilt
 
@@ -92,7 +92,7 @@ class ScriptedHuman(PartnerBase):
         self._spread = persona.target_noise * math.sqrt(1 - self._decay**2)  # the drift's step, for spread target_noise
         self._rng = np.random.default_rng(seed)
         self.seat = "tilt_y"
-        self._angle = AXIS[self.seat][1]
+        self._angle = AXIS[self.seat].angle
         self._seen: deque[list[float]] = deque(maxlen=self._late + 2)
         self._noise: list[list[float]] = []
         self._aim = (0.0, 0.0)
@@ -100,7 +100,7 @@ class ScriptedHuman(PartnerBase):
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         self.seat = check_seat(seat)
-        self._angle = AXIS[seat][1]
+        self._angle = AXIS[seat].angle
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._seen.clear()
@@ -136,10 +136,10 @@ class ScriptedHuman(PartnerBase):
         self._intent = tilt + p.motor_noise * tremor
         return np.array([p_law(self._intent, state[self._angle], self.gain)], dtype=np.float32)
 
-    def step_info(self) -> dict[str, Any]:
+    def step_info(self) -> StepInfo:
         return {"intent": self._intent}
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         return {
             "kind": "scripted",
             "name": self.name,

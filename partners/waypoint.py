@@ -16,18 +16,29 @@ through the reaction delay and the half-second lag of the P-law.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import NamedTuple
 
 import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
+from coplay.partner import PartnerDescription
+from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X, Y
 from partners.base import PartnerBase
 
-# Per seat: the ball coordinate it moves, its angle and rate in the state, and the
-# rolling direction (phi > 0 sends the ball to +x, theta > 0 to -y).
-AXIS = {"tilt_x": (1, 4, 6, -1.0), "tilt_y": (0, 5, 7, 1.0)}
+
+class SeatAxis(NamedTuple):
+    """Where a seat's numbers are in the state, and which way its tilt rolls the ball."""
+
+    coord: int  # the ball coordinate the seat moves
+    angle: int  # the seat's tray angle
+    rate: int  # the seat's tray rate
+    sign: float  # phi > 0 sends the ball to +x, theta > 0 to -y
+
+
+AXIS = {"tilt_x": SeatAxis(Y, THETA, THETA_DOT, -1.0), "tilt_y": SeatAxis(X, PHI, PHI_DOT, 1.0)}
 SQRT2 = math.sqrt(2)
 G_ROLL = 0.6 * 9.81  # m/s^2 of ball acceleration per rad of tilt, near enough for steering
 
@@ -47,7 +58,7 @@ def wanted_velocity(
     observation: np.ndarray, config: MazeConfig, gains: WaypointGains, aim: tuple[float, float] = (0.0, 0.0)
 ) -> tuple[float, float]:
     """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m)."""
-    x, y = float(observation[0]) - aim[0], float(observation[1]) - aim[1]
+    x, y = float(observation[X]) - aim[0], float(observation[Y]) - aim[1]
     if y - x > 0:  # start side of the diagonal: work in the opening's frame
         along = (x + y) / SQRT2  # along the diagonal, 0 on the opening's axis
         across = (x - y) / SQRT2  # across it, negative on the start side
@@ -65,7 +76,7 @@ def wanted_velocity(
 
 
 def target_tilt(
-    observation: np.ndarray,
+    observation: Sequence[float] | np.ndarray,
     seat: str,
     config: MazeConfig,
     gains: WaypointGains,
@@ -114,12 +125,12 @@ class WaypointController(PartnerBase):
             self._rng = np.random.default_rng(seed)
 
     def act(self, observation: np.ndarray) -> np.ndarray:
-        _, angle, _, _ = AXIS[self.seat]
+        angle = AXIS[self.seat].angle
         target = target_tilt(observation, self.seat, self.config, self.gains)
         a = p_law(target, float(observation[angle]), self.config.human_gain)
         if self.noise:
             a += self.noise * self._rng.standard_normal()
         return np.array([min(max(a, -1.0), 1.0)], dtype=np.float32)
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         return {"kind": "waypoint", "name": self.name, "params": {"noise": self.noise}}

@@ -18,7 +18,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
-from coplay.partner import PartnerBase, Transition, check_observation
+from coplay.partner import PartnerBase, PartnerDescription, Transition, check_observation
 from trainers.config import SACConfig
 from trainers.learner import SACLearner
 from trainers.networks import OBSERVATION_SIZE, observation_scales
@@ -67,7 +67,7 @@ class SACTrainer(PartnerBase):
         if transition["terminated"] or transition["truncated"]:
             self.end_trial()
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         return {
             "kind": "sac",
             "name": self.name,

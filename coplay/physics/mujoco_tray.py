@@ -11,7 +11,20 @@ import numpy as np
 from coplay.config import MazeConfig
 from coplay.limits import safe_rate
 from coplay.physics.mjcf import build_mjcf
-from coplay.physics.tray import STATE_NAMES, FrameResult, captured, tray_rotation
+from coplay.physics.tray import (
+    PHI,
+    PHI_DOT,
+    STATE_NAMES,
+    THETA,
+    THETA_DOT,
+    X_DOT,
+    Y_DOT,
+    FrameResult,
+    X,
+    Y,
+    captured,
+    tray_rotation,
+)
 
 # Bound on the ball's in-plane acceleration relative to the tray (m/s^2): gravity
 # on the steepest tilt (~1.3), plus the Euler and Coriolis terms of the tray's own
@@ -75,7 +88,7 @@ class MujocoTray:
         return np.array(self._state)
 
     def _in_goal(self, s: list[float]) -> bool:
-        return captured(self.config, s[0], s[1], s[2], s[3])
+        return captured(self.config, s[X], s[Y], s[X_DOT], s[Y_DOT])
 
     def _steps_clear_of_goal(self, s: list[float]) -> int:
         """Physics steps the ball surely needs before it could meet the capture rule.
@@ -85,10 +98,10 @@ class MujocoTray:
         disc sooner than the t that equals its distance to it.
         """
         gx, gy = self.config.goal_position
-        gap = math.hypot(s[0] - gx, s[1] - gy) - self.config.capture_radius
+        gap = math.hypot(s[X] - gx, s[Y] - gy) - self.config.capture_radius
         if gap <= 0:
             return 0
-        v, a = math.hypot(s[2], s[3]), BALL_ACCEL_BOUND
+        v, a = math.hypot(s[X_DOT], s[Y_DOT]), BALL_ACCEL_BOUND
         t = (math.sqrt(v * v + 2 * a * gap) - v) / a
         return int(t / self._dt)
 
@@ -119,7 +132,7 @@ class MujocoTray:
         d.ctrl[:] = (wt, wp)
         mujoco.mj_forward(m, d)
         self._commands.clear()
-        self._commands.extend([(wt, wp)] * self._commands.maxlen)
+        self._commands.extend([(wt, wp)] * (self._late + 2))  # the deque's maxlen
         self._state = self._read()
         return self.state()
 
@@ -128,25 +141,25 @@ class MujocoTray:
         if s.shape != (8,) or not np.all(np.isfinite(s)):
             raise ValueError(f"a tray state is 8 finite numbers {STATE_NAMES}, got {s!r}")
         cfg, lim = self.config, self.config.limits
-        x, y = float(s[0]), float(s[1])
+        x, y = float(s[X]), float(s[Y])
         room = cfg.half_size - cfg.ball_radius + 1e-9
         if abs(x) > room or abs(y) > room:
             raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m is outside the tray (|x|, |y| <= {room:.4f})")
         for wall in cfg.walls:
             if _wall_distance(x, y, wall, cfg.inner_wall_thickness) < cfg.ball_radius - 1e-9:
                 raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {wall}")
-        speed = math.hypot(s[2], s[3])
+        speed = math.hypot(s[X_DOT], s[Y_DOT])
         if speed > MAX_START_SPEED:
             raise ValueError(f"ball speed {speed:.3f} m/s is above the {MAX_START_SPEED} m/s a start may have")
         for name, value, top in (
-            ("theta", s[4], lim.max_angle),
-            ("phi", s[5], lim.max_angle),
-            ("theta_dot", s[6], lim.max_rate),
-            ("phi_dot", s[7], lim.max_rate),
+            ("theta", s[THETA], lim.max_angle),
+            ("phi", s[PHI], lim.max_angle),
+            ("theta_dot", s[THETA_DOT], lim.max_rate),
+            ("phi_dot", s[PHI_DOT], lim.max_rate),
         ):
             if abs(value) > top + 1e-12:
                 raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
-        for name, angle, rate in (("theta", s[4], s[6]), ("phi", s[5], s[7])):
+        for name, angle, rate in (("theta", s[THETA], s[THETA_DOT]), ("phi", s[PHI], s[PHI_DOT])):
             rest = angle + lim.response_time * rate
             if abs(rest) > lim.max_angle + 1e-12:
                 raise ValueError(
@@ -167,8 +180,8 @@ class MujocoTray:
     def _segment(self, command: tuple[float, float], steps: int) -> FrameResult:
         """Hold ``command`` (after the limits) for ``steps`` physics steps, watching the goal."""
         s, lim, duration = self._state, self._limits, steps * self._dt
-        ut = safe_rate(s[4], s[6], command[0], duration, lim)
-        up = safe_rate(s[5], s[7], command[1], duration, lim)
+        ut = safe_rate(s[THETA], s[THETA_DOT], command[0], duration, lim)
+        up = safe_rate(s[PHI], s[PHI_DOT], command[1], duration, lim)
         m, d = self.model, self.data
         d.ctrl[0], d.ctrl[1] = ut, up
         in_goal = False
@@ -184,6 +197,12 @@ class MujocoTray:
                 break
         self._state = s
         return FrameResult(s, in_goal, (ut, up), (ut != command[0], up != command[1]))
+
+    def end_trial(self) -> None:
+        """Nothing to do: a simulated tray has no robot to stop."""
+
+    def scene(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        return self.model, self.data
 
     def close(self) -> None:
         pass

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
 from coplay.config import MazeConfig
+
+if TYPE_CHECKING:
+    import mujoco
 
 STATE_NAMES = ("x", "y", "x_dot", "y_dot", "theta", "phi", "theta_dot", "phi_dot")
 STATE_UNITS = ("m", "m", "m/s", "m/s", "rad", "rad", "rad/s", "rad/s")
@@ -36,7 +39,7 @@ class FrameResult(NamedTuple):
     # trial is truncated with that reason). A simulated one never does.
     fault: str | None = None
     # Safety events during the frame, each a dict with at least "time", "kind" and "detail".
-    events: tuple[dict, ...] = ()
+    events: tuple[dict[str, Any], ...] = ()
     # A real-time frame's timing: mocap exposure to command sent, and how late the frame ended (s).
     timing: tuple[float, float] | None = None
 
@@ -73,6 +76,14 @@ class Tray(Protocol):
 
     def state(self) -> np.ndarray:
         """The current state (8,) float64."""
+        ...
+
+    def end_trial(self) -> None:
+        """The trial is over: a real tray stops and holds still here; a simulated one does nothing."""
+        ...
+
+    def scene(self) -> tuple[mujoco.MjModel, mujoco.MjData] | None:
+        """The MuJoCo model and data that draw the tray (for rendering), or None if there is nothing to draw."""
         ...
 
     def close(self) -> None:
