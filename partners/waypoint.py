@@ -55,7 +55,10 @@ class WaypointGains:
 
 
 def wanted_velocity(
-    observation: np.ndarray, config: MazeConfig, gains: WaypointGains, aim: tuple[float, float] = (0.0, 0.0)
+    observation: Sequence[float] | np.ndarray,
+    config: MazeConfig,
+    gains: WaypointGains,
+    aim: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[float, float]:
     """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m)."""
     x, y = float(observation[X]) - aim[0], float(observation[Y]) - aim[1]
