@@ -24,13 +24,15 @@ so from the same state and RNG a compiled update gives the eager losses (to
 float rounding). One compiled function serves every learner: parameters,
 optimiser state and storage are its arguments, and a second learner of the
 same configuration reuses the graph. Per-call guard checking is cut to the
-tensors and the arguments (``_guard_filter``).
+tensors and the arguments (``torch_internals.guard_filter``).
+
+Every torch or TorchRL internal this needs is in ``trainers.torch_internals``;
+on releases it was not tested with, ``SACLearner`` does not build this step
+(``torch_internals.compiled_update_supported``).
 """
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -38,31 +40,10 @@ from tensordict import TensorDictBase
 from torch.optim.adam import adam as functional_adam
 from torchrl.objectives import SACLoss
 
+from trainers import torch_internals
+
 # The order of the values the compiled step returns (SACLearner.update's keys).
 LOSS_KEYS = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha", "alpha", "entropy")
-
-
-# Guard kinds on tensors (shape, dtype, strides, aliasing): always kept, wherever the tensor lives.
-_TENSOR_GUARDS = {"TENSOR_MATCH", "DUPLICATE_INPUT", "NO_TENSOR_ALIASING"}
-
-
-def _guard_filter(entries: Sequence[Any]) -> list[bool]:
-    """Keep the guards on tensors and on the arguments; drop those on globals and inside nn.Modules.
-
-    Dynamo installs about 6,000 guards on this step, nearly all on module
-    structure (TensorDictParams internals, hooks dicts) and on library globals
-    (distribution constraints, TensorDict class attributes); checking them
-    took about a third of each update. A learner's modules never change after
-    construction, and whatever differs between two learners' configurations
-    is caught by the ``key`` argument's guard (the config's repr) or by the
-    tensor guards (shapes), so those guards only cost time.
-    """
-    keep = []
-    for entry in entries:
-        source = entry.orig_guard.source
-        in_module = source is not None and source.is_unspecialized_nn_module()
-        keep.append(entry.guard_type in _TENSOR_GUARDS or not (entry.is_global or in_module))
-    return keep
 
 
 def _update(
@@ -79,7 +60,7 @@ def _update(
     key: str,
 ) -> tuple[torch.Tensor, ...]:
     if not key:
-        # Reading `key` makes dynamo guard on its value: one graph per learner configuration (see _guard_filter).
+        # Reading `key` makes dynamo guard on its value: one graph per learner configuration (see guard_filter).
         raise ValueError("FusedSACUpdate needs its learner's configuration key")
     lr, beta1, beta2, eps, polyak = hyper
     losses = loss(storage[index])
@@ -104,13 +85,11 @@ def _update(
             eps=eps,
             maximize=False,
         )
-        torch._foreach_lerp_(targets, [params[i] for i in sources], 1.0 - polyak)
+        torch_internals.foreach_lerp_(targets, [params[i] for i in sources], 1.0 - polyak)
     return tuple(losses[k].detach() if k in losses.keys() else torch.zeros(()) for k in LOSS_KEYS)
 
 
 _compiled_update = None
-# tensordict reads a dynamo flag that torch 2.13 deprecated; the warning says nothing about coplay's use.
-warnings.filterwarnings("ignore", message=r".*inline_inbuilt_nn_modules", category=FutureWarning)
 
 
 def _compiled() -> Any:
@@ -118,10 +97,7 @@ def _compiled() -> Any:
     # second learner with the same configuration reuses the graph instead of recompiling.
     global _compiled_update
     if _compiled_update is None:
-        # fallback_random: sample the actor's noise with eager's kernels, so compiled and eager updates agree.
-        _compiled_update = torch.compile(
-            _update, options={"fallback_random": True, "size_asserts": False, "guard_filter_fn": _guard_filter}
-        )
+        _compiled_update = torch_internals.compile_update(_update)
     return _compiled_update
 
 
@@ -149,37 +125,20 @@ class FusedSACUpdate:
                     sources.append(position[id(source.get(key))])
                     self.targets.append(target.get(key))
         self.sources = tuple(sources)
-
-    def _adam_state(self) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
-        # Adam creates its state at its first step and load_state_dict replaces it: read it at every call.
-        state = self.optimizer.state
-        for p in self.params:
-            if not state[p]:
-                # As Adam._init_group does (fused or not: a float32 step tensor beside the parameter).
-                state[p].update(
-                    step=torch.tensor(0.0, dtype=torch.float32),
-                    exp_avg=torch.zeros_like(p, memory_format=torch.preserve_format),
-                    exp_avg_sq=torch.zeros_like(p, memory_format=torch.preserve_format),
-                )
-        states = [state[p] for p in self.params]
-        return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
+        self._traced = False
 
     def __call__(self, storage: TensorDictBase, index: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """One update on the rows ``index`` of ``storage``; the losses in ``LOSS_KEYS`` order."""
         group = self.optimizer.param_groups[0]
         hyper = (float(group["lr"]), *map(float, group["betas"]), float(group["eps"]), float(self.polyak))
-        exp_avgs, exp_avg_sqs, steps = self._adam_state()
-        with torch._dynamo.config.patch(trace_autograd_ops=True):
-            return _compiled()(
-                self.loss,
-                storage,
-                index,
-                self.params,
-                exp_avgs,
-                exp_avg_sqs,
-                steps,
-                self.sources,
-                self.targets,
-                hyper,
-                self.key,
-            )
+        # Adam creates its state at its first step and load_state_dict replaces it: read it at every call.
+        exp_avgs, exp_avg_sqs, steps = torch_internals.adam_state(self.optimizer, self.params)
+        args = (self.loss, storage, index, self.params, exp_avgs, exp_avg_sqs, steps, self.sources, self.targets)
+        with torch_internals.autograd_tracing():
+            if self._traced:
+                return _compiled()(*args, hyper, self.key)
+            # The first call traces (or finds the graph another learner traced): quiet tensordict's warning there.
+            with torch_internals.quiet_tracing_warnings():
+                losses = _compiled()(*args, hyper, self.key)
+            self._traced = True
+            return losses

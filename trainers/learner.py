@@ -17,7 +17,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from trainers import networks
+from trainers import networks, torch_internals
 from trainers.config import SACConfig
 from trainers.fast_update import LOSS_KEYS, FusedSACUpdate
 
@@ -59,11 +59,18 @@ class SACLearner:
         capacity = cfg.buffer_size or UNBOUNDED
         self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
         self.updates = 0
-        # config.compile: the whole update (gather, loss, backward, Adam, Polyak) as one compiled graph.
-        self._fused = self._make_fused() if cfg.compile else None
+        # config.compile: the whole update (gather, loss, backward, Adam, Polyak) as one compiled graph, on the
+        # torch and TorchRL releases it was tested with; on others a warning (once) and the eager update.
+        compiled = cfg.compile and torch_internals.compiled_update_supported()
+        self._fused = self._make_fused() if compiled else None
 
     def _make_fused(self) -> FusedSACUpdate:
         return FusedSACUpdate(self.loss, self.optimizer, self.config.polyak, key=repr(self.config))
+
+    @property
+    def compiled(self) -> bool:
+        """Whether updates run as the compiled graph: ``config.compile``, on a tested torch and TorchRL."""
+        return self._fused is not None
 
     # -- data -----------------------------------------------------------------------------------
     def add(self, batch: TensorDict) -> None:
@@ -95,7 +102,8 @@ class SACLearner:
         # ReplayBuffer.sample costs about as much as a compiled update: draw the rows the way its RandomSampler
         # does (the same torch.randint, so eager and compiled runs see the same batches) and let the graph
         # gather them from the storage's preallocated tensors.
-        storage, rows, size = self.buffer.storage._storage, len(self.buffer), self.config.batch_size
+        storage = torch_internals.storage_rows(self.buffer.storage)
+        rows, size = len(self.buffer), self.config.batch_size
         losses = ()
         for _ in range(n):
             index = torch.randint(0, rows, (size,))

@@ -19,6 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from coplay.config import MazeConfig
 from coplay.env import check_seat
 from coplay.partner import PartnerBase, PartnerDescription, Transition, check_observation
+from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.learner import SACLearner
 from trainers.networks import OBSERVATION_SIZE, observation_scales
@@ -144,14 +145,14 @@ class SACTrainer(PartnerBase):
         if size == self.config.buffer_size:
             return
         state = self.learner.state_dict()
-        rows, cursor = state["buffer"], int(state["buffer_writer"].get("_cursor", 0))
+        rows, cursor = state["buffer"], torch_internals.writer_cursor(state["buffer_writer"])
         if rows and len(rows["observation"]) == self.learner.buffer.storage.max_size:
             # A full ring buffer's oldest row is at the cursor: put the rows back in the order they came.
             rows = {k: _roll(v, cursor) for k, v in rows.items()}
         n = len(rows["observation"]) if rows else 0
         keep = min(n, size) if size else n
         state["buffer"] = {k: _tail(v, keep) for k, v in rows.items()} if keep else {}
-        state["buffer_writer"] = {"_cursor": keep % size if size else keep, "_write_count": keep}
+        state["buffer_writer"] = torch_internals.writer_state(keep % size if size else keep, keep)
         self._rebuild(self.config.replace(buffer_size=size), state)
 
     def _rebuild(self, config: SACConfig, state: dict[str, Any]) -> None:
