@@ -88,26 +88,27 @@ class SACLearner:
         # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
         doubled = self.value is not None and self.config.twin_q_full_batch
         if self._fused is not None:
-            return self._fused_updates(n, doubled)
-        losses = None
+            return self._fused_updates(self._fused, n, doubled)
+        losses: TensorDict | None = None
         for _ in range(n):
             batch = self.buffer.sample()
             if doubled:
                 batch = torch.cat([batch, batch])
             losses = self._update_step(batch)
             self.updates += 1
+        assert losses is not None  # n > 0
         return {k: float(v) for k, v in losses.items()}
 
-    def _fused_updates(self, n: int, doubled: bool) -> dict[str, float]:
+    def _fused_updates(self, fused: FusedSACUpdate, n: int, doubled: bool) -> dict[str, float]:
         # ReplayBuffer.sample costs about as much as a compiled update: draw the rows the way its RandomSampler
         # does (the same torch.randint, so eager and compiled runs see the same batches) and let the graph
         # gather them from the storage's preallocated tensors.
         storage = torch_internals.storage_rows(self.buffer.storage)
         rows, size = len(self.buffer), self.config.batch_size
-        losses = ()
+        losses: tuple[torch.Tensor, ...] = ()
         for _ in range(n):
             index = torch.randint(0, rows, (size,))
-            losses = self._fused(storage, torch.cat([index, index]) if doubled else index)
+            losses = fused(storage, torch.cat([index, index]) if doubled else index)
             self.updates += 1
         keys = LOSS_KEYS if self.value is not None else tuple(k for k in LOSS_KEYS if k != "loss_value")
         return {k: float(v) for k, v in zip(LOSS_KEYS, losses, strict=True) if k in keys}
