@@ -1,4 +1,4 @@
-"""SACConfig: every hyperparameter of the learner in one place (defaults: SPEC, "The learner")."""
+"""SACConfig: every hyperparameter of the learner in one place (defaults: ``docs/spec.md#the-learner``)."""
 
 from __future__ import annotations
 
@@ -11,36 +11,51 @@ VERSIONS = ("v1", "v2")
 
 @dataclass(frozen=True)
 class SACConfig:
-    """The learner's hyperparameters. The defaults are the authors' (SPEC), with their bugs fixed.
+    """The learner's hyperparameters. The defaults are the paper's and the authors' code's
+    (``docs/spec.md#the-learner``), with the code's bugs fixed (``docs/spec.md#choice-learner``).
 
-    ``version`` "v1" is SAC with a separate state-value network as in the
-    paper (its V target uses the current Q networks, its Q target a Polyak
-    target of V); "v2" drops V and bootstraps from target Q networks.
-    ``reward_scale`` multiplies every reward the learner stores (0.1 made SAC
-    robust next to a noisy partner, see SPEC "Physics facts").
-    ``buffer_size`` is in transitions; 0 keeps every transition.
-    ``twin_q_full_batch``: TorchRL's SAC v1 splits the batch between its two Q
-    networks; True gives each Q the whole batch, as the paper's code does.
-    ``compile`` runs each update as one ``torch.compile`` graph
-    (``trainers.fast_update``): 15 to 45 s of warm-up once per process and
-    config, then about 6 times the eager updates per second.
+    Each field's line below says what it is, its unit or range, and where its default comes from.
     """
 
     version: str = "v1"
+    """SAC's variant, "v1" or "v2". "v1" (the paper's, III-B): a separate state-value network V, whose target uses
+    the current Q networks, and a Q target from a Polyak target of V. "v2" drops V and bootstraps from target Q
+    networks."""
     hidden: int = 32
+    """units in each hidden layer of every network (actor, Q, V), > 0; 32 (paper, III-B, and the authors' code)."""
     layers: int = 2
+    """hidden layers of every network, tanh, > 0; 2 (paper, III-B, and the authors' code)."""
     lr: float = 1e-3
+    """Adam's learning rate for the actor, the critics, V and the entropy weight alpha, > 0; 1e-3 (authors' code)."""
     batch_size: int = 128
+    """transitions in each gradient update's batch, > 0; 128 (authors' code)."""
     gamma: float = 0.99
+    """discount per control frame (200 ms), in [0, 1]; 0.99 (authors' code)."""
     polyak: float = 0.995
+    """the target networks' Polyak weight (target = polyak x target + (1 - polyak) x online, i.e. tau = 0.005), in
+    [0, 1); 0.995 (authors' code)."""
     target_entropy: float = -1.0
+    """the entropy the automatic alpha tuning aims for (nats); -dim(action) = -1 for the 1-D action. The authors'
+    code has -2, a bug (docs/spec.md#choice-learner)."""
     alpha_init: float = 1.0
+    """the entropy weight alpha before any tuning, > 0; 1.0, TorchRL's default (the paper does not give one)."""
     log_std_min: float = -20.0
+    """the actor's log standard deviation is clamped from below to this; -20 (authors' code)."""
     log_std_max: float = 2.0
+    """... and from above to this, > log_std_min; 2 (authors' code)."""
     reward_scale: float = 1.0
+    """multiplies every reward the learner stores; 1 (the paper says nothing of it). 0.1 made SAC robust next to a noisy
+    partner (docs/spec.md#physics-facts); the study config sets it (docs/spec.md#choice-learner)."""
     buffer_size: int = 0
+    """the replay buffer's capacity in transitions, >= 0; 0 keeps every one. Protocols set it: co-learning keeps the
+    last 5 trials, 1,000 transitions (docs/spec.md#item-4)."""
     twin_q_full_batch: bool = True
+    """True gives each of the two Q networks the whole batch, as the paper's code does; False, TorchRL's SAC v1 split
+    of the batch between them (docs/spec.md#choice-learner)."""
     compile: bool = False
+    """run each update as one ``torch.compile`` graph (``trainers.fast_update``): 15 to 45 s of warm-up once per
+    process and config, then about 6 times the eager updates per second. Off by default: the warm-up stalls a
+    session's first rest (``coplay.hardware.session``)."""
 
     def __post_init__(self) -> None:
         if self.version not in VERSIONS:
