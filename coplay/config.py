@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 Point = tuple[float, float]
 Segment = tuple[float, float, float, float]  # x0, y0, x1, y1 in the tray frame (m)
@@ -97,7 +98,7 @@ class MazeConfig:
     friction: tuple[float, float, float] = (0.5, 5e-4, 5e-4)
     # MuJoCo's friction-to-normal impedance ratio. At 1 (MuJoCo's default) the soft
     # rolling-friction constraint creeps: a ball on a held 0.03 rad tilt rolls 65% too
-    # fast; from 5 on it is within 1% of the closed form (see README, physics).
+    # fast; from 5 on it is within 1% of the closed form (docs/physics.md).
     impratio: float = 5.0
 
     # Starts: ball positions (m) used in turn on successive resets; None = the three corners.
@@ -106,14 +107,15 @@ class MazeConfig:
     # Drive and timing.
     limits: TrayLimits = field(default_factory=TrayLimits)
     frame_duration: float = 0.2  # s, each action is held this long
-    timestep: float = 0.01  # s, physics step (see README: validated against 2 ms)
+    timestep: float = 0.01  # s, physics step (docs/physics.md: validated against 2 ms)
     actuation_delay: float = 0.0  # s, from action to the tray starting to follow it
 
     # Rules.
     max_frames: int = 200
     goal_reward: float = 10.0
     step_reward: float = -1.0
-    # Gain of the paper's human P-law, recorded here for partners that model a human.
+    # Gain k_p of the paper's human P-law a = clip(k_p (intent - angle), -1, 1) (docs/spec.md#the-game, III-A):
+    # the human models' and the live human's (OptiTrackHuman) default.
     human_gain: float = 2.0
 
     def __post_init__(self) -> None:
@@ -171,14 +173,16 @@ class MazeConfig:
         inner = r - self.shell_thickness
         return self.ball_density * 4 / 3 * math.pi * (r**3 - inner**3)
 
-    def replace(self, **changes: object) -> MazeConfig:
-        """A copy with some fields changed (``limits`` may be given as a dict)."""
-        if isinstance(changes.get("limits"), dict):
-            changes["limits"] = dataclasses.replace(self.limits, **changes["limits"])
+    def replace(self, **changes: Any) -> MazeConfig:
+        """A copy with some fields changed (``limits`` may be given as a dict); the fields check their values."""
+        limits = changes.get("limits")
+        if isinstance(limits, dict):
+            changes["limits"] = dataclasses.replace(self.limits, **limits)
         return dataclasses.replace(self, **changes)
 
 
-PRESETS: dict[str, dict[str, object]] = {
+# Field values by name: any of MazeConfig's fields (each checked by MazeConfig itself).
+PRESETS: dict[str, dict[str, Any]] = {
     # The paper's game, with the choices the paper leaves open made in this file.
     "paper": {},
     # The authors' code where it differs: the ball counts when its centre is within
@@ -191,7 +195,7 @@ PRESETS: dict[str, dict[str, object]] = {
 }
 
 
-def preset(name: str, **overrides: object) -> MazeConfig:
+def preset(name: str, **overrides: Any) -> MazeConfig:
     """The named variant, with any field overridden."""
     try:
         fields = PRESETS[name]
