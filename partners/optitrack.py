@@ -2,8 +2,9 @@
 
 As in the paper, the handheld tray's tilt about the seat's axis is the
 person's intent, and the big tray follows it through the P-law
-``a = clip(k_p (intent - angle), -1, 1)`` (k_p = 2; the authors' code used
-5). The intent is recorded, so a session can be replayed closed-loop. If the
+``a = clip(k_p (intent - angle), -1, 1)``, k_p by default the maze's
+``MazeConfig.human_gain`` (2, the paper's; the authors' code used 5, the
+``authors`` preset). The intent is recorded, so a session can be replayed closed-loop. If the
 handheld tray is lost the seat holds still and says so in its step info;
 the real tray ends the trial on the same loss, since it watches the
 handheld bodies too.
@@ -15,21 +16,36 @@ from typing import Any
 
 import numpy as np
 
+from coplay.config import MazeConfig
 from coplay.hardware.calibration import Calibration
 from coplay.hardware.mocap import TrackingLost
+from coplay.partner import PartnerDescription, StepInfo
+from coplay.physics.tray import PHI, THETA
 from partners.base import PartnerBase
 from partners.waypoint import p_law
 
-ANGLE_INDEX = {"tilt_x": 4, "tilt_y": 5}  # the state's theta and phi
+ANGLE_INDEX = {"tilt_x": THETA, "tilt_y": PHI}  # each seat's angle in the state
 
 
 class OptiTrackHuman(PartnerBase):
-    def __init__(self, mocap: Any, calibration: Calibration, *, k_p: float = 2.0, name: str = "optitrack-human"):
+    """The person in a seat; ``k_p`` is their P-gain, the maze's ``human_gain`` (``config``'s) unless given."""
+
+    def __init__(
+        self,
+        mocap: Any,
+        calibration: Calibration,
+        *,
+        k_p: float | None = None,
+        config: MazeConfig | None = None,
+        name: str = "optitrack-human",
+    ) -> None:
+        if k_p is None:
+            k_p = (config or MazeConfig()).human_gain
         if not k_p > 0:
             raise ValueError(f"k_p must be > 0, got {k_p}")
         self.mocap, self.calibration, self.k_p, self.name = mocap, calibration, float(k_p), name
         self.seat: str | None = None
-        self._info: dict[str, Any] = {}
+        self._info: StepInfo = {}
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         if seat not in self.calibration.handheld_bodies:
@@ -51,9 +67,9 @@ class OptiTrackHuman(PartnerBase):
         self._info = {"intent": intent}
         return np.array([p_law(intent, float(observation[ANGLE_INDEX[self.seat]]), self.k_p)], dtype=np.float32)
 
-    def step_info(self) -> dict[str, Any]:
-        return dict(self._info)
+    def step_info(self) -> StepInfo:
+        return self._info.copy()
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         body = None if self.seat is None else self.calibration.handheld_bodies.get(self.seat)
         return {"kind": "optitrack-human", "name": self.name, "k_p": self.k_p, "rigid_body": body}

@@ -1,13 +1,16 @@
-"""The lab's small parts: the frame clock, the cues and the session config."""
+"""The lab's small parts: the frame clock, the cues, the lab's timing and the session config."""
 
+import dataclasses
+import math
 import wave
 
 import pytest
 
 from coplay.cli import main
-from coplay.hardware.cues import Bell, WavCue, beep_wav, make_cue
+from coplay.hardware.cues import Bell, Silent, WavCue, beep_wav, make_cue
 from coplay.hardware.safety import FrameClock
-from coplay.hardware.session import SessionConfig, SessionConfigError
+from coplay.hardware.session import LabSession, SessionConfig, SessionConfigError
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 
 
 class Clock:
@@ -62,6 +65,19 @@ def test_the_beep_is_a_playable_wav(tmp_path):
         assert (w.getnchannels(), w.getsampwidth(), w.getframerate(), w.getnframes()) == (1, 2, 8000, 800)
 
 
+def test_the_lab_timing_is_finite_seconds_and_a_positive_watchdog_rate():
+    assert DEFAULT_TIMING == LabTiming() and LabTiming(connect_timeout=2).connect_timeout == 2.0
+    assert LabTiming().replace(max_age=0.2).max_age == 0.2 and LabTiming(command_time=0.0).command_time == 0.0
+    for field in dataclasses.fields(LabTiming):
+        for wrong in (-0.1, math.nan, math.inf, True, "1"):
+            with pytest.raises(ValueError, match=f"{field.name} must be a finite number of"):
+                LabTiming(**{field.name: wrong})
+    with pytest.raises(ValueError, match="watchdog_hz must be a finite number of Hz > 0"):
+        LabTiming(watchdog_hz=0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        DEFAULT_TIMING.max_age = 1.0
+
+
 SESSION = {"participant": "P1", "human_seat": "tilt_y", "protocol": "co-learning", "calibration": "lab.json",
            "robot": {"host": "10.0.0.2"}, "mocap": {"server": "10.0.0.3"}}  # fmt: skip
 
@@ -97,3 +113,18 @@ def test_coplay_lab_run_names_a_missing_session_and_a_missing_calibration(tmp_pa
     )
     assert main(["lab", "run", "--session", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out")]) == 2
     assert "lab.json: no such calibration file" in capsys.readouterr().err
+
+
+def test_a_session_gives_its_timing_keys_to_the_lab_timing_and_refuses_bad_ones(tmp_path):
+    data = {**SESSION, "robot": {"host": "10.0.0.2", "connect_timeout": 0.5, "watchdog_hz": 10, "acceleration": 30.0},
+            "mocap": {"server": "10.0.0.3", "max_age": 0.2, "assumed_latency": 0.1, "data_port": 1511}}  # fmt: skip
+    session = LabSession(SessionConfig.parse(data, "s.toml", base=tmp_path), tmp_path / "out", cue=Silent())
+    robot, mocap = dict(data["robot"]), dict(data["mocap"])
+    timing = session._timing(robot, mocap)
+    assert timing == LabTiming(connect_timeout=0.5, watchdog_hz=10.0, command_gap=0.1, max_age=0.2, assumed_latency=0.1)
+    assert robot == {"host": "10.0.0.2", "acceleration": 30.0} and mocap == {"server": "10.0.0.3", "data_port": 1511}
+    for section, key, wrong in (("robot", "connect_timeout", -1.0), ("mocap", "max_age", math.nan)):
+        bad = {**data, section: {**data[section], key: wrong}}
+        session = LabSession(SessionConfig.parse(bad, "s.toml", base=tmp_path), tmp_path / "out", cue=Silent())
+        with pytest.raises(SessionConfigError, match=f"s.toml: LabTiming.{key}: {key} must be a finite number"):
+            session._timing(dict(bad["robot"]), dict(bad["mocap"]))

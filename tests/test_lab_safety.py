@@ -141,7 +141,7 @@ def test_fresher_mocap_than_assumed_with_a_reversal_held_late_keeps_the_limit(si
     for command, held in zip(commands, late, strict=True):
         assert tray.apply(sign * command, sign * command).fault is None
         if held:
-            time.sleep(tray.command_gap)  # the next command comes as late as the governor allows for
+            time.sleep(tray.timing.command_gap)  # the next command comes as late as the governor allows for
     assert worst_angle(time) <= LIMIT + TOLERANCE
 
 

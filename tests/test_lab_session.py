@@ -292,12 +292,14 @@ def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_
 
     from coplay.hardware.calibration import Calibration
     from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
+    from coplay.hardware.timing import LabTiming
 
     ur, motive = twin
     config = session_config(tmp_path, ur, motive)
+    mocap = {key: value for key, value in config.mocap.items() if key != "max_age"}
     spec = LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=25), ur.host,
-                   robot_options={"watchdog_hz": 5.0, "acceleration": 20.0}, mocap_options=config.mocap,
-                   tray_options={"human_seats": ["tilt_y"], "command_gap": 0.2})  # fmt: skip
+                   robot_options={"acceleration": 20.0}, mocap_options=mocap, tray_options={"human_seats": ["tilt_y"]},
+                   timing=LabTiming(watchdog_hz=5.0, command_gap=0.2, max_age=config.mocap["max_age"]))  # fmt: skip
     with RealtimeTray(spec) as tray:
         assert tray.niceness is not None
         tray.reset(np.array([*MazeConfig().starts[0], 0, 0, 0, 0, 0, 0]))

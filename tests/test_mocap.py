@@ -13,7 +13,6 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from coplay.hardware.mocap import (
-    ASSUMED_LATENCY,
     MAX_DISTANCE,
     AxisMap,
     BadMeasurement,
@@ -25,6 +24,7 @@ from coplay.hardware.mocap import (
     decode_packet,
     quaternion_matrix,
 )
+from coplay.hardware.timing import LabTiming
 from tests.standins.motive import (
     CLOCK_HZ,
     EXPOSURE_TO_TRANSMIT,
@@ -43,6 +43,7 @@ from tests.standins.motive import (
 )
 
 Y_UP = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+ASSUMED_LATENCY = LabTiming().assumed_latency  # what a pose assumes when Motive's clock rate is not given
 
 
 def rotate(q, v):
@@ -222,7 +223,7 @@ def test_no_non_finite_or_absurd_pose_is_ever_served(position, quaternion, track
     assume(not (finite and math.isclose(math.hypot(*quaternion), 1e-9, rel_tol=1e-6)))  # the zero-norm cut-off
     sound = tracked and finite and math.hypot(*position) <= MAX_DISTANCE and math.hypot(*quaternion) > 1e-9
 
-    mocap = OptiTrackMocap(max_age=1.0)
+    mocap = OptiTrackMocap(timing=LabTiming(max_age=1.0))
     mocap._on_frame(df)  # as natnet's receive thread would
     received = mocap.latest().received
     if sound:
@@ -251,14 +252,14 @@ def test_measured_is_when_the_cameras_took_the_frame_known_or_assumed():
     df = decode_packet(raw, (3, 0)).raw
     assert convert_frame(df, received=100.0, assumed_latency=0.25).bodies[2].measured == pytest.approx(99.75)
 
-    mocap = OptiTrackMocap(max_age=0.1, assumed_latency=0.3)
+    mocap = OptiTrackMocap(timing=LabTiming(max_age=0.1, assumed_latency=0.3))
     mocap._on_frame(df)
     # staleness counts from arrival (is the stream still coming?), not from the assumed exposure 0.35 s ago
     pose = mocap.require(2, now=mocap.latest().received + 0.05)
     assert pose.assumed_latency == 0.3 and pose.measured == pytest.approx(pose.received - 0.3)
     for wrong in (-0.1, math.nan, math.inf):
         with pytest.raises(ValueError, match="assumed_latency must be a finite number of seconds >= 0"):
-            OptiTrackMocap(assumed_latency=wrong)
+            OptiTrackMocap(timing=LabTiming(assumed_latency=wrong))
 
 
 # --- OptiTrackMocap against the stand-in -----------------------------------------------------------------
@@ -318,7 +319,7 @@ def test_receives_the_replayed_motive_frames():
         # The replay repeats frame 162734 verbatim: a repeat is no newer, so it is dropped and the frame ages
         # until require refuses, as it would if a looping Motive take started its numbers over.
         assert eventually(lambda: mocap.out_of_order >= 3)
-        time.sleep(mocap.max_age + 0.05)
+        time.sleep(mocap.timing.max_age + 0.05)
         with pytest.raises(TrackingLost, match=r"body 2 frame 0\.\d+ s old .*out of order"):
             mocap.require(2)
         assert mocap.frame_number == 162734
@@ -402,7 +403,7 @@ def test_tracking_loss_stops_require(multicast):
         standin.pause()  # Motive stops sending
         time.sleep(0.05)
         last = mocap.frame_number
-        time.sleep(mocap.max_age + 0.05)
+        time.sleep(mocap.timing.max_age + 0.05)
         assert mocap.frame_number == last
         with pytest.raises(TrackingLost, match=r"body 1 frame 0\.\d+ s old \(limit 0\.1 s\)"):
             mocap.require(1)
@@ -536,7 +537,7 @@ def test_frames_from_another_host_are_not_served(multicast):
 
 
 def test_require_before_any_frame_and_on_an_old_frame():
-    mocap = OptiTrackMocap(max_age=0.1)
+    mocap = OptiTrackMocap(timing=LabTiming(max_age=0.1))
     with pytest.raises(TrackingLost, match="no frame yet"):
         mocap.require(1)
     assert mocap.body(1) is None and mocap.markers() == [] and mocap.frame_number is None

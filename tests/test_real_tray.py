@@ -5,14 +5,16 @@ mocap and moved through a fake robot, in one process. The same tray behind
 the real protocol clients and servers is tested on loopback elsewhere.
 """
 
+import math
+
 import numpy as np
 import pytest
 
-from coplay.config import MazeConfig
+from coplay.config import MazeConfig, preset
 from coplay.env import MazeEnv
 from coplay.hardware.calibration import Calibration, CalibrationError, tray_angles
 from coplay.hardware.real_tray import RealTray, TrayFault
-from coplay.physics.tray import tray_rotation
+from coplay.physics.tray import PHI, tray_rotation
 from coplay.play import run_trials
 from coplay.recording import Recorder, load
 from partners import make_partner
@@ -126,7 +128,7 @@ def test_optitrack_human_steers_by_the_handheld_tilt_through_the_p_law():
     human.reset("tilt_y")
     sim.handheld["tilt_y"] = 0.06
     observation = np.zeros(8, np.float32)
-    observation[5] = 0.01
+    observation[PHI] = 0.01
     assert human.act(observation)[0] == pytest.approx(2.0 * (0.06 - 0.01))
     assert human.step_info()["intent"] == pytest.approx(0.06)
     mocap.lost.add(4)
@@ -183,3 +185,12 @@ def test_protocol_steps_that_replay_seeds_record_side_by_side_and_a_resume_repla
         again.begin_trial(seed=recorder._summary["seed"], run_trial=0, start_corner=0, step=1)
     again.allow_replay(lambda seed, trial, step: step == 1)
     again.begin_trial(seed=recorder._summary["seed"], run_trial=0, start_corner=0, step=1)
+
+
+def test_the_live_humans_gain_is_the_mazes_unless_the_session_sets_one():
+    calibration = identity_calibration()
+    assert OptiTrackHuman(None, calibration).k_p == MazeConfig().human_gain == 2.0
+    assert OptiTrackHuman(None, calibration, config=preset("authors")).k_p == 5.0
+    assert OptiTrackHuman(None, calibration, k_p=3.0, config=preset("authors")).k_p == 3.0
+    with pytest.raises(ValueError, match="k_p must be > 0"):
+        OptiTrackHuman(None, calibration, config=MazeConfig(human_gain=math.nan))

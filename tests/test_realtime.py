@@ -130,6 +130,27 @@ def test_the_errors_a_request_can_raise_come_back_whole_through_the_pipe():
         assert getattr(back, "kind", None) == getattr(error, "kind", None)
 
 
+def test_every_hardware_error_is_a_coplay_error_and_the_builtin_it_was_and_comes_back_whole():
+    import pickle
+
+    from coplay.errors import ConfigError, CoplayError
+    from coplay.hardware.calibration import CalibrationError
+    from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
+    from coplay.hardware.realtime import RealtimeFailed
+    from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
+    from coplay.hardware.session import SessionConfigError
+
+    errors = {CalibrationError("damaged"): ValueError, RobotStopped("emergency_stop"): RuntimeError,
+              RobotLost("lost"): ConnectionError, BadCommand("refused"): ValueError, TrayFault("stuck"): RuntimeError,
+              TrackingLost("gone", 3): Exception, BadMeasurement("far", 1): TrackingLost,
+              MocapFailed("dead", None): TrackingLost, RealtimeFailed("hung"): RuntimeError,
+              SessionConfigError("bad"): ConfigError}  # fmt: skip
+    for error, builtin in errors.items():
+        assert isinstance(error, CoplayError) and isinstance(error, builtin), type(error).__mro__
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and str(back) == str(error) and back.args == error.args
+
+
 @pytest.mark.timeout(20)
 def test_a_tray_lost_during_the_hold_is_stopped_at_once(loop):
     session, tray, robot, _ = loop
@@ -147,8 +168,9 @@ def test_an_answer_to_an_interrupted_request_is_dropped():
 
     from coplay.config import MazeConfig
     from coplay.hardware.realtime import RealtimeTray
+    from coplay.hardware.timing import LabTiming
 
-    tray = RealtimeTray(SimpleNamespace(maze=MazeConfig(), tray_options={}))
+    tray = RealtimeTray(SimpleNamespace(maze=MazeConfig(), tray_options={}, timing=LabTiming()))
     tray._conn, child = multiprocessing.Pipe()
     child.send((1, "ok", "the answer to an apply whose caller Ctrl-C interrupted"))
     child.send((2, "ok", None))

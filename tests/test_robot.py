@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from coplay.hardware.calibrate import rotation_vector_matrix
 from coplay.hardware.robot import BadCommand, RobotLost, RobotStatus, RobotStopped, TrayMount, URRobot
+from coplay.hardware.timing import LabTiming
 from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, _listen_somewhere
 
 # The tray turned 90 degrees about base z (tray x = base y, tray y = -base x), centre 5 cm along x and 10 cm above.
@@ -165,7 +166,7 @@ def test_stop_brings_the_tray_to_rest(standin):
 
 @pytest.mark.timeout(30, method="thread")
 def test_watchdog_stops_the_robot_when_coplay_falls_silent(standin):
-    with URRobot(standin.host, TrayMount.identity(), acceleration=2.0, watchdog_hz=10.0) as robot:
+    with URRobot(standin.host, TrayMount.identity(), acceleration=2.0, timing=LabTiming(watchdog_hz=10.0)) as robot:
         drive(robot, 0.3, 0.0, 0.3)
         time.sleep(0.15)  # silent for more than 1 / 10 Hz
         log = standin.log()
@@ -255,7 +256,7 @@ def silent_ports():
 
 @pytest.mark.timeout(30, method="thread")
 def test_connect_to_ports_that_accept_and_stay_silent_gives_up_within_its_timeout(silent_ports):
-    robot = URRobot(silent_ports, TrayMount.identity(), connect_timeout=0.3)
+    robot = URRobot(silent_ports, TrayMount.identity(), timing=LabTiming(connect_timeout=0.3))
     t = time.monotonic()
     with pytest.raises(ConnectionError, match=r"port 29999 within 0\.3 s"):
         robot.connect()  # ur_rtde itself would wait for the Dashboard's greeting for ever
@@ -335,7 +336,7 @@ def test_no_command_that_is_not_finite_or_is_past_the_limits_reaches_the_control
     floats = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1.2, 1.2)
     refused = []
     # A slow watchdog: hypothesis's own work between examples must not trip it (that is tested elsewhere).
-    with URRobot(standin.host, ROTATED, acceleration=20.0, watchdog_hz=0.5) as robot:
+    with URRobot(standin.host, ROTATED, acceleration=20.0, timing=LabTiming(watchdog_hz=0.5)) as robot:
         top = robot.limits.max_rate
 
         @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
@@ -384,7 +385,7 @@ def test_a_controller_that_freezes_with_its_sockets_open_is_lost_within_max_sile
 
     standin = URControllerStandIn(host=None).start()
     try:
-        with URRobot(standin.host, TrayMount.identity(), watchdog_hz=1.0, max_silence=0.25) as robot:
+        with URRobot(standin.host, TrayMount.identity(), timing=LabTiming(watchdog_hz=1.0, max_silence=0.25)) as robot:
             assert robot.send_tray_rates(0.1, 0.0)
             os.kill(standin._process.pid, signal.SIGSTOP)  # hung: its sockets open, nothing streamed
             frozen = time.monotonic()

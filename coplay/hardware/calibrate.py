@@ -22,15 +22,17 @@ import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.hardware.calibration import Calibration, rotation_z
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 
 SKIPPED = 5  # frames dropped after Enter: they may have left Motive before the operator pressed it
 
 
-def _mean_pose(mocap: Any, body: int, samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """Position and rotation of ``body`` averaged over ``samples`` fresh frames (rotation re-orthonormalised)."""
+def _mean_pose(mocap: Any, body: int, samples: int, frame_wait: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and rotation of ``body`` averaged over ``samples`` fresh frames (rotation re-orthonormalised), each
+    waited for up to ``frame_wait`` s."""
     positions, rotations, last = [], [], None
     for k in range(SKIPPED + samples):
-        frame = mocap.wait_for_frame(1.0, after=last)
+        frame = mocap.wait_for_frame(frame_wait, after=last)
         last = frame.frame_number
         pose = mocap.require(body)
         if k >= SKIPPED:
@@ -64,24 +66,27 @@ def calibrate(
     tcp_pose: Sequence[float] | None = None,
     centre_offset: Sequence[float] = (0.0, 0.0, 0.0),
     axes: Mapping[str, Any] | None = None,
+    timing: LabTiming = DEFAULT_TIMING,
 ) -> Calibration:
-    """Walk the operator through the steps (``ask``, by default ``input``, shows each prompt and waits)."""
+    """Walk the operator through the steps (``ask``, by default ``input``, shows each prompt and waits; each frame
+    averaged is waited for up to ``timing.frame_wait``)."""
     ask = ask or input  # looked up now, not when the module was imported
     ball_radius = (config or MazeConfig()).ball_radius
+    wait = timing.frame_wait
     ask("Level the tray and put the ball at its centre, then press Enter ")
-    body_position, body_rotation = _mean_pose(mocap, tray_body, samples)
-    ball, _ = _mean_pose(mocap, ball_body, samples)
+    body_position, body_rotation = _mean_pose(mocap, tray_body, samples, wait)
+    ball, _ = _mean_pose(mocap, ball_body, samples, wait)
     level = rotation_z(yaw)
     origin = ball - level @ np.array([0.0, 0.0, ball_radius])
     body_to_tray = body_rotation.T @ level
     centre_in_body = body_rotation.T @ (origin - body_position)
     ask("Put the ball in the goal hole, then press Enter ")
-    ball, _ = _mean_pose(mocap, ball_body, samples)
+    ball, _ = _mean_pose(mocap, ball_body, samples, wait)
     goal = level.T @ (ball - origin)
     zeros = {}
     for seat, body in handheld_bodies.items():
         ask(f"Hold the handheld tray for {seat} level, then press Enter ")
-        zeros[seat] = _mean_pose(mocap, body, samples)[1]
+        zeros[seat] = _mean_pose(mocap, body, samples, wait)[1]
     mount: dict[str, Any] = {}
     if tcp_pose is not None:
         from coplay.hardware.robot import TrayMount

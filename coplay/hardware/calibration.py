@@ -24,11 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from coplay.errors import CoplayError
+
 CALIBRATION_FORMAT = "coplay-lab-calibration"
 CALIBRATION_VERSION = 1
 
 
-class CalibrationError(ValueError):
+class CalibrationError(CoplayError, ValueError):
     """A calibration file that is missing, corrupt, foreign or of another version."""
 
 

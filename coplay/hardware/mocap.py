@@ -42,14 +42,13 @@ import numpy as np
 from natnet import DataDescriptions, DataFrame, NatNetClient, Version
 from natnet.packet_buffer import PacketBuffer
 
+from coplay.errors import CoplayError
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+
 NAT_FRAMEOFDATA = 7
 # m from Motive's origin. A capture volume spans a few metres, so a body reported farther than this is a
 # corrupt packet or a diverged solve, never a place the tray or the ball can be.
 MAX_DISTANCE = 100.0
-# s from the cameras' exposure to the frame's arrival here, assumed when Motive's clock rate is not known (natnet
-# does not read it). Motive's own exposure-to-transmit is a few ms (5.5 ms in the recorded frames); this is a
-# pessimistic bound that also covers the network and a busy Motive host, so a measurement's age errs old.
-ASSUMED_LATENCY = 0.15
 _TOLERANCE = 1e-6  # on R R^T = I and det R = 1; a calibration file may round its numbers
 
 
@@ -161,7 +160,7 @@ class BodyPose:
     stamp_data_received: int | None = None
     stamp_transmit: int | None = None
     latency: float | None = None
-    assumed_latency: float = ASSUMED_LATENCY
+    assumed_latency: float = DEFAULT_TIMING.assumed_latency
     problem: str | None = None
 
     @property
@@ -215,7 +214,7 @@ class Frame:
     raw: DataFrame | None = field(default=None, repr=False)
 
 
-class TrackingLost(Exception):
+class TrackingLost(CoplayError):
     """The pose a caller needs is not there, not tracked, or too old; ``reason`` says which.
 
     ``kind`` is the truncation reason a trial ends with; the subclasses name theirs.
@@ -228,7 +227,8 @@ class TrackingLost(Exception):
         self.reason = reason
         self.body_id = body_id
 
-    def __reduce__(self):  # whole, with its body, when it comes back from the real-time process
+    # Whole, with its body, when it comes back from the real-time process.
+    def __reduce__(self) -> tuple[type[TrackingLost], tuple[str, int | None]]:
         return type(self), (self.reason, self.body_id)
 
 
@@ -297,7 +297,7 @@ def convert_frame(
     *,
     received: float | None = None,
     clock_frequency: float | None = None,
-    assumed_latency: float = ASSUMED_LATENCY,
+    assumed_latency: float = DEFAULT_TIMING.assumed_latency,
 ) -> Frame:
     """natnet's DataFrame as coplay's Frame (coplay's axes, monotonic arrival time).
 
@@ -350,7 +350,7 @@ def decode_frame(
     axes: AxisMap | None = None,
     received: float | None = None,
     clock_frequency: float | None = None,
-    assumed_latency: float = ASSUMED_LATENCY,
+    assumed_latency: float = DEFAULT_TIMING.assumed_latency,
 ) -> Frame:
     """Decode a FRAMEOFDATA payload (the packet without its 4-byte header) with natnet's parser."""
     df = DataFrame.read_from_buffer(PacketBuffer(bytes(payload)), _version(version))
@@ -450,8 +450,10 @@ class OptiTrackMocap:
     ``MocapFailed`` and the session must end with ``mocap_failed``: nothing restarts the thread, because why
     it died and what state the client is in are unknown, and that is for the operator to look at.
 
-    ``assumed_latency`` (s) is the delay from the cameras' exposure to arrival here that ``BodyPose.measured``
-    assumes when Motive's clock rate (``clock_frequency``) is not given: a worst case, ``ASSUMED_LATENCY``.
+    ``timing`` (``LabTiming``) gives ``max_age`` (s), how old the latest frame may be before ``require`` refuses;
+    ``assumed_latency`` (s), the delay from the cameras' exposure to arrival here that ``BodyPose.measured``
+    assumes when Motive's clock rate (``clock_frequency``) is not given, a worst case; and the waits of ``start``
+    (``mocap_connect_timeout``) and ``wait_for_frame`` (``frame_wait``).
     """
 
     def __init__(
@@ -464,17 +466,15 @@ class OptiTrackMocap:
         command_port: int = 1510,
         data_port: int = 1511,
         axes: AxisMap | None = None,
-        max_age: float = 0.1,
         clock_frequency: float | None = None,
-        assumed_latency: float = ASSUMED_LATENCY,
+        timing: LabTiming = DEFAULT_TIMING,
     ):
         self.server, self.local = server, local
         self.multicast, self.multicast_address = multicast, multicast_address
         self.command_port, self.data_port = command_port, data_port
         self.axes = AxisMap.y_up() if axes is None else axes
-        self.max_age = float(max_age)
         self.clock_frequency = clock_frequency  # Motive's tick rate, for BodyPose.latency; natnet does not report it
-        self.assumed_latency = _seconds("assumed_latency", assumed_latency)
+        self.timing = timing  # its max_age and assumed_latency are finite seconds >= 0: LabTiming checks them
         self.body_names: dict[int, str] = {}
         self.errors = 0  # packets that failed to decode, frames or descriptions that failed to convert (dropped)
         self.out_of_order = 0  # frames numbered no higher than the latest (dropped)
@@ -495,10 +495,12 @@ class OptiTrackMocap:
         except OSError as exc:
             raise OSError(f"cannot resolve the NatNet server {self.server!r} to an IPv4 address: {exc}") from exc
 
-    def start(self, timeout: float = 5.0) -> OptiTrackMocap:
-        """Connect (waiting up to ``timeout`` s for SERVERINFO), ask for model names, start receiving."""
+    def start(self, timeout: float | None = None) -> OptiTrackMocap:
+        """Connect (waiting up to ``timeout`` s, ``timing.mocap_connect_timeout`` by default, for SERVERINFO), ask
+        for model names, start receiving."""
         if self._client is not None:
             return self
+        timeout = self.timing.mocap_connect_timeout if timeout is None else timeout
         client = _GuardedClient(
             server_host=self._server_host(),
             on_drop=self._drop,
@@ -540,7 +542,7 @@ class OptiTrackMocap:
         self.close()
 
     @property
-    def server_info(self):
+    def server_info(self) -> Any:
         """natnet's ServerInfo (application name, server and NatNet versions) once connected."""
         return None if self._client is None else self._client.server_info
 
@@ -557,7 +559,7 @@ class OptiTrackMocap:
                 self.axes,
                 received=received,
                 clock_frequency=self.clock_frequency,
-                assumed_latency=self.assumed_latency,
+                assumed_latency=self.timing.assumed_latency,
             )
         except Exception:  # a raise here would end natnet's receive thread
             self._drop("errors")
@@ -599,24 +601,29 @@ class OptiTrackMocap:
         frame = self.latest()
         return [] if frame is None else list(frame.markers)
 
-    def wait_for_frame(self, timeout: float = 1.0, *, after: int | None = None) -> Frame:
+    def wait_for_frame(self, timeout: float | None = None, *, after: int | None = None) -> Frame:
         """The next frame to arrive (or, with ``after``, the latest once its number exceeds it).
 
-        Raises TimeoutError when none comes within ``timeout`` s.
+        Raises TimeoutError when none comes within ``timeout`` s (``timing.frame_wait`` by default).
         """
+        timeout = self.timing.frame_wait if timeout is None else timeout
         deadline = time.monotonic() + timeout
         with self._cond:
             count = self._count
 
-            def ready() -> bool:
+            def ready() -> Frame | None:
+                frame = self._frame
+                if frame is None:
+                    return None
                 if after is not None:
-                    return self._frame is not None and self._frame.frame_number > after
-                return self._count > count
+                    return frame if frame.frame_number > after else None
+                return frame if self._count > count else None
 
-            if not self._cond.wait_for(ready, timeout=max(0.0, deadline - time.monotonic())):
+            frame = self._cond.wait_for(ready, timeout=max(0.0, deadline - time.monotonic()))
+            if frame is None:
                 what = "new frame" if after is None else f"frame after {after}"
                 raise TimeoutError(f"no {what} from {self._where()} within {timeout} s{self._dropped()}")
-            return self._frame
+            return frame
 
     def _dropped(self) -> str:
         """The drop counts, when any, for a refusal's message: they often say why no frame came."""
@@ -627,7 +634,9 @@ class OptiTrackMocap:
     def _check_receiving(self, body_id: int) -> None:
         """MocapFailed if a receive thread of the running client has died: no frame can arrive any more."""
         client = self._client
-        name = None if client is None else client.stopped_thread()
+        if client is None:
+            return
+        name = client.stopped_thread()
         if name is None:
             return
         failure = client.failures.get(name)
@@ -651,9 +660,10 @@ class OptiTrackMocap:
             raise TrackingLost(f"no frame yet{self._dropped()}", body_id)
         now = time.monotonic() if now is None else now
         age = now - frame.received
-        if age > self.max_age:
+        max_age = self.timing.max_age
+        if age > max_age:
             raise TrackingLost(
-                f"body {body_id} frame {age:.3g} s old (limit {self.max_age:.3g} s){self._dropped()}", body_id
+                f"body {body_id} frame {age:.3g} s old (limit {max_age:.3g} s){self._dropped()}", body_id
             )
         pose = frame.bodies.get(body_id)
         if pose is None:

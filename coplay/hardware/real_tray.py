@@ -41,30 +41,45 @@ from typing import Any, Protocol
 import numpy as np
 
 from coplay.config import MazeConfig
+from coplay.errors import CoplayError
 from coplay.hardware.calibration import Calibration, tray_angles
 from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
 from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
 from coplay.hardware.safety import FrameClock, safety_event
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 from coplay.limits import safe_rate
-from coplay.physics.tray import FrameResult, captured
+from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X_DOT, Y_DOT, FrameResult, X, Y, captured
 
 # Faster than this, a measured ball or tray did not move: the measurement is wrong (a swapped marker, a glitch). A
 # ball on a tray tilted 0.1 rad reaches about 1 m/s; the drive turns at most 1 rad/s.
 MAX_BALL_SPEED = 5.0  # m/s
 MAX_TILT_RATE = 5.0  # rad/s
+# The state's entries the estimator measures (x, y, theta, phi) and those it differentiates them into, in that order.
+MEASURED, RATES = [X, Y, THETA, PHI], [X_DOT, Y_DOT, THETA_DOT, PHI_DOT]
+ANGLES = (THETA, PHI)  # the two axes' angles, theta's first
+BALL, BALL_VELOCITY = slice(X, Y + 1), slice(X_DOT, Y_DOT + 1)  # the ball's (x, y) and (x_dot, y_dot)
 
 
 class Pose(Protocol):
     """What the tray reads of a body, with times on the monotonic clock (s): ``received`` when it arrived,
     ``exposure`` when the cameras took it if Motive's clock says so (else None), and ``taken`` the earliest and
     the latest time the cameras can have taken it (the governor allows for all of it). ``mocap_timestamp`` is
-    Motive's own frame time (s), the estimator's clock."""
+    Motive's own frame time (s), the estimator's clock. All read-only (``BodyPose`` is frozen)."""
 
-    position: Any
-    rotation: Any
-    received: float
-    frame_number: int
-    mocap_timestamp: float
+    @property
+    def position(self) -> Any: ...
+
+    @property
+    def rotation(self) -> Any: ...
+
+    @property
+    def received(self) -> float: ...
+
+    @property
+    def frame_number(self) -> int: ...
+
+    @property
+    def mocap_timestamp(self) -> float: ...
 
     @property
     def exposure(self) -> float | None: ...
@@ -85,22 +100,22 @@ class Robot(Protocol):
     def pose_within_safety_limits(self) -> bool: ...
 
 
-class TrayFault(RuntimeError):
+class TrayFault(CoplayError, RuntimeError):
     """The real tray could not do what was asked (a reset that did not settle, a stop, tracking lost)."""
 
 
 class StateEstimator:
     """Ball position and tray angles from mocap poses, and their velocities by filtered finite differences."""
 
-    def __init__(self, calibration: Calibration, filter_time: float = 0.05) -> None:
-        self.calibration, self.filter_time = calibration, filter_time
+    def __init__(self, calibration: Calibration, filter_time: float = DEFAULT_TIMING.filter_time) -> None:
+        self.calibration, self.filter_time = calibration, filter_time  # s, the velocities' low-pass time constant
         self.state = np.zeros(8)
         self.yaw = 0.0  # the tray's turn about its normal from level (rad): the hinges allow none
         self._last: tuple[float, int] | None = None  # (time, frame number) of the pose last used
 
     def reset(self) -> None:
         self._last = None
-        self.state[2:4] = self.state[6:8] = 0.0
+        self.state[[X_DOT, Y_DOT]] = self.state[[THETA_DOT, PHI_DOT]] = 0.0
 
     def update(self, tray: Pose, ball: Pose) -> np.ndarray:
         """Fold in the latest poses of the tray body and the ball; the state (8,).
@@ -122,7 +137,7 @@ class StateEstimator:
         values = np.array([x, y, theta, phi])
         if not np.all(np.isfinite(values)):
             raise BadMeasurement(f"the state from frame {tray.frame_number} is not finite: {values.tolist()}")
-        previous = self.state[[0, 1, 4, 5]].copy()
+        previous = self.state[MEASURED].copy()
         if self._last is not None:
             dt = stamp[0] - self._last[0]
             raw = (values - previous) / dt
@@ -132,9 +147,9 @@ class StateEstimator:
                     f"(at most {MAX_BALL_SPEED}), tray {np.abs(raw[2:]).max():.2f} rad/s (at most {MAX_TILT_RATE})"
                 )
             alpha = dt / (self.filter_time + dt)
-            rates = self.state[[2, 3, 6, 7]]
-            self.state[[2, 3, 6, 7]] = rates + alpha * (raw - rates)
-        self.state[[0, 1, 4, 5]] = values
+            rates = self.state[RATES]
+            self.state[RATES] = rates + alpha * (raw - rates)
+        self.state[MEASURED] = values
         self.yaw = math.atan2(-float(relative[0, 1]), float(relative[0, 0]))  # Rx Ry Rz(yaw): 0 for the hinges
         self._last = stamp
         return self.state
@@ -144,7 +159,10 @@ class RealTray:
     """The lab's tray. ``robot`` is a ``URRobot``, ``mocap`` an ``OptiTrackMocap`` (or stand-ins with their calls).
 
     It watches the tray, the ball and the handheld trays of ``human_seats`` (default: every calibrated one):
-    losing any of them ends the trial.
+    losing any of them ends the trial. ``timing`` (``LabTiming``) gives its waits and deadlines: ``command_delay``
+    (from sending a command to the drive acting on it), ``command_gap`` (the most a command may outlast its frame:
+    the watchdog's period), the reset's ``reset_period``, ``reset_timeout`` and ``settle_time``, and the frame
+    clock's ``frame_poll``.
     """
 
     def __init__(
@@ -156,30 +174,27 @@ class RealTray:
         config: MazeConfig | None = None,
         clock: FrameClock | None = None,
         settle_speed: float = 0.01,
-        settle_time: float = 1.0,
-        reset_timeout: float = 30.0,
-        reset_period: float = 0.05,
-        command_delay: float = 0.01,
-        command_gap: float = 0.1,
         angle_margin: float = 0.01,
         yaw_limit: float = 0.05,
         human_seats: Sequence[str] | None = None,
         now: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        timing: LabTiming = DEFAULT_TIMING,
     ) -> None:
         self.robot, self.mocap, self.calibration = robot, mocap, calibration
         base = config or MazeConfig()
         if calibration.goal_position is not None:
             from dataclasses import replace
 
-            base = replace(base, goal_position=tuple(calibration.goal_position))  # the measured goal
+            goal_x, goal_y = calibration.goal_position
+            base = replace(base, goal_position=(goal_x, goal_y))  # the measured goal
         self.config = base
-        self.clock = clock or FrameClock(period=base.frame_duration, clock=now, sleep=sleep)
-        self.estimator = StateEstimator(calibration)
-        self.settle_speed, self.settle_time = settle_speed, settle_time
-        self.reset_timeout, self.reset_period = reset_timeout, reset_period
-        self.command_delay = command_delay  # from sending a command to the drive acting on it (s)
-        self.command_gap = command_gap  # the most a command may outlast its frame: the watchdog's period (s)
+        self.timing = timing
+        self.clock = clock or FrameClock(
+            period=base.frame_duration, poll_interval=timing.frame_poll, clock=now, sleep=sleep
+        )
+        self.estimator = StateEstimator(calibration, timing.filter_time)
+        self.settle_speed = settle_speed  # m/s: slower than this, the ball counts as still
         self.angle_margin = angle_margin  # measured past the limit by this much, the tray is stopped (rad)
         self.yaw_limit = yaw_limit  # turned about its normal by this much (a slipping mount), the tray is stopped
         self._now, self._sleep = now, sleep
@@ -211,8 +226,8 @@ class RealTray:
     @property
     def hold_until(self) -> float:
         """The latest time the command of the last frame may still be carried out: the governor cut it for its
-        frame plus ``command_gap``, so past this the tray must be stopped (``RealtimeTray``'s loop does)."""
-        return (self.clock.deadline or -math.inf) + self.command_gap
+        frame plus ``timing.command_gap``, so past this the tray must be stopped (``RealtimeTray``'s loop does)."""
+        return (self.clock.deadline or -math.inf) + self.timing.command_gap
 
     def check_between_frames(self) -> tuple[str, str] | None:
         """While the last command still moves the tray and no frame runs: (kind, detail) of a reason to stop it
@@ -281,7 +296,7 @@ class RealTray:
                 outcome["fault"] = ("limit_exceeded", beyond)
                 return True
             self.robot.kick()  # the controller's watchdog stops the robot if coplay goes quiet
-            if captured(self.config, *state[:4]):
+            if captured(self.config, state[X], state[Y], state[X_DOT], state[Y_DOT]):
                 outcome["in_goal"] = True
                 return True
             return False
@@ -289,7 +304,8 @@ class RealTray:
         ended_early = self.clock.wait(watch)
         late = 0.0 if ended_early or not self.clock.jitter else self.clock.jitter[-1]
         if "fault" in outcome:
-            return self._fault(*outcome["fault"], events)
+            kind, detail = outcome["fault"]
+            return self._fault(kind, detail, events)
         if outcome.get("in_goal"):
             self._stop()
         in_goal, timing = bool(outcome.get("in_goal")), (latency, late)
@@ -298,7 +314,7 @@ class RealTray:
     def _beyond_limits(self, s: np.ndarray) -> str | None:
         """Why the measured tray is past its limits (a wrong mount or calibration, a drive that lags), or None."""
         limits = self.config.limits
-        for name, angle, rate in (("theta", s[4], s[6]), ("phi", s[5], s[7])):
+        for name, angle, rate in (("theta", s[THETA], s[THETA_DOT]), ("phi", s[PHI], s[PHI_DOT])):
             if abs(angle) > limits.max_angle + self.angle_margin:
                 return f"{name} = {angle:.4f} rad is past the limit +-{limits.max_angle} (+{self.angle_margin})"
             if abs(rate) > 1.5 * limits.max_rate:
@@ -324,17 +340,17 @@ class RealTray:
         """
         limits = self.config.limits
         # The command holds until the next one is sent: a frame, plus however long the partners take then.
-        duration += self.command_gap
-        effect = self._now() + self.command_delay
+        duration += self.timing.command_gap
+        effect = self._now() + self.timing.command_delay
         earliest, latest = min(taken[0], effect), min(taken[1], effect)
         tau = limits.response_time
         rates = []
         for k in range(2):
             low, high = self._rest_offsets(k, earliest, latest, effect)
             # safe_rate adds tau x the rate it is given (the last sent) to the angle: take it off here.
-            base = float(s[4 + k]) - tau * self._rates[k]
+            base = float(s[ANGLES[k]]) - tau * self._rates[k]
             rates.append(float(safe_rate(base + low, self._rates[k], commands[k], duration, limits, base + high)))
-        sent = self.robot.send_tray_rates(rates[0], rates[1], float(s[4]), float(s[5]))
+        sent = self.robot.send_tray_rates(rates[0], rates[1], float(s[THETA]), float(s[PHI]))
         self._follow((rates[0], rates[1]) if sent else (0.0, 0.0), effect)
         return (rates[0], rates[1]), sent
 
@@ -389,7 +405,7 @@ class RealTray:
         """The drive follows ``rates`` from ``effect`` on; history older than any usable measurement is dropped."""
         self._rates = rates
         self._history.append((effect, rates))
-        horizon = effect - 2.0  # s: far older than any measurement that passes the mocap's staleness check
+        horizon = effect - self.timing.history_horizon  # far older than any measurement the mocap lets through
         while len(self._history) > 1 and self._history[1][0] < horizon:
             self._history.pop(0)
 
@@ -399,7 +415,7 @@ class RealTray:
             self.robot.stop()
         except RobotLost:
             pass
-        self._follow((0.0, 0.0), self._now() + self.command_delay)
+        self._follow((0.0, 0.0), self._now() + self.timing.command_delay)
 
     def _fault(self, kind: str, detail: str, events: list[dict]) -> FrameResult:
         """Stop the robot first, then say why: the trial ends with ``kind`` as its truncation reason."""
@@ -412,11 +428,11 @@ class RealTray:
         s = np.asarray(state, dtype=float)
         if s.shape != (8,) or not np.all(np.isfinite(s)):
             raise ValueError(f"a state is 8 finite numbers, got {state!r}")
-        if np.any(s[2:] != 0.0):
+        if np.any(s[X_DOT:] != 0.0):
             raise ValueError("the real tray starts with the ball at rest and the tray level: velocities and angles 0")
         inner = self.config.half_size - self.config.ball_radius
-        if max(abs(s[0]), abs(s[1])) > inner:
-            raise ValueError(f"start ({s[0]:.3f}, {s[1]:.3f}) is off the tray (|x|, |y| <= {inner:.3f} m)")
+        if max(abs(s[X]), abs(s[Y])) > inner:
+            raise ValueError(f"start ({s[X]:.3f}, {s[Y]:.3f}) is off the tray (|x|, |y| <= {inner:.3f} m)")
 
     def reset(self, state: np.ndarray) -> np.ndarray:
         """Roll the ball to ``state``'s position by tilting, let it settle, level the tray; the state then.
@@ -438,34 +454,33 @@ class RealTray:
 
     def _roll_to(self, state: np.ndarray) -> np.ndarray:
         self.estimator.reset()
-        target = np.asarray(state[:2], dtype=float)
+        target = np.asarray(state, dtype=float)[BALL]
         began = self._now()
         self._wait_for_tracking(began)  # a body hidden as the reset begins (a hand placing the ball) may come back
         s = self._reset_step((0.0, 0.0))
-        route, side = self._route(s[:2], target), np.sign(s[1] - s[0])
+        route, side = self._route(s[BALL], target), np.sign(s[Y] - s[X])
         while route:
-            error = route[0] - s[:2]
-            if np.hypot(*error) < 0.015 and np.hypot(s[2], s[3]) < 0.05:
+            error = route[0] - s[BALL]
+            if np.hypot(*error) < 0.015 and np.hypot(s[X_DOT], s[Y_DOT]) < 0.05:
                 route.pop(0)
                 continue
-            s = self._reset_step(self._steer(error, s[2:4]), began)
-            if np.sign(s[1] - s[0]) != side:
+            s = self._reset_step(self._steer(error, s[BALL_VELOCITY]), began)
+            if np.sign(s[Y] - s[X]) != side:
                 # The ball crossed the diagonal, on the route or on its own (still rolling from the tilt the trial
                 # ended at): plan again from where it is, or the reset pushes it into the wall for good.
-                route, side = self._route(s[:2], target), np.sign(s[1] - s[0])
+                route, side = self._route(s[BALL], target), np.sign(s[Y] - s[X])
         tilt = self.config.limits.max_angle
         corner = any(np.hypot(*(target - start)) < 1e-3 for start in self.config.starts)
         press = (-math.copysign(tilt, target[1]), math.copysign(tilt, target[0]))  # +phi rolls to +x, +theta to -y
         settled_since = None
-        while settled_since is None or self._now() - settled_since < self.settle_time:
+        while settled_since is None or self._now() - settled_since < self.timing.settle_time:
             # A start corner lies against walls: tilting into it holds the ball there. Elsewhere the PD rule
             # holds it, and the ball may drift a little while the tray levels.
-            s = self._reset_step(press if corner else self._steer(target - s[:2], s[2:4]), began)
-            near = float(np.hypot(*(s[:2] - target))) < self.config.ball_radius
-            settled_since = (
-                (settled_since or self._now()) if near and np.hypot(s[2], s[3]) < self.settle_speed else None
-            )
-        while max(abs(s[4]), abs(s[5])) > 1e-3 or max(abs(s[6]), abs(s[7])) > 1e-2:
+            s = self._reset_step(press if corner else self._steer(target - s[BALL], s[BALL_VELOCITY]), began)
+            near = float(np.hypot(*(s[BALL] - target))) < self.config.ball_radius
+            still = np.hypot(s[X_DOT], s[Y_DOT]) < self.settle_speed
+            settled_since = (settled_since or self._now()) if near and still else None
+        while max(abs(s[THETA]), abs(s[PHI])) > 1e-3 or max(abs(s[THETA_DOT]), abs(s[PHI_DOT])) > 1e-2:
             s = self._reset_step((0.0, 0.0), began)  # level, the ball held in its corner by the walls
         self._stop()
         return self._read()[0]
@@ -478,20 +493,21 @@ class RealTray:
             except MocapFailed as failed:
                 raise TrayFault(f"mocap failed: {failed.reason}") from None
             except TrackingLost as lost:
-                if self._now() - began > self.reset_timeout:
-                    detail = f"tracking did not come back within {self.reset_timeout} s: {lost.reason}"
+                if self._now() - began > self.timing.reset_timeout:
+                    detail = f"tracking did not come back within {self.timing.reset_timeout} s: {lost.reason}"
                     raise TrayFault(detail) from None
-            self._pause(self.reset_period)
+            self._pause(self.timing.reset_period)
 
     def _pause(self, seconds: float) -> None:
-        """Wait with the tray stopped, feeding the watchdog every 50 ms: nothing else is sent meanwhile."""
+        """Wait with the tray stopped, feeding the watchdog every ``timing.pause_kick`` (50 ms): nothing else is sent
+        meanwhile."""
         end = self._now() + seconds
         while True:
             self.robot.kick()
             left = end - self._now()
             if left <= 0:
                 return
-            self._sleep(min(left, 0.05))
+            self._sleep(min(left, self.timing.pause_kick))
 
     def _route(self, ball: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
         """Waypoints from ``ball`` to ``target`` that no wall blocks: via the opening if the diagonal parts them."""
@@ -513,13 +529,13 @@ class RealTray:
         self, angles: tuple[float, float], began: float | None = None, rates: tuple[float, float] | None = None
     ) -> np.ndarray:
         """One reset control period towards the given angles (P control through the governor), or at ``rates``."""
-        if began is not None and self._now() - began > self.reset_timeout:
+        if began is not None and self._now() - began > self.timing.reset_timeout:
             self._stop()
             s = self.estimator.state
             raise TrayFault(
-                f"the reset did not finish within {self.reset_timeout} s (ball at ({s[0]:.3f}, {s[1]:.3f}), "
-                f"moving {math.hypot(s[2], s[3]):.3f} m/s, tray at ({s[4]:.3f}, {s[5]:.3f}) rad, asked for "
-                f"({angles[0]:.3f}, {angles[1]:.3f}))"
+                f"the reset did not finish within {self.timing.reset_timeout} s (ball at ({s[X]:.3f}, {s[Y]:.3f}), "
+                f"moving {math.hypot(s[X_DOT], s[Y_DOT]):.3f} m/s, tray at ({s[THETA]:.3f}, {s[PHI]:.3f}) rad, "
+                f"asked for ({angles[0]:.3f}, {angles[1]:.3f}))"
             )
         try:
             s, pose = self._read()
@@ -534,8 +550,8 @@ class RealTray:
             self._stop()
             raise TrayFault(f"while resetting, {beyond}: check the calibration and the robot's mount")
         try:
-            commands = rates if rates is not None else [5.0 * (angles[k] - s[4 + k]) for k in range(2)]
-            _, sent = self._send(commands, s, self.reset_period, pose.taken)
+            commands = rates if rates is not None else [5.0 * (angles[k] - s[ANGLES[k]]) for k in range(2)]
+            _, sent = self._send(commands, s, self.timing.reset_period, pose.taken)
             if not sent:
                 self._stop()
                 raise TrayFault("the robot refused a reset command (its program is not running: a watchdog trip?)")
@@ -544,12 +560,12 @@ class RealTray:
         except BadCommand as bad:
             self._stop()
             raise TrayFault(f"while resetting, {bad}") from None
-        self._sleep(self.reset_period)
+        self._sleep(self.timing.reset_period)
         return self.estimator.state.copy()
 
-    def preflight(self, jog_rate: float = 0.05, jog_time: float = 0.4) -> None:
+    def preflight(self, jog_rate: float = 0.05) -> None:
         """Before the first motion of a session: the robot's pose within its safety limits, then a jog of each
-        axis, open loop (``jog_rate`` rad/s for ``jog_time`` s, and back), that mocap must see turn the tray that
+        axis, open loop (``jog_rate`` rad/s for ``timing.jog_time`` s, and back), that mocap must see turn the tray that
         way about that axis and no other. A mount whose signs or axes are wrong would make every closed-loop
         motion run away, and the governor's model with it. The tray is levelled afterwards. Raises ``TrayFault``,
         with the robot told to stop, on any mismatch.
@@ -559,13 +575,14 @@ class RealTray:
                 raise TrayFault("pre-flight: the robot's pose is outside its safety limits (isPoseWithinSafetyLimits)")
             self.estimator.reset()
             self._wait_for_tracking(self._now())
+            jog_time = self.timing.jog_time
             expected = jog_rate * jog_time
             for axis, name in enumerate(("theta (about the tray's x)", "phi (about the tray's y)")):
                 rates = (jog_rate, 0.0) if axis == 0 else (0.0, jog_rate)
                 start = self._reset_step((0.0, 0.0), rates=(0.0, 0.0))
                 moved = self._jog(rates, jog_time) - start
                 self._jog((-rates[0], -rates[1]), jog_time)  # back the same way it came, whatever the wiring
-                turned, other = moved[4 + axis], moved[5 - axis]
+                turned, other = moved[ANGLES[axis]], moved[ANGLES[1 - axis]]
                 if not (turned > expected / 2 and abs(other) < expected / 2):
                     self._stop()
                     raise TrayFault(
@@ -573,7 +590,7 @@ class RealTray:
                         f"way and {other:+.4f} rad about the other axis: the robot mount's signs or axes are wrong"
                     )
             began = self._now()
-            while self._now() - began < 1.0:  # level again, now that the signs are known to be right
+            while self._now() - began < self.timing.preflight_level_time:  # level again, the signs now known right
                 self._reset_step((0.0, 0.0))
             self._stop()
         except RobotLost as lost:
@@ -589,7 +606,7 @@ class RealTray:
         while self._now() - began < seconds - 1e-9:
             self._reset_step((0.0, 0.0), rates=rates)
         self._stop()
-        self._pause(0.1)  # the drive comes to rest
+        self._pause(self.timing.jog_rest)  # the drive comes to rest
         return self._read()[0]
 
     def end_trial(self) -> None:

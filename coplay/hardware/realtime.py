@@ -12,10 +12,10 @@ drives it through a pipe:
   ``check_state``, ``end_trial``, ``close`` are requests that the child carries
   out on its ``RealTray`` and answers; exceptions come back as they were raised.
   ``mocap.require(body)`` gives the person's handheld tray to ``OptiTrackHuman``.
-- Between requests the child kicks the watchdog every ``idle_interval``
+- Between requests the child kicks the watchdog every ``LabTiming.idle_interval``
   (the controller then stops the robot only if this process dies or hangs) and
   holds the tray to the governor's promise: a command is carried out for at most
-  its frame plus ``command_gap``. A session that has not sent the next command
+  its frame plus ``LabTiming.command_gap``. A session that has not sent the next command
   by then gets its tray stopped, with a ``command_late`` safety event in the
   next frame's result.
 - Before it says it is ready, it runs the tray's pre-flight (``RealTray.preflight``:
@@ -40,12 +40,10 @@ from typing import Any
 import numpy as np
 
 from coplay.config import MazeConfig
+from coplay.errors import CoplayError
 from coplay.hardware.calibration import Calibration
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 from coplay.physics.tray import FrameResult
-
-# How long the session waits for the child beyond what a request itself takes (s): past it, the child is taken to
-# have hung; it is killed, and the controller's watchdog stops the robot.
-ANSWER_MARGIN = 5.0
 
 
 @dataclass(frozen=True)
@@ -57,13 +55,15 @@ class LabSpec:
     robot_host: str
     robot_options: dict[str, Any] = field(default_factory=dict)  # URRobot's keywords (mount and limits are added)
     mocap_options: dict[str, Any] = field(default_factory=dict)  # OptiTrackMocap's keywords (axes are added)
-    tray_options: dict[str, Any] = field(default_factory=dict)  # RealTray's keywords (human_seats, command_gap, ...)
+    tray_options: dict[str, Any] = field(default_factory=dict)  # RealTray's keywords (human_seats, angle_margin, ...)
     log_file: str | None = None  # the session's lab.log: the child appends its safety events there too
-    idle_interval: float = 0.02  # s between the watchdog's kicks while the session thinks
+    # Every wait, deadline and watchdog period, for the robot, the mocap, the tray and the child's loop alike (the
+    # watchdog's kicks while the session thinks are its idle_interval).
+    timing: LabTiming = DEFAULT_TIMING
     nice: int = -10  # the child's scheduling priority, where the OS allows it (root, CAP_SYS_NICE)
 
 
-class RealtimeFailed(RuntimeError):
+class RealtimeFailed(CoplayError, RuntimeError):
     """The real-time process did not start, did not answer in time, or died: the robot is stopped by its watchdog."""
 
 
@@ -74,7 +74,7 @@ class _RemoteMocap:
         self._tray = tray
 
     def require(self, body_id: int, now: float | None = None) -> Any:
-        return self._tray._call("require", body_id, timeout=1.0)
+        return self._tray._call("require", body_id, timeout=self._tray.spec.timing.remote_require_timeout)
 
 
 class RealtimeTray:
@@ -82,11 +82,12 @@ class RealtimeTray:
 
     ``config`` is the maze as the tray plays it (the calibration's measured goal included). ``stats()`` gives the
     frame clock's figures and every frame's latency; a late command that the child stopped comes back as a
-    ``command_late`` event of the next frame. ``mocap.require`` reads the child's mocap.
+    ``command_late`` event of the next frame. ``mocap.require`` reads the child's mocap. Its waits are the spec's
+    ``timing`` (``start_timeout``, ``answer_margin``, ...).
     """
 
-    def __init__(self, spec: LabSpec, *, start_timeout: float = 60.0) -> None:
-        self.spec, self.start_timeout = spec, start_timeout
+    def __init__(self, spec: LabSpec) -> None:
+        self.spec = spec
         self.mocap = _RemoteMocap(self)
         self.config: MazeConfig = spec.maze
         self.niceness: int | None = None  # the child's scheduling priority once started (negative: ahead of others)
@@ -113,7 +114,7 @@ class RealtimeTray:
         finally:
             child.close()
         try:
-            ready = self._answer("start", self.start_timeout)
+            ready = self._answer("start", self.spec.timing.start_timeout)
             self.config, self.niceness = ready["config"], ready["nice"]
         except BaseException:
             self.close()
@@ -122,19 +123,19 @@ class RealtimeTray:
 
     def close(self) -> None:
         """Stop the robot and end the child (it stops the robot on its own way out too); safe to repeat."""
-        process, conn = self._process, self._conn
+        process, conn, timing = self._process, self._conn, self.spec.timing
         self._process = self._conn = None
         if process is None:
             return
         with contextlib.suppress(OSError, EOFError, ValueError):
             conn.send((-1, "close"))
-        process.join(timeout=1.0)
+        process.join(timeout=timing.close_wait)
         if process.is_alive():  # busy with a request (a reset): SIGTERM ends it there, and stops the robot
             process.terminate()
-            process.join(timeout=10.0)  # URRobot.close takes about 2 s
+            process.join(timeout=timing.terminate_wait)  # URRobot.close takes about 2 s
         if process.is_alive():
             process.kill()  # the controller's watchdog stops the robot
-            process.join(timeout=5.0)
+            process.join(timeout=timing.kill_wait)
         conn.close()
 
     def __enter__(self) -> RealtimeTray:
@@ -152,7 +153,7 @@ class RealtimeTray:
             self._conn.send((self._sequence, name, *args))
         except (OSError, ValueError) as error:
             raise self._failed(f"could not send {name!r} to it ({error})") from None
-        return self._answer(name, timeout + ANSWER_MARGIN, self._sequence)
+        return self._answer(name, timeout + self.spec.timing.answer_margin, self._sequence)
 
     def _answer(self, name: str, timeout: float, sequence: int = 0) -> Any:
         deadline = time.monotonic() + timeout
@@ -178,7 +179,7 @@ class RealtimeTray:
         if process is not None and process.is_alive():
             process.kill()  # a hung child: the controller's watchdog stops the robot within its period
         if process is not None:
-            process.join(timeout=2.0)
+            process.join(timeout=self.spec.timing.failure_wait)
         code = None if process is None else process.exitcode
         conn, self._process, self._conn = self._conn, None, None
         if conn is not None:
@@ -193,8 +194,7 @@ class RealtimeTray:
         return self._call("apply", theta_rate, phi_rate, timeout=self.config.frame_duration)
 
     def reset(self, state: np.ndarray) -> np.ndarray:
-        reset_timeout = float(self.spec.tray_options.get("reset_timeout", 30.0))
-        return self._call("reset", np.asarray(state, dtype=float), timeout=reset_timeout)
+        return self._call("reset", np.asarray(state, dtype=float), timeout=self.spec.timing.reset_timeout)
 
     def check_state(self, state: np.ndarray) -> None:
         self._call("check_state", np.asarray(state, dtype=float), timeout=0.0)
@@ -235,18 +235,18 @@ def serve(conn: Any, spec: LabSpec) -> None:
     try:
         try:
             axes = AxisMap.from_dict(calibration.axes) if calibration.axes else AxisMap.y_up()
-            mocap = OptiTrackMocap(**spec.mocap_options, axes=axes)
+            mocap = OptiTrackMocap(**spec.mocap_options, axes=axes, timing=spec.timing)
             robot = URRobot(spec.robot_host, TrayMount.from_dict(calibration.mount), limits=spec.maze.limits,
-                            **spec.robot_options)  # fmt: skip
+                            timing=spec.timing, **spec.robot_options)  # fmt: skip
             mocap.start()  # before the robot: its watchdog is armed the moment it connects
             robot.connect()
-            tray = RealTray(robot, mocap, calibration, config=spec.maze, **spec.tray_options)
+            tray = RealTray(robot, mocap, calibration, config=spec.maze, timing=spec.timing, **spec.tray_options)
             tray.preflight()
         except Exception as error:
             _send(conn, 0, "error", error)
             return
         _send(conn, 0, "ok", {"config": tray.config, "nice": os.nice(0)})
-        _Loop(conn, tray, robot, mocap, spec.idle_interval).run()
+        _Loop(conn, tray, robot, mocap, spec.timing.idle_interval).run()
     finally:
         if robot is not None:
             robot.close()
@@ -280,7 +280,7 @@ class _Loop:
     def __init__(self, conn: Any, tray: Any, robot: Any, mocap: Any, idle_interval: float) -> None:
         self.conn, self.tray, self.robot, self.mocap = conn, tray, robot, mocap
         self.idle_interval = idle_interval
-        self.late: list[dict] = []  # events of stops between frames, not yet handed back with a frame
+        self.late: list[dict[str, Any]] = []  # events of stops between frames, not yet handed back with a frame
         self._idled = time.monotonic()
 
     def run(self) -> None:

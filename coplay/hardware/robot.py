@@ -18,12 +18,15 @@ import math
 import socket
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
 from coplay.config import TrayLimits
+from coplay.errors import CoplayError
+from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 
 DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004  # fixed on the controller; ur_rtde takes no port
 DASHBOARD_GREETING = b"Connected: Universal Robots Dashboard Server"
@@ -33,22 +36,23 @@ RTDE_REQUEST_PROTOCOL_VERSION = 86  # 'V'; the controller answers with the same 
 ANGLE_SLACK = 0.05
 
 
-class RobotStopped(RuntimeError):
+class RobotStopped(CoplayError, RuntimeError):
     """The robot is protective- or emergency-stopped: the run cannot go on until the operator has cleared it."""
 
     def __init__(self, reason: str):
         super().__init__(f"robot is stopped ({reason}); clear it on the teach pendant, coplay never unlocks it")
         self.reason = reason
 
-    def __reduce__(self):  # rebuilt from its reason when it comes back from the real-time process
+    # Rebuilt from its reason when it comes back from the real-time process.
+    def __reduce__(self) -> tuple[type[RobotStopped], tuple[str]]:
         return type(self), (self.reason,)
 
 
-class RobotLost(ConnectionError):
+class RobotLost(CoplayError, ConnectionError):
     """The connection to the controller is gone: its watchdog stops the robot; coplay cannot command it any more."""
 
 
-class BadCommand(ValueError):
+class BadCommand(CoplayError, ValueError):
     """A tray command that is not finite or is past the limits: refused, and the robot told to stop."""
 
 
@@ -64,7 +68,7 @@ class TrayMount:
     base_from_tray: np.ndarray
     center_offset: np.ndarray
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         from coplay.hardware.calibration import check_rotation
 
         R = check_rotation("base_from_tray", self.base_from_tray).copy()  # a copy: it is made read-only below
@@ -81,11 +85,11 @@ class TrayMount:
         """Tray axes = base axes, centre at the TCP."""
         return cls(np.eye(3), np.zeros(3))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"base_from_tray": self.base_from_tray.tolist(), "center_offset": self.center_offset.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> TrayMount:
+    def from_dict(cls, d: dict[str, Any]) -> TrayMount:
         return cls(np.asarray(d["base_from_tray"], float), np.asarray(d["center_offset"], float))
 
     def tcp_speed(self, theta_rate: float, phi_rate: float, theta: float = 0.0, phi: float = 0.0) -> np.ndarray:
@@ -126,6 +130,33 @@ class RobotStatus:
         return None
 
 
+class RTDEControl(Protocol):
+    """What coplay calls of ``rtde_control.RTDEControlInterface`` (ur_rtde ships no type information)."""
+
+    def setWatchdog(self, min_frequency: float) -> bool: ...
+    def kickWatchdog(self) -> bool: ...
+    def speedL(self, xd: list[float], acceleration: float, time: float) -> bool: ...
+    def speedStop(self) -> bool: ...
+    def stopScript(self) -> None: ...
+    def isProgramRunning(self) -> bool: ...
+    def isPoseWithinSafetyLimits(self, pose: list[float]) -> bool: ...
+    def isConnected(self) -> bool: ...
+    def disconnect(self) -> None: ...
+
+
+class RTDEReceive(Protocol):
+    """What coplay calls of ``rtde_receive.RTDEReceiveInterface``."""
+
+    def getTimestamp(self) -> float: ...
+    def getActualTCPPose(self) -> Sequence[float]: ...
+    def getActualTCPSpeed(self) -> Sequence[float]: ...
+    def getSafetyMode(self) -> int: ...
+    def isProtectiveStopped(self) -> bool: ...
+    def isEmergencyStopped(self) -> bool: ...
+    def isConnected(self) -> bool: ...
+    def disconnect(self) -> None: ...
+
+
 class URRobot:
     """The UR10 through ``rtde_control.RTDEControlInterface`` and ``rtde_receive.RTDEReceiveInterface``.
 
@@ -135,12 +166,13 @@ class URRobot:
             while running:
                 robot.send_tray_rates(theta_rate, phi_rate)  # faster than watchdog_hz, or kick()
 
-    ``frequency``: RTDE rate (-1: ur_rtde's default, 125 Hz on CB3, 500 Hz on e-Series). ``watchdog_hz``: the
-    least rate at which the controller must hear from us before it stops the program (and the robot).
-    ``acceleration`` and ``command_time``: speedL's ``a`` (m/s^2, also used for rad/s^2) and ``t``.
-    ``connect_timeout``: how long each of the controller's three ports may take to answer before connect() gives
-    up (s). ``max_silence``: how long the controller's state may stand still (it streams at 125 or 500 Hz)
-    before the link counts as lost (s). ``limits``: the tray's limits; a command past them (or not finite) is refused.
+    ``frequency``: RTDE rate (-1: ur_rtde's default, 125 Hz on CB3, 500 Hz on e-Series). ``acceleration``:
+    speedL's ``a`` (m/s^2, also used for rad/s^2). ``limits``: the tray's limits; a command past them (or not
+    finite) is refused. ``timing`` (``LabTiming``): ``watchdog_hz``, the least rate at which the controller must
+    hear from us before it stops the program (and the robot); ``command_time``, speedL's ``t``;
+    ``connect_timeout``, how long each of the controller's three ports may take to answer before connect() gives
+    up (s); ``max_silence``, how long the controller's state may stand still (it streams at 125 or 500 Hz) before
+    the link counts as lost (s).
     """
 
     def __init__(
@@ -149,25 +181,20 @@ class URRobot:
         mount: TrayMount | None = None,
         *,
         frequency: float = -1.0,
-        watchdog_hz: float = 10.0,
         acceleration: float = 0.5,
-        command_time: float = 0.0,
-        connect_timeout: float = 2.0,
         limits: TrayLimits | None = None,
-        max_silence: float = 0.25,
+        timing: LabTiming = DEFAULT_TIMING,
     ):
         if mount is None:
             raise TypeError("URRobot needs the calibrated TrayMount (TrayMount.identity() only for tests)")
-        if watchdog_hz <= 0:
+        if not timing.watchdog_hz > 0:
             raise ValueError("watchdog_hz must be > 0: the controller-side watchdog is not optional")
         self.host, self.mount = host, mount
-        self.frequency, self.watchdog_hz = frequency, watchdog_hz
-        self.acceleration, self.command_time = acceleration, command_time
-        self.connect_timeout = connect_timeout
+        self.frequency, self.acceleration = frequency, acceleration
         self.limits = limits or TrayLimits()
-        self.max_silence = max_silence
-        self._control = None
-        self._receive = None
+        self.timing = timing
+        self._control: RTDEControl | None = None
+        self._receive: RTDEReceive | None = None
         self._stamp: tuple[float, float] | None = None  # (the controller's last timestamp, when it changed here)
 
     # ---- connection
@@ -175,6 +202,19 @@ class URRobot:
     def connected(self) -> bool:
         """Between connect() and close() (the link itself may have dropped since: commands then raise)."""
         return self._control is not None and self._receive is not None
+
+    # Each use reads the interface afresh: a local holding it could outlive close() in a traceback (see close()).
+    @property
+    def _ctl(self) -> RTDEControl:
+        if self._control is None:
+            raise RuntimeError("URRobot is not connected (use connect() or a with block)")
+        return self._control
+
+    @property
+    def _rcv(self) -> RTDEReceive:
+        if self._receive is None:
+            raise RuntimeError("URRobot is not connected (use connect() or a with block)")
+        return self._receive
 
     def connect(self) -> URRobot:
         """Connect, refuse a robot that is already stopped, upload ur_rtde's control script, arm the watchdog.
@@ -187,6 +227,7 @@ class URRobot:
         import rtde_receive
 
         self._probe()
+        watchdog_hz = self.timing.watchdog_hz
         try:
             try:
                 self._receive = rtde_receive.RTDEReceiveInterface(self.host, self.frequency)
@@ -197,26 +238,27 @@ class URRobot:
             except RuntimeError as e:
                 raise ConnectionError(f"UR controller at {self.host}: ur_rtde could not connect ({e})") from e
             # Armed last: from here on the controller stops the program if we fall silent for 1 / watchdog_hz.
-            if not self._control.setWatchdog(self.watchdog_hz):
-                raise ConnectionError(f"UR controller at {self.host} refused setWatchdog({self.watchdog_hz})")
+            if not self._ctl.setWatchdog(watchdog_hz):
+                raise ConnectionError(f"UR controller at {self.host} refused setWatchdog({watchdog_hz})")
         except BaseException:
             self.close()
             raise
         return self
 
     def _probe(self) -> None:
-        """Fail fast and clearly, within 6 x ``connect_timeout`` at the most (a connect and up to two reads a port).
+        """Fail fast and clearly: within 6 x ``timing.connect_timeout`` (a connect and up to two reads a port).
 
         ur_rtde's constructors wait without limit for a controller that accepts a connection and then says nothing
         (and hold the interpreter while they do), so each port must first show it is a UR controller's: the
         Dashboard server greets, RTDE answers a protocol-version request, the script port accepts.
         """
+        timeout = self.timing.connect_timeout
         for port in (DASHBOARD_PORT, RTDE_PORT, SCRIPT_PORT):
             try:
-                with socket.create_connection((self.host, port), timeout=self.connect_timeout) as conn:
-                    conn.settimeout(self.connect_timeout)
+                with socket.create_connection((self.host, port), timeout=timeout) as conn:
+                    conn.settimeout(timeout)
                     if port == DASHBOARD_PORT:
-                        answer = _read_line(conn, time.monotonic() + self.connect_timeout)
+                        answer = _read_line(conn, time.monotonic() + timeout)
                         if not answer.startswith(DASHBOARD_GREETING):
                             raise ConnectionError(f"it greeted with {answer[:60]!r}, not as a UR Dashboard server")
                     elif port == RTDE_PORT:
@@ -227,7 +269,7 @@ class URRobot:
             except OSError as e:  # socket.timeout and ConnectionError included
                 raise ConnectionError(
                     f"UR controller at {self.host} does not answer as one on port {port} within "
-                    f"{self.connect_timeout} s ({e or type(e).__name__}); it needs Dashboard {DASHBOARD_PORT}, "
+                    f"{timeout} s ({e or type(e).__name__}); it needs Dashboard {DASHBOARD_PORT}, "
                     f"RTDE {RTDE_PORT} and script {SCRIPT_PORT} (robot on, network, remote control)"
                 ) from e
 
@@ -243,7 +285,7 @@ class URRobot:
         control, receive = self._control, self._receive
         self._control = self._receive = None
         self._stamp = None
-        steps = []
+        steps: list[Callable[[], object]] = []
         if control is not None:
             steps = [control.speedStop, control.stopScript] if _alive(control) else []
             steps.append(control.disconnect)
@@ -264,7 +306,7 @@ class URRobot:
     def __enter__(self) -> URRobot:
         return self.connect()
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()  # on any exit, KeyboardInterrupt included; the exception then propagates
 
     # ---- commands
@@ -273,16 +315,16 @@ class URRobot:
 
         ur_rtde can go on saying it is connected to a controller that has died or hangs (its sockets are still
         open): the controller's clock, which every state it streams carries, must also have moved within
-        ``max_silence``.
+        ``timing.max_silence``.
         """
         if not self.connected:
             raise RuntimeError("URRobot is not connected (use connect() or a with block)")
-        if not (_alive(self._control) and _alive(self._receive)):
+        if not (_alive(self._ctl) and _alive(self._rcv)):
             raise RobotLost(f"lost the connection to the UR controller at {self.host}")
-        stamp, now = float(self._receive.getTimestamp()), time.monotonic()
+        stamp, now = float(self._rcv.getTimestamp()), time.monotonic()
         if self._stamp is None or stamp != self._stamp[0]:
             self._stamp = (stamp, now)
-        elif now - self._stamp[1] > self.max_silence:
+        elif now - self._stamp[1] > self.timing.max_silence:
             raise RobotLost(
                 f"lost the connection to the UR controller at {self.host}: its state has not changed for "
                 f"{now - self._stamp[1]:.2f} s (it streams every 8 ms or faster)"
@@ -304,10 +346,10 @@ class URRobot:
                 problem = f"the twist {twist} is not finite"
         with self._link():
             if problem is not None:
-                self._control.speedStop()
+                self._ctl.speedStop()
                 raise BadCommand(f"refused to send the tray command: {problem}; the robot was told to stop")
             self._raise_if_stopped()
-            ok = self._control.speedL(twist, self.acceleration, self.command_time)
+            ok = self._ctl.speedL(twist, self.acceleration, self.timing.command_time)
             if not ok:
                 self._raise_if_stopped()
             return bool(ok)
@@ -333,28 +375,28 @@ class URRobot:
         return None
 
     def _raise_if_stopped(self) -> None:
-        if self._receive.isEmergencyStopped():
+        if self._rcv.isEmergencyStopped():
             raise RobotStopped("emergency_stop")
-        if self._receive.isProtectiveStopped():
+        if self._rcv.isProtectiveStopped():
             raise RobotStopped("protective_stop")
 
     def pose_within_safety_limits(self) -> bool:
         """Whether the controller's safety configuration allows the TCP's pose now (``isPoseWithinSafetyLimits``)."""
         self._require()
         with self._link():
-            return bool(self._control.isPoseWithinSafetyLimits(list(self._receive.getActualTCPPose())))
+            return bool(self._ctl.isPoseWithinSafetyLimits(list(self._rcv.getActualTCPPose())))
 
     def kick(self) -> bool:
         """Feed the watchdog without moving (while the run is paused but coplay is alive)."""
         self._require()
         with self._link():
-            return bool(self._control.kickWatchdog())
+            return bool(self._ctl.kickWatchdog())
 
     def stop(self) -> bool:
         """Decelerate the tray to rest (speedStop); the control script keeps running."""
         self._require()
         with self._link():
-            return bool(self._control.speedStop())
+            return bool(self._ctl.speedStop())
 
     def status(self) -> RobotStatus:
         self._require()  # a lost connection leaves the last state in place: never report it as current
@@ -363,13 +405,13 @@ class URRobot:
 
     def _status(self) -> RobotStatus:
         return RobotStatus(
-            tcp_pose=np.array(self._receive.getActualTCPPose()),
-            tcp_speed=np.array(self._receive.getActualTCPSpeed()),
-            timestamp=float(self._receive.getTimestamp()),
-            safety_mode=int(self._receive.getSafetyMode()),
-            protective_stopped=bool(self._receive.isProtectiveStopped()),
-            emergency_stopped=bool(self._receive.isEmergencyStopped()),
-            program_running=bool(self._control.isProgramRunning()),
+            tcp_pose=np.array(self._rcv.getActualTCPPose()),
+            tcp_speed=np.array(self._rcv.getActualTCPSpeed()),
+            timestamp=float(self._rcv.getTimestamp()),
+            safety_mode=int(self._rcv.getSafetyMode()),
+            protective_stopped=bool(self._rcv.isProtectiveStopped()),
+            emergency_stopped=bool(self._rcv.isEmergencyStopped()),
+            program_running=bool(self._ctl.isProgramRunning()),
         )
 
 
@@ -394,7 +436,7 @@ def _read_exactly(conn: socket.socket, n: int) -> bytes:
     return data
 
 
-def _alive(interface) -> bool:
+def _alive(interface: RTDEControl | RTDEReceive) -> bool:
     try:
         return bool(interface.isConnected())
     except Exception:

@@ -14,6 +14,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+from coplay.config import MazeConfig
+from coplay.hardware.timing import DEFAULT_TIMING
 
 log = logging.getLogger("coplay.lab")
 
@@ -26,7 +30,7 @@ def lab_log(path: str | Path) -> logging.Handler:
     return handler
 
 
-def safety_event(kind: str, detail: str, **facts: object) -> dict:
+def safety_event(kind: str, detail: str, **facts: object) -> dict[str, Any]:
     """A safety event as recordings keep it: wall time, monotonic time, kind, detail and any facts."""
     event = {"time": time.time(), "monotonic": time.monotonic(), "kind": kind, "detail": detail, **facts}
     log.warning("%s: %s", kind, detail)
@@ -35,17 +39,17 @@ def safety_event(kind: str, detail: str, **facts: object) -> dict:
 
 @dataclass
 class FrameClock:
-    """Control frames of ``period`` seconds on a monotonic deadline clock.
+    """Control frames of ``period`` seconds (the maze's ``frame_duration``) on a monotonic deadline clock.
 
     ``begin()`` starts a frame; ``wait(poll)`` returns at its deadline, calling
-    ``poll()`` every ``poll_interval`` while it waits (the tray watches tracking
+    ``poll()`` every ``poll_interval`` (``LabTiming.frame_poll``) while it waits (the tray watches tracking
     and feeds the robot's watchdog there); ``poll`` returning True ends the
     wait early. A frame whose work ran past its deadline is an overrun: it is
     counted, warned about, and the next deadline restarts from now.
     """
 
-    period: float = 0.2
-    poll_interval: float = 0.01
+    period: float = MazeConfig().frame_duration
+    poll_interval: float = DEFAULT_TIMING.frame_poll
     clock: Callable[[], float] = time.monotonic
     sleep: Callable[[float], None] = time.sleep
     frames: int = 0

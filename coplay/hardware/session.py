@@ -18,8 +18,11 @@ the calibration file and the hardware's addresses::
 Optional: ``seed``, ``notes``, ``compile``, ``[robot] watchdog_hz, acceleration,
 frequency, connect_timeout``, ``[mocap] multicast, command_port, data_port, max_age,
 clock_frequency, assumed_latency``,
-``[human] k_p``, ``[cue] kind`` (bell, wav, none) and ``[maze]`` (MazeConfig
-fields to change, such as ``max_frames``). Paths are relative to the config. The session plays the protocol's blocks
+``[human] k_p`` (the person's P-gain; the maze's ``human_gain`` by default), ``[cue] kind``
+(bell, wav, none) and ``[maze]`` (MazeConfig fields to change, such as ``max_frames``).
+``watchdog_hz``, ``connect_timeout``, ``max_age`` and ``assumed_latency`` are ``LabTiming``
+fields (``coplay.hardware.timing``); the rest of the lab's timing keeps its defaults.
+Paths are relative to the config. The session plays the protocol's blocks
 with rests between them (the operator presses Enter to go on), three beeps
 before each trial and one at its end, a status line after each trial, every
 frame recorded (``DIR/recording``), and the agent and its buffer checkpointed
@@ -45,6 +48,8 @@ from pathlib import Path
 from typing import Any
 
 from coplay.env import SEATS
+from coplay.errors import ConfigError
+from coplay.hardware.timing import LabTiming
 
 TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
             "mocap", "human", "cue", "maze"}  # fmt: skip
@@ -64,9 +69,11 @@ SECTION_KEYS = {
     "human": {"k_p"},
     "cue": {"kind"},
 }
+# The keys of [robot] and [mocap] that are LabTiming fields: they go to every part of the lab, not one constructor.
+TIMING_KEYS = {"robot": ("watchdog_hz", "connect_timeout"), "mocap": ("max_age", "assumed_latency")}
 
 
-class SessionConfigError(ValueError):
+class SessionConfigError(ConfigError):
     """A session config that is missing, not TOML, or not a valid session."""
 
 
@@ -179,7 +186,8 @@ class LabSession:
                 f"{cfg.source} [robot]: watchdog_hz must be >= {1.0 / maze.frame_duration:g}: the robot must stop "
                 "within one control frame if coplay falls silent"
             )
-        self.command_gap = 1.0 / options["watchdog_hz"]
+        mocap_options = dict(cfg.mocap)
+        self.timing = self._timing(options, mocap_options)  # takes its keys out of both
         self._warm_up()
         # A full garbage collection over torch's half a million objects holds the interpreter for 0.3 to 0.7 s: in
         # a trial that is a late command, and the tray stopped. Frozen objects are not collected again.
@@ -187,9 +195,9 @@ class LabSession:
         gc.freeze()
         self.out.mkdir(parents=True, exist_ok=True)
         handler = lab_log(self.out / "lab.log")  # every safety event and overrun, with its time
-        spec = LabSpec(calibration, maze, options.pop("host"), robot_options=options, mocap_options=dict(cfg.mocap),
-                       tray_options={"human_seats": [cfg.human_seat], "command_gap": self.command_gap},
-                       log_file=str(self.out / "lab.log"))  # fmt: skip
+        spec = LabSpec(calibration, maze, options.pop("host"), robot_options=options, mocap_options=mocap_options,
+                       tray_options={"human_seats": [cfg.human_seat]}, log_file=str(self.out / "lab.log"),
+                       timing=self.timing)  # fmt: skip
         try:
             with RealtimeTray(spec) as tray:  # the robot is stopped on any way out, Ctrl-C included
                 self.tray = tray
@@ -201,6 +209,19 @@ class LabSession:
             gc.unfreeze()
             logging.getLogger("coplay.lab").removeHandler(handler)
             handler.close()
+
+    def _timing(self, robot: dict[str, Any], mocap: dict[str, Any]) -> LabTiming:
+        """The lab's timing: the config's [robot] and [mocap] timing keys (taken out of ``robot`` and ``mocap``),
+        and a command's hold (``command_gap``) of one watchdog period; every other field its default."""
+        fields: dict[str, float] = {}
+        for name, section in (("robot", robot), ("mocap", mocap)):
+            for key in TIMING_KEYS[name]:
+                if key in section:
+                    fields[key] = section.pop(key)
+        try:
+            return LabTiming(**fields, command_gap=1.0 / fields["watchdog_hz"])
+        except ValueError as error:
+            raise SessionConfigError(f"{self.config.source}: {error}") from None
 
     def _warm_up(self) -> None:
         """Do once, in simulation, everything a session does, before the robot's watchdog is armed.
@@ -214,6 +235,7 @@ class LabSession:
         import torchrl.record.loggers.tensorboard  # noqa: F401
 
         from coplay.env import MazeEnv
+        from coplay.partner import Partner
         from coplay.play import run_trials
         from coplay.plotting import pyplot
         from coplay.recording import Recorder
@@ -226,7 +248,7 @@ class LabSession:
         cfg, maze = self.config, self.maze
         agent = SACTrainer(SACConfig.from_dict({"compile": cfg.compile}), seat=cfg.agent_seat, maze=maze)
         agent.updates_per_trial = 2
-        players = {cfg.agent_seat: agent, cfg.human_seat: Zero()}
+        players: dict[str, Partner] = {cfg.agent_seat: agent, cfg.human_seat: Zero()}
         with tempfile.TemporaryDirectory() as scratch:
             env = MazeEnv(config=dataclasses.replace(maze, max_frames=20))
             run_trials(env, players, 1, recorder=Recorder(f"{scratch}/warm-up", config=env.config, partners=players))
@@ -241,23 +263,25 @@ class LabSession:
 
         cfg = self.config
         env = MazeEnv(backend=tray)
-        human = OptiTrackHuman(tray.mocap, calibration, k_p=float(cfg.human.get("k_p", 2.0)), name=cfg.participant)
+        # The person's P-gain: the session's [human] k_p if it sets one, else the maze's (MazeConfig.human_gain).
+        k_p = None if "k_p" not in cfg.human else float(cfg.human["k_p"])
+        human = OptiTrackHuman(tray.mocap, calibration, k_p=k_p, config=env.config, name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
             raise FileNotFoundError(f"{self.out / RUN_FILE}: no session to resume there")
         if not resume and (self.out / RUN_FILE).exists():
             raise FileExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
-        hooks = {
-            "recorder": None, "on_trial_start": self._trial_start, "on_trial_end": self._trial_end,
-            "checkpoint_every_trial": True,
-        }  # fmt: skip
+        # The same hooks either way: no recorder of its own (the session's, below), the cues, a checkpoint a trial.
         if resume:
             run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=env,
-                                     seats={cfg.human_seat: human}, **hooks)  # fmt: skip
+                                     seats={cfg.human_seat: human}, recorder=None, on_trial_start=self._trial_start,
+                                     on_trial_end=self._trial_end, checkpoint_every_trial=True)  # fmt: skip
         else:
             protocol = self._protocol()
             run = ProtocolRun(protocol, self._seats(protocol, env, human), env=env, seed=cfg.seed, out=self.out,
                               partner_specs={cfg.human_seat: f"optitrack-human:{cfg.participant}"},
-                              progress=self.progress, on_rest=self.on_rest, **hooks)  # fmt: skip
+                              progress=self.progress, on_rest=self.on_rest, recorder=None,
+                              on_trial_start=self._trial_start, on_trial_end=self._trial_end,
+                              checkpoint_every_trial=True)  # fmt: skip
         seats = dict(run.seats)
         run.recorder = Recorder(self.out / "recording", config=env.config, partners=seats,
                                 participant=cfg.participant, notes=cfg.notes, append=resume, durable=True)  # fmt: skip
