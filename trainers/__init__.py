@@ -1,4 +1,14 @@
-"""Trainers: SAC for either seat (or both), the paper's protocols as data, and checkpoints."""
+"""Trainers: SAC for either seat (or both), the paper's protocols as data, and checkpoints.
+
+- ``SACConfig``: every hyperparameter of the learner, each documented with its source;
+- ``SACLearner``: the networks, the loss, the optimiser and the replay buffer (TorchRL);
+- ``SACTrainer``: a learning partner for one seat, built on a ``SACLearner``;
+- ``Protocol`` (``load_protocol``, ``ProtocolError``): a training protocol of the paper as data
+  (``trainers/protocols/*.toml``); ``ProtocolRun``: playing one, resumably;
+- ``save_checkpoint``, ``load_checkpoint``, ``load_trainer`` (``CheckpointError``): a trainer on disk.
+
+Every member needs torch, which ``import trainers`` loads.
+"""
 
 from trainers.checkpoint import CheckpointError, load_checkpoint, load_trainer, save_checkpoint
 from trainers.config import SACConfig

@@ -1,4 +1,105 @@
-"""The lab's hardware: the UR10 through ur_rtde, OptiTrack Motive through NatNet, and the safety around them.
+"""The lab's hardware: the UR10 that holds the tray, OptiTrack Motive that watches it, and a live session with both.
 
-Built so far: ``mocap`` (OptiTrackMocap), ``robot`` (URRobot), ``safety``.
+- ``mocap``: ``OptiTrackMocap``, Motive's rigid bodies through NatNet in coplay's axes (``AxisMap``), and the
+  refusals ``TrackingLost``, ``BadMeasurement``, ``MocapFailed``;
+- ``robot``: ``URRobot``, the UR10 through ur_rtde turning the tray about its centre (``TrayMount``), and
+  ``RobotStopped``, ``RobotLost``, ``BadCommand``;
+- ``real_tray``: ``RealTray``, the ``Tray`` backend of the lab (the state from mocap, the governor, finite or stop),
+  and ``TrayFault``;
+- ``realtime``: ``RealtimeTray``, that tray run by a process of its own (``LabSpec``), and ``RealtimeFailed``;
+- ``calibration``: the lab's geometry (``Calibration``); ``calibrate``: the steps of ``coplay lab calibrate``
+  (``calibrate.calibrate``);
+- ``safety``: the safety events, ``lab.log`` and the control frame's clock (``FrameClock``);
+- ``timing``: ``LabTiming``, every wait, deadline and watchdog period of the above in one dataclass;
+- ``cues``: the session's beeps; ``session``: ``coplay lab run`` (``SessionConfig``, ``LabSession``).
+
+Each name is imported from its module on first use: ``import coplay.hardware`` loads neither natnet nor ur_rtde
+nor torch (``OptiTrackMocap`` needs natnet, ``URRobot.connect`` ur_rtde, a session torch).
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from coplay.hardware.calibration import Calibration, CalibrationError
+    from coplay.hardware.cues import Bell, Silent, WavCue, make_cue
+    from coplay.hardware.mocap import (
+        AxisMap,
+        BadMeasurement,
+        BodyPose,
+        Frame,
+        MocapFailed,
+        OptiTrackMocap,
+        TrackingLost,
+    )
+    from coplay.hardware.real_tray import RealTray, StateEstimator, TrayFault
+    from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
+    from coplay.hardware.robot import BadCommand, RobotLost, RobotStatus, RobotStopped, TrayMount, URRobot
+    from coplay.hardware.safety import FrameClock, lab_log, safety_event
+    from coplay.hardware.session import LabSession, SessionConfig, SessionConfigError
+    from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+
+# Which module holds each public name (``calibrate`` is left out: it names the module).
+_MODULES = {
+    "calibration": ("Calibration", "CalibrationError"),
+    "cues": ("Bell", "Silent", "WavCue", "make_cue"),
+    "mocap": ("AxisMap", "BadMeasurement", "BodyPose", "Frame", "MocapFailed", "OptiTrackMocap", "TrackingLost"),
+    "real_tray": ("RealTray", "StateEstimator", "TrayFault"),
+    "realtime": ("LabSpec", "RealtimeFailed", "RealtimeTray"),
+    "robot": ("BadCommand", "RobotLost", "RobotStatus", "RobotStopped", "TrayMount", "URRobot"),
+    "safety": ("FrameClock", "lab_log", "safety_event"),
+    "session": ("LabSession", "SessionConfig", "SessionConfigError"),
+    "timing": ("DEFAULT_TIMING", "LabTiming"),
+}
+_HOME = {name: module for module, names in _MODULES.items() for name in names}
+
+__all__ = [
+    "DEFAULT_TIMING",
+    "AxisMap",
+    "BadCommand",
+    "BadMeasurement",
+    "Bell",
+    "BodyPose",
+    "Calibration",
+    "CalibrationError",
+    "Frame",
+    "FrameClock",
+    "LabSession",
+    "LabSpec",
+    "LabTiming",
+    "MocapFailed",
+    "OptiTrackMocap",
+    "RealTray",
+    "RealtimeFailed",
+    "RealtimeTray",
+    "RobotLost",
+    "RobotStatus",
+    "RobotStopped",
+    "SessionConfig",
+    "SessionConfigError",
+    "Silent",
+    "StateEstimator",
+    "TrackingLost",
+    "TrayFault",
+    "TrayMount",
+    "URRobot",
+    "WavCue",
+    "lab_log",
+    "make_cue",
+    "safety_event",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module 'coplay.hardware' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"coplay.hardware.{module}"), name)
+    globals()[name] = value  # found here from now on, without this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
