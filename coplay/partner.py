@@ -56,7 +56,7 @@ class PartnerDescription(TypedDict, total=False):
     updates: int  # a SAC learner's gradient updates so far
     transitions: int  # a SAC learner's stored transitions
     k_p: float  # a live human's P-gain
-    rigid_body: str | None  # a live human's tracked handheld tray
+    rigid_body: int | None  # a live human's handheld tray: its rigid body's id in Motive
 
 
 class Transition(TypedDict):

@@ -10,7 +10,7 @@ scripted persona, or in a lab session next to a person.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal, TypedDict, cast
 
 import numpy as np
 import torch
@@ -23,6 +23,17 @@ from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.learner import SACLearner
 from trainers.networks import OBSERVATION_SIZE, observation_scales
+
+
+class Sample(TypedDict):
+    """What the learner keeps of a transition (a ``Transition`` is one; so is a step of a TorchRL rollout)."""
+
+    observation: np.ndarray
+    action: np.ndarray
+    reward: float
+    next_observation: np.ndarray
+    terminated: bool
+    truncated: bool
 
 
 class SACTrainer(PartnerBase):
@@ -47,7 +58,7 @@ class SACTrainer(PartnerBase):
         self.updates_per_trial = 0
         self.frames_seen = 0
         self.trials_seen = 0
-        self._pending: list[Transition] = []
+        self._pending: list[Sample] = []
         self.last_losses: dict[str, float] = {}
 
     # -- the Partner protocol -------------------------------------------------------------------
@@ -62,10 +73,13 @@ class SACTrainer(PartnerBase):
         return action.numpy().astype(np.float32)
 
     def observe(self, transition: Transition) -> None:
+        self._take(transition)
+
+    def _take(self, sample: Sample) -> None:
         if not self.training:
             return
-        self._pending.append(transition)
-        if transition["terminated"] or transition["truncated"]:
+        self._pending.append(sample)
+        if sample["terminated"] or sample["truncated"]:
             self.end_trial()
 
     def describe(self) -> PartnerDescription:
@@ -103,7 +117,7 @@ class SACTrainer(PartnerBase):
             "truncated": rollout.get(("next", s, "truncated")).reshape(-1),
         }
         for t in range(len(flat["reward"])):
-            self.observe({key: value[t].numpy() for key, value in flat.items()})
+            self._take(cast(Sample, {key: value[t].numpy() for key, value in flat.items()}))
 
     def update(self, n: int) -> dict[str, float]:
         """``n`` offline updates on the whole buffer."""
@@ -112,8 +126,8 @@ class SACTrainer(PartnerBase):
             self.last_losses = losses
         return losses
 
-    def _batch(self, transitions: list[Transition]) -> TensorDict:
-        def column(key: str) -> np.ndarray:
+    def _batch(self, transitions: list[Sample]) -> TensorDict:
+        def column(key: Literal["observation", "action", "next_observation"]) -> np.ndarray:
             return np.stack([np.asarray(t[key], dtype=np.float32) for t in transitions])
 
         n = len(transitions)

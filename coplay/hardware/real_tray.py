@@ -613,5 +613,9 @@ class RealTray:
         """The env's hook when a trial ends: stop the tray where it is (it holds its last rates otherwise)."""
         self._stop()
 
+    def scene(self) -> None:
+        """Nothing to draw: the real tray has no MuJoCo model (film it instead)."""
+        return None
+
     def close(self) -> None:
         self._stop()

@@ -207,6 +207,10 @@ class RealtimeTray:
             return  # the child is gone (its failure was raised already): the controller's watchdog stopped the robot
         self._call("end_trial", timeout=0.0)
 
+    def scene(self) -> None:
+        """Nothing to draw: the real tray has no MuJoCo model."""
+        return None
+
     def stats(self) -> dict[str, Any]:
         """The frame clock's frames, overruns and jitter, every frame's latency (s), and the late commands."""
         return self._call("stats", timeout=0.0)

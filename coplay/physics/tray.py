@@ -28,7 +28,7 @@ X, Y, X_DOT, Y_DOT, THETA, PHI, THETA_DOT, PHI_DOT = range(len(STATE_NAMES))
 class FrameResult(NamedTuple):
     """What one control frame did."""
 
-    state: Sequence[float]  # the 8 numbers of the state at the frame's end
+    state: Sequence[float] | np.ndarray  # the 8 numbers of the state at the frame's end
     in_goal: bool  # the ball reached the goal during the frame
     # The rate commands (rad/s) the tray carried out at the frame's end, after the
     # limits, theta then phi, and whether the limits changed them. With an actuation
