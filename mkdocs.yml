@@ -77,6 +77,7 @@ nav:
       - coplay: api/coplay.md
       - coplay.env: api/env.md
       - coplay.config: api/config.md
+      - coplay.partner: api/partner.md
       - coplay.play: api/play.md
       - coplay.recording: api/recording.md
       - coplay.single_seat: api/single_seat.md
