@@ -40,6 +40,8 @@ import pyarrow.parquet as pq
 
 from coplay.config import MazeConfig, TrayLimits
 from coplay.env import SEATS
+from coplay.errors import FileError
+from coplay.files import error_detail, read_file, read_text
 from coplay.physics.tray import STATE_NAMES
 
 FORMAT = "coplay-recording"
@@ -79,8 +81,8 @@ def _played_key(entry: dict[str, Any]) -> tuple[Any, Any, Any]:
     return entry.get("seed"), entry.get("run_trial"), entry.get("step")
 
 
-class RecordingError(ValueError):
-    """A recording that cannot be read: missing, corrupt, truncated, foreign or too new."""
+class RecordingError(FileError):
+    """A recording that cannot be read (missing, corrupt, truncated, foreign or too new) or written to."""
 
 
 def trial_file(index: int) -> str:
@@ -167,6 +169,8 @@ class Recorder:
         self.directory = Path(directory)
         self.durable = durable
         now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        if self.directory.exists() and not self.directory.is_dir():
+            raise RecordingError(f"{self.directory}: a file, not a folder to record a session into")
         if (self.directory / MANIFEST).exists():
             if not append:
                 raise RecordingError(f"{self.directory} already holds a recording; pass append=True to add to it")
@@ -409,14 +413,17 @@ class Recording:
         return self.table().to_pandas()
 
 
-def _read_manifest(path: Path) -> dict[str, Any]:
+def _read_manifest(path: Path, given: Path) -> dict[str, Any]:
+    """The manifest of the recording in folder ``path`` (``given`` is what the caller named: it or a file in it)."""
     file = path / MANIFEST
-    if not file.is_file():
+    if not file.exists():
+        if given != path:
+            raise RecordingError(f"{given}: a file, and its folder has no {MANIFEST}; not a coplay recording")
+        if not path.exists():
+            raise RecordingError(f"{path}: no such folder, so no {MANIFEST}; not a coplay recording")
         raise RecordingError(f"{path}: no {MANIFEST}; not a coplay recording")
-    try:
-        manifest = json.loads(file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise RecordingError(f"{file}: not valid JSON ({error})") from None
+    manifest = read_text(file, "recording manifest", json.loads, corrupt=(json.JSONDecodeError,),
+                         problem="not valid JSON", error=RecordingError)  # fmt: skip
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise RecordingError(f"{file}: not a coplay recording manifest (format {found!r})")
@@ -431,10 +438,9 @@ def _read_manifest(path: Path) -> dict[str, Any]:
 
 
 def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
-    try:
-        table = pq.read_table(file)
-    except (pa.ArrowException, OSError) as error:
-        raise RecordingError(f"{file}: corrupt or truncated Parquet file ({error})") from None
+    table = read_file(file, "trial file", lambda data: pq.read_table(pa.BufferReader(data)),
+                      corrupt=(pa.ArrowException, OSError), problem="corrupt or truncated Parquet file",
+                      error=RecordingError)  # fmt: skip
     metadata = table.schema.metadata or {}
     if metadata.get(b"coplay.format") != FORMAT.encode():
         raise RecordingError(f"{file}: a Parquet file, but not a coplay trial (no coplay format tag)")
@@ -442,7 +448,7 @@ def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
         version = int(metadata.get(b"coplay.format_version", b"0"))
         entry = json.loads(metadata[b"coplay.trial"])
     except (KeyError, ValueError) as error:
-        raise RecordingError(f"{file}: its coplay metadata is damaged ({error})") from None
+        raise RecordingError(f"{file}: its coplay metadata is damaged ({error_detail(error)})") from None
     lacking = [k for k in _SUMMARY_KEYS if not isinstance(entry, dict) or k not in entry]
     if lacking:
         raise RecordingError(f"{file}: its trial summary lacks {lacking}")
@@ -463,14 +469,13 @@ def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
 
 def load(path: str | Path) -> Recording:
     """Read and check a session directory (or any file inside it)."""
-    path = Path(path)
-    if path.is_file():
-        path = path.parent
-    manifest = _read_manifest(path)
+    given = Path(path)
+    path = given.parent if given.is_file() else given
+    manifest = _read_manifest(path, given)
     try:
         config = config_from_dict(manifest["config"])
     except (TypeError, ValueError) as error:
-        raise RecordingError(f"{path / MANIFEST}: its MazeConfig is invalid ({error})") from None
+        raise RecordingError(f"{path / MANIFEST}: its MazeConfig is invalid ({error_detail(error)})") from None
     trials = []
     for file in sorted(path.iterdir()):
         match = _TRIAL_FILE.match(file.name)

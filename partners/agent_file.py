@@ -9,16 +9,24 @@ go on.
 
 from __future__ import annotations
 
+import io
 import math
 import pickle
+import re
+import struct
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from coplay._version import __version__
 from coplay.config import MazeConfig
 from coplay.env import check_seat
+from coplay.errors import CoplayError, FileError
+from coplay.files import read_file
 from coplay.recording import config_from_dict
 
 FORMAT = "coplay-sac"
@@ -26,7 +34,16 @@ FORMAT_VERSION = 1
 REQUIRED = ("format", "version", "seat", "sac_config", "maze_config", "observation_scales", "actor")
 
 
-class CheckpointError(ValueError):
+# What torch's weights-only unpickler raises on bytes that are not a torch file of tensors: a truncated or
+# corrupt archive, another pickle, a pickle of objects or code (refused, never run). These say why ...
+UNREADABLE = (pickle.UnpicklingError, EOFError, RuntimeError, OSError, zipfile.BadZipFile)
+# ... and these are the unpickler's own stumbles on garbage, which say nothing about the file.
+STUMBLES = (ValueError, LookupError, TypeError, AttributeError, ArithmeticError, struct.error)
+# How a torch file starts: a zip archive (torch.save's format) or a pickle (its legacy format).
+TORCH_MAGIC = (b"PK\x03\x04", b"\x80")
+
+
+class CheckpointError(FileError):
     """An agent or checkpoint file that cannot be used: missing, corrupt, foreign, or of another format version."""
 
 
@@ -70,17 +87,43 @@ class AgentFile:
     contents: dict[str, Any]  # everything the file holds, for the trainers
 
 
-def read_torch_file(path: str | Path, what: str = "checkpoint") -> Any:
-    """``torch.load`` with ``weights_only``; CheckpointError for a missing, truncated or corrupt file."""
+def read_torch_file(
+    path: str | Path,
+    what: str = "checkpoint",
+    *,
+    error: type[CoplayError] = CheckpointError,
+    problem: str | None = None,
+) -> Any:
+    """``torch.load`` with ``weights_only``: ``error`` for a missing, empty, truncated, corrupt or foreign file.
+
+    A file of anything but tensors and plain containers is refused, and the message never passes on torch's
+    advice to load it with less safety.
+    """
     import torch
 
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such {what} file")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as error:
-        raise CheckpointError(f"{path}: not a readable {what} (truncated or corrupt?): {error}") from None
+    problem = problem or f"not a readable {what} (truncated, corrupt, or not a coplay file)"
+
+    def load(data: bytes) -> Any:
+        if not data.startswith(TORCH_MAGIC):
+            try:
+                data.decode("utf-8")
+            except UnicodeDecodeError:
+                raise error(f"{path}: not a {what} (not a torch file at all)") from None
+            raise error(f"{path}: a text file, not a {what}")
+        try:
+            with warnings.catch_warnings():  # torch warns about odd pickle protocols before it refuses them
+                warnings.simplefilter("ignore")
+                return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        except STUMBLES:
+            raise error(f"{path}: {problem}") from None
+        except pickle.UnpicklingError as failure:
+            found = re.search(r"GLOBAL (\S+) was not an allowed global", str(failure))
+            if found is None:
+                raise
+            raise error(f"{path}: not a {what}: it holds a Python object ({found.group(1)}); coplay loads tensors, "
+                        "never objects or code, from a file") from None  # fmt: skip
+
+    return read_file(path, what, load, corrupt=UNREADABLE, error=error, problem=problem)
 
 
 def check_format(data: Any, path: str | Path, fmt: str, version: int, *, kind: str, what: str) -> dict[str, Any]:
@@ -111,6 +154,12 @@ def check_agent_file(data: Any, path: str | Path) -> AgentFile:
         maze_config = config_from_dict(data["maze_config"])
     except (TypeError, ValueError, KeyError) as error:
         raise CheckpointError(f"{path}: the checkpoint's configuration is invalid: {error}") from None
+    try:
+        scales: np.ndarray = np.asarray(data["observation_scales"], dtype=np.float32)
+    except (TypeError, ValueError, RuntimeError):
+        scales = np.empty(0, dtype=np.float32)
+    if scales.shape != (8,) or not np.isfinite(scales).all() or not (scales > 0).all():
+        raise CheckpointError(f"{path}: the checkpoint's observation scales are not 8 positive numbers")
     if not isinstance(data["actor"], dict):
         raise CheckpointError(f"{path}: the checkpoint's actor is a {type(data['actor']).__name__}, not weights")
     return AgentFile(Path(path), seat, shape, data["observation_scales"], data["actor"], maze_config, data)

@@ -13,7 +13,6 @@ spread of what it could not predict (its training residual).
 from __future__ import annotations
 
 import hashlib
-import pickle
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,8 +23,11 @@ import torch
 from torch import nn
 
 from coplay.env import check_seat
+from coplay.errors import ConfigError, FileError
+from coplay.files import error_detail
 from coplay.physics.tray import STATE_NAMES
 from coplay.recording import Recording, load
+from partners.agent_file import read_torch_file
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, p_law
 
@@ -38,7 +40,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-class ProxyFileError(ValueError):
+class ProxyFileError(FileError):
     """A proxy file that cannot be loaded: missing, corrupt, foreign or of another version."""
 
 
@@ -57,13 +59,14 @@ def _windows(states: np.ndarray, history: int) -> np.ndarray:
 def _loaded(recordings: Sequence[str | Path | Recording]) -> list[Recording]:
     loaded = [r if isinstance(r, Recording) else load(r) for r in recordings]
     if not loaded:
-        raise ValueError("no recordings given")
+        raise ConfigError("no recordings given")
     return loaded
 
 
 def _columns(recordings: Sequence[Recording], seat: str, history: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Windows of raw states, and the seat's recorded action, intent and angle, frame by frame."""
-    windows, series = [], {"action": [], "intent": [], "angle": []}
+    windows: list[np.ndarray] = []
+    series: dict[str, list[np.ndarray]] = {"action": [], "intent": [], "angle": []}
     angle_name = STATE_NAMES[AXIS[seat].angle]
     for recording in recordings:
         for trial in recording.trials:
@@ -76,7 +79,7 @@ def _columns(recordings: Sequence[Recording], seat: str, history: int) -> tuple[
             series["intent"].append(table.column(f"intent_{seat}").to_numpy())
             series["angle"].append(table.column(angle_name).to_numpy())
     if not windows:
-        raise ValueError("the recordings hold no frames to learn from")
+        raise ConfigError(f"the recordings {[str(r.path) for r in recordings]} hold no frames to learn from")
     return np.concatenate(windows), {k: np.concatenate(v).astype(np.float64) for k, v in series.items()}
 
 
@@ -123,15 +126,15 @@ class ProxyPartner(PartnerBase):
         """
         check_seat(seat)
         if history < 1:
-            raise ValueError(f"history must be at least 1 frame, got {history}")
+            raise ConfigError(f"history must be at least 1 frame, got {history}")
         loaded = _loaded(recordings)
         windows, series = _columns(loaded, seat, history)
         has_intent = not np.isnan(series["intent"]).any()
         target = target or ("intent" if has_intent else "action")
         if target not in TARGETS:
-            raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+            raise ConfigError(f"target must be one of {TARGETS}, got {target!r}")
         if target == "intent" and not has_intent:
-            raise ValueError(f"the recordings do not hold {seat}'s intent on every frame; clone its actions")
+            raise ConfigError(f"the recordings do not hold {seat}'s intent on every frame; clone its actions")
 
         states = windows[:, : len(STATE_NAMES)]
         recorded = loaded[0].seats.get(seat, {})
@@ -258,12 +261,7 @@ class ProxyPartner(PartnerBase):
     @classmethod
     def load(cls, path: str | Path, *, stochastic: bool = True) -> ProxyPartner:
         path = Path(path)
-        if not path.is_file():
-            raise ProxyFileError(f"{path}: no such proxy file")
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, ValueError) as error:
-            raise ProxyFileError(f"{path}: corrupt or not a proxy file ({type(error).__name__}: {error})") from None
+        payload = read_torch_file(path, "proxy file", error=ProxyFileError, problem="corrupt or not a proxy file")
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise ProxyFileError(f"{path}: not a coplay proxy file")
         if payload.get("format_version") != FORMAT_VERSION:
@@ -278,7 +276,7 @@ class ProxyPartner(PartnerBase):
             proxy = cls(network, settings, stochastic=stochastic)
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise ProxyFileError(
-                f"{path}: incomplete or inconsistent proxy file ({type(error).__name__}: {error})"
+                f"{path}: incomplete or inconsistent proxy file ({type(error).__name__}: {error_detail(error)})"
             ) from None
         proxy.file, proxy.sha256 = str(path), _sha256(path)
         return proxy

@@ -13,9 +13,11 @@ Every partner is seeded afresh for each trial from the session's --seed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from coplay.config import MazeConfig
+from coplay.errors import ConfigError
 from partners.base import Partner, Random, Zero
 from partners.waypoint import WaypointController
 
@@ -26,13 +28,13 @@ def _options(text: str, spec: str, allowed: dict[str, type]) -> dict[str, object
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ValueError(f"partner {spec!r}: options are key=value, got {item!r}")
+            raise ConfigError(f"partner {spec!r}: options are key=value, got {item!r}")
         if key not in allowed:
-            raise ValueError(f"partner {spec!r}: unknown option(s) {[key]}; it takes {sorted(allowed) or 'none'}")
+            raise ConfigError(f"partner {spec!r}: unknown option(s) {[key]}; it takes {sorted(allowed) or 'none'}")
         try:
             options[key] = allowed[key](value.strip())
         except ValueError:
-            raise ValueError(f"partner {spec!r}: {key} must be a {allowed[key].__name__}") from None
+            raise ConfigError(f"partner {spec!r}: {key} must be a {allowed[key].__name__}") from None
     return options
 
 
@@ -47,14 +49,19 @@ def _random(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
 
 
 def _waypoint(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
-    return WaypointController(config, **_options(arg, spec, {"noise": float}))
+    noise = _options(arg, spec, {"noise": float}).get("noise", 0.0)
+    if not (isinstance(noise, float) and math.isfinite(noise) and noise >= 0):
+        raise ConfigError(f"partner {spec!r}: noise is the action noise's spread, a finite number >= 0, got {noise}")
+    return WaypointController(config, noise=noise)
 
 
 def _scripted(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
-    from partners.scripted import ScriptedHuman
+    from partners.scripted import PERSONAS, ScriptedHuman
 
     if not arg:
-        raise ValueError(f"partner {spec!r}: name a persona, as in scripted:expert")
+        raise ConfigError(f"partner {spec!r}: name a persona, as in scripted:expert")
+    if arg not in PERSONAS:
+        raise ConfigError(f"partner {spec!r}: unknown persona {arg!r}; known: {', '.join(PERSONAS)}")
     return ScriptedHuman(arg, config=config)
 
 
@@ -66,7 +73,7 @@ def _replay(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     if head and tail in MODES:
         path, mode = head, tail
     if not path:
-        raise ValueError(f"partner {spec!r}: give the recording's folder, as in replay:DIR[:open-loop]")
+        raise ConfigError(f"partner {spec!r}: give the recording's folder, as in replay:DIR[:open-loop]")
     return ReplayPartner(path, seat, mode)
 
 
@@ -74,18 +81,21 @@ def _proxy(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     from partners.proxy import ProxyPartner
 
     if not arg:
-        raise ValueError(f"partner {spec!r}: give the proxy file, as in proxy:FILE")
-    return ProxyPartner.load(arg)
+        raise ConfigError(f"partner {spec!r}: give the proxy file, as in proxy:FILE")
+    proxy = ProxyPartner.load(arg)
+    if proxy.trained_seat != seat:
+        raise ConfigError(f"partner {spec!r} was cloned from {proxy.trained_seat}; it cannot fill {seat}")
+    return proxy
 
 
 def _learned(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     from partners.learned import LearnedPartner
 
     if not arg:
-        raise ValueError(f"partner {spec!r}: give the checkpoint, as in learned:runs/pilot/agent-tilt_x.pt")
+        raise ConfigError(f"partner {spec!r}: give the checkpoint, as in learned:runs/pilot/agent-tilt_x.pt")
     partner = LearnedPartner(arg)
     if partner.seat != seat:
-        raise ValueError(f"partner {spec!r} is an agent for {partner.seat}; it cannot fill {seat}")
+        raise ConfigError(f"partner {spec!r} is an agent for {partner.seat}; it cannot fill {seat}")
     return partner
 
 
@@ -103,11 +113,12 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
 def make_partner(spec: str, config: MazeConfig | None = None, *, seat: str = "tilt_y") -> Partner:
     """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``waypoint:noise=0.1``.
 
-    ``seat`` is the seat it will fill; a replay replays that seat of its recording.
+    ``seat`` is the seat it will fill; a replay replays that seat of its recording. A spec that names no
+    partner raises ``ConfigError``, a file that cannot be used a ``FileError`` (``coplay.errors``).
     """
     kind, _, rest = spec.partition(":")
     try:
         build = KINDS[kind.strip()]
     except KeyError:
-        raise ValueError(f"unknown partner kind {kind!r} in {spec!r}; known: {', '.join(KINDS)}") from None
+        raise ConfigError(f"unknown partner kind {kind!r} in {spec!r}; known: {', '.join(KINDS)}") from None
     return build(rest, seat, config or MazeConfig(), spec)

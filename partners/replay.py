@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from coplay.env import check_seat
+from coplay.errors import ConfigError
 from coplay.recording import Recording, load
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, p_law
@@ -43,13 +44,13 @@ class ReplayPartner(PartnerBase):
         self.recording = recording if isinstance(recording, Recording) else load(recording)
         self.recorded_seat = check_seat(seat)
         if mode not in MODES:
-            raise ValueError(f"replay mode must be one of {MODES}, got {mode!r}")
+            raise ConfigError(f"replay mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
         by_index = {t.index: t for t in self.recording.trials}
         order = list(trials) if trials is not None else sorted(by_index)
         unknown = [i for i in order if i not in by_index]
         if unknown or not order:
-            raise ValueError(
+            raise ConfigError(
                 f"{self.recording.path}: no recorded trial(s) {unknown or order}; it has {sorted(by_index)}"
             )
         self._trials = [by_index[i] for i in order]
@@ -58,7 +59,7 @@ class ReplayPartner(PartnerBase):
         if mode == "closed-loop":
             lacking = [t.index for t, s in zip(self._trials, self._series, strict=True) if len(s) and np.isnan(s).any()]
             if lacking:
-                raise ValueError(
+                raise ConfigError(
                     f"{self.recording.path}: {seat} has no recorded intent in trial(s) {lacking}; "
                     "closed-loop replay needs one (replay it open-loop)"
                 )

@@ -24,6 +24,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from coplay.errors import ConfigError
+from coplay.files import read_text
+
 STARTS = ("untrained", "checkpoint")
 STEP_KEYS = {
     "train": {"kind", "trials", "frames", "updates_per_frame", "updates_per_trial", "rest"},
@@ -33,7 +36,7 @@ STEP_KEYS = {
 TOP_KEYS = {"name", "description", "start", "partner", "buffer_size", "repeat", "steps", "sac"}
 
 
-class ProtocolError(ValueError):
+class ProtocolError(ConfigError):
     """A protocol file that is missing, not TOML, or not a valid protocol."""
 
 
@@ -80,18 +83,22 @@ def protocol_text(name_or_path: str | Path) -> tuple[str, str]:
         source = resources.files("trainers") / "protocols" / f"{text_name}.toml"
         return source.read_text(), f"coplay:{text_name}"
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():
         raise ProtocolError(f"no protocol {text_name!r}: not one of {names()} and no such file")
-    return path.read_text(), str(path)
+    return read_text(path, "protocol", str, error=ProtocolError), str(path)
 
 
 def load_protocol(name_or_path: str | Path) -> Protocol:
     text, source = protocol_text(name_or_path)
+    return parse_protocol(parse_toml(text, source), source, text)
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """A protocol's TOML as data; ProtocolError naming ``source`` if it is not TOML."""
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ProtocolError(f"{source}: not valid TOML: {error}") from None
-    return parse_protocol(data, source, text)
 
 
 def _count(where: str, key: str, value: Any, *, minimum: int = 0) -> int:
@@ -116,6 +123,7 @@ def parse_protocol(data: dict[str, Any], source: str = "<protocol>", text: str =
     sac = data.get("sac", {})
     if not isinstance(sac, dict):
         raise ProtocolError(f"{source}: [sac] must be a table of SAC hyperparameters")
+    _check_sac(sac, source)
     partner = data.get("partner")
     if partner is not None and not isinstance(partner, str):
         raise ProtocolError(f"{source}: partner must be a partner spec such as 'scripted:expert'")
@@ -131,6 +139,16 @@ def parse_protocol(data: dict[str, Any], source: str = "<protocol>", text: str =
         source=source,
         text=text,
     )
+
+
+def _check_sac(sac: dict[str, Any], source: str) -> None:
+    """The [sac] table makes a valid ``SACConfig`` (with any buffer size and compile setting a run adds)."""
+    from trainers.config import SACConfig
+
+    try:
+        SACConfig.from_dict(sac)
+    except (TypeError, ValueError) as error:
+        raise ProtocolError(f"{source} [sac]: {error}") from None
 
 
 def _step(raw: Any, where: str) -> Step:

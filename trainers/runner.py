@@ -12,7 +12,6 @@ the trial table to ``trials.csv``; ``ProtocolRun.resume`` continues from
 from __future__ import annotations
 
 import json
-import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ import torch
 
 import coplay
 from coplay.env import SEATS, MazeEnv
+from coplay.errors import OutputExistsError
 from coplay.play import Summary, TrialResult, iter_trials
 from coplay.recording import Recorder, config_from_dict, config_to_dict
 from coplay.seeding import derive_seed
@@ -36,12 +36,15 @@ from trainers.checkpoint import (
     trainer_from_dict,
     write_atomic,
 )
-from trainers.protocol import Protocol, Step, parse_protocol
+from trainers.protocol import Protocol, Step, parse_protocol, parse_toml
 from trainers.sac import SACTrainer
 
 RUN_FORMAT = "coplay-run"
 RUN_VERSION = 1
 RUN_FILE = "run.pt"
+# What resuming reads from a run checkpoint.
+RUN_KEYS = ("protocol_text", "protocol_source", "seed", "maze_config", "learners", "partners", "position",
+            "trials_played", "history", "torch_rng")  # fmt: skip
 OFFLINE_CHUNK = 1000  # offline updates between progress refreshes
 
 
@@ -94,7 +97,7 @@ class ProtocolRun:
         self.history: list[dict[str, Any]] = []
         self._bar: Any = None
         if self.out is not None and (self.out / RUN_FILE).exists():
-            raise FileExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
+            raise OutputExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
 
     # -- running --------------------------------------------------------------------------------
     def run(self) -> list[dict[str, Any]]:
@@ -188,7 +191,7 @@ class ProtocolRun:
 
     def _add(self, kind: str, index: int, result: TrialResult, agent: str | None = None) -> dict[str, Any]:
         learner = next(iter(self.learners.values()))
-        row = {
+        row: dict[str, Any] = {
             "kind": kind,
             "step": index,
             "trial": self.trials_played - 1 if kind == "train" else result.trial,
@@ -297,10 +300,17 @@ class ProtocolRun:
         path = out / RUN_FILE
         data = read_torch_file(path, "run checkpoint")
         check_format(data, path, RUN_FORMAT, RUN_VERSION, kind="training run", what="run")
+        lacking = [key for key in RUN_KEYS if key not in data]
+        if lacking:
+            raise CheckpointError(f"{path}: the run checkpoint lacks {lacking}")
         if not data.get("protocol_text"):
             raise CheckpointError(f"{path}: the run's protocol was not read from TOML, so it cannot be resumed")
-        protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"], data["protocol_text"])
-        config = config_from_dict(data["maze_config"])
+        source = str(data["protocol_source"])
+        protocol = parse_protocol(parse_toml(data["protocol_text"], source), source, data["protocol_text"])
+        try:
+            config = config_from_dict(data["maze_config"])
+        except (TypeError, ValueError) as error:
+            raise CheckpointError(f"{path}: the run's maze config is invalid: {error}") from None
         if env is not None and env.config != config:
             raise CheckpointError(f"{path}: the run was played on another maze config than the env given to resume it")
         env = env or MazeEnv(config)
