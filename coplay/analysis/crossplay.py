@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from coplay.env import SEATS, MazeEnv, check_seat
+from coplay.env import SEATS, MazeEnv
+from coplay.errors import ConfigError
 from coplay.play import Summary, run_trials
 from coplay.seeding import derive_seed
 
@@ -41,6 +42,11 @@ class Block:
     role: str = "other"
 
 
+def check_trials(trials: int) -> None:
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials <= 0:
+        raise ConfigError(f"trials must be a whole number > 0, got {trials!r}")
+
+
 def schedule(
     agents: Sequence[str],
     partners: Sequence[str],
@@ -52,18 +58,19 @@ def schedule(
     own: Mapping[str, str] | None = None,
 ) -> list[Block]:
     """Every (partner, agent) block in the order it is played: partner by partner, agents shuffled for each."""
-    check_seat(seat)
+    if seat not in SEATS:
+        raise ConfigError(f"seat must be one of {SEATS}, got {seat!r}")
     if order not in ORDERS:
-        raise ValueError(f"order must be one of {ORDERS}, got {order!r}")
+        raise ConfigError(f"order must be one of {ORDERS}, got {order!r}")
     if not agents or not partners:
-        raise ValueError("cross-play needs at least one agent and one partner")
+        raise ConfigError("cross-play needs at least one agent and one partner")
     own = dict(own or {})
     unknown = sorted(set(own) - set(partners)) + sorted(set(own.values()) - set(agents))
     if unknown:
-        raise ValueError(f"own agents name a partner or agent that is not in the cross-play: {unknown}")
+        raise ConfigError(f"own agents name a partner or agent that is not in the cross-play: {unknown}")
     shared = [a for a in agents if a not in own.values()]
     if not shared:
-        raise ValueError("every agent is somebody's own: there are no others to test with")
+        raise ConfigError("every agent is somebody's own: there are no others to test with")
     seats = [seat, SEATS[1 - SEATS.index(seat)]] if swap else [seat]
     blocks = []
     for p, partner in enumerate(partners):
@@ -98,8 +105,7 @@ def crossplay(
     on_block: Callable[[Block, Summary], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Play the schedule; one row per trial. ``agents`` and ``partners`` map names to ``make(seat) -> Partner``."""
-    if trials <= 0:
-        raise ValueError(f"trials must be > 0, got {trials}")
+    check_trials(trials)
     env = env or MazeEnv()
     rows = []
     for block in schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap, own=own):

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from coplay.analysis.crossplay import Block, crossplay, schedule
+from coplay.analysis.crossplay import Block, check_trials, crossplay, schedule
 from coplay.play import Summary
 from coplay.plotting import pyplot, save
 
@@ -46,6 +46,7 @@ def run_crossplay(
     from coplay.env import SEATS, MazeEnv
     from partners import make_partner
 
+    check_trials(trials)
     env = MazeEnv(preset=preset)
     other = SEATS[1 - SEATS.index(seat)]
     for specs, own_seat in ((agents, seat), (partners, other)):
@@ -56,7 +57,7 @@ def run_crossplay(
     def factory(spec: str) -> Any:
         return lambda where: make_partner(spec, env.config, seat=where)
 
-    play = {"seat": seat, "seed": seed, "order": order, "swap": swap, "own": dict(own or {})}
+    play: dict[str, Any] = {"seat": seat, "seed": seed, "order": order, "swap": swap, "own": dict(own or {})}
     blocks = schedule(list(agents), list(partners), **play)
     bar = tqdm(total=len(blocks), desc="cross-play", unit="block", disable=not progress)
 

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -19,8 +20,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from coplay.errors import ConfigError, FileError
+from coplay.files import read_file
 from coplay.plotting import pyplot, save
 from trainers.curves import block_success
+
+# The columns of a training run's trials.csv that the curves read (test rows: also TEST_COLUMNS).
+TRIAL_COLUMNS = ("kind", "score", "success")
+TEST_COLUMNS = ("step", "agent", "agent_frames")
 
 
 def history_of(folder: str | Path) -> list[dict[str, Any]]:
@@ -28,13 +35,33 @@ def history_of(folder: str | Path) -> list[dict[str, Any]]:
     from coplay import recording
 
     folder = Path(folder)
+    if not folder.exists():
+        raise FileError(f"{folder}: no such folder (a training run's or a recording's)")
+    if not folder.is_dir():
+        raise FileError(f"{folder}: a file, not a training run's or a recording's folder")
     if (folder / "trials.csv").exists():
-        return pd.read_csv(folder / "trials.csv").to_dict("records")
+        return read_trials(folder / "trials.csv")
     if (folder / recording.MANIFEST).exists():
         trials = [t for t in recording.load(folder).trials if t.complete]
         return [{"kind": "train", "trial": t.index, "score": t.entry["score"], "success": bool(t.entry["success"])}
                 for t in trials]  # fmt: skip
-    raise ValueError(f"{folder}: neither a training run (trials.csv) nor a recording ({recording.MANIFEST})")
+    raise FileError(f"{folder}: neither a training run (trials.csv) nor a recording ({recording.MANIFEST})")
+
+
+def read_trials(path: str | Path) -> list[dict[str, Any]]:
+    """A training run's trial table (``trials.csv``), checked for the columns the curves read."""
+
+    def parse(data: bytes) -> list[dict[str, Any]]:
+        rows = pd.read_csv(io.BytesIO(data))
+        kinds = set(rows["kind"]) if "kind" in rows else set()
+        needed = TRIAL_COLUMNS + (TEST_COLUMNS if "test" in kinds else ())
+        missing = [c for c in needed if c not in rows]
+        if missing:
+            raise FileError(f"{path}: not a training run's trial table (no column(s) {missing})")
+        return rows.to_dict("records")
+
+    return read_file(path, "trial table", parse, corrupt=(ValueError, pd.errors.ParserError),
+                     problem="not a readable CSV table")  # fmt: skip
 
 
 def colearning_curve(histories: Mapping[str, Sequence[dict[str, Any]]], block: int = 10) -> pd.DataFrame:
@@ -58,7 +85,7 @@ def relation(crossplay: pd.DataFrame, correlations: pd.DataFrame, own: Mapping[s
     """
     missing = sorted({a for a in own.values() if a not in correlations.index})
     if missing:
-        raise ValueError(f"own agents {missing} are not in the test-drive's correlation matrix")
+        raise ConfigError(f"own agents {missing} are not in the test-drive's correlation matrix")
     scores = crossplay.groupby(["partner", "agent"], sort=False)["score"].mean()
     points = []
     for participant, own_agent in own.items():
@@ -73,7 +100,7 @@ def fit(points: pd.DataFrame) -> tuple[float, float, float]:
     """Slope, intercept and Pearson r of mean score against correlation."""
     x, y = points["correlation"].to_numpy(), points["mean_score"].to_numpy()
     if len(points) < 2 or np.ptp(x) == 0:
-        raise ValueError("a trend needs at least two points with different correlations")
+        raise ConfigError("a trend needs at least two points with different correlations")
     slope, intercept = np.polyfit(x, y, 1)
     r = float(np.corrcoef(x, y)[0, 1]) if np.ptp(y) > 0 else float("nan")  # all scores equal: r is undefined
     return float(slope), float(intercept), r

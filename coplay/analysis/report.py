@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 import platform
 import re
@@ -30,8 +31,32 @@ from coplay.analysis.curves import (
     plot_agent_vs_expert,
     plot_colearning_curve,
     plot_relation,
+    read_trials,
     relation,
 )
+from coplay.errors import ConfigError, FileError
+from coplay.files import read_file, read_text
+
+# What the report reads from each JSON file coplay writes.
+RUN_KEYS = ("protocol", "protocol_source", "seed", "seats", "steps_done", "steps", "coplay_version")
+GRID_KEYS = ("states", "axes", "agents")
+SETTINGS_KEYS = ("seat", "trials", "order", "seed", "swap", "orders")
+STUDY_KEYS = ("config_source", "coplay_version", "config_text", "agents")
+
+
+def _json(path: Path, what: str, keys: tuple[str, ...]) -> dict[str, Any]:
+    """A JSON file coplay wrote, with ``keys``; FileError naming the file otherwise."""
+    data = read_text(path, what, json.loads, corrupt=(json.JSONDecodeError,), problem="not valid JSON")
+    missing = [key for key in keys if key not in data] if isinstance(data, dict) else list(keys)
+    if missing:
+        raise FileError(f"{path}: not a coplay {what} (it lacks {missing})")
+    return data
+
+
+def _csv(path: Path, **options: Any) -> pd.DataFrame:
+    """A CSV table coplay wrote; FileError naming the file if it cannot be read."""
+    return read_file(path, "CSV table", lambda data: pd.read_csv(io.BytesIO(data), **options),
+                     corrupt=(ValueError,), problem="not a readable CSV table")  # fmt: skip
 
 
 def _image(path: Path, alt: str) -> str:
@@ -80,14 +105,17 @@ def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
 def _about(folder: Path) -> dict[str, Any]:
     """A run's ``run.json``; for a run written before there was one, the same facts from ``run.pt``."""
     if (folder / "run.json").exists():
-        return json.loads((folder / "run.json").read_text())
-    import tomllib
-
+        return _json(folder / "run.json", "run summary", RUN_KEYS)
     from trainers.checkpoint import read_torch_file
-    from trainers.protocol import parse_protocol
+    from trainers.protocol import parse_protocol, parse_toml
 
-    data = read_torch_file(folder / "run.pt", "run checkpoint")
-    protocol = parse_protocol(tomllib.loads(data["protocol_text"]), data["protocol_source"])
+    path = folder / "run.pt"
+    data = read_torch_file(path, "run checkpoint")
+    needed = ("protocol_text", "protocol_source", "learners", "partners", "seed", "position", "coplay_version")
+    missing = [key for key in needed if key not in data] if isinstance(data, dict) else list(needed)
+    if missing:
+        raise FileError(f"{path}: not a coplay run checkpoint (it lacks {missing})")
+    protocol = parse_protocol(parse_toml(data["protocol_text"], str(path)), data["protocol_source"])
     seats = {**{s: "learner" for s in data["learners"]}, **data["partners"]}
     return {
         "protocol": protocol.name,
@@ -120,7 +148,7 @@ def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path, headi
 
 def _histories(runs: list[tuple[Path, dict[str, Any]]], protocol: str) -> dict[str, list[dict[str, Any]]]:
     """The trial histories of the runs of ``protocol``, by folder name."""
-    return {f.name: pd.read_csv(f / "trials.csv").to_dict("records") for f, a in runs if a["protocol"] == protocol}
+    return {f.name: read_trials(f / "trials.csv") for f, a in runs if a["protocol"] == protocol}
 
 
 def _colearning_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path) -> list[str]:
@@ -152,12 +180,12 @@ def _pilot_group_section(runs: list[tuple[Path, dict[str, Any]]], scratch: Path)
 
 
 def _testdrive_section(folder: Path, root: Path) -> list[str]:
-    meta = json.loads((folder / "grid.json").read_text())
+    meta = _json(folder / "grid.json", "test-drive grid", GRID_KEYS)
     parts = [f"<h2>Test-drive: {html.escape(str(folder.relative_to(root)))}</h2>"]
     for name in ("correlation.png", "spatial_correlation.png"):
         if (folder / name).exists():
             parts.append(_image(folder / name, name))
-    parts.append(_table(pd.read_csv(folder / "correlation.csv", index_col=0), index=True))
+    parts.append(_table(_csv(folder / "correlation.csv", index_col=0), index=True))
     axes = "; ".join(f"{a['name']} {a['low']}..{a['high']} step {a['step']}" for a in meta["axes"])
     agents = ", ".join(f"{n} = {p}" for n, p in meta["agents"].items())
     parts.append(_caption(f"{meta['states']:,} states ({axes}); agents: {agents}"))
@@ -165,12 +193,12 @@ def _testdrive_section(folder: Path, root: Path) -> list[str]:
 
 
 def _crossplay_section(folder: Path, root: Path, drives: list[Path], scratch: Path) -> list[str]:
-    settings = json.loads((folder / "settings.json").read_text())
+    settings = _json(folder / "settings.json", "cross-play settings", SETTINGS_KEYS)
     parts = [f"<h2>Cross-play: {html.escape(str(folder.relative_to(root)))}</h2>"]
     for name in ("heatmap.png", "boxplot.png"):
         if (folder / name).exists():
             parts.append(_image(folder / name, name))
-    parts.append(_table(pd.read_csv(folder / "summary.csv")))
+    parts.append(_table(_csv(folder / "summary.csv")))
     own = settings.get("own") or {}
     order = "own agent first and last, the others " if own else ""
     parts.append(
@@ -181,7 +209,7 @@ def _crossplay_section(folder: Path, root: Path, drives: list[Path], scratch: Pa
     )
     if (folder / "agents.csv").exists():
         parts.append("<h3>Each agent over partners</h3>")
-        parts.append(_table(pd.read_csv(folder / "agents.csv")))
+        parts.append(_table(_csv(folder / "agents.csv")))
         parts.append(_caption("each partner's mean score with the agent; mean and SEM of those over the partners"))
     if own:
         parts += _relation_part(folder, own, drives, root, scratch)
@@ -191,15 +219,15 @@ def _crossplay_section(folder: Path, root: Path, drives: list[Path], scratch: Pa
 def _relation_part(folder: Path, own: dict[str, str], drives: list[Path], root: Path, scratch: Path) -> list[str]:
     """Score against the test-drive correlation with the own agent, from the first test-drive that has them all."""
     for drive in drives:
-        matrix = pd.read_csv(drive / "correlation.csv", index_col=0)
+        matrix = _csv(drive / "correlation.csv", index_col=0)
         if set(own.values()) <= set(matrix.index):
             break
     else:
         return [_caption("no test-drive here holds every own agent: the score-correlation relation is not drawn")]
-    points = relation(pd.read_csv(folder / "trials.csv"), matrix, own)
+    points = relation(_csv(folder / "trials.csv"), matrix, own)
     try:
         slope, _, r = fit(points)
-    except ValueError as error:
+    except ConfigError as error:
         return [_caption(f"score against correlation with the own agent not drawn: {error}")]
     path = plot_relation(points, scratch / f"relation-{len(list(scratch.iterdir()))}.png")
     return [
@@ -223,17 +251,16 @@ table.table td, table.table th { padding: 2px 8px; border-bottom: 1px solid #ddd
 
 
 def build_report(root: str | Path) -> str:
-    """The HTML page for everything under ``root``; ValueError if nothing coplay wrote is there."""
+    """The HTML page for everything under ``root``; FileError if nothing coplay wrote is there, or a file of
+    what is there cannot be read."""
     root = Path(root)
     if not root.is_dir():
-        raise ValueError(f"{root}: no such folder")
+        raise FileError(f"{root}: no such folder" if not root.exists() else f"{root}: a file, not a folder")
     runs = _runs(root)
     drives = sorted(p.parent for p in root.rglob("grid.json"))
     plays = sorted(p.parent for p in root.rglob("settings.json") if (p.parent / "summary.csv").exists())
     if not (runs or drives or plays):
-        raise ValueError(
-            f"{root}: no training run, test-drive or cross-play found (run.json, grid.json, settings.json)"
-        )
+        raise FileError(f"{root}: no training run, test-drive or cross-play found (run.json, grid.json, settings.json)")
     import mujoco
     import torch
 
@@ -241,7 +268,7 @@ def build_report(root: str | Path) -> str:
     versions += f"Python {platform.python_version()}"
     body = [f"<h1>coplay report: {html.escape(root.name)}</h1>", _caption(f"{root.resolve()}; {versions}")]
     if (root / "study.json").exists():
-        body += _study_section(json.loads((root / "study.json").read_text()))
+        body += _study_section(_json(root / "study.json", "study file", STUDY_KEYS))
     pilots = [(folder, about) for folder, about in runs if about["protocol"] == "pilot"]
     with tempfile.TemporaryDirectory() as scratch:
         # The paper's figures first (SPEC item 7), in the order of its experiments; every other run last.

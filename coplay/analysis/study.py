@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from coplay.analysis.study_config import Run, StudyConfig
+from coplay.errors import FileError, OutputExistsError
+from coplay.files import read_text
 
 STUDY_FILE = "study.json"
 
@@ -47,7 +49,7 @@ def _train_one(
     from trainers.protocol import load_protocol
 
     torch.set_num_threads(1)  # one core per run: the networks are tiny and the runs are many
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # a worker imports TorchRL anew: no line per buffer
     began = time.perf_counter()
     how = train(
         load_protocol(run.protocol), Path(out) / run.folder, seat=seat, partner=run.partner, start=start,
@@ -60,11 +62,11 @@ def _check_folder(config: StudyConfig, out: Path) -> None:
     """A folder holds one study: the same config may continue it, another may not overwrite it."""
     path = out / STUDY_FILE
     if path.exists():
-        before = json.loads(path.read_text())
-        if before.get("config_text") != config.text:
-            raise FileExistsError(
-                f"{out} holds a study of another config ({before.get('config_source')}): choose another --out"
-            )
+        before = read_text(path, "study file", json.loads, corrupt=(json.JSONDecodeError,),
+                           problem="not valid JSON (not a coplay study's folder?)", error=FileError)  # fmt: skip
+        if not isinstance(before, dict) or before.get("config_text") != config.text:
+            source = before.get("config_source") if isinstance(before, dict) else None
+            raise OutputExistsError(f"{out} holds a study of another config ({source}): choose another --out")
 
 
 def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:

@@ -16,7 +16,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from coplay.config import PRESETS
 from coplay.env import SEATS
+from coplay.errors import ConfigError
+from coplay.files import read_text
 from coplay.seeding import derive_seed
 
 # Each training part: its config table, the agent name (None: the participant's name), the folder.
@@ -35,7 +38,7 @@ CROSSPLAY_KEYS = {"agents", "trials", "order", "seed"}
 TESTDRIVE_KEYS = {"reference"}
 
 
-class StudyConfigError(ValueError):
+class StudyConfigError(ConfigError):
     """A study config that is missing, not TOML, or not a valid study."""
 
 
@@ -85,14 +88,19 @@ def config_path(name_or_path: str | Path) -> Path:
     if str(name_or_path) in shipped():
         return Path(str(resources.files("coplay.analysis") / "studies" / f"{name_or_path}.toml"))
     path = Path(name_or_path)
-    if not path.is_file():
+    if not path.exists():
         raise StudyConfigError(f"{path}: no such study config (shipped: {', '.join(shipped())})")
     return path
 
 
+def study_config_text(name_or_path: str | Path) -> str:
+    """The TOML text of a shipped study config or a file; StudyConfigError if it cannot be read."""
+    return read_text(config_path(name_or_path), "study config", str, error=StudyConfigError)
+
+
 def load_study_config(name_or_path: str | Path) -> StudyConfig:
     path = config_path(name_or_path)
-    text = path.read_text()
+    text = study_config_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -127,16 +135,42 @@ def _known(table: Any, keys: set[str], where: str) -> dict[str, Any]:
     return table
 
 
+def _whole(value: Any, what: str, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise StudyConfigError(f"{what} must be a whole number from {low:,} to {high:,}, got {value!r}")
+    return value
+
+
+def _sac(table: Any, where: str) -> dict[str, Any]:
+    """The [sac] table, checked as a ``SACConfig`` now rather than in a training run an hour in."""
+    from trainers.config import SACConfig
+
+    if not isinstance(table, dict):
+        raise StudyConfigError(f"{where} must be a table of SAC hyperparameters")
+    try:
+        SACConfig.from_dict(table)
+    except (TypeError, ValueError) as error:
+        raise StudyConfigError(f"{where}: {error}") from None
+    return dict(table)
+
+
 def parse_study_config(
     data: dict[str, Any], source: str = "<study>", text: str = "", *, base: Path | None = None
 ) -> StudyConfig:
 
     _known(data, TOP_KEYS, source)
     base = base or Path.cwd()
-    seed = data.get("seed", 0)
-    seat = data.get("seat", "tilt_x")
+    seed = _whole(data.get("seed", 0), f"{source}: seed", 0, 2**32 - 1)
+    seat = data.get("seat", SEATS[0])
     if seat not in SEATS:
         raise StudyConfigError(f"{source}: seat must be one of {SEATS}, got {seat!r}")
+    jobs = _whole(data.get("jobs", 0), f"{source}: jobs (0: one per core)", 0, 1024)
+    preset = data.get("preset", "paper")
+    if preset not in PRESETS:
+        raise StudyConfigError(f"{source}: preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    if not isinstance(data.get("compile", True), bool):
+        raise StudyConfigError(f"{source}: compile must be true or false, got {data['compile']!r}")
+    sac = _sac(data.get("sac", {}), f"{source} [sac]")
     runs: list[Run] = []
     participants: dict[str, str] = {}
     for part, (agent_name, folder) in TRAINING_PARTS.items():
@@ -169,10 +203,20 @@ def parse_study_config(
     agents = {r.agent for r in runs}
     crossplay = testdrive = None
     if "crossplay" in data:
+        where = f"{source} [crossplay]"
         crossplay = {"trials": 10, "order": "random", "seed": seed, **_known(data["crossplay"], CROSSPLAY_KEYS,
-                     f"{source} [crossplay]")}  # fmt: skip
-        missing = sorted(set(crossplay.get("agents", [])) - agents)
-        if not crossplay.get("agents") or missing or not participants:
+                     where)}  # fmt: skip
+        _whole(crossplay["trials"], f"{where}: trials", 1, 100_000)
+        _whole(crossplay["seed"], f"{where}: seed", 0, 2**32 - 1)
+        from coplay.analysis.crossplay import ORDERS
+
+        if crossplay["order"] not in ORDERS:
+            raise StudyConfigError(f"{where}: order must be one of {ORDERS}, got {crossplay['order']!r}")
+        listed = crossplay.get("agents", [])
+        if not isinstance(listed, list) or not all(isinstance(a, str) for a in listed):
+            raise StudyConfigError(f"{where}: agents must be a list of the study's agents {sorted(agents)}")
+        missing = sorted(set(listed) - agents)
+        if not listed or missing or not participants:
             raise StudyConfigError(
                 f"{source} [crossplay]: agents must name the study's agents {sorted(agents)} "
                 f"(missing: {missing}), and the co-learning participants play them"
@@ -183,7 +227,6 @@ def parse_study_config(
             raise StudyConfigError(f"{source} [testdrive]: reference must be one of the agents {sorted(agents)}")
     return StudyConfig(
         name=str(data.get("name", Path(source).stem)), runs=tuple(runs), participants=participants, seed=seed,
-        seat=seat, jobs=int(data.get("jobs", 0)), compile=bool(data.get("compile", True)),
-        preset=data.get("preset", "paper"), sac=dict(data.get("sac", {})), crossplay=crossplay, testdrive=testdrive,
-        description=data.get("description", ""), source=source, text=text,
+        seat=seat, jobs=jobs, compile=data.get("compile", True), preset=preset, sac=sac, crossplay=crossplay,
+        testdrive=testdrive, description=str(data.get("description", "")), source=source, text=text,
     )  # fmt: skip

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from coplay.errors import ConfigError
 from coplay.physics.tray import STATE_NAMES
 
 
@@ -73,11 +74,12 @@ def correlation_matrix(actions: Mapping[str, np.ndarray]) -> tuple[list[str], np
     """Names and the Pearson correlation of every pair of agents' action vectors."""
     names = list(actions)
     if len(names) < 1:
-        raise ValueError("no agents to correlate")
+        raise ConfigError("no agents to correlate")
     lengths = {len(v) for v in actions.values()}
     if len(lengths) != 1:
-        raise ValueError(f"action vectors differ in length: {lengths}")
-    return names, np.corrcoef(np.stack([np.asarray(actions[n], dtype=np.float64) for n in names]))
+        raise ConfigError(f"action vectors differ in length: {lengths}")
+    # One agent: corrcoef gives a number, not a 1 x 1 matrix.
+    return names, np.atleast_2d(np.corrcoef(np.stack([np.asarray(actions[n], dtype=np.float64) for n in names])))
 
 
 def cell_correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -5,12 +5,14 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from coplay.analysis.testdrive import GRID, GRID_SIZE, cell_correlation, correlation_matrix, grid_definition
 from coplay.config import MazeConfig
+from coplay.errors import ConfigError
 from coplay.plotting import pyplot, save
 
 
@@ -26,7 +28,7 @@ def run_testdrive(
     from partners.learned import LearnedPartner
 
     if reference is not None and reference not in sources:
-        raise ValueError(f"the reference {reference!r} is not among the agents {list(sources)}")
+        raise ConfigError(f"the reference {reference!r} is not among the agents {list(sources)}")
     agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
     states = grid_states()
     actions = {}
@@ -51,14 +53,15 @@ def write_testdrive(
     out.mkdir(parents=True, exist_ok=True)
     names, matrix = correlation_matrix(actions)
     written = {"actions": out / "actions.npz", "grid": out / "grid.json", "table": out / "correlation.csv"}
-    np.savez_compressed(written["actions"], **{name: np.asarray(actions[name]) for name in names})
+    arrays: dict[str, Any] = {name: np.asarray(actions[name]) for name in names}
+    np.savez_compressed(written["actions"], **arrays)
     meta = {"states": len(next(iter(actions.values()))), "axes": grid_definition(), "agents": dict(sources or {})}
     written["grid"].write_text(json.dumps(meta, indent=1))
     pd.DataFrame(matrix, index=names, columns=names).to_csv(written["table"])
     written["matrix"] = plot_matrix(names, matrix, out / "correlation.png")
     if reference is not None:
         if reference not in actions:
-            raise ValueError(f"the reference {reference!r} is not among the agents {names}")
+            raise ConfigError(f"the reference {reference!r} is not among the agents {names}")
         others = {n: cell_correlation(actions[n], actions[reference]) for n in names if n != reference}
         if others:
             spatial = out / "spatial_correlation.png"
