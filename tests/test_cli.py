@@ -1,8 +1,11 @@
 """The quick start's main job: `coplay play`."""
 
+import json
+import os
 import subprocess
 import sys
 
+import pytest
 from PIL import Image
 
 from coplay.cli import main
@@ -73,3 +76,56 @@ def test_record_clone_and_replay_from_the_command_line(tmp_path, capsys):
     assert main([*again, "--seed", "1"]) == 0
     assert main(["play", "--trials", "1", "--no-render", "--tilt-y", f"replay:{tmp_path / 'nowhere'}"]) == 2
     assert "no manifest.json" in capsys.readouterr().err
+
+
+def test_the_parser_is_built_without_torch_pandas_or_the_partners():
+    """`coplay --help` stays quick: each subcommand imports what it needs when it runs."""
+    code = (
+        "import json, sys\nfrom coplay.cli import build_parser\nbuild_parser()\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    loaded = set(json.loads(done.stdout.splitlines()[-1]))
+    assert loaded.isdisjoint({"torch", "torchrl", "pandas", "pyarrow", "matplotlib", "partners", "trainers"}), loaded
+
+
+def test_a_bug_keeps_its_traceback_and_only_coplay_s_errors_become_a_line(monkeypatch, capsys):
+    from coplay.cli import report
+    from coplay.errors import ConfigError
+
+    def buggy(args):
+        raise ValueError("a bug, not bad input")
+
+    monkeypatch.setattr(report, "run", buggy)
+    with pytest.raises(ValueError, match="a bug"):
+        main(["report", "anywhere"])
+
+    def refuses(args):
+        raise ConfigError("--output: said in one line")
+
+    monkeypatch.setattr(report, "run", refuses)
+    assert main(["report", "anywhere"]) == 2
+    assert capsys.readouterr().err == "coplay report: --output: said in one line\n"
+
+
+def test_choices_the_cli_writes_down_are_the_ones_their_modules_take():
+    from coplay.cli import train
+    from trainers.config import VERSIONS
+    from trainers.launch import SEAT_CHOICES
+
+    assert train.SAC_VERSIONS == VERSIONS and train.SEAT_CHOICES == SEAT_CHOICES
+
+
+TINY = 'name = "tiny"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_frame = 1\n[[steps]]\nkind = "test"\n'
+TINY += "trials = 1\n"
+
+
+def test_coplay_train_prints_no_torchrl_line_per_buffer(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    argv = ["train", "--protocol", str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "run"), "--eager"]
+    env = {k: v for k, v in os.environ.items() if k != "RL_LOGGING_LEVEL"}
+    done = subprocess.run([sys.executable, "-m", "coplay.cli", *argv, "--no-progress"], capture_output=True,
+                          text=True, timeout=300, env=env)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "Initialized" not in done.stdout + done.stderr, done.stderr
+    assert done.stderr.strip() == f"coplay train: tiny -> {tmp_path / 'run'}"

@@ -125,7 +125,7 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
         "partners.learned",
         "trainers",
         "trainers.runner",
-        "trainers.command",
+        "coplay.cli.train",
         "trainers.torchrl_env",
         "coplay.analysis.testdrive_output",
         "coplay.analysis.crossplay_output",

@@ -8,42 +8,55 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+from coplay.cli.arguments import add_seed, check_folder, check_output_folder, number, partner_help
 from coplay.config import PRESETS
+from coplay.env import SEATS
+from coplay.errors import ConfigError
+
+SEAT_CHOICES = (*SEATS, "both")  # as trainers.launch takes them
+SAC_VERSIONS = ("v1", "v2")  # trainers.config.VERSIONS, without importing the trainers (and torch) for --help
+
+
+def _description() -> str:
+    from trainers.protocol import names
+
+    return textwrap.fill(
+        f"Run an experiment protocol: {', '.join(names())}, or a TOML file of your own "
+        "(start from `coplay train --show-protocol NAME`). Writes DIR/run.pt (resumable), "
+        "DIR/agent-SEAT.pt (play it as learned:FILE), DIR/trials.csv, DIR/logs (CSV, TensorBoard) "
+        "and DIR/learning_curve.png.",
+        width=80,
+    )
+
+
+def _epilog() -> str:
+    # The partner specs, as `coplay play --help` lists them.
+    return partner_help().replace("for --tilt-x and --tilt-y", "for --partner")
 
 
 def add_parser(commands: Any) -> None:
-    from partners import registry
-    from trainers.launch import SEAT_CHOICES
-    from trainers.protocol import names
-
     train = commands.add_parser(
         "train",
         help="train SAC in a seat (or both) by one of the paper's protocols",
-        description=textwrap.fill(
-            f"Run an experiment protocol: {', '.join(names())}, or a TOML file of your own "
-            "(start from `coplay train --show-protocol NAME`). Writes DIR/run.pt (resumable), "
-            "DIR/agent-SEAT.pt (play it as learned:FILE), DIR/trials.csv, DIR/logs (CSV, TensorBoard) "
-            "and DIR/learning_curve.png.",
-            width=80,
-        ),
-        # The partner specs, as `coplay play --help` lists them.
-        epilog=registry.__doc__.split("\n\n", 1)[1].replace("for --tilt-x and --tilt-y", "for --partner"),
+        describe=_description,
+        epilog_of=_epilog,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     train.add_argument("--protocol", help="a protocol's name or a TOML file")
     train.add_argument(
-        "--seat", default="tilt_x", choices=SEAT_CHOICES, help="the learner's seat (default %(default)s)"
+        "--seat", default=SEATS[0], choices=SEAT_CHOICES, help="the learner's seat (default %(default)s)"
     )
     train.add_argument(
         "--partner", help="the other seat's partner spec (default: the protocol's, else scripted:expert)"
     )
     train.add_argument("--from", dest="start", metavar="CHECKPOINT", help="start from this agent (agent-SEAT.pt)")
-    train.add_argument("--seed", type=int, default=0, help="seed of the whole run (default %(default)s)")
+    add_seed(train, help="seed of the whole run")
     train.add_argument("--out", help="output folder (default runs/PROTOCOL-SEAT-sSEED)")
     train.add_argument("--resume", metavar="DIR", help="continue the run saved in DIR")
     train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
-    train.add_argument("--sac-version", choices=["v1", "v2"], help="SAC with a value network (v1, default) or not")
-    train.add_argument("--reward-scale", type=float, help="multiply stored rewards by this (default 1)")
+    train.add_argument("--sac-version", choices=SAC_VERSIONS, help="SAC with a value network (v1, default) or not")
+    train.add_argument("--reward-scale", type=number(positive=True, high=1e6),
+                       help="multiply stored rewards by this (default 1)")  # fmt: skip
     train.add_argument(
         "--eager", action="store_true", help="do not compile the update (no 15-45 s warm-up, ~6x fewer updates/s)"
     )
@@ -52,34 +65,56 @@ def add_parser(commands: Any) -> None:
     train.set_defaults(run=run)
 
 
+def _check_start(args: argparse.Namespace, protocol: Any) -> None:
+    """What ``trainers.launch.new_run`` would refuse, said in the arguments' names before anything starts."""
+    if protocol.start == "checkpoint" and not args.start:
+        raise ConfigError(
+            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
+            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
+        )
+    if args.seat == "both" and args.start:
+        raise ConfigError("--from starts one learner; it cannot be used with --seat both")
+    if args.seat == "both" and args.partner:
+        raise ConfigError("with --seat both both seats learn: there is no --partner")
+    if args.start:
+        from coplay.config import preset
+        from partners.agent_file import read_agent_file
+
+        agent = read_agent_file(args.start)
+        if agent.seat != args.seat:
+            raise ConfigError(f"--from {args.start} is an agent for {agent.seat}, not --seat {args.seat}")
+        if agent.maze_config != preset(args.preset):
+            raise ConfigError(f"--from {args.start} was trained on another maze config than --preset {args.preset}")
+
+
 def run(args: argparse.Namespace) -> int:
     from trainers.protocol import load_protocol, protocol_text
 
     if args.show_protocol:
         print(protocol_text(args.show_protocol)[0], end="")
         return 0
-    import logging
-
+    if args.resume:
+        clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
+        if clashing:
+            raise ConfigError(f"--resume continues a run as it was set up; drop {clashing}")
+        out = check_folder(args.resume, "--resume", "run folder")
+    else:
+        if not args.protocol:
+            raise ConfigError("give --protocol NAME (or --resume DIR)")
+        protocol = load_protocol(args.protocol)
+        out = check_output_folder(args.out or f"runs/{protocol.name}-{args.seat}-s{args.seed}", "--out")
+        _check_start(args, protocol)
     import torch
 
     from trainers.launch import loggers, new_run
     from trainers.runner import ProtocolRun
 
     torch.set_num_threads(1)  # networks this small run fastest on one thread
-    logging.getLogger("torchrl").setLevel(logging.WARNING)  # not a line per buffer it allocates
     if args.resume:
-        clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
-        if clashing:
-            raise ValueError(f"--resume continues a run as it was set up; drop {clashing}")
-        out = Path(args.resume)
         protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None)
         for learner in protocol_run.learners.values():
             learner.set_compile(not args.eager)
     else:
-        if not args.protocol:
-            raise ValueError("give --protocol NAME (or --resume DIR)")
-        protocol = load_protocol(args.protocol)
-        out = Path(args.out or f"runs/{protocol.name}-{args.seat}-s{args.seed}")
         overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
         protocol_run = new_run(
             protocol, out, seat=args.seat, partner=args.partner, start=args.start, seed=args.seed,
