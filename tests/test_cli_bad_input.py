@@ -357,3 +357,13 @@ def test_the_console_script_is_the_cli_main():
         pytest.skip("coplay is not installed as a console script next to this Python")
     done = subprocess.run([str(script), "play", "--size", "nan"], capture_output=True, text=True, timeout=60)
     check_refused(done.returncode, done.stdout, done.stderr, "--size")
+
+
+@pytest.mark.timeout(60, method="thread")
+def test_motive_not_answering_ends_a_lab_step_in_one_line_not_a_traceback(tmp_path, capsys):
+    # Nobody serves NatNet on these loopback ports: the mocap client waits its connect timeout, then gives up.
+    argv = ["lab", "calibrate", "--unicast", "--command-port", "45991", "--data-port", "45992"]
+    code, out, err = run([*argv, "--tray-body", "1", "--ball-body", "2", "-o", str(tmp_path / "c.json")], capsys)
+    assert code != 0 and out == "" and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and "no answer from NatNet server 127.0.0.1" in err, err
+    assert not (tmp_path / "c.json").exists()

@@ -15,8 +15,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from coplay.errors import CoplayError
 from coplay.hardware.calibrate import rotation_vector_matrix
-from coplay.hardware.robot import BadCommand, RobotLost, RobotStatus, RobotStopped, TrayMount, URRobot
+from coplay.hardware.robot import (
+    BadCommand,
+    RobotLost,
+    RobotStatus,
+    RobotStopped,
+    RobotUnreachable,
+    TrayMount,
+    URRobot,
+)
 from coplay.hardware.timing import LabTiming
 from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, _listen_somewhere
 
@@ -232,6 +241,13 @@ def test_clear_error_when_no_controller_answers():
     with pytest.raises(ConnectionError, match=r"127\.254\.254\.254.*29999.*30004"):
         URRobot("127.254.254.254", TrayMount.identity()).connect()  # a loopback address nobody listens on
     assert time.monotonic() - t < 3.0
+
+
+@pytest.mark.timeout(30, method="thread")
+def test_no_controller_is_a_coplay_error_the_cli_reports_in_a_line():
+    with pytest.raises(RobotUnreachable) as refused:
+        URRobot("127.254.254.254", TrayMount.identity()).connect()
+    assert isinstance(refused.value, CoplayError) and isinstance(refused.value, ConnectionError)
 
 
 @pytest.fixture

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 from natnet import DataDescriptions, DataFrame, NatNetClient, Version
+from natnet.exceptions import NatNetNetworkError
 from natnet.packet_buffer import PacketBuffer
 
 from coplay.errors import CoplayError
@@ -212,6 +213,14 @@ class Frame:
     mocap_timestamp: float
     latency: float | None = None
     raw: DataFrame | None = field(default=None, repr=False)
+
+
+class MocapUnreachable(CoplayError, OSError):
+    """The NatNet server cannot be resolved or reached, or its local ports cannot be opened."""
+
+
+class MocapTimeout(MocapUnreachable, TimeoutError):
+    """Motive did not answer, or sent no frame, within the wait."""
 
 
 class TrackingLost(CoplayError):
@@ -493,7 +502,9 @@ class OptiTrackMocap:
         try:
             return socket.gethostbyname(self.server)
         except OSError as exc:
-            raise OSError(f"cannot resolve the NatNet server {self.server!r} to an IPv4 address: {exc}") from exc
+            raise MocapUnreachable(
+                f"cannot resolve the NatNet server {self.server!r} to an IPv4 address: {exc}"
+            ) from exc
 
     def start(self, timeout: float | None = None) -> OptiTrackMocap:
         """Connect (waiting up to ``timeout`` s, ``timing.mocap_connect_timeout`` by default, for SERVERINFO), ask
@@ -517,10 +528,14 @@ class OptiTrackMocap:
         try:
             client.connect(timeout=timeout)
         except TimeoutError:
-            raise TimeoutError(
+            raise MocapTimeout(
                 f"no answer from {self._where()} within {timeout} s, local address {self.local}: "
                 "is Motive running with streaming on, in this mode, on these ports?"
             ) from None
+        except (NatNetNetworkError, OSError) as error:  # a port in use, an address that is not this host's
+            client.shutdown()
+            cause = getattr(error, "inner_error", error)
+            raise MocapUnreachable(f"cannot open the NatNet ports for {self._where()}: {cause}") from error
         try:
             client.request_modeldef()
             client.run_async()
@@ -622,7 +637,7 @@ class OptiTrackMocap:
             frame = self._cond.wait_for(ready, timeout=max(0.0, deadline - time.monotonic()))
             if frame is None:
                 what = "new frame" if after is None else f"frame after {after}"
-                raise TimeoutError(f"no {what} from {self._where()} within {timeout} s{self._dropped()}")
+                raise MocapTimeout(f"no {what} from {self._where()} within {timeout} s{self._dropped()}")
             return frame
 
     def _dropped(self) -> str:

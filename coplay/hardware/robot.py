@@ -52,6 +52,10 @@ class RobotLost(CoplayError, ConnectionError):
     """The connection to the controller is gone: its watchdog stops the robot; coplay cannot command it any more."""
 
 
+class RobotUnreachable(CoplayError, ConnectionError):
+    """No UR controller answers at the address (off, another network, remote control off), or it refused setup."""
+
+
 class BadCommand(CoplayError, ValueError):
     """A tray command that is not finite or is past the limits: refused, and the robot told to stop."""
 
@@ -236,10 +240,10 @@ class URRobot:
             except RobotStopped:
                 raise
             except RuntimeError as e:
-                raise ConnectionError(f"UR controller at {self.host}: ur_rtde could not connect ({e})") from e
+                raise RobotUnreachable(f"UR controller at {self.host}: ur_rtde could not connect ({e})") from e
             # Armed last: from here on the controller stops the program if we fall silent for 1 / watchdog_hz.
             if not self._ctl.setWatchdog(watchdog_hz):
-                raise ConnectionError(f"UR controller at {self.host} refused setWatchdog({watchdog_hz})")
+                raise RobotUnreachable(f"UR controller at {self.host} refused setWatchdog({watchdog_hz})")
         except BaseException:
             self.close()
             raise
@@ -267,7 +271,7 @@ class URRobot:
                         if kind != RTDE_REQUEST_PROTOCOL_VERSION:
                             raise ConnectionError(f"it answered an RTDE protocol request with message type {kind}")
             except OSError as e:  # socket.timeout and ConnectionError included
-                raise ConnectionError(
+                raise RobotUnreachable(
                     f"UR controller at {self.host} does not answer as one on port {port} within "
                     f"{timeout} s ({e or type(e).__name__}); it needs Dashboard {DASHBOARD_PORT}, "
                     f"RTDE {RTDE_PORT} and script {SCRIPT_PORT} (robot on, network, remote control)"

@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.env import SEATS
-from coplay.errors import ConfigError
+from coplay.errors import ConfigError, FileError, OutputExistsError
 from coplay.hardware.timing import LabTiming
 
 TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
@@ -267,9 +267,9 @@ class LabSession:
         k_p = None if "k_p" not in cfg.human else float(cfg.human["k_p"])
         human = OptiTrackHuman(tray.mocap, calibration, k_p=k_p, config=env.config, name=cfg.participant)
         if resume and not (self.out / RUN_FILE).exists():
-            raise FileNotFoundError(f"{self.out / RUN_FILE}: no session to resume there")
+            raise FileError(f"{self.out / RUN_FILE}: no session to resume there")
         if not resume and (self.out / RUN_FILE).exists():
-            raise FileExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
+            raise OutputExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
         # The same hooks either way: no recorder of its own (the session's, below), the cues, a checkpoint a trial.
         if resume:
             run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=env,
