@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from coplay.errors import ConfigError
+
 Point = tuple[float, float]
 Segment = tuple[float, float, float, float]  # x0, y0, x1, y1 in the tray frame (m)
 
@@ -40,10 +42,10 @@ class TrayLimits:
     def __post_init__(self) -> None:
         for name in ("max_angle", "max_rate", "max_accel", "response_time"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"TrayLimits.{name} must be positive, got {getattr(self, name)}")
+                raise ConfigError(f"TrayLimits.{name} must be positive, got {getattr(self, name)}")
         if self.max_accel * self.response_time < self.max_rate:
             # Below this the acceleration cap could forbid the braking the angle limit needs.
-            raise ValueError(
+            raise ConfigError(
                 "TrayLimits needs max_accel * response_time >= max_rate "
                 f"({self.max_accel} * {self.response_time} < {self.max_rate})"
             )
@@ -120,26 +122,26 @@ class MazeConfig:
 
     def __post_init__(self) -> None:
         if self.ball not in BALLS:
-            raise ValueError(f"MazeConfig.ball must be one of {BALLS}, got {self.ball!r}")
+            raise ConfigError(f"MazeConfig.ball must be one of {BALLS}, got {self.ball!r}")
         steps = self.frame_duration / self.timestep
         if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-            raise ValueError(
+            raise ConfigError(
                 f"frame_duration ({self.frame_duration} s) must be a whole number of timesteps ({self.timestep} s)"
             )
         delay_steps = self.actuation_delay / self.timestep
         if self.actuation_delay < 0 or abs(delay_steps - round(delay_steps)) > 1e-9:
-            raise ValueError(
+            raise ConfigError(
                 f"actuation_delay ({self.actuation_delay} s) must be a non-negative whole "
                 f"number of timesteps ({self.timestep} s)"
             )
         if self.max_frames < 1:
-            raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
+            raise ConfigError(f"max_frames must be at least 1, got {self.max_frames}")
         half = self.half_size
         gx, gy = self.goal_position
         if max(abs(gx), abs(gy)) + self.goal_radius > half:
-            raise ValueError(f"goal {self.goal_position} with radius {self.goal_radius} is off the tray")
+            raise ConfigError(f"goal {self.goal_position} with radius {self.goal_radius} is off the tray")
         if self.capture_radius <= 0 or self.capture_speed <= 0:
-            raise ValueError("capture_radius and capture_speed must be positive")
+            raise ConfigError("capture_radius and capture_speed must be positive")
 
     @property
     def half_size(self) -> float:
@@ -200,5 +202,5 @@ def preset(name: str, **overrides: Any) -> MazeConfig:
     try:
         fields = PRESETS[name]
     except KeyError:
-        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None
     return MazeConfig().replace(**{**fields, **overrides})

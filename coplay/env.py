@@ -20,6 +20,7 @@ from pettingzoo import ParallelEnv
 import coplay._gl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from coplay.config import MazeConfig
 from coplay.config import preset as named_preset
+from coplay.errors import ConfigError
 from coplay.physics.mjcf import angle_bound
 from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import STATE_NAMES, Tray
@@ -49,7 +50,7 @@ class SeatInfo(TypedDict):
 def check_seat(seat: str) -> str:
     """``seat`` if it is one of the two seats; ValueError naming it otherwise."""
     if seat not in SEATS:
-        raise ValueError(f"unknown seat {seat!r}; the seats are {list(SEATS)}")
+        raise ConfigError(f"unknown seat {seat!r}; the seats are {list(SEATS)}")
     return seat
 
 

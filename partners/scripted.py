@@ -21,6 +21,7 @@ import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.env import check_seat
+from coplay.errors import ConfigError
 from coplay.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, WaypointGains, p_law, target_tilt
@@ -43,12 +44,12 @@ class Persona:
 
     def __post_init__(self) -> None:
         if not 0 <= self.reaction_delay <= 2:
-            raise ValueError(f"persona {self.name!r}: reaction_delay {self.reaction_delay} s is not in [0, 2]")
+            raise ConfigError(f"persona {self.name!r}: reaction_delay {self.reaction_delay} s is not in [0, 2]")
         for key in ("motor_noise", "target_noise", "steer", "anticipation"):
             if getattr(self, key) < 0:
-                raise ValueError(f"persona {self.name!r}: {key} must be >= 0")
+                raise ConfigError(f"persona {self.name!r}: {key} must be >= 0")
         if self.gain is not None and self.gain <= 0:
-            raise ValueError(f"persona {self.name!r}: gain must be positive")
+            raise ConfigError(f"persona {self.name!r}: gain must be positive")
 
 
 def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
@@ -57,12 +58,12 @@ def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"persona table {path or 'personas.toml'}: {error}") from None
+        raise ConfigError(f"persona table {path or 'personas.toml'}: {error}") from None
     personas = {}
     for name, values in table.items():
         unknown = set(values) - {f.name for f in dataclasses.fields(Persona)}
         if unknown:
-            raise ValueError(f"persona {name!r}: unknown trait(s) {sorted(unknown)}")
+            raise ConfigError(f"persona {name!r}: unknown trait(s) {sorted(unknown)}")
         personas[name] = Persona(name=name, **values)
     return personas
 
@@ -80,7 +81,7 @@ class ScriptedHuman(PartnerBase):
             try:
                 persona = PERSONAS[persona]
             except KeyError:
-                raise ValueError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}") from None
+                raise ConfigError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}") from None
         self.persona = persona
         self.name = persona.name
         self.config = config or MazeConfig()

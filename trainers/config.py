@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from coplay.errors import ConfigError
+
 VERSIONS = ("v1", "v2")
 
 
@@ -59,19 +61,19 @@ class SACConfig:
 
     def __post_init__(self) -> None:
         if self.version not in VERSIONS:
-            raise ValueError(f"SACConfig.version must be one of {VERSIONS}, got {self.version!r}")
+            raise ConfigError(f"SACConfig.version must be one of {VERSIONS}, got {self.version!r}")
         positive = {"hidden": self.hidden, "layers": self.layers, "lr": self.lr, "batch_size": self.batch_size}
         bad = {k: v for k, v in positive.items() if not v > 0}
         if bad:
-            raise ValueError(f"SACConfig: these must be > 0: {bad}")
+            raise ConfigError(f"SACConfig: these must be > 0: {bad}")
         if not 0.0 <= self.gamma <= 1.0 or not 0.0 <= self.polyak < 1.0:
-            raise ValueError(
+            raise ConfigError(
                 f"SACConfig: gamma must be in [0, 1] and polyak in [0, 1), got {self.gamma}, {self.polyak}"
             )
         if self.buffer_size < 0:
-            raise ValueError(f"SACConfig.buffer_size must be >= 0 (0 keeps every transition), got {self.buffer_size}")
+            raise ConfigError(f"SACConfig.buffer_size must be >= 0 (0 keeps every transition), got {self.buffer_size}")
         if not self.log_std_min < self.log_std_max:
-            raise ValueError("SACConfig: log_std_min must be below log_std_max")
+            raise ConfigError("SACConfig: log_std_min must be below log_std_max")
 
     def replace(self, **changes: Any) -> SACConfig:
         return dataclasses.replace(self, **changes)
@@ -84,5 +86,5 @@ class SACConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"unknown SAC hyperparameter(s) {unknown}; known: {sorted(known)}")
+            raise ConfigError(f"unknown SAC hyperparameter(s) {unknown}; known: {sorted(known)}")
         return cls(**values)

@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from coplay.env import SEATS, MazeEnv
+from coplay.errors import ConfigError
 from partners.registry import make_partner
 from trainers.checkpoint import load_trainer
 from trainers.config import SACConfig
@@ -45,27 +46,27 @@ def new_run(
     "checkpoint"`` needs one); ``sac`` overrides the protocol's SAC settings.
     """
     if seat not in SEAT_CHOICES:
-        raise ValueError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
+        raise ConfigError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
     env = MazeEnv(preset=preset)
     learner_seats = list(SEATS) if seat == "both" else [seat]
     if protocol.start == "checkpoint" and not start:
-        raise ValueError(
+        raise ConfigError(
             f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
             "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
         )
     if start and len(learner_seats) != 1:
-        raise ValueError("--from starts one learner; it cannot be used with --seat both")
+        raise ConfigError("--from starts one learner; it cannot be used with --seat both")
     if seat == "both" and partner:
-        raise ValueError("with --seat both both seats learn: there is no --partner")
+        raise ConfigError("with --seat both both seats learn: there is no --partner")
     torch.manual_seed(seed)  # the networks' initial weights
     seats: dict[str, Any] = {}
     for learner_seat in learner_seats:
         if start:
             trainer, _ = load_trainer(start)
             if trainer.seat != learner_seat:
-                raise ValueError(f"{start} is an agent for {trainer.seat}, not {learner_seat}")
+                raise ConfigError(f"{start} is an agent for {trainer.seat}, not {learner_seat}")
             if trainer.maze != env.config:
-                raise ValueError(f"{start} was trained on another maze config than --preset {preset}")
+                raise ConfigError(f"{start} was trained on another maze config than --preset {preset}")
             trainer.set_compile(compile)
         else:
             settings = {**protocol.sac, **(sac or {}), "compile": compile, "buffer_size": protocol.buffer_size}
