@@ -25,6 +25,7 @@ from torch import nn
 from coplay.env import check_seat
 from coplay.errors import ConfigError, FileError
 from coplay.files import error_detail
+from coplay.partner import PartnerDescription, StepInfo
 from coplay.physics.tray import STATE_NAMES
 from coplay.recording import Recording, load
 from partners.agent_file import read_torch_file
@@ -224,10 +225,10 @@ class ProxyPartner(PartnerBase):
             value = p_law(value, float(observation[AXIS[self.seat].angle]), self.gain)
         return np.array([min(max(value, -1.0), 1.0)], dtype=np.float32)
 
-    def step_info(self) -> dict[str, Any]:
+    def step_info(self) -> StepInfo:
         return {"intent": self._intent}
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         keep = ("seat", "history", "target", "gain", "trained_on", "trials", "frames", "epochs", "residual_spread")
         return {
             "kind": "proxy",

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from coplay.env import check_seat
 from coplay.errors import ConfigError
+from coplay.partner import PartnerDescription, StepInfo
 from coplay.recording import Recording, load
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, p_law
@@ -75,7 +75,7 @@ class ReplayPartner(PartnerBase):
         self._current = -1
         self._frame = 0
         self.seat = seat
-        self._info: dict[str, Any] = {}
+        self._info: StepInfo = {}
 
     @property
     def trial_index(self) -> int:
@@ -99,7 +99,7 @@ class ReplayPartner(PartnerBase):
             raise RuntimeError("ReplayPartner.act before reset: reset it at the start of each trial")
         series, k = self._series[self._current], self._frame
         self._frame += 1
-        replay = {"replay_trial": self.trial_index, "replay_frame": k, "replay_round": self._round}
+        replay: StepInfo = {"replay_trial": self.trial_index, "replay_frame": k, "replay_round": self._round}
         if k >= len(series):
             self._info = {**replay, "replay_exhausted": True, "intent": None}
             return np.zeros(1, dtype=np.float32)
@@ -111,10 +111,10 @@ class ReplayPartner(PartnerBase):
         self._info = {**replay, "replay_exhausted": False, "intent": value}
         return np.array([p_law(value, angle, self.gain)], dtype=np.float32)
 
-    def step_info(self) -> dict[str, Any]:
+    def step_info(self) -> StepInfo:
         return self._info
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> PartnerDescription:
         return {
             "kind": "replay",
             "name": self.name,
