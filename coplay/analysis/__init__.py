@@ -18,8 +18,9 @@ matplotlib nor torch.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from coplay._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from coplay.analysis.crossplay import schedule
@@ -60,7 +61,6 @@ _MODULES = {
     "testdrive": ("GRID", "GRID_SIZE", "cell_correlation", "correlation_matrix", "drive", "grid_states"),
     "testdrive_output": ("run_testdrive", "write_testdrive"),
 }
-_HOME = {name: module for module, names in _MODULES.items() for name in names}
 
 __all__ = [
     "GRID",
@@ -91,14 +91,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _HOME.get(name)
-    if module is None:
-        raise AttributeError(f"module 'coplay.analysis' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"coplay.analysis.{module}"), name)
-    globals()[name] = value  # found here from now on, without this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _MODULES)

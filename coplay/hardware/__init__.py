@@ -1,9 +1,9 @@
 """The lab's hardware: the UR10 that holds the tray, OptiTrack Motive that watches it, and a live session with both.
 
 - ``mocap``: ``OptiTrackMocap``, Motive's rigid bodies through NatNet in coplay's axes (``AxisMap``), and the
-  refusals ``TrackingLost``, ``BadMeasurement``, ``MocapFailed``;
+  refusals ``TrackingLost``, ``BadMeasurement``, ``MocapFailed``, ``MocapUnreachable``, ``MocapTimeout``;
 - ``robot``: ``URRobot``, the UR10 through ur_rtde turning the tray about its centre (``TrayMount``), and
-  ``RobotStopped``, ``RobotLost``, ``BadCommand``;
+  ``RobotStopped``, ``RobotLost``, ``RobotUnreachable``, ``BadCommand``;
 - ``real_tray``: ``RealTray``, the ``Tray`` backend of the lab (the state from mocap, the governor, finite or stop),
   and ``TrayFault``;
 - ``realtime``: ``RealtimeTray``, that tray run by a process of its own (``LabSpec``), and ``RealtimeFailed``;
@@ -19,8 +19,9 @@ nor torch (``OptiTrackMocap`` needs natnet, ``URRobot.connect`` ur_rtde, a sessi
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from coplay._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from coplay.hardware.calibration import Calibration, CalibrationError
@@ -31,12 +32,22 @@ if TYPE_CHECKING:
         BodyPose,
         Frame,
         MocapFailed,
+        MocapTimeout,
+        MocapUnreachable,
         OptiTrackMocap,
         TrackingLost,
     )
     from coplay.hardware.real_tray import RealTray, StateEstimator, TrayFault
     from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
-    from coplay.hardware.robot import BadCommand, RobotLost, RobotStatus, RobotStopped, TrayMount, URRobot
+    from coplay.hardware.robot import (
+        BadCommand,
+        RobotLost,
+        RobotStatus,
+        RobotStopped,
+        RobotUnreachable,
+        TrayMount,
+        URRobot,
+    )
     from coplay.hardware.safety import FrameClock, lab_log, safety_event
     from coplay.hardware.session import LabSession, SessionConfig, SessionConfigError
     from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
@@ -45,15 +56,24 @@ if TYPE_CHECKING:
 _MODULES = {
     "calibration": ("Calibration", "CalibrationError"),
     "cues": ("Bell", "Silent", "WavCue", "make_cue"),
-    "mocap": ("AxisMap", "BadMeasurement", "BodyPose", "Frame", "MocapFailed", "OptiTrackMocap", "TrackingLost"),
+    "mocap": (
+        "AxisMap",
+        "BadMeasurement",
+        "BodyPose",
+        "Frame",
+        "MocapFailed",
+        "MocapTimeout",
+        "MocapUnreachable",
+        "OptiTrackMocap",
+        "TrackingLost",
+    ),
     "real_tray": ("RealTray", "StateEstimator", "TrayFault"),
     "realtime": ("LabSpec", "RealtimeFailed", "RealtimeTray"),
-    "robot": ("BadCommand", "RobotLost", "RobotStatus", "RobotStopped", "TrayMount", "URRobot"),
+    "robot": ("BadCommand", "RobotLost", "RobotStatus", "RobotStopped", "RobotUnreachable", "TrayMount", "URRobot"),
     "safety": ("FrameClock", "lab_log", "safety_event"),
     "session": ("LabSession", "SessionConfig", "SessionConfigError"),
     "timing": ("DEFAULT_TIMING", "LabTiming"),
 }
-_HOME = {name: module for module, names in _MODULES.items() for name in names}
 
 __all__ = [
     "DEFAULT_TIMING",
@@ -70,6 +90,8 @@ __all__ = [
     "LabSpec",
     "LabTiming",
     "MocapFailed",
+    "MocapTimeout",
+    "MocapUnreachable",
     "OptiTrackMocap",
     "RealTray",
     "RealtimeFailed",
@@ -77,6 +99,7 @@ __all__ = [
     "RobotLost",
     "RobotStatus",
     "RobotStopped",
+    "RobotUnreachable",
     "SessionConfig",
     "SessionConfigError",
     "Silent",
@@ -92,14 +115,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    module = _HOME.get(name)
-    if module is None:
-        raise AttributeError(f"module 'coplay.hardware' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"coplay.hardware.{module}"), name)
-    globals()[name] = value  # found here from now on, without this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _MODULES)
