@@ -12,8 +12,7 @@
 first use.
 """
 
-from typing import Any
-
+from coplay._lazy import lazy_exports
 from partners.agent_file import AgentFile, CheckpointError, read_agent_file
 from partners.base import Partner, PartnerBase, Random, Zero
 from partners.registry import make_partner
@@ -43,17 +42,6 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    if name == "ProxyPartner":
-        from partners.proxy import ProxyPartner
-
-        return ProxyPartner
-    if name == "LearnedPartner":
-        from partners.learned import LearnedPartner
-
-        return LearnedPartner
-    if name == "OptiTrackHuman":
-        from partners.optitrack import OptiTrackHuman
-
-        return OptiTrackHuman
-    raise AttributeError(f"module 'partners' has no attribute {name!r}")
+# The partners that need torch or the NatNet client, imported on first use.
+__getattr__, __dir__ = lazy_exports(__name__, {"proxy": ("ProxyPartner",), "learned": ("LearnedPartner",),
+                                                "optitrack": ("OptiTrackHuman",)})  # fmt: skip
