@@ -8,7 +8,7 @@ learns.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +51,7 @@ class SingleSeatEnv(gym.Env):
         # The partner's randomness follows this env's seed, so a seeded reset repeats the trial.
         self.partner.reset(self.partner_seat, seed=int(self.np_random.integers(2**63)))
         self._obs = obs
-        return obs[self.seat], dict(infos[self.seat])
+        return obs[self.seat], cast(dict[str, Any], infos[self.seat])
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._obs:
@@ -66,7 +66,7 @@ class SingleSeatEnv(gym.Env):
             )
         self._obs = obs
         s = self.seat
-        return obs[s], rewards[s], terminations[s], truncations[s], dict(infos[s])
+        return obs[s], rewards[s], terminations[s], truncations[s], cast(dict[str, Any], infos[s])
 
     def render(self) -> np.ndarray | None:
         return self.maze.render()
