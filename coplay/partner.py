@@ -23,9 +23,21 @@ __all__ = [
     "SeatInfo",
     "StepInfo",
     "Transition",
+    "InputInfo",
     "check_observation",
     "step_info",
 ]
+
+
+class InputInfo(TypedDict, total=False):
+    """How a live person's intent reached the frame (``BrowserHuman``). Times: this machine's clock, s since epoch."""
+
+    device: str  # keyboard, mouse, touch, gamepad or tilt
+    event_time: float  # when the page took the input (its clock, less its measured offset from ours)
+    arrival: float  # when it arrived here
+    applied: float  # when this frame took it
+    held: bool  # no new input arrived since the last frame: the last intent stood
+    seq: int  # the input's number on its link
 
 
 class StepInfo(TypedDict, total=False):
@@ -37,6 +49,7 @@ class StepInfo(TypedDict, total=False):
     replay_round: int  # a replay partner: how often it has run out and started over
     replay_exhausted: bool  # a replay partner: it ran out of recorded frames
     tracking_lost: str  # a live human: why their handheld tray was not tracked this frame
+    input: InputInfo  # a person in a browser: how this frame's intent arrived
 
 
 class PartnerDescription(TypedDict, total=False):

@@ -172,6 +172,7 @@ def _frame(
             truncation_reason=info.get("truncation_reason"),
             next_observation=next_obs["tilt_x"],
             timing=info.get("timing"),
+            inputs={seat: steps[seat]["input"] for seat in SEATS if "input" in steps[seat]},
         )
     for seat, partner in learners.items():
         partner.observe(

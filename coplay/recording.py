@@ -73,6 +73,11 @@ FORMAT_TAGS = {"coplay.format": FORMAT, "coplay.format_version": str(FORMAT_VERS
 COLUMNS = SCHEMA.names
 
 
+# The rows of a trial summary's "frame_timing" (a real-time frame) and "frame_inputs" (per seat, a live person's
+# input: coplay.partner.InputInfo; times in s since the epoch, None where the page had sent nothing yet).
+TIMING_COLUMNS = ("frame", "latency_ms", "late_ms")
+INPUT_COLUMNS = ("frame", "device", "event_time", "arrival", "applied", "held", "seq")
+
 # What every trial file's summary must say.
 _SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")
 
@@ -277,8 +282,14 @@ class Recorder:
         truncation_reason: str | None,
         next_observation: np.ndarray,
         timing: Mapping[str, float] | None = None,
+        inputs: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
-        """Buffer one frame (one row, in the column order of ``SCHEMA``)."""
+        """Buffer one frame (one row, in the column order of ``SCHEMA``).
+
+        ``timing`` (a real-time frame's ``latency_ms`` and ``late_ms``) and ``inputs`` (per seat, how a live
+        person's intent arrived: ``coplay.partner.InputInfo``) go into the trial's summary, as ``frame_timing``
+        and ``frame_inputs``: rows of ``TIMING_COLUMNS`` and ``INPUT_COLUMNS``.
+        """
         if self._values is None:
             raise RuntimeError("record_frame called outside a trial: call begin_trial first")
         ix, iy = _intent(intents.get("tilt_x"), "tilt_x"), _intent(intents.get("tilt_y"), "tilt_y")
@@ -303,6 +314,10 @@ class Recorder:
         self._summary["final_state"] = next_observation
         if timing is not None:  # a real-time frame's latency and lateness, kept in the trial's summary
             self._summary.setdefault("frame_timing", []).append([frame, timing["latency_ms"], timing["late_ms"]])
+        if inputs:
+            rows = self._summary.setdefault("frame_inputs", {})
+            for seat, given in inputs.items():
+                rows.setdefault(seat, []).append([frame, *(given.get(name) for name in INPUT_COLUMNS[1:])])
 
     def end_trial(self, summary: Mapping[str, Any], *, complete: bool = True, error: str | None = None) -> Path:
         """Write the buffered trial. ``summary`` gives score and success; ``complete=False`` marks a cut-short trial."""
@@ -384,6 +399,14 @@ class Trial:
 
     def to_pandas(self) -> Any:
         return self.table.to_pandas()
+
+    def frame_timing(self) -> list[dict[str, float]]:
+        """A real-time trial's frames' timing, one dict of ``TIMING_COLUMNS`` per frame (empty for a simulated one)."""
+        return [dict(zip(TIMING_COLUMNS, row, strict=True)) for row in self.entry.get("frame_timing", [])]
+
+    def frame_inputs(self, seat: str) -> list[dict[str, Any]]:
+        """How a live person's intents reached each frame in ``seat``: one dict of ``INPUT_COLUMNS`` per frame."""
+        return [dict(zip(INPUT_COLUMNS, row, strict=True)) for row in self.entry.get("frame_inputs", {}).get(seat, [])]
 
     def states(self) -> np.ndarray:
         """The state before every frame, and after the last: (frames + 1, 8)."""

@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.env import SEATS
-from coplay.errors import ConfigError, FileError, OutputExistsError
+from coplay.errors import ConfigError
 from coplay.hardware.timing import LabTiming
 
 TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
@@ -256,42 +256,29 @@ class LabSession:
 
     def _play(self, tray: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
         from coplay.env import MazeEnv
-        from coplay.recording import Recorder
+        from coplay.live import LivePlan, LiveSession
         from partners.optitrack import OptiTrackHuman
-        from trainers.launch import loggers
-        from trainers.runner import RUN_FILE, ProtocolRun
 
         cfg = self.config
         env = MazeEnv(backend=tray)
         # The person's P-gain: the session's [human] k_p if it sets one, else the maze's (MazeConfig.human_gain).
         k_p = None if "k_p" not in cfg.human else float(cfg.human["k_p"])
         human = OptiTrackHuman(tray.mocap, calibration, k_p=k_p, config=env.config, name=cfg.participant)
-        if resume and not (self.out / RUN_FILE).exists():
-            raise FileError(f"{self.out / RUN_FILE}: no session to resume there")
-        if not resume and (self.out / RUN_FILE).exists():
-            raise OutputExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
-        # The same hooks either way: no recorder of its own (the session's, below), the cues, a checkpoint a trial.
-        if resume:
-            run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=env,
-                                     seats={cfg.human_seat: human}, recorder=None, on_trial_start=self._trial_start,
-                                     on_trial_end=self._trial_end, checkpoint_every_trial=True)  # fmt: skip
-        else:
-            protocol = self._protocol()
-            run = ProtocolRun(protocol, self._seats(protocol, env, human), env=env, seed=cfg.seed, out=self.out,
-                              partner_specs={cfg.human_seat: f"optitrack-human:{cfg.participant}"},
-                              progress=self.progress, on_rest=self.on_rest, recorder=None,
-                              on_trial_start=self._trial_start, on_trial_end=self._trial_end,
-                              checkpoint_every_trial=True)  # fmt: skip
-        seats = dict(run.seats)
-        run.recorder = Recorder(self.out / "recording", config=env.config, partners=seats,
-                                participant=cfg.participant, notes=cfg.notes, append=resume, durable=True)  # fmt: skip
-        if resume:  # what the checkpoint had not seen is played again; what was recorded of it stays
-            done, trials = run.position, run.trials_played
-            run.recorder.allow_replay(lambda seed, trial, step: step is not None and step >= done and
-                                      not (seed == run.seed and trial < trials))  # fmt: skip
-        run.loggers = loggers(self.out)
-        self._history = run.history
-        return run.run()
+        plan = LivePlan(participant=cfg.participant, humans={cfg.human_seat: f"optitrack-human:{cfg.participant}"},
+                        protocol=cfg.protocol, agent=None if cfg.agent is None else str(cfg.agent), seed=cfg.seed,
+                        compile=cfg.compile, notes=cfg.notes)  # fmt: skip
+        session = LiveSession(
+            plan,
+            env,
+            {cfg.human_seat: human},
+            self.out,
+            progress=self.progress,
+            on_rest=self.on_rest,
+            on_trial_start=self._trial_start,
+            on_trial_end=self._trial_end,
+        )
+        self._session = session
+        return session.run(resume=resume)
 
     def _maze(self) -> Any:
         import dataclasses
@@ -304,36 +291,13 @@ class LabSession:
             raise SessionConfigError(f"{self.config.source} [maze]: unknown MazeConfig field(s) {unknown}")
         return MazeConfig(**self.config.maze)
 
-    def _protocol(self) -> Any:
-        from trainers.protocol import load_protocol
-
-        return load_protocol(self.config.protocol)
-
-    def _seats(self, protocol: Any, env: Any, human: Any) -> dict[str, Any]:
-        from trainers.checkpoint import load_trainer
-        from trainers.config import SACConfig
-        from trainers.sac import SACTrainer
-
-        cfg = self.config
-        if protocol.start == "checkpoint" and cfg.agent is None:
-            raise SessionConfigError(f"{cfg.source}: protocol {protocol.name!r} starts from an agent: give agent")
-        if cfg.agent is not None:
-            agent, _ = load_trainer(cfg.agent)
-            if agent.seat != cfg.agent_seat:
-                raise SessionConfigError(f"{cfg.agent} is an agent for {agent.seat}, not {cfg.agent_seat}")
-            agent.set_compile(cfg.compile)
-        else:
-            settings = {**protocol.sac, "buffer_size": protocol.buffer_size, "compile": cfg.compile}
-            agent = SACTrainer(SACConfig.from_dict(settings), seat=cfg.agent_seat, maze=env.config, name="sac")
-        return {cfg.human_seat: human, cfg.agent_seat: agent}
-
     # -- hooks ----------------------------------------------------------------------------------
     def _trial_start(self, trial: int) -> None:
         self.cue.countdown()
 
     def _trial_end(self, row: dict[str, Any]) -> None:
         self.cue.end()
-        history = [r for r in self._history if r["kind"] == "train"]
+        history = [r for r in self._session.history if r["kind"] == "train"]
         wins = sum(bool(r["success"]) for r in history)
         clock = self.tray.stats()
         latencies = clock.pop("latencies") or [0.0]

@@ -55,6 +55,11 @@ class MujocoTray:
         # Commands of the last frames, oldest first, so a delay can reach back.
         self._commands: deque[tuple[float, float]] = deque(maxlen=self._late + 2)
         self._state: list[float] = [0.0] * 8
+        # With trace_every = k > 0, each apply() keeps the state every k physics steps in ``trace``, as
+        # (seconds into the frame, state): a live view streams them (coplay serve). The physics is the same.
+        self.trace_every = 0
+        self.trace: list[tuple[float, list[float]]] = []
+        self._traced_steps = 0
         self.reset(np.array([*config.starts[0], 0, 0, 0, 0, 0, 0], dtype=np.float64))
 
     # -- state ---------------------------------------------------------------
@@ -171,6 +176,8 @@ class MujocoTray:
         # With a delay of q frames and e steps, the first e steps still carry the
         # command of frame k-q-1 and the rest that of frame k-q.
         self._commands.append((theta_rate, phi_rate))
+        if self.trace_every:
+            self.trace, self._traced_steps = [], 0
         if self._early_steps:
             result = self._segment(self._commands[-2 - self._late], self._early_steps)
             if result.in_goal:
@@ -189,9 +196,15 @@ class MujocoTray:
             # One call for the whole segment while the goal is out of reach; near it,
             # shorter calls, down to single steps, so no passage over the hole is missed.
             n = min(steps, max(1, self._steps_clear_of_goal(s)))
+            if self.trace_every:  # stop at the next traced step too (mj_step's nstep is a loop of single steps)
+                n = min(n, self.trace_every - self._traced_steps % self.trace_every)
             mujoco.mj_step(m, d, nstep=n)
             s = self._read()
             steps -= n
+            if self.trace_every:
+                self._traced_steps += n
+                if self._traced_steps % self.trace_every == 0:
+                    self.trace.append((self._traced_steps * self._dt, s))
             if self._in_goal(s):
                 in_goal = True
                 break

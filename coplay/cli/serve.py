@@ -1,0 +1,186 @@
+"""``coplay serve``: the maze in a web browser, a person in one seat (or two people), any partner in the other."""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import re
+import socket
+import sys
+from pathlib import Path
+from typing import Any
+
+from coplay.cli.arguments import add_seed, check_output_file, check_output_folder, count, integer, number
+from coplay.config import PRESETS
+from coplay.env import SEATS
+from coplay.errors import ConfigError
+
+PARTICIPANT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def add_parser(commands: Any) -> None:
+    serve = commands.add_parser(
+        "serve",
+        help="play in a web browser: a person in a seat next to any partner, a learning agent or another person",
+        description="Serve the maze as a web page (keyboard, mouse or touch, gamepad, a phone's tilt over --tls). "
+        "Each visit to the printed URL starts a session of its own: its folder is OUT/<session>.",
+    )
+    serve.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default %(default)s; any other needs the printed token)",
+    )
+    serve.add_argument("--port", type=integer(0, 65_535), default=8000,
+                       help="port (default %(default)s; 0 picks a free one)")  # fmt: skip
+    serve.add_argument(
+        "--seat",
+        default="tilt_y",
+        choices=[*SEATS, "both"],
+        help="the person's seat (default %(default)s); both: two people, one link each",
+    )
+    serve.add_argument(
+        "--partner", metavar="SPEC", help="the other seat's partner (see coplay play --help; default scripted:expert)"
+    )
+    serve.add_argument(
+        "--protocol", metavar="NAME|FILE", help="an agent in the other seat learns by this protocol (co-learning, ...)"
+    )
+    serve.add_argument("--from", dest="agent", metavar="AGENT", help="the agent file the protocol starts from")
+    serve.add_argument("--trials", type=count, default=10, help="trials a session plays (default %(default)s; "
+                       "a protocol decides its own)")  # fmt: skip
+    serve.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    serve.add_argument("--max-frames", type=integer(1, 100_000), metavar="N",
+                       help="frames a trial may last (default the maze's 200: 40 s)")  # fmt: skip
+    serve.add_argument(
+        "--k-p",
+        type=number(positive=True, high=100.0),
+        metavar="K",
+        help="the person's P-gain (default the maze's human_gain)",
+    )
+    serve.add_argument("--participant", default="browser", help="participant id for the recordings")
+    add_seed(serve, help="seed of every session")
+    serve.add_argument("--out", default="coplay-serve", help="the sessions' folder (default %(default)s)")
+    serve.add_argument("--record", metavar="DIR", help="record each session into DIR/<session> (default "
+                       "OUT/<session>/recording)")  # fmt: skip
+    serve.add_argument("--resume", action="store_true", help="continue the unfinished sessions in --out")
+    serve.add_argument("--max-sessions", type=integer(1, 64), default=16, help="sessions at once (default %(default)s)")
+    serve.add_argument("--tls", action="store_true", help="HTTPS (a phone's tilt needs it): --cert/--key, or a "
+                       "self-signed certificate made in OUT/tls")  # fmt: skip
+    serve.add_argument("--cert", metavar="FILE", help="TLS certificate (PEM), with --tls")
+    serve.add_argument("--key", metavar="FILE", help="TLS private key (PEM), with --tls")
+    serve.set_defaults(run=run)
+
+
+def _options(args: argparse.Namespace) -> Any:
+    from coplay.config import preset
+    from coplay.web.sessions import ServeOptions
+
+    humans = tuple(SEATS) if args.seat == "both" else (args.seat,)
+    if args.seat == "both" and (args.partner or args.protocol):
+        raise ConfigError("--seat both puts people in both seats: there is no seat for --partner or --protocol")
+    if args.partner and args.protocol:
+        raise ConfigError("give --partner (a fixed partner) or --protocol (a learning agent), not both")
+    if args.agent and not args.protocol:
+        raise ConfigError("--from names the agent a --protocol starts from: give --protocol too")
+    if not PARTICIPANT.match(args.participant):
+        raise ConfigError(f"--participant must be 1 to 64 letters, digits, '.', '_' or '-', got {args.participant!r}")
+    if (args.cert or args.key) and not (args.tls and args.cert and args.key):
+        raise ConfigError("--cert and --key go together, with --tls")
+    config = preset(args.preset) if args.max_frames is None else preset(args.preset, max_frames=args.max_frames)
+    partner = None if args.seat == "both" or args.protocol else (args.partner or "scripted:expert")
+    out = check_output_folder(args.out, "--out")
+    record = check_output_folder(args.record, "--record") if args.record else None
+    agent = None
+    if args.agent:
+        agent = Path(args.agent)
+        if not agent.is_file():
+            raise ConfigError(f"--from {agent}: no such agent file")
+    return ServeOptions(humans=humans, config=config, out=out, participant=args.participant, partner=partner,
+                        protocol=args.protocol, agent=None if agent is None else str(agent.resolve()),
+                        trials=args.trials, seed=args.seed, record=record, max_sessions=args.max_sessions,
+                        k_p=args.k_p)  # fmt: skip
+
+
+def _check_plan(options: Any) -> None:
+    """Make the plan's partner, protocol and agent once now, so a bad one is refused before serving."""
+    from coplay.live import LivePlan
+
+    plan: LivePlan = options.plan("000000")
+    if plan.partner:
+        from partners.registry import make_partner
+
+        make_partner(plan.partner, options.config, seat=plan.other_seat)
+    if plan.protocol:
+        from trainers.protocol import load_protocol
+
+        protocol = load_protocol(plan.protocol)
+        if protocol.start == "checkpoint" and plan.agent is None:
+            raise ConfigError(f"--protocol {protocol.name} starts from an agent: give it with --from")
+        if plan.agent:
+            from trainers.checkpoint import load_trainer
+
+            agent, _ = load_trainer(plan.agent)
+            if agent.seat != plan.other_seat:
+                raise ConfigError(f"--from {plan.agent} is an agent for {agent.seat}, not {plan.other_seat}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from coplay.web.server import bind, is_loopback, make_app, serve
+    from coplay.web.sessions import SessionHub
+
+    options = _options(args)
+    _check_plan(options)
+    token = None if is_loopback(args.host) else _token()
+    certfile = keyfile = None
+    if args.tls:
+        if args.cert:
+            certfile, keyfile = str(check_existing(args.cert, "--cert")), str(check_existing(args.key, "--key"))
+        else:
+            from coplay.web.tls import self_signed
+
+            cert, key = self_signed(options.out / "tls", [args.host])
+            certfile, keyfile = str(cert), str(key)
+    try:
+        sock = bind(args.host, args.port)
+    except OSError as error:
+        raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
+    hub = SessionHub(options, resume=args.resume)
+    # Partners and torch are loaded: collect once and freeze, so that no full collection over them stalls a frame.
+    gc.collect()
+    gc.freeze()
+    port = sock.getsockname()[1]
+    shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
+    shown = f"[{shown}]" if ":" in shown else shown
+    url = f"{'https' if args.tls else 'http'}://{shown}:{port}/" + (f"?token={token}" if token else "")
+    seats = "both seats (two people)" if args.seat == "both" else args.seat
+    other = "" if args.seat == "both" else f", {options.protocol or options.partner} in the other seat"
+    print(f"coplay serve: a person in {seats}{other}; sessions in {options.out}", file=sys.stderr)
+    if args.resume:
+        waiting = [sid for sid, s in hub.sessions.items() if not s.done]
+        print(f"coplay serve: resumed {len(waiting)} session(s): "
+              + " ".join(f"{url.split('?')[0]}s/{sid}" for sid in waiting), file=sys.stderr)  # fmt: skip
+    if token:
+        import segno
+
+        segno.make(url).terminal(out=sys.stderr, compact=True)
+    print(f"coplay serve: open {url}", flush=True)
+    try:
+        serve(make_app(hub, token=token), sock, certfile=certfile, keyfile=keyfile)
+    except KeyboardInterrupt:  # uvicorn has shut down and stopped the sessions; it raises the Ctrl-C it caught
+        print("coplay serve: stopped (resume the unfinished sessions with --resume)", file=sys.stderr)
+    finally:
+        hub.close()
+        gc.unfreeze()
+    return 0
+
+
+def _token() -> str:
+    import secrets
+
+    return secrets.token_urlsafe(16)
+
+
+def check_existing(path: str, argument: str) -> Path:
+    checked = check_output_file(path, argument)  # a folder is refused by name
+    if not checked.is_file():
+        raise ConfigError(f"{argument} {path}: no such file")
+    return checked

@@ -1,0 +1,278 @@
+"""Browser sessions: each a ``LiveSession`` on a ``PacedTray`` in a thread of its own, and the hub that holds them.
+
+A session is what one visitor (or one pair, with ``--seat both``) plays: its own env, partner, recording and
+folder (``OUT/<session id>``). Its thread plays the session's plan (``coplay.live``); the web server's event loop
+feeds its seats' ``SeatLink``s and carries what the session says to the pages. The operator's command line makes
+the plan: no page can name a file, a partner or a protocol.
+
+Between trials a session waits for its people (Space on the page); a page that goes away ends the trial in
+progress as ``disconnected`` and the session waits for it to come back. A server stopped (Ctrl-C) cuts the trial in
+progress short (recorded so); ``coplay serve --resume`` plays it again, and every completed trial stays.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import secrets
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from coplay.config import MazeConfig
+from coplay.env import MazeEnv
+from coplay.errors import ConfigError
+from coplay.hardware.timing import DEFAULT_TIMING
+from coplay.live import PLAN_FILE, LivePlan, LiveSession
+from coplay.partner import InputInfo
+from coplay.web.link import SeatLink
+from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
+from coplay.web.paced_tray import PacedTray, Stopped
+
+log = logging.getLogger("coplay.web")
+SESSION_ID = re.compile(r"^[0-9a-f]{6}$")
+LATE_FRAME_MS = 5.0  # a frame that ends this much after its deadline counts as late
+READY_POLL = 0.05  # s: how often a waiting session looks at its pages
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """What ``coplay serve`` was told: the plan every new session plays, and where sessions go."""
+
+    humans: tuple[str, ...]  # the people's seats
+    config: MazeConfig
+    out: Path
+    participant: str = "browser"
+    partner: str | None = None
+    protocol: str | None = None
+    agent: str | None = None
+    trials: int = 10
+    seed: int = 0
+    record: Path | None = None  # each session's recording goes to record/<id>; default out/<id>/recording
+    max_sessions: int = 16
+    k_p: float | None = None
+
+    def plan(self, session: str) -> LivePlan:
+        humans = {seat: f"browser-human:{self.participant}" for seat in self.humans}
+        return LivePlan(participant=self.participant, humans=humans,
+                        protocol=self.protocol, agent=self.agent, partner=self.partner, trials=self.trials,
+                        seed=self.seed, extra={"session": session})  # fmt: skip
+
+
+class WebSession:
+    """One browser session. ``start()`` runs it in its thread; ``close()`` stops it at once (a trial is cut short)."""
+
+    def __init__(self, sid: str, plan: LivePlan, options: ServeOptions, *, resume: bool = False) -> None:
+        from partners.browser import BrowserHuman
+
+        self.id, self.plan, self.options, self.resume = sid, plan, options, resume
+        self.out = options.out / sid
+        self.links = {seat: SeatLink(seat) for seat in plan.humans}
+        self.stop = threading.Event()
+        self.tray = PacedTray(options.config, publish=self._publish, fault=self._fault, stop=self.stop)
+        self.env = MazeEnv(backend=self.tray)
+        self.humans = {seat: BrowserHuman(link, k_p=options.k_p, config=options.config, name=plan.participant,
+                                          on_input=self._frame_input) for seat, link in self.links.items()}  # fmt: skip
+        record = options.record / sid if options.record is not None else None
+        self.live = LiveSession(plan, self.env, self.humans, self.out, record=record, on_rest=self._rest,
+                                on_trial_start=self._trial_start, on_trial_end=self._trial_end)  # fmt: skip
+        self.trial = 0
+        self.phases: dict[str, dict[str, Any]] = {seat: self._phase("waiting", "Getting the session ready") for seat in self.links}
+        self.status: dict[str, Any] | None = None
+        self.last_state: dict[str, Any] | None = None
+        self.done = False
+        self.error: str | None = None
+        self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
+        self._wake = threading.Event()
+        self._connections: dict[str, int] = {}  # each seat's page connection when the trial in progress started
+        self.thread = threading.Thread(target=self._run, name=f"coplay-session-{sid}", daemon=True)
+
+    # -- what a page is told ----------------------------------------------------------------------------------------
+    def welcome(self, seat: str) -> dict[str, Any]:
+        cfg = self.options.config
+        maze = {
+            "half_size": cfg.half_size, "wall_height": cfg.wall_height, "border_thickness": cfg.border_thickness,
+            "inner_wall_thickness": cfg.inner_wall_thickness, "walls": [list(w) for w in cfg.walls],
+            "goal": list(cfg.goal_position), "goal_radius": cfg.goal_radius, "ball_radius": cfg.ball_radius,
+            "max_angle": cfg.limits.max_angle, "frame_duration": cfg.frame_duration, "max_frames": cfg.max_frames,
+        }  # fmt: skip
+        plan = self.plan
+        other = plan.partner or (f"an agent learning ({plan.protocol})" if plan.protocol else "a person")
+        return {
+            "type": "welcome", "session": self.id, "seat": seat, "human_seats": list(plan.humans),
+            "partner": other, "protocol": plan.protocol, "trials": None if plan.protocol else plan.trials,
+            "server_time": time.time(), "maze": maze,
+            "input": {"max_intent": PAGE_MAX_INTENT, "hand_rate": HAND_RATE, "max_messages_per_s": 100,
+                      "heartbeat_s": 0.1},
+        }  # fmt: skip
+
+    def greet(self, seat: str) -> list[dict[str, Any]]:
+        """What a page (re)connecting to ``seat`` is sent first: the welcome, the phase, the last state and status."""
+        messages = [self.welcome(seat), self.phases[seat]]
+        messages += [m for m in (self.last_state, self.status) if m is not None]
+        return messages
+
+    def _phase(self, phase: str, message: str) -> dict[str, Any]:
+        trials = None if self.plan.protocol else self.plan.trials
+        return {"type": "phase", "phase": phase, "trial": self.trial, "trials": trials, "message": message}
+
+    def _set_phase(self, seat: str, phase: str, message: str) -> None:
+        if self.phases[seat]["phase"] != phase or self.phases[seat]["message"] != message:
+            self.phases[seat] = self._phase(phase, message)
+            self.links[seat].send(self.phases[seat])
+
+    def _broadcast(self, message: dict[str, Any]) -> None:
+        for link in self.links.values():
+            link.send(message)
+
+    # -- the game thread's hooks ------------------------------------------------------------------------------------
+    def _publish(self, wall_time: float, state: list[float], frame: int) -> None:
+        self.last_state = {"type": "state", "t": wall_time, "s": [round(v, 7) for v in state], "frame": frame,
+                           "trial": self.trial}  # fmt: skip
+        self._broadcast(self.last_state)
+
+    def _fault(self) -> str | None:
+        # A page that went away, or came back (a reload can reconnect before the old socket is seen to close).
+        for seat, link in self.links.items():
+            if not link.connected or link.connection != self._connections.get(seat):
+                return "disconnected"
+        return None
+
+    def _wait_for_people(self, phase: str, message: str) -> None:
+        """Wait until every seat's page is connected and has asked to go on (raises ``Stopped`` if stopped)."""
+        for link in self.links.values():
+            link.ready.clear()  # a Space pressed during the last trial does not start the next one
+        while True:
+            if self.stop.is_set():
+                raise Stopped("the server is stopping")
+            ready = {seat: link.connected and link.ready.is_set() for seat, link in self.links.items()}
+            if all(ready.values()):
+                return
+            for seat in self.links:
+                if ready[seat]:
+                    self._set_phase(seat, "waiting_partner", "Waiting for the other player")
+                else:
+                    self._set_phase(seat, phase, message)
+            self._wake.wait(READY_POLL)
+            self._wake.clear()
+
+    def _trial_start(self, trial: int) -> None:
+        self.trial = trial
+        shown = trial + 1
+        self._wait_for_people("waiting", f"Press Space (or tap Start) for trial {shown}")
+        gap = DEFAULT_TIMING.cue_gap
+        for seat in self.links:
+            self._set_phase(seat, "countdown", f"Trial {shown}: get ready")
+        self._broadcast({"type": "cue", "kind": "countdown", "beeps": 3, "gap": gap})
+        if self.stop.wait(3 * gap):  # three beeps a gap apart, then the trial: as the lab's cue
+            raise Stopped("the server is stopping")
+        self._latencies.clear()
+        self._connections = {seat: link.connection for seat, link in self.links.items()}
+        for seat in self.links:
+            self._set_phase(seat, "playing", f"Trial {shown}")
+
+    def _frame_input(self, info: InputInfo) -> None:
+        if not info.get("held") and info.get("event_time") is not None:
+            self._latencies.append(1e3 * (info["arrival"] - info["event_time"]))
+
+    def _trial_end(self, row: dict[str, Any]) -> None:
+        self._broadcast({"type": "cue", "kind": "end"})
+        history = self.live.history
+        wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
+        done = sum(r["kind"] in ("train", "play") for r in history)
+        late = [ms for ms in self.tray.trial_lateness if ms > LATE_FRAME_MS]
+        latency = sum(self._latencies) / len(self._latencies) if self._latencies else float("nan")
+        line = (f"trial {row['trial'] + 1}: score {row['score']}, success {wins}/{done}, input latency "
+                f"{latency:.1f} ms, late frames {len(late)}")  # fmt: skip
+        self.status = {"type": "status", "trial": row["trial"], "score": row["score"], "success": bool(row["success"]),
+                       "successes": wins, "trials_done": done,
+                       "input_latency_ms": None if latency != latency else round(latency, 3),
+                       "late_frames": len(late), "line": line}  # fmt: skip
+        self._broadcast(self.status)
+        print(f"coplay serve: session {self.id}: {line}", file=sys.stderr, flush=True)
+        summary = {**{k: v for k, v in self.status.items() if k not in ("type", "line")}, **self.tray.stats()}
+        tmp = self.out / "session.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False))
+        tmp.replace(self.out / "session.json")
+
+    def _rest(self, step: int) -> None:
+        self._wait_for_people("rest", "A rest. Press Space (or tap Start) when you are ready to go on")
+
+    # -- running ----------------------------------------------------------------------------------------------------
+    def start(self) -> None:
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            history = self.live.run(resume=self.resume)
+        except Stopped:
+            return
+        except Exception as error:  # a bug or a bad file: the session ends, the server and other sessions go on
+            log.exception("session %s ended with an error", self.id)
+            self.error = f"{type(error).__name__}: {error}"
+            print(f"coplay serve: session {self.id} stopped: {self.error}", file=sys.stderr, flush=True)
+            message = "The session stopped (the operator can see why in the terminal)"
+        else:
+            wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
+            message = f"Session complete: {wins} successes. Thank you!"
+            print(f"coplay serve: session {self.id} complete: {wins} successes", file=sys.stderr, flush=True)
+        self.done = True
+        for seat in self.links:
+            self._set_phase(seat, "done", message)
+
+    def poke(self) -> None:
+        """A page connected or asked to go on: look now rather than at the next poll."""
+        self._wake.set()
+
+    def close(self, timeout: float = 5.0) -> None:
+        self.stop.set()
+        self._wake.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout)
+
+
+class SessionHub:
+    """The server's sessions: new ones made from ``options``, and with ``resume`` the unfinished ones in ``out``."""
+
+    def __init__(self, options: ServeOptions, *, resume: bool = False) -> None:
+        self.options = options
+        self.sessions: dict[str, WebSession] = {}
+        self._lock = threading.Lock()
+        options.out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            for folder in sorted(options.out.iterdir()):
+                if SESSION_ID.match(folder.name) and (folder / PLAN_FILE).exists():
+                    plan = LivePlan.load(folder)
+                    if plan.extra.get("session") != folder.name:
+                        raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
+                    self.sessions[folder.name] = WebSession(folder.name, plan, options, resume=True)
+        for session in self.sessions.values():
+            session.start()
+
+    def new(self) -> WebSession | None:
+        """A new session, started; None when ``max_sessions`` are playing."""
+        with self._lock:
+            playing = sum(not s.done for s in self.sessions.values())
+            if playing >= self.options.max_sessions:
+                return None
+            sid = secrets.token_hex(3)
+            while sid in self.sessions or (self.options.out / sid).exists():
+                sid = secrets.token_hex(3)
+            session = WebSession(sid, self.options.plan(sid), self.options)
+            self.sessions[sid] = session
+        session.start()
+        log.info("session %s started", sid)
+        return session
+
+    def get(self, sid: str) -> WebSession | None:
+        return self.sessions.get(sid) if SESSION_ID.match(sid) else None
+
+    def close(self) -> None:
+        for session in list(self.sessions.values()):
+            session.stop.set()
+        for session in list(self.sessions.values()):
+            session.close()

@@ -1,0 +1,199 @@
+"""coplay serve's web app in-process (Starlette's TestClient): sessions, the token, static files, bad messages."""
+
+import json
+import re
+import subprocess
+import sys
+import time
+
+import pytest
+from starlette.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from coplay.config import MazeConfig
+from coplay.web.server import CLOSE_POLICY, CLOSE_TOKEN, CLOSE_UNKNOWN, MAX_REFUSED, make_app
+from coplay.web.sessions import ServeOptions, SessionHub
+
+pytestmark = pytest.mark.timeout(120)
+NOW_MS = 1.766e12
+
+
+@pytest.fixture
+def hub(tmp_path):
+    options = ServeOptions(humans=("tilt_y",), config=MazeConfig(max_frames=5), out=tmp_path / "out", partner="zero")
+    hub = SessionHub(options)
+    yield hub
+    hub.close()
+
+
+def new_session(client, query=""):
+    response = client.get("/" + query, follow_redirects=False)
+    assert response.status_code == 303, response.text
+    match = re.fullmatch(r"/s/([0-9a-f]{6})/tilt_y(\?token=\w+)?", response.headers["location"])
+    assert match, response.headers["location"]
+    return match.group(1), response.headers["location"]
+
+
+def receive_until(ws, kind, limit=500):
+    for _ in range(limit):
+        message = ws.receive_json()
+        if message["type"] == kind:
+            return message
+    raise AssertionError(f"no {kind} message in {limit}")
+
+
+def test_a_visit_makes_a_session_whose_page_and_channel_work(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, where = new_session(client)
+        page = client.get(where)
+        assert page.status_code == 200 and "/static/play.js" in page.text and "__QUERY__" not in page.text
+        assert client.get("/static/play.js").status_code == 200
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            welcome = ws.receive_json()
+            assert welcome["type"] == "welcome" and welcome["seat"] == "tilt_y" and welcome["session"] == sid
+            assert welcome["maze"]["goal"] == [0.17, -0.14] and welcome["maze"]["max_frames"] == 5
+            assert receive_until(ws, "phase")["phase"] == "waiting"
+            ws.send_text(json.dumps({"type": "intent", "angle": 0.25, "t": NOW_MS, "device": "gamepad"}))
+            deadline = time.monotonic() + 5
+            while hub.get(sid).links["tilt_y"].take()[0] is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            intent, _ = hub.get(sid).links["tilt_y"].take()
+            assert intent.angle == 0.25 and intent.device == "gamepad"
+        second, _ = new_session(client)
+        assert second != sid and set(hub.sessions) == {sid, second}  # each visit, a session of its own
+
+
+def test_unknown_sessions_and_seats_are_refused(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        assert client.get("/s/abcdef/tilt_y").status_code == 404
+        assert client.get(f"/s/{sid}/tilt_x").status_code == 404  # the partner's seat is not a person's
+        assert client.get("/s/../../etc/tilt_y").status_code == 404
+        for path in ("/ws/abcdef/tilt_y", f"/ws/{sid}/tilt_x", f"/ws/{sid}/robot"):
+            with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect(path) as ws:
+                ws.receive_json()
+            assert closed.value.code == CLOSE_UNKNOWN
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/static/../sessions.py",
+        "/static/../../../../etc/passwd",
+        "/static/%2e%2e/sessions.py",
+        "/static/%2e%2e%2fsessions.py",
+        "/static/..%2f..%2fcli%2fserve.py",
+        "/static//etc/passwd",
+        "/static/%2fetc%2fpasswd",
+        "/static/play.js%00.txt",
+    ],
+)
+def test_static_files_come_from_the_package_only(hub, path):
+    with TestClient(make_app(hub)) as client:
+        response = client.get(path)
+        assert response.status_code in (400, 404), (path, response.status_code)
+        assert "import" not in response.text and "root:" not in response.text
+
+
+def test_with_a_token_every_url_and_channel_needs_it(hub):
+    with TestClient(make_app(hub, token="s3cret")) as client:
+        assert client.get("/", follow_redirects=False).status_code == 403
+        assert client.get("/?token=wrong", follow_redirects=False).status_code == 403
+        assert client.get("/static/play.js").status_code == 403
+        assert not hub.sessions  # a refused request makes nothing
+        sid, where = new_session(client, "?token=s3cret")
+        assert where.endswith("?token=s3cret")
+        page = client.get(where)
+        assert page.status_code == 200 and "/static/play.js?token=s3cret" in page.text
+        assert client.get(f"/s/{sid}/tilt_y").status_code == 403
+        with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            ws.receive_json()
+        assert closed.value.code == CLOSE_TOKEN
+        with client.websocket_connect(f"/ws/{sid}/tilt_y?token=s3cret") as ws:
+            assert ws.receive_json()["type"] == "welcome"
+
+
+BAD = [
+    "not json",
+    '{"type": "intent", "angle": NaN, "t": 1766000000000, "device": "keyboard"}',
+    '{"type": "intent", "angle": Infinity, "t": 1766000000000, "device": "keyboard"}',
+    '{"type": "intent", "angle": 1e999, "t": 1766000000000, "device": "keyboard"}',
+    json.dumps({"type": "intent", "angle": 3.0, "t": NOW_MS, "device": "keyboard"}),
+    json.dumps({"type": "intent", "angle": 0.1, "t": NOW_MS, "device": "keyboard", "file": "/etc/passwd"}),
+    json.dumps({"type": "partner", "spec": "learned:/tmp/agent.pt"}),
+    json.dumps({"type": "ready", "pad": "x" * 2000}),
+]
+
+
+def test_bad_messages_get_an_error_frame_and_change_nothing_and_a_flood_is_closed(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        link = hub.get(sid).links["tilt_y"]
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            codes = []
+            for text in BAD:
+                ws.send_text(text)
+                codes.append(receive_until(ws, "error")["error"])
+                time.sleep(0.21)  # error frames are spaced, so that a flood cannot be amplified
+            assert codes == ["bad_json", "bad_number", "bad_number", "bad_value", "out_of_range", "bad_message",
+                             "unknown_type", "too_big"]  # fmt: skip
+            ws.send_bytes(b'{"type": "ready"}')
+            assert receive_until(ws, "error")["error"] == "bad_message"
+            assert link.take() == (None, False) and not link.ready.is_set()  # nothing reached the game
+            with pytest.raises(WebSocketDisconnect) as closed:
+                for _ in range(MAX_REFUSED + 5):
+                    ws.send_text("{")
+                receive_until(ws, "never", limit=10_000)
+            assert closed.value.code == CLOSE_POLICY
+        assert not link.connected and link.take() == (None, False)
+
+
+def test_too_frequent_messages_are_dropped(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        link = hub.get(sid).links["tilt_y"]
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            for k in range(120):  # at once: beyond the burst of 50
+                ws.send_text(json.dumps({"type": "intent", "angle": k / 1000, "t": NOW_MS, "device": "mouse"}))
+            assert receive_until(ws, "error")["error"] == "too_frequent"
+        intent, _ = link.take()
+        assert intent is not None and intent.seq < 120  # some were dropped
+
+
+def test_a_second_page_on_a_seat_takes_it_over_and_the_first_is_told(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as first:
+            first.receive_json()
+            with client.websocket_connect(f"/ws/{sid}/tilt_y") as second:
+                assert second.receive_json()["type"] == "welcome"
+                with pytest.raises(WebSocketDisconnect) as closed:
+                    receive_until(first, "never", limit=10_000)
+                assert closed.value.code == 4409
+                assert hub.get(sid).links["tilt_y"].connected
+
+
+def test_a_non_loopback_bind_prints_a_token_and_refuses_requests_without_it(tmp_path):
+    import urllib.error
+    import urllib.request
+
+    server = subprocess.Popen(
+        [sys.executable, "-m", "coplay.cli", "serve", "--host", "0.0.0.0", "--port", "0", "--out", str(tmp_path),
+         "--partner", "zero"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        line = server.stdout.readline()
+        match = re.search(r"open https?://[^:/]+:(\d+)/\?token=([\w-]+)", line)
+        assert match, line
+        port, token = match.groups()
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10)
+        assert refused.value.code == 403
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/?token={token}", timeout=10) as page:
+            assert page.status == 200 and f"token={token}" in page.url
+    finally:
+        server.terminate()
+        server.wait(20)
+    # uvicorn shuts down gracefully, then lets the SIGTERM it caught end the process as SIGTERM does.
+    assert server.returncode in (0, -15), server.stderr.read()
