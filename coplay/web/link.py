@@ -56,7 +56,6 @@ class SeatLink:
         self._sender: Callable[[dict[str, Any]], None] | None = None
         self._connection = 0  # counts connections, so a late detach of a replaced page changes nothing
         self.ready = threading.Event()  # the person asked for the next trial
-        self.changed = threading.Condition(self._lock)  # notified on connect, disconnect and ready
         self.offset = 0.0  # s: the page's clock minus ours, from the ping with the shortest round trip
         self.round_trip = float("inf")
         self.device: str | None = None
@@ -70,7 +69,6 @@ class SeatLink:
             self.ready.clear()  # a page that comes back asks again before a trial starts
             self._intent, self._taken = None, self._seq  # and starts level: its first intent is its own
             self.offset, self.round_trip = 0.0, float("inf")
-            self.changed.notify_all()
             return self._connection
 
     def detach(self, connection: int) -> None:
@@ -80,7 +78,6 @@ class SeatLink:
                 return
             self._sender = None
             self.ready.clear()
-            self.changed.notify_all()
 
     def put_intent(self, angle: float, device: str, page_time_ms: float) -> Intent:
         """Keep ``angle`` (already checked) as the latest intent; it arrived now."""
@@ -92,9 +89,7 @@ class SeatLink:
             return self._intent
 
     def put_ready(self) -> None:
-        with self._lock:
-            self.ready.set()
-            self.changed.notify_all()
+        self.ready.set()
 
     def put_pong(self, sent: float, page_time_ms: float) -> None:
         """A ping sent at ``sent`` (our clock) came back with the page's clock: keep the best clock offset."""

@@ -143,14 +143,17 @@ class WebSession:
         return None
 
     def _wait_for_people(self, phase: str, message: str) -> None:
-        """Wait until every seat's page is connected and has asked to go on (raises ``Stopped`` if stopped)."""
-        for link in self.links.values():
-            link.ready.clear()  # a Space pressed during the last trial does not start the next one
+        """Wait until every seat's page is connected and has asked to go on (raises ``Stopped`` if stopped).
+
+        The asks are used up here and at each trial's end, so a Space pressed during a trial does not start the next.
+        """
         while True:
             if self.stop.is_set():
                 raise Stopped("the server is stopping")
             ready = {seat: link.connected and link.ready.is_set() for seat, link in self.links.items()}
             if all(ready.values()):
+                for link in self.links.values():
+                    link.ready.clear()
                 return
             for seat in self.links:
                 if ready[seat]:
@@ -181,6 +184,8 @@ class WebSession:
 
     def _trial_end(self, row: dict[str, Any]) -> None:
         self._broadcast({"type": "cue", "kind": "end"})
+        for link in self.links.values():
+            link.ready.clear()
         history = self.live.history
         wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
         done = sum(r["kind"] in ("train", "play") for r in history)

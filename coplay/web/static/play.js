@@ -61,6 +61,7 @@ const COLORS = {
   wood: [233, 208, 160],
   woodEdge: [196, 163, 112],
   wall: [78, 66, 58],
+  wallTop: [134, 117, 102],
   hole: "#231b15",
   holeRim: "#8a6a45",
   axis: "rgba(47, 111, 214, 0.85)",
@@ -728,11 +729,14 @@ function label(text, x, y, align = "center") {
   ctx.fillText(text, x, y);
 }
 
-function arrow(from, to, pose) {
+// An arrow on the floor, with its text just beyond the tip (in screen space, so it stays upright).
+function arrow(from, to, text, pose) {
   const a = floorPoint(...from, pose);
   const b = floorPoint(...to, pose);
-  const angle = Math.atan2(b[1] - a[1], b[0] - a[0]);
-  const head = 0.35 * Math.hypot(b[0] - a[0], b[1] - a[1]);
+  const len = Math.hypot(b[0] - a[0], b[1] - a[1]) || 1;
+  const [ux, uy] = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+  const head = 0.35 * len;
+  const angle = Math.atan2(uy, ux);
   ctx.beginPath();
   ctx.moveTo(a[0], a[1]);
   ctx.lineTo(b[0], b[1]);
@@ -740,15 +744,16 @@ function arrow(from, to, pose) {
   ctx.lineTo(b[0], b[1]);
   ctx.lineTo(b[0] - head * Math.cos(angle + 0.5), b[1] - head * Math.sin(angle + 0.5));
   ctx.stroke();
-  return b;
+  if (Math.abs(ux) > Math.abs(uy)) label(text, b[0] + Math.sign(ux) * 0.4 * fontPx(), b[1], ux > 0 ? "left" : "right");
+  else label(text, b[0], b[1] + Math.sign(uy) * fontPx(), "center");
 }
 
 // The person's axis: a dashed line through the centre, and arrows for where their keys send the ball.
 function drawAxis(pose) {
   const h = app.maze.half_size;
   const alongY = seatInfo().screenAxis === "x"; // tilt_y rotates about y and moves the ball along x
-  const axisPoint = (u) => (alongY ? [0, u] : [u, 0]);
-  const [p0, p1] = [floorPoint(...axisPoint(-h), pose), floorPoint(...axisPoint(h), pose)];
+  const onAxis = (u, v = 0) => (alongY ? [v, u] : [u, v]); // u along the axis, v across it
+  const [p0, p1] = [floorPoint(...onAxis(-h), pose), floorPoint(...onAxis(h), pose)];
   ctx.save();
   ctx.strokeStyle = COLORS.axis;
   ctx.lineWidth = 2.5;
@@ -758,19 +763,14 @@ function drawAxis(pose) {
   ctx.lineTo(p1[0], p1[1]);
   ctx.stroke();
   ctx.setLineDash([]);
-  const tip = floorPoint(...axisPoint(0.72 * h), pose);
-  label("your axis", tip[0] + 8, tip[1], "left");
-  const [near, far, gap] = [0.22 * h, 0.16 * h, 0.1 * h];
-  const at = -0.8 * h;
-  const keys = alongY ? ["←/A", "→/D"] : ["↓/S", "↑/W"];
+  // The label beside the line, clear of the border wall at its end.
+  const at = floorPoint(...onAxis(alongY ? 0.72 * h : 0.45 * h), pose);
+  if (alongY) label("your axis", at[0] + 8, at[1], "left");
+  else label("your axis", at[0], at[1] - fontPx(), "center");
+  // The key arrows sit near the axis's -end, pointing across it: where those keys roll the ball.
+  const texts = alongY ? ["←/A", "→/D"] : ["↓/S", "↑/W"];
   [-1, 1].forEach((dir, i) => {
-    const [from, to] = alongY
-      ? [[dir * gap, at], [dir * (gap + far), at]]
-      : [[at, dir * gap], [at, dir * (gap + far)]];
-    const end = arrow(from, to, pose);
-    const off = alongY ? [dir * 0.4 * near, 0] : [0, dir * 0.4 * near];
-    const text = floorPoint(to[0] + off[0], to[1] + off[1], pose);
-    label(keys[i], alongY ? text[0] : end[0] + 6, text[1], alongY ? "center" : "left");
+    arrow(onAxis(-0.8 * h, dir * 0.1 * h), onAxis(-0.8 * h, dir * 0.26 * h), texts[i], pose);
   });
   ctx.restore();
 }
@@ -836,13 +836,14 @@ function drawScene(s) {
   if (s) drawBallShadow(s, pose);
   for (const item of standingOrder(s, pose)) {
     if (item.ball) drawBall(s, pose);
-    else drawBox(item.corners, COLORS.wall, pose);
+    else drawBox(item.corners, COLORS.wall, pose, COLORS.wallTop);
   }
+  // Bottom left: the top of the stage holds the phase message.
   ctx.font = `${0.85 * fontPx()}px system-ui, sans-serif`;
   ctx.textAlign = "left";
-  ctx.textBaseline = "top";
+  ctx.textBaseline = "bottom";
   ctx.fillStyle = COLORS.label;
-  ctx.fillText(`tilt shown x${VISUAL_GAIN}`, 10, 10);
+  ctx.fillText(`tilt shown x${VISUAL_GAIN}`, 10, view.height - 8);
 }
 
 // ---------------------------------------------------------------- main loop and start-up
