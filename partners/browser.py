@@ -61,7 +61,8 @@ class BrowserHuman(PartnerBase):
         angle = 0.0 if intent is None else intent.angle
         info: InputInfo = {"applied": applied, "held": not fresh}
         if intent is not None:
-            info.update(device=intent.device, event_time=intent.event_time, arrival=intent.arrival, seq=intent.seq)
+            info = {"device": intent.device, "event_time": intent.event_time, "arrival": intent.arrival,
+                    "seq": intent.seq, **info}  # fmt: skip
         self._info = {"intent": None if intent is None else angle, "input": info}
         if self.on_input is not None:
             self.on_input(info)

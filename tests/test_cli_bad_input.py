@@ -176,6 +176,12 @@ FILE_CASES: list[tuple[str, str]] = [
     ),  # fmt: skip
     ("lab run out is a file", "lab run --session {session} --out {text}"),
     ("lab calibrate output is a folder", "lab calibrate --tray-body 1 --ball-body 2 -o {folder}"),
+    *((f"serve from {k}", f"serve --protocol co-learning --from {{{k}}} --out {{missing}}.s") for k in TORCH_FILES),
+    *((f"serve protocol {k}", f"serve --protocol {{{k}}} --out {{missing}}.s") for k in (*TOML_FILES, "toml-study")),
+    *((f"serve partner {k}", f"serve --partner replay:{{{k}}} --out {{missing}}.s") for k in RECORDINGS),
+    ("serve out is a file", "serve --out {text}"),
+    ("serve record is a file", "serve --record {text} --out {missing}.s"),
+    ("serve cert missing", "serve --tls --cert {missing} --key {text} --out {missing}.s"),
 ]
 # Where the message names something else than the bad file: the argument, or the file inside the folder.
 NAMED = {
@@ -191,6 +197,8 @@ NAMED = {
     "train out is a file": "--out",
     "lab run out is a file": "--out",
     "lab calibrate output is a folder": "-o",
+    "serve out is a file": "--out",
+    "serve record is a file": "--record",
     "train resume missing": "--resume",
     "train resume text": "--resume",
 }
@@ -215,6 +223,12 @@ NUMBER_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("lab calibrate --ball-body 2 -o {missing}.json", "--tray-body", ("-3", "nan", "99999999999999999999999")),
     ("lab calibrate --tray-body 1 -o {missing}.json", "--ball-body", ("-1", "1.5", "nan")),
     ("lab calibrate --tray-body 1 --ball-body 2 -o {missing}.json", "--yaw", ("nan", "inf", "-1e400", "1e22")),
+    ("serve --out {missing}.s", "--port", ("-3", "65536", "nan", "1e400", "99999999999999999999999")),
+    ("serve --out {missing}.s", "--trials", BAD_NUMBERS),
+    ("serve --out {missing}.s", "--max-frames", BAD_NUMBERS),
+    ("serve --out {missing}.s", "--max-sessions", (*BAD_NUMBERS, "65")),
+    ("serve --out {missing}.s", "--k-p", ("-3", "0", "nan", "inf", "1e400")),
+    ("serve --out {missing}.s", "--seed", ("-3", "nan", "99999999999999999999999")),
 ]
 
 # Bad values that are not numbers: a partner spec, a name, a pair of arguments that do not go together.
@@ -238,6 +252,17 @@ VALUE_CASES: list[tuple[str, str, str]] = [
     ("a protocol that needs --from", "train --protocol co-learning --out {missing}.t", "--from"),
     ("--from with both seats", "train --protocol co-learning --seat both --from {agent}", "--from"),
     ("--partner with both seats", "train --protocol pilot --seat both --partner zero --out {missing}.t", "--partner"),
+    ("serve unknown partner", "serve --partner wizard --out {missing}.s", "wizard"),
+    ("serve both seats and a partner", "serve --seat both --partner zero --out {missing}.s", "--seat both"),
+    ("serve both seats and a protocol", "serve --seat both --protocol pilot --out {missing}.s", "--seat both"),
+    ("serve partner and protocol", "serve --partner zero --protocol pilot --out {missing}.s", "--protocol"),
+    ("serve from without a protocol", "serve --from {agent} --out {missing}.s", "--from"),
+    ("serve a protocol that needs --from", "serve --protocol co-learning --out {missing}.s", "--from"),
+    ("serve a policy-only agent", "serve --protocol co-learning --from {agent} --out {missing}.s", "policy-only"),
+    ("serve a participant id with a path", "serve --participant ../../etc --out {missing}.s", "--participant"),
+    ("serve cert without --tls", "serve --cert {text} --key {text} --out {missing}.s", "--cert"),
+    ("serve unknown seat", "serve --seat tilt_z --out {missing}.s", "--seat"),
+    ("serve an address that cannot be bound", "serve --host 256.0.0.1 --out {missing}.s", "256.0.0.1"),
     ("--from of the other seat", "train --protocol co-learning --seat tilt_y --from {agent}", "--from"),
     ("bad --handheld item", "lab calibrate --tray-body 1 --ball-body 2 --handheld tilt_y:4 -o {missing}.j", "SEAT=ID"),
     ("one body twice", "lab calibrate --tray-body 1 --ball-body 1 -o {missing}.j", "--ball-body"),
@@ -326,7 +351,7 @@ def test_every_subcommand_is_in_the_table():
 
 
 @pytest.mark.parametrize("command", ["", "play", "fit-proxy", "testdrive", "crossplay", "report", "curves", "study",
-                                     "train", "lab", "lab run", "lab calibrate"])  # fmt: skip
+                                     "train", "lab", "lab run", "lab calibrate", "serve"])  # fmt: skip
 def test_help_shows_for_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as done:
         main([*command.split(), "--help"])

@@ -108,7 +108,7 @@ def _check_plan(options: Any) -> None:
     if plan.partner:
         from partners.registry import make_partner
 
-        make_partner(plan.partner, options.config, seat=plan.other_seat)
+        make_partner(plan.partner, options.config, seat=plan.other_seat or "")
     if plan.protocol:
         from trainers.protocol import load_protocol
 

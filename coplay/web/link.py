@@ -15,6 +15,9 @@ from typing import Any
 
 from coplay.env import check_seat
 
+# How the server reaches a page from any thread; None tells the page another page has taken its seat.
+Sender = Callable[[dict[str, Any] | None], None]
+
 
 @dataclass(frozen=True)
 class Intent:
@@ -53,7 +56,7 @@ class SeatLink:
         self._intent: Intent | None = None
         self._taken = 0  # the seq of the intent the last take() returned
         self._seq = 0
-        self._sender: Callable[[dict[str, Any]], None] | None = None
+        self._sender: Sender | None = None
         self._connection = 0  # counts connections, so a late detach of a replaced page changes nothing
         self.ready = threading.Event()  # the person asked for the next trial
         self.offset = 0.0  # s: the page's clock minus ours, from the ping with the shortest round trip
@@ -61,7 +64,7 @@ class SeatLink:
         self.device: str | None = None
 
     # -- the page's side (the server's event loop) ----------------------------------------------------------------
-    def attach(self, sender: Callable[[dict[str, Any]], None]) -> int:
+    def attach(self, sender: Sender) -> int:
         """A page connected; ``sender(message)`` sends it a message from any thread. Returns the connection's id."""
         with self._lock:
             self._connection += 1
@@ -111,7 +114,7 @@ class SeatLink:
         return self._connection
 
     @property
-    def sender(self) -> Callable[[dict[str, Any]], None] | None:
+    def sender(self) -> Sender | None:
         """How to reach the page connected now (None when there is none)."""
         return self._sender
 

@@ -176,8 +176,8 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
     log.info("session %s %s: page connected", session.id, seat)
 
     async def write() -> None:
-        for message in session.greet(seat):
-            await websocket.send_text(json.dumps(message))
+        for greeting in session.greet(seat):
+            await websocket.send_text(json.dumps(greeting))
         while True:
             message = await queue.get()
             if message is None:
@@ -247,7 +247,7 @@ def bind(host: str, port: int) -> socket.socket:
 
 
 def serve(app: ASGIApp, sock: socket.socket, *, certfile: str | None = None, keyfile: str | None = None) -> None:
-    """Serve ``app`` on ``sock`` until Ctrl-C or SIGTERM (uvicorn; WebSockets by the ``websockets`` library, sans-I/O)."""
+    """Serve ``app`` on ``sock`` until Ctrl-C or SIGTERM (uvicorn; WebSockets by the ``websockets`` library)."""
     import uvicorn
 
     config = uvicorn.Config(app, ws="websockets-sansio", ws_max_size=4096, log_level="warning", lifespan="on",

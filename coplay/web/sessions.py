@@ -81,7 +81,8 @@ class WebSession:
         self.live = LiveSession(plan, self.env, self.humans, self.out, record=record, on_rest=self._rest,
                                 on_trial_start=self._trial_start, on_trial_end=self._trial_end)  # fmt: skip
         self.trial = 0
-        self.phases: dict[str, dict[str, Any]] = {seat: self._phase("waiting", "Getting the session ready") for seat in self.links}
+        starting = self._phase("waiting", "Getting the session ready")
+        self.phases: dict[str, dict[str, Any]] = {seat: dict(starting) for seat in self.links}
         self.status: dict[str, Any] | None = None
         self.last_state: dict[str, Any] | None = None
         self.done = False

@@ -100,9 +100,10 @@ const drag = { id: null, start: 0, last: 0 };
 const pad = { active: false, buttonDown: false };
 const tilt = { raw: null, zero: 0, ref: 0, wanted: false };
 const audio = { ctx: null };
-const view = { width: 0, height: 0, f: 1, cx: 0, cy: 0 };
+const view = { width: 0, height: 0, dpr: 1, f: 1, cx: 0, cy: 0 };
 let scene = null;
 let toastTimer = 0;
+let countTimers = [];
 
 const seatInfo = () => SEATS[app.seat] ?? SEATS.tilt_y;
 const pageMs = (perfMs = performance.now()) => performance.timeOrigin + perfMs;
@@ -148,6 +149,7 @@ function connect() {
 function handleClose(e) {
   app.ws = null;
   app.welcomed = false;
+  el.start.hidden = true; // a ready could not be sent; the next welcome and phase bring it back
   const final = FINAL_CLOSES.get(e.code);
   if (final !== undefined) {
     app.stopped = true;
@@ -219,7 +221,7 @@ function onPhase(msg) {
   app.phaseTrial = msg.trial;
   if (msg.trials !== undefined) app.trials = msg.trials;
   app.readySent = false;
-  if (msg.phase !== "countdown") setText(el.count, "");
+  if (msg.phase !== "countdown") clearCount();
   if (!app.stopped) showPhase(msg.phase, msg.message ?? "");
 }
 
@@ -294,13 +296,14 @@ function canReady() {
 }
 
 function ready() {
-  unlockAudio();
+  unlockAudio(); // for the gamepad button; keys and taps unlock in their own listeners
   if (!canReady() || !sendMessage({ type: "ready" })) return;
   app.readySent = true;
   el.start.hidden = true;
 }
 
 // Browsers only start audio from a user gesture: the first key or tap creates the context.
+// (A cue before any gesture, after a reload mid-session, tries anyway and may stay silent.)
 function unlockAudio() {
   try {
     const Context = window.AudioContext ?? window.webkitAudioContext;
@@ -335,11 +338,18 @@ function beep(freq, duration, delay) {
 
 // The beeps, with the count shown as well for whoever cannot hear them.
 function playCountdown(beeps, gap) {
+  clearCount();
   for (let i = 0; i < beeps; i += 1) {
     beep(880, 0.15, i * gap);
-    setTimeout(() => setText(el.count, String(beeps - i)), i * gap * 1000);
+    countTimers.push(setTimeout(() => setText(el.count, String(beeps - i)), i * gap * 1000));
   }
-  setTimeout(() => setText(el.count, ""), beeps * gap * 1000);
+  countTimers.push(setTimeout(clearCount, beeps * gap * 1000));
+}
+
+function clearCount() {
+  countTimers.forEach(clearTimeout);
+  countTimers = [];
+  setText(el.count, "");
 }
 
 // ---------------------------------------------------------------- sending the intent
@@ -421,7 +431,6 @@ function onKeyDown(e) {
   } else if (dir !== undefined || key.startsWith("Arrow")) {
     e.preventDefault(); // all arrows: the page must not scroll
     if (dir === undefined || e.repeat) return;
-    unlockAudio();
     advanceRamp(e.timeStamp);
     keys.set(key, dir);
     use("keyboard");
@@ -444,29 +453,32 @@ function releaseAllKeys() {
 }
 
 // The pointer's position along the seat's screen axis (px, positive right or down).
-function dragDisplacement(e) {
+function dragPosition(e) {
   return seatInfo().screenAxis === "x" ? e.clientX : e.clientY;
+}
+
+function pointerDevice(e) {
+  return e.pointerType === "mouse" ? "mouse" : "touch"; // a pen drags like a finger
 }
 
 function onPointerDown(e) {
   if (drag.id !== null || (e.pointerType === "mouse" && e.button !== 0)) return;
   e.preventDefault();
-  unlockAudio();
   el.view.setPointerCapture(e.pointerId);
-  advanceRamp(e.timeStamp);
   drag.id = e.pointerId;
-  drag.start = drag.last = dragDisplacement(e);
+  drag.start = drag.last = dragPosition(e);
   coplay.intent = 0;
-  use(e.pointerType === "mouse" ? "mouse" : "touch");
+  use(pointerDevice(e));
+  sendForEvent(e);
 }
 
 function onPointerMove(e) {
   if (e.pointerId !== drag.id) return;
   const fullScale = DRAG_FULL_SCALE * Math.min(view.width, view.height);
-  drag.last = dragDisplacement(e);
+  drag.last = dragPosition(e);
   const moved = (drag.last - drag.start) / fullScale;
   coplay.intent = clampIntent(moved * app.input.max_intent);
-  use(e.pointerType === "mouse" ? "mouse" : "touch");
+  use(pointerDevice(e));
   sendForEvent(e);
 }
 
@@ -484,6 +496,7 @@ function firstGamepad() {
 
 function pollGamepad() {
   const gp = firstGamepad();
+  pad.active = false; // a pad unplugged mid-push must not keep holding the input
   if (!gp) return;
   const value = gp.axes[seatInfo().padAxis] ?? 0;
   pad.active = Math.abs(value) > DEADZONE;
@@ -653,6 +666,7 @@ function fitView() {
 function resize() {
   const rect = el.stage.getBoundingClientRect();
   const dpr = window.devicePixelRatio || 1;
+  view.dpr = dpr;
   view.width = rect.width;
   view.height = rect.height;
   el.view.width = Math.round(rect.width * dpr);
@@ -765,7 +779,7 @@ function drawAxis(pose) {
   ctx.setLineDash([]);
   // The label beside the line, clear of the border wall at its end.
   const at = floorPoint(...onAxis(alongY ? 0.72 * h : 0.45 * h), pose);
-  if (alongY) label("your axis", at[0] + 8, at[1], "left");
+  if (alongY) label("your axis", at[0] - 8, at[1], "right");
   else label("your axis", at[0], at[1] - fontPx(), "center");
   // The key arrows sit near the axis's -end, pointing across it: where those keys roll the ball.
   const texts = alongY ? ["←/A", "→/D"] : ["↓/S", "↑/W"];
@@ -850,6 +864,7 @@ function drawScene(s) {
 
 function frame() {
   const now = performance.now();
+  if ((window.devicePixelRatio || 1) !== view.dpr) resize(); // moved to another screen: no resize event
   pollGamepad();
   advanceRamp(now);
   sendIfChanged(now);
@@ -864,6 +879,7 @@ function listen() {
   window.addEventListener("keyup", onKeyUp);
   window.addEventListener("blur", releaseAllKeys); // a key released in another window never sends keyup
   window.addEventListener("deviceorientation", onOrientation);
+  window.addEventListener("keydown", unlockAudio, { capture: true });
   window.addEventListener("pointerdown", unlockAudio, { capture: true });
   el.view.addEventListener("pointerdown", onPointerDown);
   el.view.addEventListener("pointermove", onPointerMove);
