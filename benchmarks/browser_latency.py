@@ -1,9 +1,10 @@
 """The browser seat's latency and capacity: whole trials played through a real headless Chromium on loopback.
 
-For each number of concurrent sessions K, one `coplay serve` (pinned to core 0 with taskset) serves K pages of one
-headless Chromium (this process and the browser pinned to the other core, so that the pages do not take the
-server's core). Each page presses Space and holds the arrow keys in turn through a trial next to scripted:expert;
-the figures come from the sessions' recordings:
+Two parts. Latency: one person's page plays ``--latency-trials`` trials, nothing pinned. Capacity: for each number
+of concurrent sessions K, one `coplay serve` pinned to core 0 (taskset) serves K pages of one headless Chromium,
+which this process pins to the other core, so that the pages do not take the server's core. Each page presses
+Space and holds the arrow keys in turn through each trial next to scripted:expert; the figures come from the
+sessions' recordings:
 
 - input to apply, beyond the frame quantisation (ms): for each frame whose intent was new, the page-to-server time
   of that intent (its arrival less the page's timestamp, the page's clock corrected by the measured offset) plus
@@ -13,7 +14,9 @@ the figures come from the sessions' recordings:
   ``LATE_FRAME_MS`` late counts as late;
 - capacity: the largest K whose sessions had no late frame.
 
-The reference is K = 1 in the same command: each K's p99s are also given as ratios to it. Prints one JSON object.
+In the capacity runs the pages share one core, so their page-to-server times grow with K: that is the test
+browser's core, not the server. The reference is K = 1 in the same command: each K's frame-lateness p99 is also given
+as a ratio to it. Prints one JSON object.
 
     python benchmarks/browser_latency.py [--sessions 1,2,4,8,12,16] [--frames 50] [--screenshot FILE]
 """
@@ -44,34 +47,52 @@ KEYS = ("ArrowRight", "ArrowLeft")
 HOLD_S = 0.6
 
 
-def play(chromium, url: str, sessions: int, screenshot: Path | None) -> None:
-    """Open ``sessions`` pages, start a trial in each, hold keys in turn until every trial is over."""
+def play(chromium, url: str, sessions: int, trials: int, screenshot: Path | None) -> None:
+    """Open ``sessions`` pages; in each, ``trials`` times: Space, then the keys held in turn until the trial ends."""
     pages = []
-    for _ in range(sessions):
-        page = chromium.new_page(viewport={"width": 900, "height": 700})
+    for number in range(sessions):
+        # The pages share one core here (a person has a device of their own): all but the first drawn small.
+        size = {"width": 900, "height": 700} if number == 0 else {"width": 360, "height": 280}
+        page = chromium.new_page(viewport=size)
         page.goto(url)
         pages.append(page)
-    for page in pages:
-        wait_phase(page, "waiting")
-    for page in pages:
-        page.keyboard.press("Space")
-    for page in pages:
-        wait_phase(page, "playing", timeout=30)
-    turn, shot = 0, screenshot is None
-    while any(page.evaluate("window.coplay.phase") == "playing" for page in pages):
-        key = KEYS[turn % len(KEYS)]
+    shot = screenshot is None
+    for _ in range(trials):
         for page in pages:
-            page.keyboard.down(key)
-        time.sleep(HOLD_S)
+            wait_phase(page, "waiting", timeout=90)
         for page in pages:
-            page.keyboard.up(key)
-        if not shot and turn == 2:
-            pages[0].screenshot(path=str(screenshot))
-            shot = True
-        turn += 1
+            page.keyboard.press("Space")
+        for page in pages:  # a slow browser may find a page's short trial over already
+            wait_phase(page, "playing", "waiting", "done", timeout=90)
+        turn = 0
+        while any(page.evaluate("window.coplay.phase") == "playing" for page in pages):
+            key = KEYS[turn % len(KEYS)]
+            for page in pages:
+                page.keyboard.down(key)
+            time.sleep(HOLD_S)
+            for page in pages:
+                page.keyboard.up(key)
+            if not shot and turn == 2:
+                pages[0].screenshot(path=str(screenshot))
+                shot = True
+            turn += 1
     for page in pages:
-        wait_phase(page, "done", "waiting", timeout=30)
+        wait_phase(page, "done", timeout=60)
         page.close()
+
+
+def measure(playwright, sessions: int, trials: int, frames: int, cpu: int | None, screenshot: Path | None) -> dict:
+    """One server, ``sessions`` pages of one browser, ``trials`` trials each: the figures of their recordings."""
+    chromium = playwright.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
+    try:
+        with tempfile.TemporaryDirectory() as scratch:
+            out = Path(scratch)
+            with Server(out, "--partner", "scripted:expert", "--trials", str(trials), "--max-frames", str(frames),
+                        "--max-sessions", str(max(sessions, 1)), cpu=cpu) as server:  # fmt: skip
+                play(chromium, server.url, sessions, trials, screenshot)
+            return {"sessions": sessions, "trials_each": trials, **figures(out)}
+    finally:
+        chromium.close()
 
 
 def figures(out: Path) -> dict[str, object]:
@@ -109,41 +130,45 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sessions", default="1,2,4,8,12,16", help="numbers of concurrent sessions to try")
     parser.add_argument("--frames", type=int, default=50, help="frames per trial (default %(default)s: 10 s)")
-    parser.add_argument("--screenshot", type=Path, help="save a screenshot of the first page mid-trial")
+    parser.add_argument("--latency-trials", type=int, default=4, help="trials of the latency run (default %(default)s)")
+    parser.add_argument("--screenshot", type=Path, help="save a screenshot of the page mid-trial")
     args = parser.parse_args()
     counts = [int(k) for k in args.sessions.split(",")]
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     server_cpu = cores[0] if len(cores) >= 2 and shutil.which("taskset") else None
-    if server_cpu is not None:
-        os.sched_setaffinity(0, set(cores[1:]))  # this process and the browser it starts: off the server's core
     from playwright.sync_api import sync_playwright
 
-    results = []
     with sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
+        # Latency: one person, nothing pinned (the server and the browser share the machine as they would).
+        print("browser_latency: latency, 1 session", file=sys.stderr, flush=True)
+        latency = measure(playwright, 1, args.latency_trials, args.frames, None, args.screenshot)
+    # Capacity: the server alone on one core; this process, Playwright's driver and the browser (started anew, so
+    # that they inherit it) on the other.
+    if server_cpu is not None:
+        os.sched_setaffinity(0, set(cores[1:]))
+    with sync_playwright() as playwright:
+        capacity = []
         for k in counts:
-            with tempfile.TemporaryDirectory() as scratch:
-                out = Path(scratch)
-                with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(args.frames),
-                            "--max-sessions", str(max(counts)), cpu=server_cpu) as server:  # fmt: skip
-                    play(chromium, server.url, k, args.screenshot if k == counts[0] else None)
-                results.append({"sessions": k, **figures(out)})
-        chromium.close()
-    reference = results[0]
-    for row in results:
-        for name in ("input_to_apply_beyond_quantisation_ms", "frame_lateness_ms"):
-            row[f"{name}_p99_ratio_to_{reference['sessions']}_session"] = row[name]["p99"] / reference[name]["p99"]
-    clean = [row["sessions"] for row in results if row["late_frames"] == 0]
+            print(f"browser_latency: capacity, {k} session(s)", file=sys.stderr, flush=True)
+            capacity.append(measure(playwright, k, 1, args.frames, server_cpu, None))
+    reference = capacity[0]
+    for row in capacity:
+        ratio = row["frame_lateness_ms"]["p99"] / reference["frame_lateness_ms"]["p99"]
+        row[f"frame_lateness_p99_ratio_to_{reference['sessions']}_session"] = ratio
+    held = 0
+    for row in capacity:  # the most sessions that, and every smaller count tried, had no late frame
+        if row["late_frames"]:
+            break
+        held = row["sessions"]
     print(json.dumps({
         "benchmark": "browser_latency",
-        "server_core": server_cpu,
         "late_frame_ms": LATE_FRAME_MS,
         "frames_per_trial": args.frames,
-        "results": results,
-        "sessions_without_late_frames": max(clean) if clean else 0,
+        "latency": latency,
+        "capacity": {"server_core": server_cpu, "runs": capacity, "sessions_without_late_frames": held},
         "targets": {"input_to_apply_beyond_quantisation_p99_ms": 20, "frame_lateness_p99_ms": 5,
                     "sessions_on_one_core_without_late_frames": 8},
-        "reference": f"{reference['sessions']} session(s), same command",
+        "reference": f"capacity runs against {reference['sessions']} session(s), same command",
         "machine": machine(),
     }, indent=1))  # fmt: skip
 

@@ -38,6 +38,7 @@ class InputInfo(TypedDict, total=False):
     applied: float  # when this frame took it
     held: bool  # no new input arrived since the last frame: the last intent stood
     seq: int  # the input's number on its link
+    clock_offset: float  # s: the page's clock less this machine's, as measured by pings (event_time is corrected)
 
 
 class StepInfo(TypedDict, total=False):

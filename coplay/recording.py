@@ -76,7 +76,7 @@ COLUMNS = SCHEMA.names
 # The rows of a trial summary's "frame_timing" (a real-time frame) and "frame_inputs" (per seat, a live person's
 # input: coplay.partner.InputInfo; times in s since the epoch, None where the page had sent nothing yet).
 TIMING_COLUMNS = ("frame", "latency_ms", "late_ms")
-INPUT_COLUMNS = ("frame", "device", "event_time", "arrival", "applied", "held", "seq")
+INPUT_COLUMNS = ("frame", "device", "event_time", "arrival", "applied", "held", "seq", "clock_offset")
 
 # What every trial file's summary must say.
 _SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")

@@ -62,7 +62,7 @@ class BrowserHuman(PartnerBase):
         info: InputInfo = {"applied": applied, "held": not fresh}
         if intent is not None:
             info = {"device": intent.device, "event_time": intent.event_time, "arrival": intent.arrival,
-                    "seq": intent.seq, **info}  # fmt: skip
+                    "seq": intent.seq, "clock_offset": intent.offset, **info}  # fmt: skip
         self._info = {"intent": None if intent is None else angle, "input": info}
         if self.on_input is not None:
             self.on_input(info)

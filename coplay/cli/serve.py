@@ -16,6 +16,7 @@ from coplay.env import SEATS
 from coplay.errors import ConfigError
 
 PARTICIPANT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+SWITCH_INTERVAL = 5e-4  # s: how long a thread may hold the interpreter while another waits (Python's default 5 ms)
 
 
 def add_parser(commands: Any) -> None:
@@ -125,7 +126,7 @@ def _check_plan(options: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from coplay.web.server import bind, is_loopback, make_app, serve
-    from coplay.web.sessions import SessionHub
+    from coplay.web.sessions import SessionHub, warm_up
 
     options = _options(args)
     _check_plan(options)
@@ -143,10 +144,14 @@ def run(args: argparse.Namespace) -> int:
         sock = bind(args.host, args.port)
     except OSError as error:
         raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
+    warm_up(options)
     hub = SessionHub(options, resume=args.resume)
     # Partners and torch are loaded: collect once and freeze, so that no full collection over them stalls a frame.
     gc.collect()
     gc.freeze()
+    # A session's thread waking for its frame waits for the interpreter until the thread holding it yields, by
+    # default after 5 ms (a late frame); the web server's loop and the other sessions yield far sooner this way.
+    sys.setswitchinterval(SWITCH_INTERVAL)
     port = sock.getsockname()[1]
     shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
     shown = f"[{shown}]" if ":" in shown else shown

@@ -28,6 +28,7 @@ class Intent:
     event_time: float  # when the page took it, in our clock (the page's clock less its measured offset)
     arrival: float  # when it arrived here
     seq: int  # its number on this link, from 1
+    offset: float  # s: the page's clock less ours, as measured when it arrived (event_time is corrected by it)
 
 
 class RateLimit:
@@ -87,7 +88,7 @@ class SeatLink:
         arrival = self.clock()
         with self._lock:
             self._seq += 1
-            self._intent = Intent(angle, device, page_time_ms / 1e3 - self.offset, arrival, self._seq)
+            self._intent = Intent(angle, device, page_time_ms / 1e3 - self.offset, arrival, self._seq, self.offset)
             self.device = device
             return self._intent
 

@@ -241,6 +241,30 @@ class WebSession:
             self.thread.join(timeout)
 
 
+def warm_up(options: ServeOptions) -> None:
+    """Do once, before any session plays, what a session does first: a recorded trial (pyarrow's first Parquet write
+    takes some 0.4 s and holds the interpreter for up to 20 ms of it: a late frame in every other session), and
+    with a protocol an agent's checkpoint."""
+    import tempfile
+
+    from coplay.play import run_trials
+    from coplay.recording import Recorder
+    from partners.base import Zero
+
+    with tempfile.TemporaryDirectory(prefix="coplay-warm-up-") as scratch:
+        env = MazeEnv(options.config.replace(max_frames=3))
+        players = {"tilt_x": Zero(), "tilt_y": Zero()}
+        run_trials(env, players, 1, seed=0, recorder=Recorder(f"{scratch}/r", config=env.config, partners=players,
+                                                             durable=True))  # fmt: skip
+        if options.protocol:
+            from trainers.checkpoint import save_checkpoint
+            from trainers.config import SACConfig
+            from trainers.sac import SACTrainer
+
+            agent = SACTrainer(SACConfig.from_dict({"compile": False}), seat="tilt_x", maze=env.config)
+            save_checkpoint(f"{scratch}/agent.pt", agent)
+
+
 class SessionHub:
     """The server's sessions: new ones made from ``options``, and with ``resume`` the unfinished ones in ``out``."""
 
