@@ -64,6 +64,7 @@ nav:
   - Analysis:
       - Test-drive, cross-play, curves, report: analysis.md
       - The study: study.md
+  - The browser seat: serve.md
   - The lab:
       - UR10, OptiTrack and a live session: lab.md
       - Safety checks: lab-safety.md
@@ -85,3 +86,4 @@ nav:
       - trainers: api/trainers.md
       - coplay.analysis: api/analysis.md
       - coplay.hardware: api/hardware.md
+      - coplay.web and coplay.live: api/web.md

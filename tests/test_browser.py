@@ -76,6 +76,23 @@ def test_a_whole_trial_with_the_arrow_keys_next_to_the_scripted_expert(chromium,
     assert all(row["event_time"] <= row["arrival"] + 0.05 and row["arrival"] <= row["applied"] for row in inputs)
     assert [row["frame"] for row in trial.frame_timing()] == list(range(trial.entry["frames"]))
     assert sum(not row["held"] for row in inputs) >= trial.entry["frames"] - 1  # a new intent nearly every frame
+    # The recording is any other recording: a replay plays the person's intents again, a proxy clones them, the
+    # curves read it.
+    from coplay.cli import main
+    from coplay.config import MazeConfig
+    from coplay.env import MazeEnv
+    from coplay.play import run_trials
+    from partners import make_partner
+
+    config = MazeConfig(max_frames=25)
+    replay = make_partner(f"replay:{folder / 'recording'}", config, seat="tilt_y")
+    expert = make_partner("scripted:expert", config, seat="tilt_x")
+    (again,) = run_trials(MazeEnv(config), {"tilt_x": expert, "tilt_y": replay}, 1)
+    assert again.frames >= 1
+    assert main(["fit-proxy", str(folder / "recording"), "--seat", "tilt_y", "-o", str(tmp_path / "k1.proxy"),
+                 "--epochs", "2"]) == 0  # fmt: skip
+    assert make_partner(f"proxy:{tmp_path / 'k1.proxy'}", config, seat="tilt_y").name
+    assert main(["curves", f"K1={folder / 'recording'}", "--out", str(tmp_path / "curves"), "--block", "1"]) == 0
 
 
 def test_a_phone_tilt_stream_steers_the_seat(chromium, tmp_path):
@@ -216,3 +233,19 @@ def test_an_agent_learns_between_trials_in_the_browser_and_is_checkpointed_after
     rows = (folder / "trials.csv").read_text().splitlines()
     assert len(rows) == 3
     assert len(load(folder / "recording").trials) == 2
+    from coplay.cli import main
+
+    assert main(["report", str(out), "-o", str(tmp_path / "report.html")]) == 0  # the report reads the session
+    assert "browser-test" in (tmp_path / "report.html").read_text()
+
+
+def test_tls_serves_https_and_the_page_is_a_secure_context_for_the_phone_tilt(chromium, tmp_path):
+    with Server(tmp_path, "--tls", "--partner", "zero", "--trials", "1", *SHORT) as server:
+        assert server.url.startswith("https://")
+        context = chromium.new_context(ignore_https_errors=True)  # coplay's own self-signed certificate
+        page = context.new_page()
+        page.goto(server.url)
+        wait_phase(page, "waiting")
+        assert page.evaluate("window.isSecureContext") and page.url.startswith("https://")
+        context.close()
+    assert (tmp_path / "tls" / "cert.pem").exists() and (tmp_path / "tls" / "key.pem").stat().st_mode & 0o077 == 0
