@@ -12,6 +12,9 @@ LAZY = {
     "coplay.hardware": {"natnet", "rtde_control", "rtde_receive", "torch", "pandas", "matplotlib"},
     "coplay.analysis": {"torch", "pandas", "matplotlib", "trainers"},
     "partners": {"torch", "torchrl", "natnet", "trainers"},
+    "coplay.web": {"starlette", "uvicorn", "websockets", "cryptography", "segno", "torch", "pyarrow"},
+    # The web server loads no learner until a session asks for one (a fixed partner needs no torch).
+    "coplay.web.server": {"torch", "trainers", "uvicorn", "cryptography", "pandas", "matplotlib"},
 }
 
 

@@ -177,3 +177,33 @@ def test_a_rate_limit_allows_its_burst_then_its_rate():
     assert [limit.allow() for _ in range(7)] == [True] * 5 + [False] * 2
     now[0] = 0.35  # 3.5 tokens later
     assert [limit.allow() for _ in range(4)] == [True] * 3 + [False]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    text=st.one_of(
+        st.builds(lambda a, t: json.dumps({"type": "intent", "angle": a, "t": t, "device": "tilt"}), numbers, numbers),
+        st.text(max_size=200),
+    ),
+    angle=st.floats(-0.1, 0.1),
+)
+def test_whatever_a_page_sends_the_person_s_command_is_finite_and_within_one(text, angle):
+    import numpy as np
+
+    from partners.browser import BrowserHuman
+
+    link = SeatLink("tilt_y")
+    human = BrowserHuman(link)
+    human.reset("tilt_y")
+    try:
+        message = parse(text)
+    except MessageError:
+        message = None  # refused: it never reaches the link
+    if isinstance(message, IntentMessage):
+        link.put_intent(message.angle, message.device, message.page_time)
+    observation = np.zeros(8, dtype=np.float32)
+    observation[5] = angle  # phi, the seat's angle
+    action = human.act(observation)
+    assert action.shape == (1,) and np.isfinite(action[0]) and abs(float(action[0])) <= 1.0
+    info = human.step_info()
+    assert info["input"]["held"] is (message is None or not isinstance(message, IntentMessage))

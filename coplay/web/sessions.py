@@ -29,6 +29,7 @@ from coplay.errors import ConfigError
 from coplay.hardware.timing import DEFAULT_TIMING
 from coplay.live import PLAN_FILE, LivePlan, LiveSession
 from coplay.partner import InputInfo
+from coplay.recording import config_to_dict
 from coplay.web.link import SeatLink
 from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
 from coplay.web.paced_tray import PacedTray, Stopped
@@ -60,7 +61,7 @@ class ServeOptions:
         humans = {seat: f"browser-human:{self.participant}" for seat in self.humans}
         return LivePlan(participant=self.participant, humans=humans,
                         protocol=self.protocol, agent=self.agent, partner=self.partner, trials=self.trials,
-                        seed=self.seed, extra={"session": session})  # fmt: skip
+                        seed=self.seed, extra={"session": session, "maze": config_to_dict(self.config)})  # fmt: skip
 
 
 class WebSession:
@@ -279,6 +280,9 @@ class SessionHub:
                     plan = LivePlan.load(folder)
                     if plan.extra.get("session") != folder.name:
                         raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
+                    if plan.extra.get("maze") != config_to_dict(options.config):
+                        raise ConfigError(f"{folder}: this session was played on another maze; resume it with the "
+                                          "--preset and --max-frames it was started with")  # fmt: skip
                     self.sessions[folder.name] = WebSession(folder.name, plan, options, resume=True)
         for session in self.sessions.values():
             session.start()
