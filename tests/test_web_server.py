@@ -197,3 +197,19 @@ def test_a_non_loopback_bind_prints_a_token_and_refuses_requests_without_it(tmp_
         server.wait(20)
     # uvicorn shuts down gracefully, then lets the SIGTERM it caught end the process as SIGTERM does.
     assert server.returncode in (0, -15), server.stderr.read()
+
+
+def test_the_self_signed_certificate_is_kept_while_it_covers_the_host(tmp_path):
+    from cryptography import x509
+
+    from coplay.web.tls import self_signed
+
+    cert, key = self_signed(tmp_path, ["127.0.0.1"])
+    first = cert.read_bytes()
+    names = x509.load_pem_x509_certificate(first).extensions.get_extension_for_class(x509.SubjectAlternativeName)
+    assert "localhost" in {str(n) for n in names.value.get_values_for_type(x509.DNSName)}
+    assert key.stat().st_mode & 0o777 == 0o600
+    assert self_signed(tmp_path, ["127.0.0.1"])[0].read_bytes() == first  # a restart keeps it
+    assert self_signed(tmp_path, ["coplay.example"])[0].read_bytes() != first  # another host: a new one
+    cert.write_text("not a certificate")
+    assert b"BEGIN CERTIFICATE" in self_signed(tmp_path, ["127.0.0.1"])[0].read_bytes()

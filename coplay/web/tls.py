@@ -16,7 +16,32 @@ DAYS = 30
 
 
 def self_signed(folder: Path, hosts: list[str]) -> tuple[Path, Path]:
-    """Write ``cert.pem`` and ``key.pem`` (0600) into ``folder``, valid for ``hosts`` (names or IPs); their paths."""
+    """``cert.pem`` and ``key.pem`` (0600) in ``folder``, valid for ``hosts`` (names or IPs); their paths.
+
+    The pair already there is kept while it covers ``hosts`` for another day, so that a phone which accepted the
+    certificate once is not asked again each time the server restarts.
+    """
+    cert_path, key_path = folder / "cert.pem", folder / "key.pem"
+    if _still_good(cert_path, key_path, hosts):
+        return cert_path, key_path
+    return _make(folder, hosts)
+
+
+def _still_good(cert_path: Path, key_path: Path, hosts: list[str]) -> bool:
+    from cryptography import x509
+
+    try:
+        cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+        names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except (OSError, ValueError, x509.ExtensionNotFound):
+        return False
+    covered = {str(n) for n in names.get_values_for_type(x509.DNSName)}
+    covered |= {str(n) for n in names.get_values_for_type(x509.IPAddress)}
+    fresh = cert.not_valid_after_utc > datetime.datetime.now(datetime.UTC) + datetime.timedelta(days=1)
+    return key_path.exists() and fresh and set(hosts) <= covered
+
+
+def _make(folder: Path, hosts: list[str]) -> tuple[Path, Path]:
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
