@@ -125,8 +125,6 @@ class LiveSession:
         if not resume and started:
             raise OutputExistsError(f"{self.out} holds a session: continue it with --resume, or choose another --out")
         self.out.mkdir(parents=True, exist_ok=True)
-        if not resume:
-            self.plan.save(self.out)
         if self.plan.protocol:
             return self._protocol_run(resume)
         return self._trials(resume)
@@ -148,6 +146,10 @@ class LiveSession:
             run = ProtocolRun(protocol, {**self.humans, **self._agent(protocol)}, env=self.env, seed=self.plan.seed,
                               out=self.out, partner_specs=self.plan.humans, progress=self.progress,
                               on_rest=self.on_rest, **hooks)  # fmt: skip
+            # Written once everything has loaded, and checkpointed before the first trial: a session stopped from
+            # here on is resumed, and a bad agent or protocol leaves no folder that looks like a session.
+            self.plan.save(self.out)
+            run.checkpoint()
         self.seats = dict(run.seats)
         run.recorder = self._recorder(resume)
         if resume:  # what the checkpoint had not seen is played again; what was recorded of it stays
@@ -186,6 +188,8 @@ class LiveSession:
         if plan.other_seat is not None:
             seats[plan.other_seat] = make_partner(plan.partner or "", self.env.config, seat=plan.other_seat)
         self.seats = seats
+        if not resume:
+            self.plan.save(self.out)  # once the partner has loaded: a bad one leaves no folder like a session
         recorder = self._recorder(resume)
         if resume:  # the trials recorded complete stand; the first one missing is played next
             from coplay.recording import load

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
+
+# pyplot's figures live in one registry that is not thread-safe: threads that draw (browser sessions that end at
+# the same time) take turns under this lock.
+FIGURE_LOCK = threading.RLock()
 
 
 def pyplot() -> Any:

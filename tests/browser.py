@@ -89,6 +89,6 @@ def wait_phase(page, *phases: str, timeout: float = 60) -> str:
 
 
 def session_folder(page_url: str, out: Path) -> Path:
-    match = re.search(r"/s/([0-9a-f]{6})", page_url)
+    match = re.search(r"/s/([0-9a-f]{12})", page_url)
     assert match, page_url
     return out / match.group(1)

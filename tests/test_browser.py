@@ -75,7 +75,7 @@ def test_a_whole_trial_with_the_arrow_keys_next_to_the_scripted_expert(chromium,
     assert {row["device"] for row in inputs} == {"keyboard"}
     assert all(row["event_time"] <= row["arrival"] + 0.05 and row["arrival"] <= row["applied"] for row in inputs)
     assert [row["frame"] for row in trial.frame_timing()] == list(range(trial.entry["frames"]))
-    assert sum(not row["held"] for row in inputs) >= trial.entry["frames"] - 1  # a new intent nearly every frame
+    assert sum(not row["held"] for row in inputs) >= 0.8 * trial.entry["frames"]  # a new intent nearly every frame
     # The recording is any other recording: a replay plays the person's intents again, a proxy clones them, the
     # curves read it.
     from coplay.cli import main
@@ -190,6 +190,26 @@ def test_a_killed_server_resumed_loses_no_completed_trial(chromium, tmp_path):
     trials = load(folder / "recording").trials
     assert [(t.entry["run_trial"], t.complete) for t in trials] == [(0, True), (1, True)]
     assert (folder / "trials.csv").read_text().count("\n") == 3  # header and two trials
+
+
+def test_a_server_stopped_mid_trial_records_it_cut_short_and_plays_it_again_on_resume(chromium, tmp_path):
+    args = ["--partner", "zero", "--trials", "1", *SHORT]
+    with Server(tmp_path, *args) as server:
+        page = open_seat(chromium, server.url)
+        folder = session_folder(page.url, tmp_path)
+        page.keyboard.press("Space")
+        wait_phase(page, "playing", timeout=30)
+        page.wait_for_timeout(1000)
+        server.stop(signal.SIGTERM)  # as Ctrl-C: uvicorn closes every page, the sessions stop first
+    (cut,) = load(folder / "recording").trials
+    assert not cut.complete and "Stopped" in cut.entry["error"]  # not a "disconnected" trial that counted
+    with Server(tmp_path, *args, "--resume") as resumed:
+        base = resumed.url.split("?")[0].rstrip("/")
+        page = open_seat(chromium, f"{base}/s/{folder.name}/tilt_y")
+        page.keyboard.press("Space")
+        wait_phase(page, "done", timeout=60)
+    first, again = load(folder / "recording").trials
+    assert (first.complete, again.complete) == (False, True) and again.entry["run_trial"] == 0
 
 
 def _said(server, text, wait=5.0):

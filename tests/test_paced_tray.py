@@ -44,7 +44,7 @@ def test_a_paced_trial_is_the_simulated_trial_and_keeps_real_time(tmp_path):
     stamps = np.array([p[1] for p in states]).reshape(8, 10)
     # 20 ms apart within a frame; frames on the clock's deadlines (a late frame would restart it later, not sooner)
     assert np.diff(stamps, axis=1) == pytest.approx(np.full((8, 9), 0.02), abs=1e-6)
-    assert np.all(np.diff(stamps[:, 0]) >= 0.2 - 1e-6)
+    assert np.all(np.diff(stamps[:, 0]) >= 0.2 - 1e-4)  # two clocks read one after the other: 0.1 ms of slack
     lead = [sent - stamp for sent, stamp, _, _ in states]
     assert min(lead) > -1e-3  # never shown before its time
     trial = load(tmp_path / "r").trials[0]

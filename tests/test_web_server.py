@@ -1,5 +1,6 @@
 """coplay serve's web app in-process (Starlette's TestClient): sessions, the token, static files, bad messages."""
 
+import contextlib
 import json
 import re
 import subprocess
@@ -29,7 +30,7 @@ def hub(tmp_path):
 def new_session(client, query=""):
     response = client.get("/" + query, follow_redirects=False)
     assert response.status_code == 303, response.text
-    match = re.fullmatch(r"/s/([0-9a-f]{6})/tilt_y(\?token=\w+)?", response.headers["location"])
+    match = re.fullmatch(r"/s/([0-9a-f]{12})/tilt_y(\?token=\w+)?", response.headers["location"])
     assert match, response.headers["location"]
     return match.group(1), response.headers["location"]
 
@@ -66,10 +67,10 @@ def test_a_visit_makes_a_session_whose_page_and_channel_work(hub):
 def test_unknown_sessions_and_seats_are_refused(hub):
     with TestClient(make_app(hub)) as client:
         sid, _ = new_session(client)
-        assert client.get("/s/abcdef/tilt_y").status_code == 404
+        assert client.get("/s/abcdef012345/tilt_y").status_code == 404
         assert client.get(f"/s/{sid}/tilt_x").status_code == 404  # the partner's seat is not a person's
         assert client.get("/s/../../etc/tilt_y").status_code == 404
-        for path in ("/ws/abcdef/tilt_y", f"/ws/{sid}/tilt_x", f"/ws/{sid}/robot"):
+        for path in ("/ws/abcdef012345/tilt_y", f"/ws/{sid}/tilt_x", f"/ws/{sid}/robot"):
             with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect(path) as ws:
                 ws.receive_json()
             assert closed.value.code == CLOSE_UNKNOWN
@@ -153,11 +154,13 @@ def test_too_frequent_messages_are_dropped(hub):
         sid, _ = new_session(client)
         link = hub.get(sid).links["tilt_y"]
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
-            for k in range(120):  # at once: beyond the burst of 50
+            for k in range(400):  # at once: beyond the burst of 50 and two seconds of the rate
                 ws.send_text(json.dumps({"type": "intent", "angle": k / 1000, "t": NOW_MS, "device": "mouse"}))
             assert receive_until(ws, "error")["error"] == "too_frequent"
+            ws.send_text('{"type": "ready"}')
+            assert receive_until(ws, "phase")  # still open: dropped messages are not refusals that close a page
         intent, _ = link.take()
-        assert intent is not None and intent.seq < 120  # some were dropped
+        assert intent is not None and intent.seq < 400  # some were dropped
 
 
 def test_a_second_page_on_a_seat_takes_it_over_and_the_first_is_told(hub):
@@ -167,10 +170,13 @@ def test_a_second_page_on_a_seat_takes_it_over_and_the_first_is_told(hub):
             first.receive_json()
             with client.websocket_connect(f"/ws/{sid}/tilt_y") as second:
                 assert second.receive_json()["type"] == "welcome"
+                with contextlib.suppress(Exception):  # the replaced page's word no longer counts
+                    first.send_text(json.dumps({"type": "intent", "angle": 0.5, "t": NOW_MS, "device": "tilt"}))
                 with pytest.raises(WebSocketDisconnect) as closed:
                     receive_until(first, "never", limit=10_000)
                 assert closed.value.code == 4409
-                assert hub.get(sid).links["tilt_y"].connected
+                link = hub.get(sid).links["tilt_y"]
+                assert link.connected and link.take() == (None, False)
 
 
 def test_a_non_loopback_bind_prints_a_token_and_refuses_requests_without_it(tmp_path):
@@ -213,3 +219,31 @@ def test_the_self_signed_certificate_is_kept_while_it_covers_the_host(tmp_path):
     assert self_signed(tmp_path, ["coplay.example"])[0].read_bytes() != first  # another host: a new one
     cert.write_text("not a certificate")
     assert b"BEGIN CERTIFICATE" in self_signed(tmp_path, ["127.0.0.1"])[0].read_bytes()
+
+
+def test_a_page_that_goes_during_the_countdown_is_waited_for_and_no_trial_is_played_without_it(hub):
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            ws.send_text('{"type": "ready"}')
+            while receive_until(ws, "phase")["phase"] != "countdown":
+                pass
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            # The countdown runs out and the session goes back to waiting for this page, instead of playing.
+            phase = "countdown"
+            while phase == "countdown":
+                phase = receive_until(ws, "phase")["phase"]
+            assert phase == "waiting"
+        assert not list((hub.options.out / sid).glob("recording/trial_*.parquet"))
+
+
+def test_a_resumed_session_records_where_it_recorded_before(tmp_path):
+    from coplay.web.sessions import WebSession
+
+    options = ServeOptions(humans=("tilt_y",), config=MazeConfig(max_frames=5), out=tmp_path / "out", partner="zero",
+                           record=tmp_path / "recordings")  # fmt: skip
+    plan = options.plan("0123456789ab")
+    assert plan.extra["record"] == str((tmp_path / "recordings" / "0123456789ab").resolve())
+    plain = ServeOptions(humans=("tilt_y",), config=MazeConfig(max_frames=5), out=tmp_path / "out", partner="zero")
+    again = WebSession("0123456789ab", plan, plain, resume=True)
+    assert again.live.record == tmp_path / "recordings" / "0123456789ab"

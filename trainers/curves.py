@@ -44,6 +44,13 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     A run without tests (co-learning) gets the blocks alone. None, and nothing
     written, when the run had neither tests nor training trials.
     """
+    from coplay.plotting import FIGURE_LOCK
+
+    with FIGURE_LOCK:
+        return _plot_learning_curve(history, path, title=title)
+
+
+def _plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, title: str) -> Path | None:
     points, blocks = curve_points(history), block_success(history)
     if not points and not blocks:
         return None

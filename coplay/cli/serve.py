@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
         segno.make(url).terminal(out=sys.stderr, compact=True)
     print(f"coplay serve: open {url}", flush=True)
     try:
-        serve(make_app(hub, token=token), sock, certfile=certfile, keyfile=keyfile)
+        serve(make_app(hub, token=token), sock, certfile=certfile, keyfile=keyfile, on_exit=hub.stopping)
     except KeyboardInterrupt:  # uvicorn has shut down and stopped the sessions; it raises the Ctrl-C it caught
         print("coplay serve: stopped (resume the unfinished sessions with --resume)", file=sys.stderr)
     finally:

@@ -23,7 +23,7 @@ import logging
 import secrets
 import socket
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from importlib import resources
 from typing import Any
 from urllib.parse import parse_qs
@@ -160,7 +160,10 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
     pings: dict[int, float] = {}
 
     def put(message: dict[str, Any] | None) -> None:
-        if queue.full() and message is not None:
+        if message is None:  # replaced: nothing queued for this page matters any more, and the close must get in
+            while not queue.empty():
+                queue.get_nowait()
+        elif queue.full():
             return  # a page that cannot keep up misses states; the game does not wait for it
         queue.put_nowait(message)
 
@@ -199,14 +202,18 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
     try:
         while True:
             event = await websocket.receive()
-            if event["type"] == "websocket.disconnect":
-                break
+            if event["type"] == "websocket.disconnect" or link.connection != connection:
+                break  # gone, or replaced by another page: this one steers nothing from now on
             text = event.get("text")
+            if not limit.allow():
+                # Dropped, not refused: a burst after a network stall is no misbehaviour worth closing a page over.
+                if time.monotonic() - last_error > 1.0:
+                    last_error = time.monotonic()
+                    put({"type": "error", "error": "too_frequent", "detail": f"at most {MESSAGES_PER_S:g} a second"})
+                continue
             try:
                 if text is None:
                     raise MessageError("bad_message", "messages are JSON text frames, not binary")
-                if not limit.allow():
-                    raise MessageError("too_frequent", f"at most {MESSAGES_PER_S:g} messages a second")
                 message = parse(text)
             except MessageError as error:
                 refused += 1
@@ -246,10 +253,28 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def serve(app: ASGIApp, sock: socket.socket, *, certfile: str | None = None, keyfile: str | None = None) -> None:
-    """Serve ``app`` on ``sock`` until Ctrl-C or SIGTERM (uvicorn; WebSockets by the ``websockets`` library)."""
+def serve(
+    app: ASGIApp,
+    sock: socket.socket,
+    *,
+    certfile: str | None = None,
+    keyfile: str | None = None,
+    on_exit: Callable[[], None] | None = None,
+) -> None:
+    """Serve ``app`` on ``sock`` until Ctrl-C or SIGTERM (uvicorn; WebSockets by the ``websockets`` library).
+
+    ``on_exit()`` runs as soon as the signal arrives, before uvicorn closes any connection: the sessions must
+    know they are stopping before their pages seem to go away, or a trial cut short would pass for a
+    ``disconnected`` one that ended.
+    """
     import uvicorn
+
+    class Server(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            if on_exit is not None:
+                on_exit()
+            super().handle_exit(sig, frame)
 
     config = uvicorn.Config(app, ws="websockets-sansio", ws_max_size=4096, log_level="warning", lifespan="on",
                             ssl_certfile=certfile, ssl_keyfile=keyfile, timeout_graceful_shutdown=3)  # fmt: skip
-    uvicorn.Server(config).run(sockets=[sock])
+    Server(config).run(sockets=[sock])

@@ -35,7 +35,8 @@ from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
 from coplay.web.paced_tray import PacedTray, Stopped
 
 log = logging.getLogger("coplay.web")
-SESSION_ID = re.compile(r"^[0-9a-f]{6}$")
+SESSION_ID = re.compile(r"^[0-9a-f]{12}$")  # 48 random bits: a session's URL is not guessed from another's
+IDLE_S = 600.0  # s: a session with no page for this long is put away (its folder stays, resumable)
 LATE_FRAME_MS = 5.0  # a frame that ends this much after its deadline counts as late
 READY_POLL = 0.05  # s: how often a waiting session looks at its pages
 
@@ -59,9 +60,11 @@ class ServeOptions:
 
     def plan(self, session: str) -> LivePlan:
         humans = {seat: f"browser-human:{self.participant}" for seat in self.humans}
+        record = None if self.record is None else str((self.record / session).resolve())
         return LivePlan(participant=self.participant, humans=humans,
                         protocol=self.protocol, agent=self.agent, partner=self.partner, trials=self.trials,
-                        seed=self.seed, extra={"session": session, "maze": config_to_dict(self.config)})  # fmt: skip
+                        seed=self.seed, extra={"session": session, "maze": config_to_dict(self.config),
+                                               "record": record})  # fmt: skip
 
 
 class WebSession:
@@ -78,7 +81,8 @@ class WebSession:
         self.env = MazeEnv(backend=self.tray)
         self.humans = {seat: BrowserHuman(link, k_p=options.k_p, config=options.config, name=plan.participant,
                                           on_input=self._frame_input) for seat, link in self.links.items()}  # fmt: skip
-        record = options.record / sid if options.record is not None else None
+        # Where it records is the plan's, so that a resumed session goes on recording in the same place.
+        record = plan.extra.get("record")
         self.live = LiveSession(plan, self.env, self.humans, self.out, record=record, on_rest=self._rest,
                                 on_trial_start=self._trial_start, on_trial_end=self._trial_end)  # fmt: skip
         self.trial = 0
@@ -90,6 +94,7 @@ class WebSession:
         self.error: str | None = None
         self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
         self._wake = threading.Event()
+        self._seen = time.monotonic()
         self._connections: dict[str, int] = {}  # each seat's page connection when the trial in progress started
         self.thread = threading.Thread(target=self._run, name=f"coplay-session-{sid}", daemon=True)
 
@@ -168,15 +173,20 @@ class WebSession:
     def _trial_start(self, trial: int) -> None:
         self.trial = trial
         shown = trial + 1
-        self._wait_for_people("waiting", f"Press Space (or tap Start) for trial {shown}")
         gap = DEFAULT_TIMING.cue_gap
-        for seat in self.links:
-            self._set_phase(seat, "countdown", f"Trial {shown}: get ready")
-        self._broadcast({"type": "cue", "kind": "countdown", "beeps": 3, "gap": gap})
-        if self.stop.wait(3 * gap):  # three beeps a gap apart, then the trial: as the lab's cue
-            raise Stopped("the server is stopping")
+        while True:
+            self._wait_for_people("waiting", f"Press Space (or tap Start) for trial {shown}")
+            # The pages that asked for the trial are the ones that play it: one that goes or comes back from
+            # here on ends it as disconnected.
+            self._connections = {seat: link.connection for seat, link in self.links.items()}
+            for seat in self.links:
+                self._set_phase(seat, "countdown", f"Trial {shown}: get ready")
+            self._broadcast({"type": "cue", "kind": "countdown", "beeps": 3, "gap": gap})
+            if self.stop.wait(3 * gap):  # three beeps a gap apart, then the trial: as the lab's cue
+                raise Stopped("the server is stopping")
+            if self._fault() is None:
+                break  # a page that went during the countdown is waited for again: no trial is played without it
         self._latencies.clear()
-        self._connections = {seat: link.connection for seat, link in self.links.items()}
         for seat in self.links:
             self._set_phase(seat, "playing", f"Trial {shown}")
 
@@ -231,6 +241,19 @@ class WebSession:
         for seat in self.links:
             self._set_phase(seat, "done", message)
 
+    @property
+    def idle(self) -> float:
+        """Seconds since a page was last connected to this session (0 while one is)."""
+        if any(link.connected for link in self.links.values()):
+            self._seen = time.monotonic()
+        return time.monotonic() - self._seen
+
+    @property
+    def played(self) -> bool:
+        """Whether any trial of it is recorded (a session nobody started is not worth resuming)."""
+        folder = Path(self.plan.extra.get("record") or self.out / "recording")
+        return folder.is_dir() and any(folder.glob("trial_*.parquet"))
+
     def poke(self) -> None:
         """A page connected or asked to go on: look now rather than at the next poll."""
         self._wake.set()
@@ -258,7 +281,10 @@ def warm_up(options: ServeOptions) -> None:
         run_trials(env, players, 1, seed=0, recorder=Recorder(f"{scratch}/r", config=env.config, partners=players,
                                                              durable=True))  # fmt: skip
         if options.protocol:
+            from coplay.plotting import pyplot
             from trainers.checkpoint import save_checkpoint
+
+            pyplot()  # matplotlib's first import takes 0.8 s: the learning curve a protocol run draws at its end
             from trainers.config import SACConfig
             from trainers.sac import SACTrainer
 
@@ -280,10 +306,13 @@ class SessionHub:
                     plan = LivePlan.load(folder)
                     if plan.extra.get("session") != folder.name:
                         raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
+                    session = WebSession(folder.name, plan, options, resume=True)
+                    if not session.played:
+                        continue  # opened and never started (a link preview, a reload of /): nothing to go on with
                     if plan.extra.get("maze") != config_to_dict(options.config):
                         raise ConfigError(f"{folder}: this session was played on another maze; resume it with the "
                                           "--preset and --max-frames it was started with")  # fmt: skip
-                    self.sessions[folder.name] = WebSession(folder.name, plan, options, resume=True)
+                    self.sessions[folder.name] = session
         for session in self.sessions.values():
             session.start()
 
@@ -293,14 +322,29 @@ class SessionHub:
             playing = sum(not s.done for s in self.sessions.values())
             if playing >= self.options.max_sessions:
                 return None
-            sid = secrets.token_hex(3)
+            self._put_away_idle()
+            sid = secrets.token_hex(6)
             while sid in self.sessions or (self.options.out / sid).exists():
-                sid = secrets.token_hex(3)
+                sid = secrets.token_hex(6)
             session = WebSession(sid, self.options.plan(sid), self.options)
             self.sessions[sid] = session
         session.start()
         log.info("session %s started", sid)
         return session
+
+    def _put_away_idle(self) -> None:
+        """Stop the sessions no page has been at for ``IDLE_S`` (their folders stay, for --resume)."""
+        for sid, session in list(self.sessions.items()):
+            if session.done or session.idle > IDLE_S:
+                session.close()
+                del self.sessions[sid]
+                log.info("session %s put away (%s)", sid, "done" if session.done else "idle")
+
+    def stopping(self) -> None:
+        """The server is stopping: every session stops now, before any of its pages is seen to go."""
+        for session in list(self.sessions.values()):
+            session.stop.set()
+            session.poke()
 
     def get(self, sid: str) -> WebSession | None:
         return self.sessions.get(sid) if SESSION_ID.match(sid) else None
