@@ -48,6 +48,8 @@ class Server:
         if cpu is not None:
             command = ["taskset", "-c", str(cpu), *command]
         self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.log = (out / "serve.stderr").open("a")  # what the server said, for a failure's post-mortem
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
         self.stderr: list[str] = []
@@ -65,6 +67,8 @@ class Server:
     def _read_stderr(self) -> None:
         for line in self.process.stderr:
             self.stderr.append(line)
+            self.log.write(line)
+            self.log.flush()
 
     def stop(self, sig: int = signal.SIGTERM) -> int:
         if self.process.poll() is None:

@@ -17,8 +17,9 @@ pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 SHORT = ["--max-frames", "25"]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def chromium():
+    # A browser of each test's own: pages left from earlier tests would go on drawing at 60 frames a second.
     with browser() as chromium:
         yield chromium
 

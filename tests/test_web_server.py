@@ -154,13 +154,17 @@ def test_too_frequent_messages_are_dropped(hub):
         sid, _ = new_session(client)
         link = hub.get(sid).links["tilt_y"]
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
-            for k in range(400):  # at once: beyond the burst of 50 and two seconds of the rate
+            for k in range(1000):  # at once: beyond the burst of 200 and several seconds of the rate
                 ws.send_text(json.dumps({"type": "intent", "angle": k / 1000, "t": NOW_MS, "device": "mouse"}))
-            assert receive_until(ws, "error")["error"] == "too_frequent"
-            ws.send_text('{"type": "ready"}')
-            assert receive_until(ws, "phase")  # still open: dropped messages are not refusals that close a page
+            ws.send_text('{"type": "ready"}')  # never dropped: only intents are limited
+            assert receive_until(ws, "error", limit=5000)["error"] == "too_frequent"
+            deadline = time.monotonic() + 60
+            while hub.get(sid).phases["tilt_y"]["phase"] == "waiting" and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert hub.get(sid).phases["tilt_y"]["phase"] in ("countdown", "playing")  # the ready got through
+            assert receive_until(ws, "ping", limit=5000)  # still open: dropped intents do not close a page
         intent, _ = link.take()
-        assert intent is not None and intent.seq < 400  # some were dropped
+        assert intent is not None and intent.seq < 1000  # some were dropped
 
 
 def test_a_second_page_on_a_seat_takes_it_over_and_the_first_is_told(hub):

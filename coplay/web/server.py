@@ -41,7 +41,9 @@ from coplay.web.messages import IntentMessage, MessageError, PongMessage, ReadyM
 from coplay.web.sessions import SessionHub, WebSession
 
 log = logging.getLogger("coplay.web")
-MESSAGES_PER_S, BURST = 200.0, 50.0  # a page sends at most 100 a second
+# Intents: a page sends at most 100 a second; a burst of 200 is what a 2 s stall of the network or of this
+# server's loop delivers at once.
+MESSAGES_PER_S, BURST = 200.0, 200.0
 MAX_REFUSED = 50  # refused messages before a connection is closed (1008)
 PING_INTERVAL = 1.0  # s: clock-offset pings
 QUEUE_SIZE = 256  # messages waiting for a slow page; beyond it states are dropped, not queued
@@ -205,12 +207,6 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
             if event["type"] == "websocket.disconnect" or link.connection != connection:
                 break  # gone, or replaced by another page: this one steers nothing from now on
             text = event.get("text")
-            if not limit.allow():
-                # Dropped, not refused: a burst after a network stall is no misbehaviour worth closing a page over.
-                if time.monotonic() - last_error > 1.0:
-                    last_error = time.monotonic()
-                    put({"type": "error", "error": "too_frequent", "detail": f"at most {MESSAGES_PER_S:g} a second"})
-                continue
             try:
                 if text is None:
                     raise MessageError("bad_message", "messages are JSON text frames, not binary")
@@ -226,6 +222,14 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                     put({"type": "error", "error": error.code, "detail": error.detail})
                 continue
             if isinstance(message, IntentMessage):
+                if not limit.allow():
+                    # Dropped, not refused: a burst after a stall is no misbehaviour worth closing a page over. Only
+                    # intents are limited: a ready or a pong is never lost to a burst of them.
+                    if time.monotonic() - last_error > 1.0:
+                        last_error = time.monotonic()
+                        detail = f"at most {MESSAGES_PER_S:g} intents a second"
+                        put({"type": "error", "error": "too_frequent", "detail": detail})
+                    continue
                 link.put_intent(message.angle, message.device, message.page_time)
             elif isinstance(message, ReadyMessage):
                 link.put_ready()
