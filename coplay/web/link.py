@@ -62,7 +62,6 @@ class SeatLink:
         self.ready = threading.Event()  # the person asked for the next trial
         self.offset = 0.0  # s: the page's clock minus ours, from the ping with the shortest round trip
         self.round_trip = float("inf")
-        self.device: str | None = None
 
     # -- the page's side (the server's event loop) ----------------------------------------------------------------
     def attach(self, sender: Sender) -> int:
@@ -89,7 +88,6 @@ class SeatLink:
         with self._lock:
             self._seq += 1
             self._intent = Intent(angle, device, page_time_ms / 1e3 - self.offset, arrival, self._seq, self.offset)
-            self.device = device
             return self._intent
 
     def put_ready(self) -> None:

@@ -91,7 +91,6 @@ class WebSession:
         self.status: dict[str, Any] | None = None
         self.last_state: dict[str, Any] | None = None
         self.done = False
-        self.error: str | None = None
         self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
         self._wake = threading.Event()
         self._seen = time.monotonic()
@@ -230,8 +229,8 @@ class WebSession:
             return
         except Exception as error:  # a bug or a bad file: the session ends, the server and other sessions go on
             log.exception("session %s ended with an error", self.id)
-            self.error = f"{type(error).__name__}: {error}"
-            print(f"coplay serve: session {self.id} stopped: {self.error}", file=sys.stderr, flush=True)
+            why = f"{type(error).__name__}: {error}"
+            print(f"coplay serve: session {self.id} stopped: {why}", file=sys.stderr, flush=True)
             message = "The session stopped (the operator can see why in the terminal)"
         else:
             wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
