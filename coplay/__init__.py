@@ -5,6 +5,7 @@ from coplay._version import __version__
 from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
 from coplay.env import SEATS, MazeEnv, parallel_env
 from coplay.single_seat import SingleSeatEnv
+from coplay.vector import VectorMazeEnv, vector_env
 
 __all__ = [
     "PRESETS",
@@ -13,7 +14,9 @@ __all__ = [
     "MazeEnv",
     "SingleSeatEnv",
     "TrayLimits",
+    "VectorMazeEnv",
     "__version__",
     "parallel_env",
     "preset",
+    "vector_env",
 ]

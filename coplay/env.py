@@ -23,7 +23,7 @@ from coplay.config import preset as named_preset
 from coplay.errors import ConfigError
 from coplay.physics.mjcf import angle_bound
 from coplay.physics.mujoco_tray import MujocoTray
-from coplay.physics.tray import STATE_NAMES, Tray
+from coplay.physics.tray import STATE_NAMES, FrameResult, Tray
 
 SEATS = ("tilt_x", "tilt_y")
 # No reachable ball speed comes near this (m/s): rolling the whole diagonal of a
@@ -167,14 +167,9 @@ class MazeEnv(ParallelEnv):
             unknown = sorted(set(actions) - set(SEATS), key=str)
             raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
 
-        cfg = self.config
-        top = cfg.limits.max_rate
-        result = self.tray.apply(theta_cmd * top, phi_cmd * top)
-        self._frame += 1
-        success = result.in_goal and result.fault is None
-        truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
-        reward = cfg.goal_reward if success else cfg.step_reward
-        self._obs = obs = np.array(result.state, dtype=np.float32)  # kept private: seats get copies
+        result, success, truncated = self._advance(theta_cmd, phi_cmd)
+        reward = self.config.goal_reward if success else self.config.step_reward
+        obs = self._obs
         info = self._info(success, truncated, (theta_clipped, phi_clipped), result.limited, result.applied)
         if result.fault is not None:
             info["truncation_reason"] = result.fault
@@ -195,6 +190,18 @@ class MazeEnv(ParallelEnv):
             {"tilt_x": info, "tilt_y": info.copy()},
         )
 
+    def _advance(self, theta_cmd: float, phi_cmd: float) -> tuple[FrameResult, bool, bool]:
+        """The rules of one control frame, for commands already checked and clipped to [-1, 1]:
+        the tray's result, success, truncated. ``coplay.vector`` steps its worlds through this too."""
+        cfg = self.config
+        top = cfg.limits.max_rate
+        result = self.tray.apply(theta_cmd * top, phi_cmd * top)
+        self._frame += 1
+        success = result.in_goal and result.fault is None
+        truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
+        self._obs = np.array(result.state, dtype=np.float32)  # kept private: seats get copies
+        return result, success, truncated
+
     def _info(
         self,
         success: bool,
@@ -206,7 +213,7 @@ class MazeEnv(ParallelEnv):
         frames = self._frame
         return {
             "frame": frames,
-            "score": self.config.max_frames - frames if success else 0,
+            "score": trial_score(self.config.max_frames, frames, success),
             "success": success,
             "start_corner": self._start_corner,
             "truncation_reason": "time_limit" if truncated else None,
@@ -250,6 +257,11 @@ class MazeEnv(ParallelEnv):
             self._renderer.close()
             self._renderer = None
         self.tray.close()
+
+
+def trial_score(max_frames: Any, frames: Any, success: Any) -> Any:
+    """The paper's score: max_frames minus the frames used on success, else 0 (ints, or int arrays for arrays)."""
+    return (max_frames - frames) * success
 
 
 def _action(actions: dict[str, Any], seat: str) -> tuple[float, bool]:

@@ -1,0 +1,242 @@
+"""VectorMazeEnv: N mazes as one batched PettingZoo-style parallel env (dict of seat -> arrays of N).
+
+``reset(seed=S)`` resets world i as ``MazeEnv.reset(seed=S + i)`` would, and
+``step`` takes ``{seat: (N, 1)}`` and returns the parallel API's five dicts with
+arrays of N. Infos are batched the way Gymnasium's vector envs batch them: each
+key an array of N beside a ``_key`` mask. A finished world is reset in the same
+step (Gymnasium's ``SAME_STEP`` autoreset): its last observation and info are
+kept in ``infos[seat]["final_obs"]`` and ``["final_info"]``, masked by
+``_final_obs`` and ``_final_info``. With ``autoreset=False`` a finished world
+waits for ``reset_worlds``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from coplay.config import MazeConfig
+from coplay.config import preset as named_preset
+from coplay.env import SEATS, MazeEnv, check_seat, trial_score
+from coplay.vector.worlds import FrameArrays, Worlds, check_actions
+
+Infos = dict[str, Any]
+
+
+class VectorMazeEnv:
+    """N copies of the maze stepped together. ``config``: one ``MazeConfig`` for all worlds, or one per world."""
+
+    metadata: dict[str, Any] = {"name": "coplay_maze_vector_v0", "autoreset_mode": "SameStep", "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: MazeConfig | Sequence[MazeConfig] | None = None,
+        *,
+        preset: str | None = None,
+        threads: int | None = None,
+        autoreset: bool = True,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if config is not None and preset is not None:
+            raise ValueError("give either config or preset, not both")
+        if isinstance(config, MazeConfig) or config is None:
+            configs = [config or (named_preset(preset) if preset is not None else MazeConfig())] * num_envs
+        else:
+            configs = list(config)
+            if len(configs) != num_envs or not all(isinstance(c, MazeConfig) for c in configs):
+                raise ValueError(f"config must be one MazeConfig or a sequence of {num_envs} (one per world)")
+        self.num_envs = num_envs
+        self.configs = configs
+        self.autoreset = autoreset
+        self.metadata = {**self.metadata, "autoreset_mode": "SameStep" if autoreset else "Disabled"}
+        self.possible_agents = list(SEATS)
+        self.agents: list[str] = []
+        self._worlds = Worlds(configs, threads=threads)
+        self.threads = self._worlds.threads
+        # The widest bounds of the worlds' spaces (they differ only where the worlds' physics do).
+        singles = [env.observation_space("tilt_x") for env in self._worlds.envs]
+        low = np.min([s.low for s in singles], axis=0)
+        high = np.max([s.high for s in singles], axis=0)
+        self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.single_action_space = self._worlds.envs[0].action_space("tilt_x")
+        self._observation_space = spaces.Box(
+            np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float32
+        )
+        self._action_space = spaces.Box(-1.0, 1.0, shape=(num_envs, 1), dtype=np.float32)
+        self._done = np.zeros(num_envs, dtype=bool)  # finished worlds waiting for reset_worlds (autoreset off)
+
+    @property
+    def envs(self) -> list[MazeEnv]:
+        """The worlds, each a ``MazeEnv`` (read them; stepping one alone would desynchronise it)."""
+        return self._worlds.envs
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        check_seat(agent)
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        check_seat(agent)
+        return self._action_space
+
+    # -- trials --------------------------------------------------------------------------------
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Infos]]:
+        """Start a trial in every world: world i as ``MazeEnv.reset(seed=seed + i, options=options)``."""
+        n = self.num_envs
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"seed must be an int or None, got {seed!r}")
+        seeds = [None] * n if seed is None else [int(seed) + i for i in range(n)]
+        self._worlds.reset(range(n), seeds, [options] * n)
+        self._done[:] = False
+        self.agents = list(SEATS)
+        out = self._worlds.out
+        clipped = np.zeros(n, dtype=bool)
+        info = self._infos(out, clipped, clipped)
+        return self._per_seat(out.obs), {seat: _copy(info) for seat in SEATS}
+
+    def reset_worlds(
+        self, worlds: Sequence[int] | np.ndarray, seeds: Sequence[int | None] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Start a new trial in some worlds only (a bool mask of N or indices); the observations of all worlds."""
+        index = np.asarray(worlds)
+        if index.dtype == bool:
+            if index.shape != (self.num_envs,):
+                raise ValueError(f"a mask of worlds has shape ({self.num_envs},), got {index.shape}")
+            index = np.flatnonzero(index)
+        chosen = [int(i) for i in index.reshape(-1)]
+        if any(not 0 <= i < self.num_envs for i in chosen):
+            raise ValueError(f"worlds must be in [0, {self.num_envs}), got {chosen}")
+        seeds = [None] * len(chosen) if seeds is None else list(seeds)
+        self._worlds.reset(chosen, seeds, [None] * len(chosen))
+        self._done[chosen] = False
+        self.agents = list(SEATS)
+        return self._per_seat(self._worlds.out.obs)
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Infos]
+    ]:
+        """One control frame in every world: ``{seat: (N, 1)}`` actions in [-1, 1] (outside is clipped)."""
+        if not self.agents:
+            raise RuntimeError("call reset() before step()")
+        if self._done.any():
+            waiting = np.flatnonzero(self._done).tolist()
+            raise RuntimeError(f"worlds {waiting} have finished their trials: reset_worlds() them first")
+        theta, phi, theta_clipped, phi_clipped = check_actions(actions, self.num_envs)
+        out = self._worlds.step(theta, phi)
+        success, truncated = out.success.copy(), out.truncated.copy()
+        reward = np.where(success, [c.goal_reward for c in self.configs], [c.step_reward for c in self.configs])
+        info = self._infos(out, theta_clipped, phi_clipped)
+        obs = out.obs.copy()
+        done = success | truncated
+        if done.any():
+            if self.autoreset:
+                info = self._autoreset(done, obs, info)
+            else:
+                self._done |= done
+        return (
+            self._per_seat(obs),
+            {seat: reward.copy() for seat in SEATS},
+            {seat: success.copy() for seat in SEATS},
+            {seat: truncated.copy() for seat in SEATS},
+            {seat: _copy(info) for seat in SEATS},
+        )
+
+    def _autoreset(self, done: np.ndarray, obs: np.ndarray, info: Infos) -> Infos:
+        """Reset the finished worlds now; their final observation and info go under final_obs and final_info."""
+        worlds = np.flatnonzero(done).tolist()
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in worlds:
+            final_obs[i] = obs[i].copy()
+        final_info = _masked(info, done)
+        self._worlds.reset(worlds, [None] * len(worlds), [None] * len(worlds))
+        out = self._worlds.out
+        obs[done] = out.obs[done]
+        fresh = self._infos(out, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool))
+        merged = _where(done, fresh, info)
+        merged.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info, _final_info=done.copy())
+        return merged
+
+    def _infos(self, out: FrameArrays, theta_clipped: np.ndarray, phi_clipped: np.ndarray) -> Infos:
+        n = self.num_envs
+        every = np.ones(n, dtype=bool)
+        max_frames = np.array([c.max_frames for c in self.configs])
+        truncated = out.truncated
+        reason = np.full(n, None, dtype=object)
+        reason[truncated] = "time_limit"
+        info: Infos = {
+            "frame": out.frame.copy(),
+            "score": trial_score(max_frames, out.frame, out.success),
+            "success": out.success.copy(),
+            "start_corner": out.start_corner.copy(),
+            "truncation_reason": reason,
+            "action_clipped": {"tilt_x": theta_clipped.copy(), "tilt_y": phi_clipped.copy()},
+            "rate_limited": {"tilt_x": out.limited[:, 0].copy(), "tilt_y": out.limited[:, 1].copy()},
+            "applied_rate": {"tilt_x": out.applied[:, 0].copy(), "tilt_y": out.applied[:, 1].copy()},
+        }
+        return _with_masks(info, every)
+
+    def _per_seat(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {seat: obs.copy() for seat in SEATS}
+
+    def state(self) -> np.ndarray:
+        """The global states, (N, 8) float32: what every seat observes."""
+        return np.stack([env.state() for env in self._worlds.envs])
+
+    def close(self) -> None:
+        self._worlds.close()
+        self.agents = []
+
+
+def _with_masks(info: Infos, mask: np.ndarray) -> Infos:
+    """Gymnasium's batched info: every key beside a ``_key`` mask of the worlds that have it."""
+    result: Infos = {}
+    for key, value in info.items():
+        result[key] = _with_masks(value, mask) if isinstance(value, dict) else value
+        result[f"_{key}"] = mask.copy()
+    return result
+
+
+def _masked(info: Infos, mask: np.ndarray) -> Infos:
+    """The info of the masked worlds only: the values kept, every ``_key`` mask set to ``mask``."""
+    return {
+        key: (_masked(value, mask) if isinstance(value, dict) else mask.copy() if key.startswith("_") else value.copy())
+        for key, value in info.items()
+    }
+
+
+def _where(mask: np.ndarray, chosen: Infos, other: Infos) -> Infos:
+    """Per world, ``chosen``'s value where ``mask`` is set, else ``other``'s (masks stay ``other``'s)."""
+    result: Infos = {}
+    for key, value in other.items():
+        if isinstance(value, dict):
+            result[key] = _where(mask, chosen[key], value)
+        elif key.startswith("_"):
+            result[key] = value
+        else:
+            result[key] = np.where(mask, chosen[key], value)
+    return result
+
+
+def _copy(info: Infos) -> Infos:
+    return {key: _copy(v) if isinstance(v, dict) else v.copy() for key, v in info.items()}
+
+
+def vector_env(
+    num_envs: int,
+    config: MazeConfig | Sequence[MazeConfig] | None = None,
+    *,
+    preset: str | None = None,
+    threads: int | None = None,
+    autoreset: bool = True,
+) -> VectorMazeEnv:
+    """N batched mazes: ``coplay.vector_env(64, preset="latency")``. See ``VectorMazeEnv``."""
+    return VectorMazeEnv(num_envs, config, preset=preset, threads=threads, autoreset=autoreset)

@@ -1,0 +1,167 @@
+"""Worlds: N simulated mazes stepped together, each a ``MazeEnv`` of its own, on a reused thread pool.
+
+Each world is a ``MazeEnv`` on a ``MujocoTray``, stepped through the env's own
+rules (``MazeEnv._advance``), so a world seeded like a ``MazeEnv`` plays the same
+trial bit for bit. MuJoCo's ``mj_step`` releases the GIL, so T threads, each
+owning a fixed slice of the worlds, step T slices at once.
+
+Why not ``mujoco.rollout``: a rollout starts every world from a state vector,
+and the states it can take and return (``mjSTATE_FULLPHYSICS``) leave out the
+solver's warm start, so each 200 ms frame would start its first physics step
+cold. The Newton solver then converges to a slightly different contact force,
+and the trajectories drift from ``MazeEnv``'s within a trial. Persistent
+``MjData`` per world keeps the warm start; ``benchmarks/vector_env.py``
+measures both.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.env import SEATS, MazeEnv
+
+
+@dataclass
+class FrameArrays:
+    """What one frame of all worlds produced; arrays of N, reused from frame to frame."""
+
+    obs: np.ndarray  # (N, 8) float32: the state at the frame's end (before any reset)
+    frame: np.ndarray  # (N,) int64: control frames of the trial so far
+    success: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool
+    applied: np.ndarray  # (N, 2) float64: the rates (rad/s) the tray carried out, theta then phi
+    limited: np.ndarray  # (N, 2) bool: the tray's limits changed the commanded rate
+    start_corner: np.ndarray  # (N,) int64: the trial's start corner, -1 for a trial started from a given state
+
+    @classmethod
+    def empty(cls, n: int) -> FrameArrays:
+        return cls(
+            obs=np.zeros((n, 8), dtype=np.float32),
+            frame=np.zeros(n, dtype=np.int64),
+            success=np.zeros(n, dtype=bool),
+            truncated=np.zeros(n, dtype=bool),
+            applied=np.zeros((n, 2), dtype=np.float64),
+            limited=np.zeros((n, 2), dtype=bool),
+            start_corner=np.full(n, -1, dtype=np.int64),
+        )
+
+
+def default_threads(num_envs: int) -> int:
+    """One thread per core this process may use, no more than there are worlds."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(cores, num_envs))
+
+
+class Worlds:
+    """N mazes, each its own ``MazeEnv``: ``configs`` is one ``MazeConfig`` for all or one per world."""
+
+    def __init__(self, configs: Sequence[MazeConfig], *, threads: int | None = None) -> None:
+        if not configs:
+            raise ValueError("a vector env needs at least one world")
+        self.envs = [MazeEnv(config) for config in configs]
+        self.n = n = len(self.envs)
+        threads = default_threads(n) if threads is None else threads
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be a positive int, got {threads!r}")
+        self.threads = min(threads, n)
+        bounds = np.linspace(0, n, self.threads + 1).round().astype(int).tolist()
+        self._slices = [range(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="coplay-worlds") if self.threads > 1 else None
+        self.out = FrameArrays.empty(n)
+
+    # -- trials --------------------------------------------------------------------------------
+
+    def reset(self, worlds: Sequence[int], seeds: Sequence[int | None], options: Sequence[dict | None]) -> None:
+        """Reset the given worlds (each as ``MazeEnv.reset(seed, options)``); their start goes into ``out.obs``."""
+        out = self.out
+        for i, seed, option in zip(worlds, seeds, options, strict=True):
+            env = self.envs[i]
+            obs, info = env.reset(seed=seed, options=option)
+            out.obs[i] = obs["tilt_x"]
+            out.frame[i] = 0
+            out.success[i] = out.truncated[i] = False
+            out.applied[i] = 0.0
+            out.limited[i] = False
+            corner = info["tilt_x"]["start_corner"]
+            out.start_corner[i] = -1 if corner is None else corner
+
+    def step(self, theta: np.ndarray, phi: np.ndarray) -> FrameArrays:
+        """One control frame in every world, for commands already checked and clipped to [-1, 1]."""
+        theta_list, phi_list = theta.tolist(), phi.tolist()
+        if self._pool is None:
+            self._step_slice(self._slices[0], theta_list, phi_list)
+        else:
+            for future in [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in self._slices]:
+                future.result()  # re-raises a world's error here
+        return self.out
+
+    def _step_slice(self, worlds: range, theta: list[float], phi: list[float]) -> None:
+        # Plain lists while the GIL is shared, numpy writes at the end: the slices' Python runs interleaved.
+        states, numbers = [], []
+        envs = self.envs
+        for i in worlds:
+            env = envs[i]
+            result, success, truncated = env._advance(theta[i], phi[i])
+            applied, limited = result.applied, result.limited
+            states.append(result.state)
+            numbers.append((env._frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
+        if not states:
+            return
+        out, rows = self.out, slice(worlds.start, worlds.stop)
+        out.obs[rows] = states  # float64 to float32: the same rounding as MazeEnv's np.array(..., float32)
+        columns = list(zip(*numbers, strict=True))
+        out.frame[rows], out.success[rows], out.truncated[rows] = columns[0], columns[1], columns[2]
+        out.applied[rows, 0], out.applied[rows, 1] = columns[3], columns[4]
+        out.limited[rows, 0], out.limited[rows, 1] = columns[5], columns[6]
+
+    def state(self, i: int) -> np.ndarray:
+        return self.envs[i].state()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        for env in self.envs:
+            env.close()
+
+
+def check_actions(actions: object, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Both seats' (N, 1) actions as float64 commands clipped to [-1, 1], and which were clipped.
+
+    ValueError naming the seat and the first bad world for anything else: a missing or unknown seat,
+    a wrong shape, or a value that is not finite. Nothing has moved when it is raised.
+    """
+    if not isinstance(actions, dict):
+        raise ValueError(f"actions must be a dict of seat -> (N, 1) array, got {type(actions).__name__}")
+    unknown = sorted(set(actions) - set(SEATS), key=str)
+    if unknown:
+        raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
+    commands, clipped = [], []
+    for seat in SEATS:
+        if seat not in actions:
+            raise ValueError(f"no actions for seat {seat!r}; step() needs (N, 1) arrays for each of {list(SEATS)}")
+        try:
+            raw = np.asarray(actions[seat], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions for seat {seat!r} are not numeric") from None
+        if raw.shape == (n,):
+            raw = raw[:, None]
+        if raw.shape != (n, 1):
+            raise ValueError(f"actions for seat {seat!r} must have shape ({n}, 1), got {raw.shape}")
+        bad = ~np.isfinite(raw[:, 0])
+        if bad.any():
+            world = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"action for seat {seat!r} in world {world} is {raw[world, 0]}; actions must be finite"
+                + (f" ({int(bad.sum())} worlds)" if bad.sum() > 1 else "")
+            )
+        column = raw[:, 0]
+        commands.append(np.clip(column, -1.0, 1.0))
+        clipped.append(np.abs(column) > 1.0)
+    return commands[0], commands[1], clipped[0], clipped[1]

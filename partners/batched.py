@@ -1,0 +1,44 @@
+"""Batched partners for ``coplay.vector``: any partner spec in one seat of N worlds, one ``act`` call for all.
+
+A learned agent is one forward of its actor for all N worlds; a partner with
+state of its own per trial (a scripted persona, a replay, a proxy) is N
+independent partners built from the spec, stepped in one call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from coplay.config import MazeConfig
+from coplay.vector.seat import BatchedPartner, PartnerPerWorld
+from partners.learned import LearnedPartner
+from partners.registry import make_partner
+
+
+class LearnedForAll:
+    """One frozen learned agent in every world: its mean actions for all N observations in one forward."""
+
+    def __init__(self, agent: LearnedPartner) -> None:
+        self.agent = agent
+        self.name = agent.name
+
+    def reset(self, seat: str, worlds: Sequence[int], seeds: Sequence[int | None]) -> None:
+        self.agent.reset(seat)  # checks the seat; the agent has no per-trial state
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        obs = np.asarray(observations, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != 8 or not np.isfinite(obs).all():
+            raise ValueError(f"{self.name}: observations must be finite, of shape (N, 8), got {obs.shape}")
+        return self.agent.actions(obs).reshape(-1, 1)
+
+
+def batched_partner(
+    spec: str, num_envs: int, *, seat: str = "tilt_y", config: MazeConfig | None = None
+) -> BatchedPartner:
+    """The partner ``spec`` (as ``make_partner`` reads it) in ``seat`` of ``num_envs`` worlds."""
+    first = make_partner(spec, config, seat=seat)
+    if isinstance(first, LearnedPartner):
+        return LearnedForAll(first)
+    return PartnerPerWorld([first, *(make_partner(spec, config, seat=seat) for _ in range(num_envs - 1))])
