@@ -70,6 +70,7 @@ nav:
       - Safety checks: lab-safety.md
       - Testing without a robot: lab-testing.md
   - Physics validation: physics.md
+  - Many mazes at once: vector.md
   - Speed and benchmarks: speed.md
   - Architecture: architecture.md
   - Specification: spec.md
@@ -82,6 +83,7 @@ nav:
       - coplay.play: api/play.md
       - coplay.recording: api/recording.md
       - coplay.single_seat: api/single_seat.md
+      - coplay.vector: api/vector.md
       - partners: api/partners.md
       - trainers: api/trainers.md
       - coplay.analysis: api/analysis.md
