@@ -2,9 +2,10 @@
 
 From a config (``coplay.analysis.study_config``) it runs, in ``out``:
 
-1. the training runs, in parallel over processes: the pilot, the pilot
-   group (agents S1..S10), the expert's agent, the pre-trained agent, and,
-   once that exists, co-learning per participant starting from it;
+1. the training runs, in parallel over processes (or Ray tasks, ``ray``):
+   the pilot, the pilot group (agents S1..S10), the expert's agent, the
+   pre-trained agent, and, once that exists, co-learning per participant
+   starting from it;
 2. the cross-play test: each co-learning participant with their own agent
    first and last and the listed agents (S1, S5, S7, the expert's) between;
 3. the test-drive of every agent, against the pre-trained one;
@@ -24,7 +25,7 @@ from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from coplay.analysis.study_config import Run, StudyConfig
 from coplay.errors import FileError, OutputExistsError
@@ -83,42 +84,102 @@ def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:
     tmp.replace(out / STUDY_FILE)
 
 
-def _train_all(config: StudyConfig, out: Path, jobs: int, say: Callable[[str], None], progress: bool) -> dict:
-    """Every training run, each as soon as the run it starts from is done; {agent: facts}."""
+class Runs(Protocol):
+    """Where training runs are run: ``submit`` starts one and gives its ``Future``; ``slots`` is how many to
+    keep submitted at once (``None``: every one that is ready)."""
+
+    slots: int | None
+
+    def submit(self, name: str, fn: Callable[..., Any], /, *args: Any) -> Future: ...
+
+    def close(self) -> None: ...
+
+
+class Processes:
+    """``jobs`` spawned worker processes on this machine (without ``--ray``)."""
+
+    def __init__(self, jobs: int) -> None:
+        self.slots: int | None = jobs
+        # A fresh interpreter per worker: no forked torch threads or open files.
+        self._pool = ProcessPoolExecutor(jobs, mp_context=get_context("spawn"))
+
+    def submit(self, name: str, fn: Callable[..., Any], /, *args: Any) -> Future:
+        return self._pool.submit(fn, *args)
+
+    def close(self) -> None:
+        self._pool.shutdown()
+
+
+def _train_all(config: StudyConfig, out: Path, runs: Runs, say: Callable[[str], None], progress: bool) -> dict:
+    """Every training run, each as soon as the run it starts from is done; {agent: facts}.
+
+    A failed run stops the study with its own error once the runs in progress have ended (none is started
+    after it). The bar counts the runs done, running and failed.
+    """
     from tqdm import tqdm
 
     done: dict[str, dict[str, Any]] = {}
+    failed: list[tuple[Run, BaseException]] = []
     needed = {run.start_from for run in config.runs}
     waiting = sorted(config.runs, key=lambda run: run.agent not in needed)  # what others start from goes first
     bar = tqdm(total=len(waiting), desc="training runs", unit="run", disable=not progress)
+    out = out.resolve()  # the workers may not share this process's working folder
     arguments = (str(out), config.seat, config.preset, config.sac, config.compile)
-    context = get_context("spawn")  # a fresh interpreter per worker: no forked torch threads or open files
-    with ProcessPoolExecutor(jobs, mp_context=context) as pool:
-        running: dict[Future, Run] = {}
-        while waiting or running:
+    running: dict[Future, Run] = {}
+
+    def show(refresh: bool = True) -> None:
+        bar.set_postfix_str(f"{len(done)} done, {len(running)} running, {len(failed)} failed", refresh=refresh)
+
+    try:
+        while (waiting and not failed) or running:
             for run in [r for r in waiting if r.start_from is None or r.start_from in done]:
+                if failed or (runs.slots is not None and len(running) >= runs.slots):
+                    break
                 waiting.remove(run)
                 start = _agent_file(out, config.run(run.start_from), config.seat) if run.start_from else None
-                running[pool.submit(_train_one, run, start, *arguments)] = run
+                running[runs.submit(f"train {run.agent}", _train_one, run, start, *arguments)] = run
+                show()
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
                 run = running.pop(future)
-                how, seconds = future.result()  # a failed run stops the study with its own error
+                try:
+                    how, seconds = future.result()
+                except Exception as error:
+                    failed.append((run, error))
+                    show()
+                    say(f"{run.agent}: {run.folder} failed: {error}")
+                    continue
                 done[run.agent] = {"folder": run.folder, "how": how, "seconds": round(seconds, 1)}
+                show(refresh=False)
                 bar.update(1)
-                say(f"{run.agent}: {run.folder} {how if how == 'done' else f'trained in {seconds:.0f} s'}")
-    bar.close()
+                said = {"done": "done", "resumed": f"resumed, trained in {seconds:.0f} s"}
+                say(f"{run.agent}: {run.folder} {said.get(how, f'trained in {seconds:.0f} s')}")
+    finally:
+        bar.close()
+    if failed:
+        if waiting:
+            say(f"{len(waiting)} runs not started: {', '.join(run.agent for run in waiting)}")
+        raise failed[0][1]  # the first failed run's own error
     return done
 
 
 def run_study(
-    config: StudyConfig, out: str | Path, *, jobs: int | None = None, progress: bool = True
+    config: StudyConfig, out: str | Path, *, jobs: int | None = None, progress: bool = True, ray: str | None = None
 ) -> dict[str, Any]:
-    """Run the whole study into ``out``; the facts written to ``out/study.json`` (wall times included)."""
+    """Run the whole study into ``out``; the facts written to ``out/study.json`` (wall times included).
+
+    The training runs go to ``jobs`` processes here, or with ``ray`` to Ray tasks (``coplay.analysis.ray_runs``):
+    ``"local"`` starts a local Ray of ``jobs`` CPUs for the study, any other address joins a running cluster
+    (whose nodes must all see ``out``).
+    """
     from coplay.analysis.crossplay_output import run_crossplay
     from coplay.analysis.report import build_report
     from coplay.analysis.testdrive_output import run_testdrive
 
+    if ray is not None:
+        from coplay.analysis.ray_runs import import_ray
+
+        import_ray()  # a missing extra is said before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_folder(config, out)
@@ -127,11 +188,22 @@ def run_study(
     def say(text: str) -> None:
         print(f"coplay study: {text}", file=sys.stderr)
 
-    state: dict[str, Any] = {"jobs": jobs, "seconds": {}}
+    runs: Runs
+    if ray is None:
+        runs, where = Processes(jobs), f"{jobs} processes"
+    else:
+        from coplay.analysis.ray_runs import RayTasks
+
+        runs = RayTasks(ray, jobs)
+        where = f"Ray ({ray}, {runs.cpus()} CPUs)"
+    state: dict[str, Any] = {"jobs": jobs, "seconds": {}, **({"ray": ray} if ray is not None else {})}
     began = time.perf_counter()
-    say(f"{config.name}: {len(config.runs)} training runs on {jobs} processes -> {out}")
+    say(f"{config.name}: {len(config.runs)} training runs on {where} -> {out}")
     _write_state(out, config, state)
-    state["runs"] = _train_all(config, out, jobs, say, progress)
+    try:
+        state["runs"] = _train_all(config, out, runs, say, progress)
+    finally:
+        runs.close()
     state["seconds"]["training"] = round(time.perf_counter() - began, 1)
     _write_state(out, config, state)
     files = {r.agent: _agent_file(out, r, config.seat) for r in config.runs}

@@ -20,6 +20,12 @@ def add_parser(commands: Any) -> None:
     study.add_argument("--config", metavar="NAME|FILE", help="a shipped study (paper, small) or a TOML file")
     study.add_argument("--out", metavar="DIR", help="output folder (default runs/study-NAME)")
     study.add_argument("--jobs", type=integer(1, 1024), help="processes for the training runs (default: the config's)")
+    study.add_argument(
+        "--ray", nargs="?", const="local", metavar="ADDRESS",
+        help='run the training runs as Ray tasks (pip install -e ".[ray]"): alone, on a local Ray of --jobs CPUs '
+        "started for the study; with ADDRESS (auto, HOST:PORT, ray://HOST:PORT), on that running cluster, whose "
+        "nodes must all see --out (a shared file system) and have coplay installed",
+    )  # fmt: skip
     study.add_argument("--show-config", metavar="NAME", help="print a shipped study config and exit")
     study.add_argument("--no-progress", action="store_true", help="no progress bars")
     study.set_defaults(run=run)
@@ -37,5 +43,5 @@ def run(args: argparse.Namespace) -> int:
     config = load_study_config(args.config)
     from coplay.analysis.study import run_study
 
-    run_study(config, out or f"runs/study-{config.name}", jobs=args.jobs, progress=not args.no_progress)
+    run_study(config, out or f"runs/study-{config.name}", jobs=args.jobs, progress=not args.no_progress, ray=args.ray)
     return 0

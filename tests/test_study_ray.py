@@ -1,0 +1,183 @@
+"""coplay study --ray: the training runs as Ray tasks give what local processes give, a run whose worker is
+killed is resumed from its own checkpoint, and without Ray the option says what to install."""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import Future
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from coplay.analysis.study import _train_all
+from coplay.analysis.study_config import config_path, load_study_config
+from coplay.cli import main
+
+needs_ray = pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None, reason='Ray is an optional extra: pip install -e ".[ray]"'
+)
+SMALL = config_path("small").parent / "small"
+FOLDERS = ("pretrain", "pilot-group/S1", "co-learning/P1")
+
+
+def tiny_config(folder: Path) -> Path:
+    """Three runs of the small study's protocols, one of them started from another: about 25 s on 2 cores."""
+    path = folder / "tiny.toml"
+    path.write_text(
+        f'name = "tiny"\njobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n'
+        f'[pilot_group]\nprotocol = "{SMALL}/pilot-group.toml"\nparticipants = ["S1"]\n'
+        f'[pretrained]\nprotocol = "{SMALL}/pretrain.toml"\n'
+        f'[co_learning]\nprotocol = "{SMALL}/co-learning.toml"\nparticipants = ["P1"]\n'
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The tiny study with local processes (no Ray): its config and its folder."""
+    folder = tmp_path_factory.mktemp("processes")
+    config = tiny_config(folder)
+    assert main(["study", "--config", str(config), "--out", str(folder / "study"), "--no-progress"]) == 0
+    return config, folder / "study"
+
+
+def assert_same_results(study: Path, reference: Path) -> None:
+    for folder in FOLDERS:
+        trials = pd.read_csv(study / folder / "trials.csv")
+        assert trials.equals(pd.read_csv(reference / folder / "trials.csv")), f"{folder}: other games"
+        mine, theirs = (torch.load(s / folder / "agent-tilt_x.pt", weights_only=False) for s in (study, reference))
+        for name, weights in theirs["actor"].items():
+            assert torch.equal(mine["actor"][name], weights), f"{folder}: another agent ({name})"
+
+
+def study_command(config: Path, out: Path, *more: str) -> list[str]:
+    return [sys.executable, "-m", "coplay.cli", "study", "--config", str(config), "--out", str(out), *more]
+
+
+def stop(process: subprocess.Popen) -> None:
+    """Stop a study still going (a failed test): an interrupt lets it shut its local Ray down."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@needs_ray
+@pytest.mark.slow
+def test_runs_on_a_local_ray_give_what_local_processes_give(reference):
+    config, processes = reference
+    out = processes.parent / "ray"
+    done = subprocess.run(study_command(config, out, "--ray", "--no-progress"), capture_output=True, text=True,
+                          timeout=240)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "3 training runs on Ray (local, 2 CPUs)" in done.stderr
+    study = json.loads((out / "study.json").read_text())
+    assert study["ray"] == "local" and {run["how"] for run in study["runs"].values()} == {"new"}
+    assert_same_results(out, processes)
+
+
+def ancestors(pid: int) -> list[int]:
+    chain = []
+    while pid > 1:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            break
+        pid = int(stat.rpartition(")")[2].split()[1])  # the parent's pid: the field after the state
+        chain.append(pid)
+    return chain
+
+
+def task_process(title: str, under: int) -> int | None:
+    """The pid of the Ray worker under process ``under`` whose title (Ray's ``ray::TASK``) is ``title``."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            command = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if command.split(b"\0")[0].strip() == f"ray::{title}".encode() and under in ancestors(int(entry.name)):
+            return int(entry.name)
+    return None
+
+
+@needs_ray
+@pytest.mark.slow
+def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference):
+    config, processes = reference
+    out = processes.parent / "killed"
+    run = out / "co-learning" / "P1"
+    log = (processes.parent / "killed.log").open("w")
+    study = subprocess.Popen(study_command(config, out, "--ray", "--no-progress"), stderr=log, stdout=log)
+    try:
+        deadline, victim = time.monotonic() + 150, None
+        while victim is None and study.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            if (run / "run.json").exists():  # written after run.pt, in each checkpoint
+                facts = json.loads((run / "run.json").read_text())
+                assert facts["steps_done"] < facts["steps"], "P1 ended before it could be killed"
+                victim = task_process("train P1", under=study.pid)
+        assert victim is not None, "P1's worker was never seen with its checkpoint written"
+        os.kill(victim, signal.SIGKILL)  # mid-run: its first step is checkpointed, its second is under way
+        assert study.wait(150) == 0, (processes.parent / "killed.log").read_text()[-3000:]
+    finally:
+        stop(study)
+        log.close()
+    runs = json.loads((out / "study.json").read_text())["runs"]
+    assert runs["P1"]["how"] == "resumed", "the retried task went on from P1's run.pt"
+    assert runs["pretrained"]["how"] == runs["S1"]["how"] == "new"
+    assert_same_results(out, processes)
+
+
+class CannedRuns:
+    """A stand-in for where runs are run: each run's result made up, one of them an error; no training."""
+
+    slots = 2
+
+    def __init__(self, failing: str) -> None:
+        self.failing, self.submitted = failing, []
+
+    def submit(self, name, fn, /, *args):
+        self.submitted.append(name)
+        future: Future = Future()
+        if name == f"train {self.failing}":
+            future.set_exception(RuntimeError(f"{self.failing} broke"))
+        else:
+            future.set_result(("new", 1.0))
+        return future
+
+    def close(self):
+        pass
+
+
+def test_a_failed_run_stops_the_study_with_its_error_and_the_bar_counts_it(tmp_path, capsys):
+    config = load_study_config(tiny_config(tmp_path))
+    said = []
+    runs = CannedRuns(failing="pretrained")
+    with pytest.raises(RuntimeError, match="pretrained broke"):
+        _train_all(config, tmp_path, runs, said.append, progress=True)
+    assert runs.submitted == ["train pretrained", "train S1"], "P1 starts from the failed run: never started"
+    assert "1 done, 0 running, 1 failed" in capsys.readouterr().err
+    assert said[-1] == "1 runs not started: P1"
+
+    runs = CannedRuns(failing="nobody")
+    assert set(_train_all(config, tmp_path, runs, said.append, progress=True)) == {"pretrained", "S1", "P1"}
+    assert "3 done, 0 running, 0 failed" in capsys.readouterr().err
+
+
+def test_ray_without_the_extra_says_what_to_install(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails, as where the extra is not installed
+    out = tmp_path / "study"
+    assert main(["study", "--config", str(tiny_config(tmp_path)), "--out", str(out), "--ray", "--no-progress"]) == 2
+    assert 'pip install -e ".[ray]"' in capsys.readouterr().err
+    assert not out.exists(), "nothing written"
