@@ -88,7 +88,7 @@ def _study_section(study: dict[str, Any]) -> list[str]:
     return [
         "<h2>The study</h2>",
         _caption(
-            f"config {study['config_source']}, coplay {study['coplay_version']}, {study.get('jobs')} processes; "
+            f"config {study['config_source']}, coplay {study['coplay_version']}, {_workers(study)}; "
             f"wall time: {seconds or 'not finished'}"
         ),
         _table(agents),
@@ -282,3 +282,10 @@ def build_report(root: str | Path) -> str:
         body += _training_section([r for r in runs if r not in pilots], root, "Training runs")
     head = f"<meta charset='utf-8'><title>coplay report: {html.escape(root.name)}</title><style>{STYLE}</style>"
     return f"<!DOCTYPE html>\n<html><head>{head}</head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+
+
+def _workers(study: dict[str, Any]) -> str:
+    """Where the training ran: "2 processes", or "Ray at local, 2 slots" for a study run with --ray."""
+    if study.get("ray"):
+        return f"Ray at {study['ray']}, {study.get('jobs')} slots"
+    return f"{study.get('jobs')} processes"
