@@ -239,3 +239,21 @@ def test_the_torchrl_face_has_sound_specs_and_plays_the_vector_env() -> None:
             plain.reset_worlds(done)
     env.close()
     plain.close()
+
+
+def test_stepping_some_worlds_leaves_the_others_as_they_were() -> None:
+    env = vector_env(3, autoreset=False)
+    obs, _ = env.reset(seed=2)
+    alone = MazeEnv()
+    alone.reset(seed=3)
+    push = {"tilt_x": np.full((3, 1), 0.7), "tilt_y": np.full((3, 1), -0.4)}
+    for _ in range(5):
+        after, rewards, _, _, infos = env.step(push, worlds=[1])
+        expected = alone.step({"tilt_x": np.array([0.7]), "tilt_y": np.array([-0.4])})[0]["tilt_x"]
+        assert np.array_equal(after["tilt_x"][1], expected)
+    assert np.array_equal(after["tilt_x"][[0, 2]], obs["tilt_x"][[0, 2]])
+    assert rewards["tilt_x"].tolist() == [0.0, -1.0, 0.0]
+    assert infos["tilt_x"]["_frame"].tolist() == [False, True, False] and infos["tilt_x"]["frame"][1] == 5
+    obs = env.reset_worlds([0], seeds=[None], options={"start_corner": 2})
+    assert np.array_equal(obs["tilt_x"][0], MazeEnv().reset(options={"start_corner": 2})[0]["tilt_x"])
+    env.close()

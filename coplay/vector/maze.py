@@ -13,7 +13,7 @@ waits for ``reset_worlds``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -102,9 +102,28 @@ class VectorMazeEnv:
         return self._per_seat(out.obs), {seat: _copy(info) for seat in SEATS}
 
     def reset_worlds(
-        self, worlds: Sequence[int] | np.ndarray, seeds: Sequence[int | None] | None = None
+        self,
+        worlds: Sequence[int] | np.ndarray,
+        seeds: Sequence[int | None] | None = None,
+        options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None,
     ) -> dict[str, np.ndarray]:
-        """Start a new trial in some worlds only (a bool mask of N or indices); the observations of all worlds."""
+        """Start a new trial in some worlds only (a bool mask of N, or indices), each as ``MazeEnv.reset(seed,
+        options)`` (one options dict for all, or one per world); the observations of all worlds."""
+        chosen = self._indices(worlds)
+        seeds = [None] * len(chosen) if seeds is None else list(seeds)
+        per_world: list[dict[str, Any] | None] = (
+            list(options)
+            if isinstance(options, (list, tuple))
+            else [cast(dict[str, Any] | None, options)] * len(chosen)
+        )
+        if len(seeds) != len(chosen) or len(per_world) != len(chosen):
+            raise ValueError(f"give one seed and one options dict per world reset ({len(chosen)})")
+        self._worlds.reset(chosen, seeds, per_world)
+        self._done[chosen] = False
+        self.agents = list(SEATS)
+        return self._per_seat(self._worlds.out.obs)
+
+    def _indices(self, worlds: Sequence[int] | np.ndarray) -> list[int]:
         index = np.asarray(worlds)
         if index.dtype == bool:
             if index.shape != (self.num_envs,):
@@ -113,33 +132,41 @@ class VectorMazeEnv:
         chosen = [int(i) for i in index.reshape(-1)]
         if any(not 0 <= i < self.num_envs for i in chosen):
             raise ValueError(f"worlds must be in [0, {self.num_envs}), got {chosen}")
-        seeds = [None] * len(chosen) if seeds is None else list(seeds)
-        self._worlds.reset(chosen, seeds, [None] * len(chosen))
-        self._done[chosen] = False
-        self.agents = list(SEATS)
-        return self._per_seat(self._worlds.out.obs)
+        return chosen
 
     def step(
-        self, actions: dict[str, Any]
+        self, actions: dict[str, Any], *, worlds: Sequence[int] | np.ndarray | None = None
     ) -> tuple[
         dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Infos]
     ]:
-        """One control frame in every world: ``{seat: (N, 1)}`` actions in [-1, 1] (outside is clipped)."""
+        """One control frame in every world: ``{seat: (N, 1)}`` actions in [-1, 1] (outside is clipped).
+
+        ``worlds`` (a bool mask of N, or indices) steps only those: the others keep their observation, get
+        reward 0 and no end, their actions are checked but not applied, and their infos are masked out (``_key``
+        False).
+        """
         if not self.agents:
             raise RuntimeError("call reset() before step()")
-        if self._done.any():
-            waiting = np.flatnonzero(self._done).tolist()
-            raise RuntimeError(f"worlds {waiting} have finished their trials: reset_worlds() them first")
+        active = None
+        if worlds is not None:
+            active = np.zeros(self.num_envs, dtype=bool)
+            active[self._indices(worlds)] = True
+        waiting = self._done if active is None else self._done & active
+        if waiting.any():
+            names = np.flatnonzero(waiting).tolist()
+            raise RuntimeError(f"worlds {names} have finished their trials: reset_worlds() them first")
         theta, phi, theta_clipped, phi_clipped = check_actions(actions, self.num_envs)
-        out = self._worlds.step(theta, phi)
-        success, truncated = out.success.copy(), out.truncated.copy()
-        reward = np.where(success, [c.goal_reward for c in self.configs], [c.step_reward for c in self.configs])
-        info = self._infos(out, theta_clipped, phi_clipped)
+        out = self._worlds.step(theta, phi, active)
+        stepped = np.ones(self.num_envs, dtype=bool) if active is None else active
+        success, truncated = out.success & stepped, out.truncated & stepped
+        goal = np.array([c.goal_reward for c in self.configs])
+        reward = np.where(success, goal, [c.step_reward for c in self.configs]) * stepped
+        info = self._infos(out, theta_clipped & stepped, phi_clipped & stepped, stepped)
         obs = out.obs.copy()
         done = success | truncated
         if done.any():
             if self.autoreset:
-                info = self._autoreset(done, obs, info)
+                info = self._autoreset(done, obs, info, stepped)
             else:
                 self._done |= done
         return (
@@ -150,7 +177,7 @@ class VectorMazeEnv:
             {seat: _copy(info) for seat in SEATS},
         )
 
-    def _autoreset(self, done: np.ndarray, obs: np.ndarray, info: Infos) -> Infos:
+    def _autoreset(self, done: np.ndarray, obs: np.ndarray, info: Infos, stepped: np.ndarray) -> Infos:
         """Reset the finished worlds now; their final observation and info go under final_obs and final_info."""
         worlds = np.flatnonzero(done).tolist()
         final_obs = np.full(self.num_envs, None, dtype=object)
@@ -160,22 +187,24 @@ class VectorMazeEnv:
         self._worlds.reset(worlds, [None] * len(worlds), [None] * len(worlds))
         out = self._worlds.out
         obs[done] = out.obs[done]
-        fresh = self._infos(out, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool))
+        fresh = self._infos(out, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool), stepped)
         merged = _where(done, fresh, info)
         merged.update(final_obs=final_obs, _final_obs=done.copy(), final_info=final_info, _final_info=done.copy())
         return merged
 
-    def _infos(self, out: FrameArrays, theta_clipped: np.ndarray, phi_clipped: np.ndarray) -> Infos:
+    def _infos(
+        self, out: FrameArrays, theta_clipped: np.ndarray, phi_clipped: np.ndarray, present: np.ndarray | None = None
+    ) -> Infos:
         n = self.num_envs
-        every = np.ones(n, dtype=bool)
+        every = np.ones(n, dtype=bool) if present is None else present
         max_frames = np.array([c.max_frames for c in self.configs])
-        truncated = out.truncated
+        truncated = out.truncated & every
         reason = np.full(n, None, dtype=object)
         reason[truncated] = "time_limit"
         info: Infos = {
             "frame": out.frame.copy(),
-            "score": trial_score(max_frames, out.frame, out.success),
-            "success": out.success.copy(),
+            "score": trial_score(max_frames, out.frame, out.success & every),
+            "success": out.success & every,
             "start_corner": out.start_corner.copy(),
             "truncation_reason": reason,
             "action_clipped": {"tilt_x": theta_clipped.copy(), "tilt_y": phi_clipped.copy()},

@@ -91,17 +91,19 @@ class Worlds:
             corner = info["tilt_x"]["start_corner"]
             out.start_corner[i] = -1 if corner is None else corner
 
-    def step(self, theta: np.ndarray, phi: np.ndarray) -> FrameArrays:
-        """One control frame in every world, for commands already checked and clipped to [-1, 1]."""
+    def step(self, theta: np.ndarray, phi: np.ndarray, active: np.ndarray | None = None) -> FrameArrays:
+        """One control frame in every world (or the ``active`` ones), for commands already clipped to [-1, 1]."""
         theta_list, phi_list = theta.tolist(), phi.tolist()
+        slices = self._slices if active is None else [[i for i in s if active[i]] for s in self._slices]
         if self._pool is None:
-            self._step_slice(self._slices[0], theta_list, phi_list)
+            for worlds in slices:
+                self._step_slice(worlds, theta_list, phi_list)
         else:
-            for future in [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in self._slices]:
+            for future in [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in slices]:
                 future.result()  # re-raises a world's error here
         return self.out
 
-    def _step_slice(self, worlds: range, theta: list[float], phi: list[float]) -> None:
+    def _step_slice(self, worlds: range | list[int], theta: list[float], phi: list[float]) -> None:
         # Plain lists while the GIL is shared, numpy writes at the end: the slices' Python runs interleaved.
         states, numbers = [], []
         envs = self.envs
@@ -113,7 +115,8 @@ class Worlds:
             numbers.append((env._frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
         if not states:
             return
-        out, rows = self.out, slice(worlds.start, worlds.stop)
+        out = self.out
+        rows = slice(worlds.start, worlds.stop) if isinstance(worlds, range) else worlds
         out.obs[rows] = states  # float64 to float32: the same rounding as MazeEnv's np.array(..., float32)
         columns = list(zip(*numbers, strict=True))
         out.frame[rows], out.success[rows], out.truncated[rows] = columns[0], columns[1], columns[2]
