@@ -9,22 +9,35 @@ With ``own`` (partner -> the name of their own agent) a partner plays the
 paper's test: their own agent first, every agent that is nobody's own in
 the shuffled order, and their own agent again last. Other partners' own
 agents are not played with them.
+
+``crossplay`` plays the blocks one after another on one ``MazeEnv``;
+``crossplay_vector`` plays the same trials, with the same rows, as the worlds
+of one ``coplay.vector.VectorMazeEnv``: each world plays one block's trials in
+order (the first reset with the block's seed, the next ones going on round
+the start corners, exactly as ``run_trials`` does), the learned players of all
+worlds act in one ``LearnedPopulation`` forward per frame (one per seat and
+network shape), every other player acts on its own world.
 """
 
 from __future__ import annotations
 
+import sys
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from coplay.config import MazeConfig
 from coplay.env import SEATS, MazeEnv
 from coplay.errors import ConfigError
-from coplay.play import Summary, run_trials
+from coplay.partner import Partner, PartnerBase
+from coplay.play import Summary, TrialResult, partner_seed, run_trials
 from coplay.seeding import derive_seed
 
 ORDERS = ("random", "given")
+MAX_WORLDS = 256  # worlds of one vector env in crossplay_vector; more blocks wait for a world to come free
 
 
 @dataclass(frozen=True)
@@ -112,22 +125,213 @@ def crossplay(
         other = SEATS[1 - SEATS.index(block.seat)]
         players = {block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)}
         results = run_trials(env, players, trials, seed=block.seed)
-        for r in results:
-            rows.append(
-                {
-                    "partner": block.partner,
-                    "agent": block.agent,
-                    "agent_seat": block.seat,
-                    "position": block.position,
-                    "role": block.role,
-                    "block_seed": block.seed,
-                    "trial": r.trial,
-                    "score": r.score,
-                    "success": r.success,
-                    "frames": r.frames,
-                    "start_corner": r.start_corner,
-                }
-            )
+        rows.extend(_rows(block, results))
         if on_block is not None:
             on_block(block, Summary.of(results))
     return rows
+
+
+def _rows(block: Block, results: Sequence[TrialResult]) -> list[dict[str, Any]]:
+    return [
+        {
+            "partner": block.partner,
+            "agent": block.agent,
+            "agent_seat": block.seat,
+            "position": block.position,
+            "role": block.role,
+            "block_seed": block.seed,
+            "trial": r.trial,
+            "score": r.score,
+            "success": r.success,
+            "frames": r.frames,
+            "start_corner": r.start_corner,
+        }
+        for r in results
+    ]
+
+
+def crossplay_vector(
+    agents: Mapping[str, Callable[[str], Any]],
+    partners: Mapping[str, Callable[[str], Any]],
+    *,
+    trials: int,
+    seat: str = "tilt_x",
+    seed: int = 0,
+    order: str = "random",
+    swap: bool = False,
+    config: MazeConfig | None = None,
+    own: Mapping[str, str] | None = None,
+    on_block: Callable[[Block, Summary], None] | None = None,
+    worlds: int = MAX_WORLDS,
+    threads: int | None = None,
+    population: bool = True,
+) -> list[dict[str, Any]]:
+    """``crossplay``'s rows (the same trials, in the same order) with the blocks played at once, in simulation.
+
+    Up to ``worlds`` blocks play together, each in a world of one ``VectorMazeEnv`` (``threads`` step them);
+    a world whose block is over takes the next. Learned players (``LearnedPartner``) of one seat and network
+    shape act together in one ``LearnedPopulation`` forward per frame; with ``population=False`` each acts
+    alone (its ``act``, as ``run_trials`` calls it). A block with a player that learns as it plays (one with an
+    ``observe``) is played by ``run_trials`` on a ``MazeEnv`` instead.
+
+    Every trial is the sequential one, start and partners' seeds alike, and with ``population=False`` or no
+    learned player it plays out the same to the bit. The population's batched forward rounds differently from a
+    learned player's own one-observation forward (MKL sums the [1, 8] product as a gemv, a batch as a gemm), and
+    the game amplifies those last-bit differences: with learned players the trials start the same but may end
+    otherwise (in about one in six here).
+    """
+    from coplay.vector import VectorMazeEnv
+
+    check_trials(trials)
+    if isinstance(worlds, bool) or not isinstance(worlds, int) or worlds < 1:
+        raise ConfigError(f"worlds must be a whole number > 0, got {worlds!r}")
+    config = config or MazeConfig()
+    blocks = schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap, own=own)
+    players = []
+    for block in blocks:  # every player built before any trial, as a fresh one for each block
+        other = SEATS[1 - SEATS.index(block.seat)]
+        players.append({block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)})
+    results: list[list[TrialResult]] = [[] for _ in blocks]
+    alone = [b for b, pair in enumerate(players) if any(_learns(p) for p in pair.values())]
+    together = [b for b in range(len(blocks)) if b not in set(alone)]
+    if together:
+        n = min(worlds, len(together))
+        env = VectorMazeEnv(n, config, threads=threads, autoreset=False)
+        try:
+            _play_worlds(env, blocks, players, together, trials, results, on_block, population)
+        finally:
+            env.close()
+    if alone:
+        maze = MazeEnv(config)
+        try:
+            for b in alone:
+                results[b] = run_trials(maze, players[b], trials, seed=blocks[b].seed)
+                if on_block is not None:
+                    on_block(blocks[b], Summary.of(results[b]))
+        finally:
+            maze.close()
+    return [row for block, done in zip(blocks, results, strict=True) for row in _rows(block, done)]
+
+
+def _learns(player: Any) -> bool:
+    """Whether ``player`` learns from its transitions (``run_trials`` skips the no-op ``observe`` too)."""
+    return getattr(type(player), "observe", None) not in (PartnerBase.observe, Partner.observe, None)
+
+
+class _Populations:
+    """The learned players of all blocks, one ``LearnedPopulation`` per seat and network shape."""
+
+    def __init__(self, players: Sequence[Mapping[str, Any]]) -> None:
+        module = sys.modules.get("partners.learned")  # loaded already if any player is a LearnedPartner
+        self.member: dict[tuple[int, str], tuple[int, int]] = {}  # (block, seat) -> (population, member)
+        self.populations: list[Any] = []
+        if module is None:
+            return
+        from partners.learned_population import LearnedPopulation
+
+        groups: dict[tuple[str, Any], dict[str, Any]] = {}  # (seat, shape) -> {agent file's sha256: its player}
+        for pair in players:
+            for where, player in pair.items():
+                if isinstance(player, module.LearnedPartner):
+                    group = groups.setdefault((where, player.shape), {})
+                    group.setdefault(player.describe()["sha256"], player)
+        index = {}
+        for key, group in groups.items():
+            index[key] = (len(self.populations), {sha: k for k, sha in enumerate(group)})
+            self.populations.append(LearnedPopulation(list(group.values())))
+        for b, pair in enumerate(players):
+            for where, player in pair.items():
+                if isinstance(player, module.LearnedPartner):
+                    p, members = index[(where, player.shape)]
+                    self.member[(b, where)] = (p, members[player.describe()["sha256"]])
+
+    def act(self, obs: np.ndarray, current: Sequence[int], actions: np.ndarray) -> None:
+        """Every learned player's action, into ``actions`` [N, 2] (columns in SEATS order): one forward each."""
+        rows: list[list[tuple[int, int, int]]] = [[] for _ in self.populations]
+        for w, b in enumerate(current):
+            for s, where in enumerate(SEATS):
+                found = self.member.get((b, where)) if b >= 0 else None
+                if found is not None:
+                    rows[found[0]].append((w, s, found[1]))
+        for population, mine in zip(self.populations, rows, strict=True):
+            if mine:
+                worlds, seats, members = (np.array(column) for column in zip(*mine, strict=True))
+                actions[worlds, seats] = population.actions_of(obs[worlds], members)
+
+
+def _play_worlds(
+    env: Any,
+    blocks: Sequence[Block],
+    players: Sequence[Mapping[str, Any]],
+    queue: Sequence[int],
+    trials: int,
+    results: list[list[TrialResult]],
+    on_block: Callable[[Block, Summary], None] | None,
+    population: bool,
+) -> None:
+    """Play the blocks ``queue`` names in the worlds of ``env``, each world one block at a time."""
+    n, n_starts = env.num_envs, len(env.configs[0].starts)
+    populations = _Populations([players[b] for b in queue] if population else [])
+    pending = deque(range(len(queue)))  # positions in queue, which is what populations index
+    current = [-1] * n  # per world, its block's position in queue, -1 once there is none left for it
+    trial = [0] * n
+
+    def begin(worlds: list[int]) -> np.ndarray:
+        """Reset these worlds for their next trial (a block's first with its seed) and their players with it."""
+        seeds = [blocks[queue[current[w]]].seed if current[w] >= 0 and trial[w] == 0 else None for w in worlds]
+        obs = env.reset_worlds(worlds, seeds)["tilt_x"]
+        for w in worlds:
+            if current[w] >= 0:
+                block = blocks[queue[current[w]]]
+                for where, player in players[queue[current[w]]].items():
+                    player.reset(where, seed=partner_seed(block.seed, trial[w], where))
+        return obs
+
+    for w in range(n):
+        current[w] = pending.popleft()
+    obs = begin(list(range(n)))
+    learned = populations.member
+    while any(b >= 0 for b in current):
+        actions = np.zeros((n, len(SEATS)))
+        populations.act(obs, current, actions)
+        for w, b in enumerate(current):
+            if b < 0:
+                continue  # an idle world, held still
+            for s, where in enumerate(SEATS):
+                if (b, where) not in learned:
+                    actions[w, s] = _one_action(players[queue[b]][where].act(obs[w].copy()), where)
+        step = {seat: actions[:, [s]] for s, seat in enumerate(SEATS)}
+        next_obs, _, terminations, truncations, infos = env.step(step)
+        obs = next_obs["tilt_x"]
+        done = np.flatnonzero(terminations["tilt_x"] | truncations["tilt_x"]).tolist()
+        if not done:
+            continue
+        info = infos["tilt_x"]
+        for w in done:
+            b = current[w]
+            if b < 0:
+                continue
+            corner = int(info["start_corner"][w])
+            expected = 0 if trial[w] == 0 else trial[w] % n_starts
+            if corner != expected:  # run_trials' corner for this trial: a world that did otherwise is not its twin
+                raise RuntimeError(f"world {w} played trial {trial[w]} from corner {corner}, not {expected}")
+            results[queue[b]].append(
+                TrialResult(trial[w], int(info["score"][w]), bool(info["success"][w]), int(info["frame"][w]), corner)
+            )
+            trial[w] += 1
+            if trial[w] == trials:
+                if on_block is not None:
+                    on_block(blocks[queue[b]], Summary.of(results[queue[b]]))
+                current[w], trial[w] = (pending.popleft() if pending else -1), 0
+        obs = begin(done)
+
+
+def _one_action(action: Any, seat: str) -> float:
+    """A player's action as ``MazeEnv.step`` takes it (shape (1,), finite; the vector env clips it)."""
+    try:
+        raw = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action for seat {seat!r} is not numeric: {action!r}") from None
+    if raw.shape != (1,):
+        raise ValueError(f"action for seat {seat!r} must have shape (1,), got shape {raw.shape}")
+    return float(raw[0])

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from coplay.analysis.crossplay import Block, check_trials, crossplay, schedule
+from coplay.analysis.crossplay import Block, check_trials, crossplay_vector, schedule
 from coplay.play import Summary
 from coplay.plotting import pyplot, save
 
@@ -36,10 +36,14 @@ def run_crossplay(
     own: Mapping[str, str] | None = None,
     preset: str = "paper",
     progress: bool = True,
+    population: bool = False,
 ) -> dict[str, Path]:
     """``coplay crossplay``: ``agents`` and ``partners`` are {name: partner spec}; play them all and write the results.
 
-    Every spec is built in every seat it will take before any trial is played, so a typo fails at once.
+    Every spec is built in every seat it will take before any trial is played, so a typo fails at once. The
+    blocks play at once, as the worlds of one vector env (``crossplay_vector``), trial for trial the sequential
+    ``crossplay``. ``population``: the learned agents act in one batched forward per frame, which rounds
+    otherwise than each agent's own forward, so the trials may end otherwise than the sequential ones.
     """
     from tqdm import tqdm
 
@@ -65,9 +69,9 @@ def run_crossplay(
         bar.set_postfix_str(f"{block.partner} with {block.agent}: score {summary.mean_score:.0f}")
         bar.update(1)
 
-    rows = crossplay(
+    rows = crossplay_vector(
         {n: factory(s) for n, s in agents.items()}, {n: factory(s) for n, s in partners.items()},
-        trials=trials, env=env, on_block=on_block, **play,
+        trials=trials, config=env.config, on_block=on_block, population=population, **play,
     )  # fmt: skip
     bar.close()
     settings = {

@@ -6,10 +6,15 @@ ball velocities every 0.3 m/s over [-0.6, 0.6], both tray angles every
 [-0.4, 0.4] (5 values each): 9 x 9 x 5^6 = 1,265,625 states. Agents are
 compared by the Pearson correlation of their action vectors, over the whole
 grid or within each of the 9 x 9 tray cells.
+
+``drive_all`` drives many agents: the learned ones of one seat and network
+shape together, as one ``partners.learned_population.LearnedPopulation`` in one
+batched pass over the grid, any others one at a time.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -68,6 +73,31 @@ def drive(agent: Any, states: np.ndarray | None = None, *, batch: int = 1 << 16)
     for start in range(0, len(states), batch):
         out[start : start + batch] = np.asarray(agent.actions(states[start : start + batch])).reshape(-1)
     return out
+
+
+def drive_all(agents: Mapping[str, Any], states: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Every agent's mean actions on ``states`` (the grid by default), as ``drive`` gives them one by one.
+
+    Learned agents (``LearnedPartner``) of one seat and network shape are driven together in one batched pass
+    (a ``LearnedPopulation``); a group of one, or an agent of any other kind, is driven alone.
+    """
+    states = grid_states() if states is None else states
+    learned_module = sys.modules.get("partners.learned")  # loaded already if any agent is a LearnedPartner
+    groups: dict[tuple[Any, ...], list[str]] = {}
+    for name, agent in agents.items():
+        learned = learned_module is not None and isinstance(agent, learned_module.LearnedPartner)
+        groups.setdefault(("learned", agent.seat, agent.shape) if learned else ("alone", name), []).append(name)
+    actions: dict[str, np.ndarray] = {}
+    for key, names in groups.items():
+        if key[0] == "alone" or len(names) == 1:
+            actions[names[0]] = drive(agents[names[0]], states)
+            continue
+        from partners.learned_population import LearnedPopulation
+
+        population = LearnedPopulation([agents[n] for n in names])
+        for name, row in zip(names, population.actions(states), strict=True):
+            actions[name] = row
+    return {name: actions[name] for name in agents}
 
 
 def correlation_matrix(actions: Mapping[str, np.ndarray]) -> tuple[list[str], np.ndarray]:

@@ -19,24 +19,23 @@ from coplay.plotting import pyplot, save
 def run_testdrive(
     sources: Mapping[str, str | Path], out: str | Path, *, reference: str | None = None, progress: bool = True
 ) -> dict[str, Path]:
-    """``coplay testdrive``: drive every agent ({name: checkpoint}) over the grid and write the results."""
+    """``coplay testdrive``: drive every agent ({name: checkpoint}) over the grid and write the results.
+
+    The agents of one seat and network shape are driven in one batched pass (``drive_all``).
+    """
     import time
 
-    from tqdm import tqdm
-
-    from coplay.analysis.testdrive import drive, grid_states
+    from coplay.analysis.testdrive import drive_all, grid_states
     from partners.learned import LearnedPartner
 
     if reference is not None and reference not in sources:
         raise ConfigError(f"the reference {reference!r} is not among the agents {list(sources)}")
     agents = {name: LearnedPartner(path) for name, path in sources.items()}  # every file checked before the work
     states = grid_states()
-    actions = {}
-    for name, agent in tqdm(agents.items(), desc="test-drive", unit="agent", disable=not progress):
-        start = time.perf_counter()
-        actions[name] = drive(agent, states)
-        if progress:
-            tqdm.write(f"{name}: {GRID_SIZE:,} states in {time.perf_counter() - start:.2f} s")
+    start = time.perf_counter()
+    actions = drive_all(agents, states)
+    if progress:
+        print(f"test-drive: {len(agents)} agents, {GRID_SIZE:,} states in {time.perf_counter() - start:.2f} s")
     return write_testdrive(actions, out, reference=reference, sources={n: str(p) for n, p in sources.items()})
 
 
