@@ -31,7 +31,7 @@ class LearnedForAll:
         obs = np.asarray(observations, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != 8 or not np.isfinite(obs).all():
             raise ValueError(f"{self.name}: observations must be finite, of shape (N, 8), got {obs.shape}")
-        return self.agent.actions(obs).reshape(-1, 1)
+        return self.agent.play_actions(obs).reshape(-1, 1)  # the play path: each world as the agent alone
 
 
 def batched_partner(

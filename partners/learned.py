@@ -1,10 +1,20 @@
 """LearnedPartner: a trained SAC agent from its agent file, frozen, acting with its mean action.
 
 It reads the file through ``partners.agent_file`` and never imports the trainers.
+
+Two paths compute the mean action. ``play_actions`` (and ``act``, which plays) runs the network in float64,
+weights cast once at load, and rounds to float32 at the end: float matrix products sum in an order that
+depends on the batch (MKL's kernel for one row is not its kernel for many), which in float32 changes the
+last bit of an action, and the game magnifies that into another trial. In float64 those differences
+(~1e-16) vanish in the final rounding to float32 (but at exact rounding ties, about 1e-9 of actions), so an
+agent plays the same whether it acts alone or in a batch (``LearnedPopulation.actions_of``, cross-play in
+worlds). ``actions`` stays in float32 for the test-drive's speed: its 1.27M states go into correlations,
+which need no bit equality.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from pathlib import Path
 
@@ -35,6 +45,9 @@ class LearnedPartner(PartnerBase):
         self.name = f"learned:{self.path.name}"
         self._head = self.actor.module[0].module  # the GaussianHead: tanh(loc) is the mean action
         self._sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        # The play path's network and scales, in float64 (cast once, here).
+        self._play_head = copy.deepcopy(self._head).double()
+        self._play_scales = self.scales.astype(np.float64)
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         if seat != self.seat:
@@ -42,13 +55,21 @@ class LearnedPartner(PartnerBase):
 
     @torch.no_grad()
     def actions(self, observations: np.ndarray) -> np.ndarray:
-        """Mean actions for a batch of raw observations [n, 8] (the test-drive's path)."""
+        """Mean actions [n, 1] for raw observations [n, 8] in float32: the test-drive's (fast) path."""
         obs = torch.as_tensor(np.asarray(observations, dtype=np.float32) / self.scales)
         loc, _ = self._head(obs)
         return torch.tanh(loc).numpy()
 
+    @torch.no_grad()
+    def play_actions(self, observations: np.ndarray) -> np.ndarray:
+        """Mean actions [n, 1] (float32) for raw observations [n, 8], computed in float64: the play path, whose
+        row i is the same whatever the batch around it (see the module's docstring)."""
+        obs = np.asarray(observations, dtype=np.float32).astype(np.float64) / self._play_scales
+        loc, _ = self._play_head(torch.from_numpy(obs))
+        return torch.tanh(loc).to(torch.float32).numpy()
+
     def act(self, observation: np.ndarray) -> np.ndarray:
-        return self.actions(check_observation(observation, self.name)[None])[0]
+        return self.play_actions(check_observation(observation, self.name)[None])[0]
 
     def describe(self) -> PartnerDescription:
         return {"kind": "learned", "name": self.name, "seat": self.seat, "path": str(self.path), "sha256": self._sha256}

@@ -10,6 +10,11 @@ in cache); a head of any other make runs through ``functional_call`` under
 ``vmap``. Either way agent k's actions are its ``LearnedPartner.actions`` up to
 float rounding (on one machine the matrix products of [M, 8] batches round the
 same, so the test-drive's actions come out bit for bit as one agent at a time).
+
+``actions`` is the test-drive's path, in float32 like ``LearnedPartner.actions``. ``play_actions`` and
+``actions_of`` (what cross-play's worlds act by) are the play path, in float64 like ``LearnedPartner.act``
+(stacked weights cast once, at construction): their float32 actions are each agent's own ``act``, bit for bit
+but at exact rounding ties, however many rows the batch holds.
 """
 
 from __future__ import annotations
@@ -59,7 +64,12 @@ class LearnedPopulation:
         self._buffers = buffers
         self._base = copy.deepcopy(heads[0]).to("meta")  # the structure only: functional_call supplies the tensors
         self._scales = torch.as_tensor(np.stack([m.scales for m in members]))  # [K, 8]
-        self._layers = self._mlp_layers()
+        self._layers = self._mlp_layers(self._params)
+        # The play path's copies in float64 (see the module's docstring).
+        self._params64 = {name: p.double() for name, p in self._params.items()}
+        self._buffers64 = {name: b.double() if b.is_floating_point() else b for name, b in buffers.items()}
+        self._scales64 = self._scales.double()
+        self._layers64 = self._mlp_layers(self._params64)
 
     def __len__(self) -> int:
         return len(self.members)
@@ -68,7 +78,7 @@ class LearnedPopulation:
     def names(self) -> list[str]:
         return [m.name for m in self.members]
 
-    def _mlp_layers(self) -> list[tuple[torch.Tensor, torch.Tensor] | None] | None:
+    def _mlp_layers(self, params: dict[str, torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor] | None] | None:
         """The body as (stacked weight [K, in, out], bias [K, 1, out]) per Linear and None per Tanh, or None
         when the body holds anything else (then ``functional_call`` under ``vmap`` runs it)."""
         body = getattr(self._base, "body", None)
@@ -77,7 +87,7 @@ class LearnedPopulation:
         layers: list[tuple[torch.Tensor, torch.Tensor] | None] = []
         for name, module in body.named_children():
             if type(module) is nn.Linear and module.bias is not None:
-                weight, bias = self._params[f"body.{name}.weight"], self._params[f"body.{name}.bias"]
+                weight, bias = params[f"body.{name}.weight"], params[f"body.{name}.bias"]
                 layers.append((weight.transpose(1, 2).contiguous(), bias[:, None, :].contiguous()))
             elif type(module) is nn.Tanh:
                 layers.append(None)
@@ -100,25 +110,40 @@ class LearnedPopulation:
 
     @torch.no_grad()
     def actions(self, observations: np.ndarray | torch.Tensor) -> np.ndarray:
-        """Mean actions [K, M] for raw observations [K, M, 8] (agent k's own) or [M, 8] (the same for all)."""
-        obs = self._rows(observations)
+        """Mean actions [K, M] for raw observations [K, M, 8] (agent k's own) or [M, 8] (the same for all), in
+        float32: the test-drive's path."""
+        return self._forward(self._rows(observations), play=False)
+
+    @torch.no_grad()
+    def play_actions(self, observations: np.ndarray | torch.Tensor) -> np.ndarray:
+        """``actions`` computed in float64 (rounded to float32 at the end): the play path, each action agent k's
+        own ``LearnedPartner.act`` whatever the batch."""
+        return self._forward(self._rows(observations), play=True)
+
+    def _forward(self, obs: torch.Tensor, *, play: bool) -> np.ndarray:
         k, m = len(self), obs.shape[-2]
         out = torch.empty(k, m)
-        scales = self._scales[:, None, :]
+        if play:
+            obs, scales, layers, params, buffers = (
+                obs.double(), self._scales64[:, None, :], self._layers64, self._params64, self._buffers64
+            )  # fmt: skip
+        else:
+            scales, layers, params, buffers = self._scales[:, None, :], self._layers, self._params, self._buffers
         rows = max(64, CACHE_FLOATS // (k * self.shape.hidden))
         for start in range(0, m, rows):
             block = obs[..., start : start + rows, :]
             h = (block[None] if block.ndim == 2 else block) / scales  # each agent's own scaling, [K, rows, 8]
-            if self._layers is None:
-                h = torch.vmap(self._one)(self._params, self._buffers, h)
+            if layers is None:
+                h = torch.vmap(self._one)(params, buffers, h)
             else:
-                for layer in self._layers:
+                for layer in layers:
                     h = h.tanh_() if layer is None else torch.baddbmm(layer[1], h, layer[0])
-            out[:, start : start + rows] = torch.tanh(h[..., 0])  # the loc; the log-std is not needed
+            out[:, start : start + rows] = torch.tanh(h[..., 0])  # the loc (the log-std is not needed), as float32
         return out.numpy()
 
     def actions_of(self, observations: np.ndarray, members: np.ndarray | Sequence[int]) -> np.ndarray:
-        """Mean actions [W] for W observations [W, 8], row w by agent ``members[w]``: one forward for all."""
+        """Mean actions [W] for W observations [W, 8], row w by agent ``members[w]``: one forward for all, on the
+        play path (``play_actions``): row w is agent ``members[w]``'s own ``act``, whatever the other rows."""
         obs = np.asarray(observations, dtype=np.float32)
         which = np.asarray(members, dtype=np.int64).reshape(-1)
         if obs.ndim != 2 or obs.shape[1] != OBSERVATION_SIZE or len(which) != len(obs):
@@ -137,7 +162,7 @@ class LearnedPopulation:
         slot[order] = np.arange(len(which)) - np.repeat(np.cumsum(counts) - counts, counts)
         padded = np.zeros((len(self), int(counts.max()), OBSERVATION_SIZE), dtype=np.float32)
         padded[which, slot] = obs
-        return self.actions(padded)[which, slot]
+        return self.play_actions(padded)[which, slot]
 
     def _one(self, params: dict[str, torch.Tensor], buffers: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
         loc, _ = functional_call(self._base, (params, buffers), (x,))

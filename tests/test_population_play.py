@@ -91,7 +91,7 @@ def test_a_population_acts_as_each_of_its_agents(agents):
     mine = population.actions(own)
     which = np.random.default_rng(1).integers(0, 3, 400)
     rows = population.actions_of(states[:400], which)
-    population._layers = None  # the general path: functional_call under vmap
+    population._layers = None  # the general path (functional_call under vmap), for the test-drive's actions
     general = population.actions(states)
     for k, agent in enumerate(alone):
         expected = agent.actions(states)[:, 0]
@@ -136,11 +136,38 @@ def maker(spec):
     return lambda seat: make_partner(spec, seat=seat)
 
 
+def test_the_play_path_is_the_same_in_any_batch(agents):
+    """act, play_actions and actions_of (float64 inside) give each row the same float32 action in batches of
+    any size; the test-drive's float32 actions differ from batch to batch in the last bit (why play is not)."""
+    names = ("clone0", "clone1", "fresh")
+    alone = [LearnedPartner(agents[n]) for n in names]
+    population = LearnedPopulation(alone)
+    states = some_states(1500, seed=3)
+    single = np.stack([[agent.act(o)[0] for o in states] for agent in alone])  # [K, n], one row at a time
+    assert single.dtype == np.float32
+    which = np.random.default_rng(2).integers(0, len(alone), len(states))
+    for size in (1, 7, 64, 256, 1000):
+        parts = range(0, len(states), size)
+        for k, agent in enumerate(alone):
+            got = np.concatenate([agent.play_actions(states[i : i + size])[:, 0] for i in parts])
+            assert np.array_equal(got, single[k]), f"{names[k]} in batches of {size}"
+        rows = np.concatenate([population.actions_of(states[i : i + size], which[i : i + size]) for i in parts])
+        assert np.array_equal(rows, single[which, np.arange(len(states))]), f"actions_of in batches of {size}"
+    assert np.array_equal(population.play_actions(states), single)
+    population._layers64 = None  # the general path: functional_call under vmap
+    assert np.array_equal(population.play_actions(states), single)
+    drive32 = alone[0].actions(states)[:, 0]
+    one_by_one = np.array([alone[0].actions(o[None])[0, 0] for o in states])
+    assert not np.array_equal(drive32, one_by_one), "float32 rounds otherwise in a batch: the reason for float64"
+    np.testing.assert_allclose(drive32, single[0], rtol=0, atol=1e-6)
+
+
 def test_crossplay_in_worlds_plays_the_sequential_trials(agents):
     players = {"clone0": f"learned:{agents['clone0']}", "clone1": f"learned:{agents['clone1']}"}
     players["expert"] = "scripted:expert"
     agent_makers = {name: maker(spec) for name, spec in players.items()}
     partner_makers = {p: maker(f"scripted:{p}") for p in ("S1", "P2", "S4")}
+    partner_makers["learned_y"] = maker(f"learned:{agents['other_seat']}")  # a learned partner in the other seat
     play = {"trials": 3, "seed": 4, "own": {"S4": "clone1"}}
     sequential = crossplay(agent_makers, partner_makers, **play)
     blocks = []
@@ -152,11 +179,8 @@ def test_crossplay_in_worlds_plays_the_sequential_trials(agents):
     assert crossplay_vector(agent_makers, partner_makers, population=False, worlds=2, **play) == sequential
     learned = [r for r in sequential if r["agent"] != "expert"]
     assert 0 < sum(r["success"] for r in learned) < len(learned), "the clones play: some trials end in the goal"
-    # One batched forward per frame rounds otherwise than each agent's own: the same trials, started alike.
-    batched = crossplay_vector(agent_makers, partner_makers, **play)
-    same = ("partner", "agent", "agent_seat", "position", "role", "block_seed", "trial", "start_corner")
-    assert [{k: r[k] for k in same} for r in batched] == [{k: r[k] for k in same} for r in sequential]
-    scripted = [r for r in batched if r["agent"] == "expert"]
-    assert scripted == [r for r in sequential if r["agent"] == "expert"], "no learned player: the same to the bit"
+    # One batched forward per frame for all learned players: the same trials, to the bit (they play in float64).
+    for many in (256, 5, 2, 1):
+        assert crossplay_vector(agent_makers, partner_makers, worlds=many, **play) == sequential, f"{many} worlds"
     with pytest.raises(ValueError, match="worlds must be a whole number"):
         crossplay_vector(agent_makers, partner_makers, worlds=0, **play)

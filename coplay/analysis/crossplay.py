@@ -16,7 +16,9 @@ of one ``coplay.vector.VectorMazeEnv``: each world plays one block's trials in
 order (the first reset with the block's seed, the next ones going on round
 the start corners, exactly as ``run_trials`` does), the learned players of all
 worlds act in one ``LearnedPopulation`` forward per frame (one per seat and
-network shape), every other player acts on its own world.
+network shape), every other player acts on its own world. A world plays a
+whole block, not one trial of it, because some partners carry state from
+trial to trial (a replay takes the next recorded trial at each reset).
 """
 
 from __future__ import annotations
@@ -169,16 +171,16 @@ def crossplay_vector(
     """``crossplay``'s rows (the same trials, in the same order) with the blocks played at once, in simulation.
 
     Up to ``worlds`` blocks play together, each in a world of one ``VectorMazeEnv`` (``threads`` step them);
-    a world whose block is over takes the next. Learned players (``LearnedPartner``) of one seat and network
-    shape act together in one ``LearnedPopulation`` forward per frame; with ``population=False`` each acts
-    alone (its ``act``, as ``run_trials`` calls it). A block with a player that learns as it plays (one with an
-    ``observe``) is played by ``run_trials`` on a ``MazeEnv`` instead.
+    a world whose block is over takes the next, and a world left without one is no longer stepped. Learned
+    players (``LearnedPartner``) of one seat and network shape act together in one ``LearnedPopulation``
+    forward per frame (``actions_of``); with ``population=False`` each acts alone (its ``act``, as
+    ``run_trials`` calls it). A block with a player that learns as it plays (one with an ``observe``) is played
+    by ``run_trials`` on a ``MazeEnv`` instead.
 
-    Every trial is the sequential one, start and partners' seeds alike, and with ``population=False`` or no
-    learned player it plays out the same to the bit. The population's batched forward rounds differently from a
-    learned player's own one-observation forward (MKL sums the [1, 8] product as a gemv, a batch as a gemm), and
-    the game amplifies those last-bit differences: with learned players the trials start the same but may end
-    otherwise (in about one in six here).
+    Every trial is the sequential one, start and partners' seeds alike, and it plays out the same to the bit,
+    with the population too: a learned agent plays in float64 (``LearnedPartner.play_actions``), where the
+    batch's other rounding (a gemm's sums for many rows, not a gemv's for one) vanishes in the action's
+    rounding to float32, but at exact rounding ties (about one action in 1e9).
     """
     from coplay.vector import VectorMazeEnv
 
@@ -277,31 +279,33 @@ def _play_worlds(
     trial = [0] * n
 
     def begin(worlds: list[int]) -> np.ndarray:
-        """Reset these worlds for their next trial (a block's first with its seed) and their players with it."""
-        seeds = [blocks[queue[current[w]]].seed if current[w] >= 0 and trial[w] == 0 else None for w in worlds]
+        """Reset these worlds (each with a block) for their next trial (a block's first with its seed) and their
+        players with it."""
+        seeds = [blocks[queue[current[w]]].seed if trial[w] == 0 else None for w in worlds]
         obs = env.reset_worlds(worlds, seeds)["tilt_x"]
         for w in worlds:
-            if current[w] >= 0:
-                block = blocks[queue[current[w]]]
-                for where, player in players[queue[current[w]]].items():
-                    player.reset(where, seed=partner_seed(block.seed, trial[w], where))
+            block = blocks[queue[current[w]]]
+            for where, player in players[queue[current[w]]].items():
+                player.reset(where, seed=partner_seed(block.seed, trial[w], where))
         return obs
 
     for w in range(n):
         current[w] = pending.popleft()
     obs = begin(list(range(n)))
     learned = populations.member
-    while any(b >= 0 for b in current):
+    while True:
+        playing = [w for w, b in enumerate(current) if b >= 0]
+        if not playing:
+            break
         actions = np.zeros((n, len(SEATS)))
         populations.act(obs, current, actions)
-        for w, b in enumerate(current):
-            if b < 0:
-                continue  # an idle world, held still
+        for w in playing:
+            b = current[w]
             for s, where in enumerate(SEATS):
                 if (b, where) not in learned:
                     actions[w, s] = _one_action(players[queue[b]][where].act(obs[w].copy()), where)
         step = {seat: actions[:, [s]] for s, seat in enumerate(SEATS)}
-        next_obs, _, terminations, truncations, infos = env.step(step)
+        next_obs, _, terminations, truncations, infos = env.step(step, worlds=playing)  # idle worlds stay put
         obs = next_obs["tilt_x"]
         done = np.flatnonzero(terminations["tilt_x"] | truncations["tilt_x"]).tolist()
         if not done:
@@ -309,8 +313,6 @@ def _play_worlds(
         info = infos["tilt_x"]
         for w in done:
             b = current[w]
-            if b < 0:
-                continue
             corner = int(info["start_corner"][w])
             expected = 0 if trial[w] == 0 else trial[w] % n_starts
             if corner != expected:  # run_trials' corner for this trial: a world that did otherwise is not its twin
@@ -323,7 +325,9 @@ def _play_worlds(
                 if on_block is not None:
                     on_block(blocks[queue[b]], Summary.of(results[queue[b]]))
                 current[w], trial[w] = (pending.popleft() if pending else -1), 0
-        obs = begin(done)
+        again = [w for w in done if current[w] >= 0]  # a world with no block left is not reset: it is done
+        if again:
+            obs = begin(again)
 
 
 def _one_action(action: Any, seat: str) -> float:

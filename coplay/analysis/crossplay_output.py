@@ -36,14 +36,15 @@ def run_crossplay(
     own: Mapping[str, str] | None = None,
     preset: str = "paper",
     progress: bool = True,
-    population: bool = False,
+    population: bool = True,
 ) -> dict[str, Path]:
     """``coplay crossplay``: ``agents`` and ``partners`` are {name: partner spec}; play them all and write the results.
 
     Every spec is built in every seat it will take before any trial is played, so a typo fails at once. The
     blocks play at once, as the worlds of one vector env (``crossplay_vector``), trial for trial the sequential
-    ``crossplay``. ``population``: the learned agents act in one batched forward per frame, which rounds
-    otherwise than each agent's own forward, so the trials may end otherwise than the sequential ones.
+    ``crossplay``, to the bit. ``population`` (on by default): the learned agents act in one batched forward
+    per frame; off, each acts alone. Either way the rows are the same (the agents play in float64, where the
+    batch's rounding does not reach their float32 actions); on is faster.
     """
     from tqdm import tqdm
 
