@@ -9,10 +9,14 @@ below: the two Q networks as one stacked-weight ``baddbmm`` network, V's target
 from the current Q, Q's target from the Polyak target of V, automatic entropy
 tuning (target entropy -1) and one fused Adam. Rounds alternate between them.
 Then 1 and 8 compiled learners are updated together (round-robin, one
-``update(1)`` each per step, as a trainer calls it per frame). Prints one JSON
-object.
+``update(1)`` each per step, as a trainer calls it per frame). Then the
+population section: for K = 1, 8 and 32, K separate compiled SACLearners
+updated one after another against a compiled ``trainers.population.PopulationLearner``
+of K members (one call updates all K), rounds alternating, in the same
+process; "speedup" is the population's aggregate updates per second over
+the separate learners'. Prints one JSON object.
 
-    python benchmarks/sac_updates.py [--updates 2000] [--rounds 5] [--agents 8]
+    python benchmarks/sac_updates.py [--updates 2000] [--rounds 5] [--agents 8] [--population 1,8,32]
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from tensordict import TensorDict  # noqa: E402
 
 from trainers.config import SACConfig  # noqa: E402
 from trainers.learner import SACLearner  # noqa: E402
+from trainers.population import PopulationLearner  # noqa: E402
 
 OBS, ACT = 8, 1
 
@@ -143,12 +148,79 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--agents", type=int, default=8)
     parser.add_argument("--rows", type=int, default=20000, help="transitions in each buffer")
+    parser.add_argument("--population", default="1,8,32", help="population sizes K to time ('' for none)")
+    parser.add_argument("--skip-single", action="store_true", help="only the population section")
     args = parser.parse_args()
     core = pin_to_one_core()
     torch.set_num_threads(1)
     torch.manual_seed(0)
 
     config = SACConfig()  # the paper's: v1, 2 x 32 tanh, batch 128, whole batch for each Q
+    result: dict = {"benchmark": "sac_updates", "batch_size": config.batch_size, "rounds": args.rounds}
+    if not args.skip_single:
+        result.update(single(args, config))
+    sizes = [int(k) for k in args.population.split(",") if k.strip()]
+    if sizes:
+        result["population"] = population(args, config, sizes)
+    result.update(
+        {"threads": torch.get_num_threads(), "pinned_core": core, "machine": {**machine(), "torch": torch.__version__}}
+    )
+    print(json.dumps(result, indent=2))
+
+
+def population(args: argparse.Namespace, config: SACConfig, sizes: list[int]) -> dict:
+    """K separate compiled learners, one update each in turn, against one compiled population of K."""
+    # Every buffer holds exactly its rows (a capacity of 20,000, not the unbounded 1,000,000: 32 learners' worth
+    # of preallocated storage would not fit these machines' memory).
+    cfg = config.replace(compile=True, buffer_size=args.rows)
+    out: dict = {
+        "what": "aggregate updates/s: K separate SACLearners (compiled) updated one after another vs one "
+        "PopulationLearner (compiled) of K members, rounds alternating",
+        "targets": {"speedup_at_8": 5.0, "speedup_at_32": 10.0},
+    }
+    for k in sizes:
+        out[str(k)] = population_of(args, cfg, k)
+        print(f"population K={k}: {out[str(k)]}", file=sys.stderr)
+    return out
+
+
+def population_of(args: argparse.Namespace, cfg: SACConfig, k: int) -> dict:
+    separate = [SACLearner(cfg, seed=m) for m in range(k)]
+    group = PopulationLearner(cfg, seeds=range(k))
+    for m, learner in enumerate(separate):
+        rows = transitions(args.rows, seed=m)
+        learner.add(rows)
+        group.add(m, rows)
+    t0 = time.perf_counter()
+    group.update(1)  # traces (or, for a K after the first, recompiles) the population's update
+    warmup_s = time.perf_counter() - t0
+
+    def one_by_one() -> None:
+        for learner in separate:
+            learner.update(1)
+
+    def together() -> None:
+        group.update(1)
+
+    steps = max(5, args.updates // k)
+    rate(one_by_one, 5)
+    rate(together, 5)
+    separate_ups, group_ups = [], []
+    for _ in range(args.rounds):
+        separate_ups.append(k * rate(one_by_one, steps))
+        group_ups.append(k * rate(together, steps))
+    ratios = [g / s for g, s in zip(group_ups, separate_ups, strict=True)]
+    return {
+        "separate_updates_per_s": round(statistics.median(separate_ups)),
+        "population_updates_per_s": round(statistics.median(group_ups)),
+        "speedup": round(statistics.median(ratios), 2),
+        "population_steps_per_s": round(statistics.median(group_ups) / k, 1),
+        "population_warmup_s": round(warmup_s, 1),
+        "per_round": {"separate": [round(v) for v in separate_ups], "population": [round(v) for v in group_ups]},
+    }
+
+
+def single(args: argparse.Namespace, config: SACConfig) -> dict:
     data = transitions(args.rows, seed=0)
     learner = SACLearner(config.replace(compile=True))
     learner.add(data)
@@ -185,39 +257,28 @@ def main() -> None:
         together[args.agents].append(args.agents * rate(all_agents, per_agent_steps))
 
     compiled, reference = statistics.median(compiled_ups), statistics.median(plain_ups)
-    print(
-        json.dumps(
-            {
-                "benchmark": "sac_updates",
-                "networks": f"{config.layers} x {config.hidden} tanh, SAC {config.version} with V",
-                "batch_size": config.batch_size,
-                "rounds": args.rounds,
-                "updates_per_round": args.updates,
-                "learner_updates_per_s": round(compiled),
-                "reference_updates_per_s": round(reference),
-                "learner_over_reference": round(statistics.median(ratios), 3),
-                "learner_eager_updates_per_s": round(statistics.median(eager_ups)),
-                "compile_warmup_s": round(warmup_s, 1),
-                "agents": {
-                    "1": {"updates_per_s": round(statistics.median(together[1]))},
-                    str(args.agents): {
-                        "updates_per_s": round(statistics.median(together[args.agents])),
-                        "per_agent_updates_per_s": round(statistics.median(together[args.agents]) / args.agents),
-                    },
-                },
-                "per_round": {
-                    "learner": [round(v) for v in compiled_ups],
-                    "reference": [round(v) for v in plain_ups],
-                    "learner_eager": [round(v) for v in eager_ups],
-                },
-                "targets": {"learner_over_reference": 1.0},
-                "threads": torch.get_num_threads(),
-                "pinned_core": core,
-                "machine": {**machine(), "torch": torch.__version__},
+    return {
+        "networks": f"{config.layers} x {config.hidden} tanh, SAC {config.version} with V",
+        "updates_per_round": args.updates,
+        "learner_updates_per_s": round(compiled),
+        "reference_updates_per_s": round(reference),
+        "learner_over_reference": round(statistics.median(ratios), 3),
+        "learner_eager_updates_per_s": round(statistics.median(eager_ups)),
+        "compile_warmup_s": round(warmup_s, 1),
+        "agents": {
+            "1": {"updates_per_s": round(statistics.median(together[1]))},
+            str(args.agents): {
+                "updates_per_s": round(statistics.median(together[args.agents])),
+                "per_agent_updates_per_s": round(statistics.median(together[args.agents]) / args.agents),
             },
-            indent=2,
-        )
-    )
+        },
+        "per_round": {
+            "learner": [round(v) for v in compiled_ups],
+            "reference": [round(v) for v in plain_ups],
+            "learner_eager": [round(v) for v in eager_ups],
+        },
+        "targets": {"learner_over_reference": 1.0},
+    }
 
 
 if __name__ == "__main__":

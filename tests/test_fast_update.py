@@ -100,9 +100,10 @@ def test_compile_on_an_untested_torch_warns_once_and_runs_the_eager_update(monke
 
 
 def test_importing_the_trainers_leaves_the_warning_filters_alone():
-    # The third-party packages first: gymnasium, for one, adds a filter for its own deprecations.
+    # The third-party packages first: gymnasium, for one, adds a filter for its own deprecations, and
+    # torchrl.data imports ray where it is installed (the [ray] extra), which adds several.
     code = (
-        "import warnings, torch, torchrl, tensordict, gymnasium, pettingzoo, mujoco\n"
+        "import warnings, torch, torchrl, torchrl.data, torchrl.objectives, tensordict, gymnasium, pettingzoo, mujoco\n"
         "before = list(warnings.filters)\n"
         "import trainers.torch_internals, trainers.fast_update, trainers.learner\n"
         "assert warnings.filters == before, [f for f in warnings.filters if f not in before]\n"

@@ -4,12 +4,15 @@
 partners for a protocol; ``train`` runs one to the end in a folder, resuming
 it if the folder holds an unfinished run and leaving it alone if it holds a
 finished one, so a long study can be restarted where it stopped.
+``new_population`` builds K such runs, seeds ``seed`` to ``seed + K - 1``, for
+``trainers.runner.run_lockstep`` to play side by side with one population
+learner.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -68,11 +71,15 @@ def new_run(
             if trainer.maze != env.config:
                 raise ConfigError(f"{start} was trained on another maze config than --preset {preset}")
             trainer.set_compile(compile)
+            trainer.learner.use_own_generator()  # a checkpoint from before learners had their own keeps going
         else:
             settings = {**protocol.sac, **(sac or {}), "compile": compile, "buffer_size": protocol.buffer_size}
             trainer = SACTrainer(
                 SACConfig.from_dict(settings), seat=learner_seat, maze=env.config, name=f"sac-{learner_seat}"
             )
+            # Its own random numbers (seeded from this seed): the run is then what it would be beside others in a
+            # population (trainers.runner.run_lockstep), to float rounding.
+            trainer.learner.use_own_generator()
         seats[learner_seat] = trainer
     specs = {}
     for other in SEATS:
@@ -80,6 +87,16 @@ def new_run(
             specs[other] = partner or protocol.partner or "scripted:expert"
             seats[other] = make_partner(specs[other], env.config, seat=other)
     return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress)
+
+
+def new_population(protocol: Protocol, outs: Sequence[str | Path], *, seed: int = 0, **setup: Any) -> list[ProtocolRun]:
+    """``len(outs)`` runs of ``protocol``, run k with seed ``seed + k`` in ``outs[k]``, each as ``new_run`` makes it.
+
+    ``setup`` is ``new_run``'s other keywords, the same for every run.
+    """
+    if not outs:
+        raise ConfigError("a population needs at least one run")
+    return [new_run(protocol, out, seed=seed + k, **setup) for k, out in enumerate(outs)]
 
 
 def loggers(out: Path) -> list[Any]:

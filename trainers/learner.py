@@ -4,17 +4,33 @@ The learner stores transitions already scaled (observations by fixed scales,
 rewards by ``reward_scale``) and runs gradient updates on batches sampled
 uniformly from its buffer. Everything it needs to continue exactly where it
 stopped (weights, optimiser moments, alpha, buffer, RNG) is in ``state_dict``.
+
+A learner seeded (``SACLearner(config, seed=s)``), or switched with
+``use_own_generator``, draws all its randomness (the batches' rows, the
+actor's reparameterisation noise in the loss, the exploration noise of
+``act``) from its own ``torch.Generator``, saved in ``state_dict``: ``act``
+draws from it directly, and around an update (TorchRL's replay buffer and
+loss draw from torch's global generator) its state is swapped into the global
+one (``own_rng``). Its run then depends on its seed and data only, and
+``trainers.population`` can train it beside others and draw exactly what it
+would have drawn alone; ``coplay train`` builds its learners so
+(``trainers.launch``). A learner built without either draws from torch's
+global RNG, as it always did.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from trainers import networks, torch_internals
@@ -26,16 +42,66 @@ from trainers.fast_update import LOSS_KEYS, FusedSACUpdate
 UNBOUNDED = 1_000_000
 
 
+# Swapping a learner's generator into torch's global one is not thread-safe on its own (coplay serve runs a
+# session per thread): one swap at a time. Only updates swap (act draws from the generator itself), so a
+# session's frames never wait for another session's update.
+_GLOBAL_RNG = threading.RLock()
+# A learner's generator seed, when not given, is drawn from torch's global RNG below this bound.
+SEED_BOUND = 2**62
+
+
+@contextlib.contextmanager
+def own_rng(generator: torch.Generator) -> Iterator[None]:
+    """Within this block torch's global CPU RNG is ``generator``'s stream; its state goes back to ``generator``."""
+    with _GLOBAL_RNG:
+        outside = torch.get_rng_state()
+        torch.set_rng_state(generator.get_state())
+        try:
+            yield
+        finally:
+            generator.set_state(torch.get_rng_state())
+            torch.set_rng_state(outside)
+
+
+def squash(preimage: torch.Tensor) -> torch.Tensor:
+    """The actor's TanhNormal transform of a Gaussian draw: tanh, kept inside (-1, 1) as TorchRL keeps it."""
+    return safetanh_noeps(preimage)
+
+
 def _fused_adam(params: Any, lr: float) -> torch.optim.Adam:
     # One Adam over all networks is the same as one per network: Adam is per parameter.
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 class SACLearner:
-    """SAC v1 (or v2) on TorchRL parts for one seat's 8-float observation and 1-D action."""
+    """SAC v1 (or v2) on TorchRL parts for one seat's 8-float observation and 1-D action.
 
-    def __init__(self, config: SACConfig | None = None) -> None:
-        self.config = cfg = config or SACConfig()
+    Without ``seed`` the initial weights are drawn from torch's global RNG, and
+    so are the updates' and ``act``'s random numbers (``generator`` is None)
+    until ``use_own_generator``. With ``seed`` the learner is the one
+    ``torch.manual_seed(seed); SACLearner(config).use_own_generator()`` gives,
+    and the global RNG's state is left as it was.
+    """
+
+    def __init__(self, config: SACConfig | None = None, *, seed: int | None = None) -> None:
+        self.config = config or SACConfig()
+        self.generator: torch.Generator | None = None
+        if seed is None:
+            self._build()
+        else:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                self._build()
+                self.use_own_generator()
+
+    def use_own_generator(self) -> torch.Generator:
+        """Draw from now on from a generator of this learner's own, seeded from torch's global RNG (once)."""
+        if self.generator is None:
+            self.generator = torch.Generator().manual_seed(int(torch.randint(0, SEED_BOUND, ()).item()))
+        return self.generator
+
+    def _build(self) -> None:
+        cfg = self.config
         self.actor = networks.make_actor(cfg)
         self.qvalue = networks.make_qvalue(cfg)
         self.value = networks.make_value(cfg) if cfg.version == "v1" else None
@@ -87,15 +153,16 @@ class SACLearner:
             return {}
         # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
         doubled = self.value is not None and self.config.twin_q_full_batch
-        if self._fused is not None:
-            return self._fused_updates(self._fused, n, doubled)
-        losses: TensorDict | None = None
-        for _ in range(n):
-            batch = self.buffer.sample()
-            if doubled:
-                batch = torch.cat([batch, batch])
-            losses = self._update_step(batch)
-            self.updates += 1
+        with own_rng(self.generator) if self.generator is not None else contextlib.nullcontext():
+            if self._fused is not None:
+                return self._fused_updates(self._fused, n, doubled)
+            losses: TensorDict | None = None
+            for _ in range(n):
+                batch = self.buffer.sample()
+                if doubled:
+                    batch = torch.cat([batch, batch])
+                losses = self._update_step(batch)
+                self.updates += 1
         assert losses is not None  # n > 0
         return {k: float(v) for k, v in losses.items()}
 
@@ -128,9 +195,14 @@ class SACLearner:
     @torch.no_grad()
     def act(self, observation: torch.Tensor, *, deterministic: bool) -> torch.Tensor:
         """Actions for scaled observations [..., 8]: sampled in training, tanh(loc) in tests."""
-        mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-        with set_exploration_type(mode):
-            return self.actor(TensorDict({"observation": observation}, batch_size=observation.shape[:-1]))["action"]
+        if deterministic or self.generator is None:
+            td = TensorDict({"observation": observation}, batch_size=observation.shape[:-1])
+            mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+            with set_exploration_type(mode):
+                return self.actor(td)["action"]
+        # The actor's TanhNormal sample, its Gaussian noise drawn from the learner's generator.
+        loc, scale = self.actor.module[0].module(observation)
+        return squash(loc + torch.randn(loc.shape, generator=self.generator) * scale)
 
     # -- state ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -142,17 +214,24 @@ class SACLearner:
             # Rows in storage order with the writer's cursor: a restored ring buffer overwrites the same rows.
             "buffer": self.buffer[:n].to_dict() if n else {},
             "buffer_writer": self.buffer.writer.state_dict(),
+            **({"generator": self.generator.get_state()} if self.generator is not None else {}),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any], *, buffer: bool = True) -> None:
+        """Continue from ``state`` (a ``state_dict()``); ``buffer=False`` keeps the buffer as it is."""
         self.loss.load_state_dict(state["loss"])
         # Adam's load keeps the given moment tensors: copy them so two learners never share state.
         self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))
         self.updates = int(state["updates"])
-        self.buffer.empty()
-        if state["buffer"]:
-            rows = state["buffer"]
-            self.buffer.extend(TensorDict(rows, batch_size=[len(rows["observation"])]))
-        self.buffer.writer.load_state_dict(state["buffer_writer"])
+        if buffer:
+            self.buffer.empty()
+            if state["buffer"]:
+                rows = state["buffer"]
+                self.buffer.extend(TensorDict(rows, batch_size=[len(rows["observation"])]))
+            self.buffer.writer.load_state_dict(state["buffer_writer"])
+        if "generator" in state:  # a learner with its own generator goes on with it
+            if self.generator is None:
+                self.generator = torch.Generator()
+            self.generator.set_state(state["generator"].clone())
         if self._fused is not None:
             self._fused = self._make_fused()  # the optimiser's and targets' tensors may be new objects

@@ -7,12 +7,18 @@ protocol position, trial history, torch's RNG) is written atomically to
 ``run.pt``, each learner to ``agent-<seat>.pt`` (a ``learned:FILE``), and
 the trial table to ``trials.csv``; ``ProtocolRun.resume`` continues from
 ``run.pt`` and gives what the uninterrupted run would have given.
+
+``run_lockstep`` plays several runs side by side with every learner's updates
+in one ``trainers.population.PopulationLearner``: each run learns what it
+would have learned alone, to float rounding (which the trials that follow
+an update may amplify: a run beside others is not the run alone to the bit).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +102,8 @@ class ProtocolRun:
         self.checkpoint_every_trial = checkpoint_every_trial
         self.history: list[dict[str, Any]] = []
         self._bar: Any = None
+        # run_lockstep's rendezvous: called wherever the learners may have updates queued (SACTrainer.deferred).
+        self.sync: Callable[[], None] | None = None
         if self.out is not None and (self.out / RUN_FILE).exists():
             raise OutputExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
 
@@ -139,6 +147,8 @@ class ProtocolRun:
             first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.on_trial_start, step=index,
         )  # fmt: skip
         for result in trials:
+            if self.sync is not None:
+                self.sync()  # the trial's updates, before its row records the learner's update count
             self.trials_played += 1
             frames += result.frames
             self.step_trials, self.step_frames = self.step_trials + 1, frames
@@ -156,6 +166,8 @@ class ProtocolRun:
             n = min(OFFLINE_CHUNK, step.updates - done)
             for learner in self.learners.values():
                 learner.update(n)
+            if self.sync is not None:
+                self.sync()
             done += n
             self._bar_text(f"step {index + 1}: offline {done}/{step.updates} updates")
 
@@ -337,3 +349,119 @@ class ProtocolRun:
         run.history = list(data["history"])
         torch.set_rng_state(data["torch_rng"])
         return run
+
+
+# -- several runs, one population ---------------------------------------------------------------------
+class _Lockstep:
+    """Where the runs of ``run_lockstep`` meet: when every unfinished run waits, the population learns."""
+
+    def __init__(self, runs: Sequence[ProtocolRun]) -> None:
+        from trainers.population import PopulationLearner
+
+        self.members = [(r, learner) for r, run in enumerate(runs) for learner in run.learners.values()]
+        self.population = PopulationLearner.from_learners([learner.learner for _, learner in self.members])
+        self.alive = set(range(len(runs)))
+        self.waiting: set[int] = set()
+        self.generation = 0
+        self.failed: BaseException | None = None
+        self.condition = threading.Condition()
+
+    def sync(self, run: int) -> None:
+        with self.condition:
+            self.waiting.add(run)
+            generation = self.generation
+            if self.waiting >= self.alive:
+                self._learn()
+            while self.generation == generation and self.failed is None:
+                self.condition.wait()
+            if self.failed is not None:
+                raise RuntimeError("another run of the population failed") from self.failed
+
+    def finish(self, run: int, error: BaseException | None = None) -> None:
+        with self.condition:
+            self.alive.discard(run)
+            if error is not None and self.failed is None:
+                self.failed = error
+                self.condition.notify_all()
+            elif self.waiting and self.waiting >= self.alive:
+                self._learn()
+
+    def _learn(self) -> None:
+        # Every unfinished run waits here, so nothing else draws from the members' generators or acts.
+        try:
+            population = self.population
+            for m, (_, trainer) in enumerate(self.members):
+                for batch in trainer.pending_batches:
+                    population.add(m, batch)
+                trainer.pending_batches = []
+            counts = [trainer.pending_updates for _, trainer in self.members]
+            losses = population.update(counts)
+            for m, (_, trainer) in enumerate(self.members):
+                if counts[m]:
+                    # The trainer's learner was given the same transitions: only weights, Adam and counts move.
+                    population.write_member(m, trainer.learner, buffer=False)
+                    if losses[m]:
+                        trainer.last_losses = losses[m]
+                trainer.pending_updates = 0
+        except BaseException as error:
+            self.failed = error
+            raise
+        finally:
+            self.waiting.clear()
+            self.generation += 1
+            self.condition.notify_all()
+
+
+def run_lockstep(runs: Sequence[ProtocolRun]) -> list[list[dict[str, Any]]]:
+    """Play ``runs`` side by side, every learner's updates run together in one ``PopulationLearner``.
+
+    Each run plays in a thread of its own up to the point where its learners
+    have updates queued (the end of a training trial, a chunk of offline
+    updates), then waits; when every unfinished run waits, the population
+    runs all the queued updates (members with fewer wait out the rest) and
+    writes each member back into its run's ``SACTrainer``. A learner only
+    changes between its trials and draws only from its own generator, so
+    each run learns from its trials what it would have learned alone, to
+    float rounding; a policy that differs by rounding may play a later
+    trial a little differently (the physics amplifies small differences),
+    so runs are equal to the bit only to runs beside other members (a run
+    does not depend on the others). Each run's ``run.pt`` and
+    ``agent-SEAT.pt`` are ordinary: ``coplay train --resume`` continues one
+    alone. The learners must share one SAC configuration. The histories, in
+    the order of ``runs``.
+    """
+    runs = list(runs)
+    if not runs:
+        raise ValueError("run_lockstep needs at least one run")
+    lockstep = _Lockstep(runs)
+    for r, run in enumerate(runs):
+        for trainer in run.learners.values():
+            trainer.deferred = True
+        run.sync = lambda r=r: lockstep.sync(r)
+    histories: list[list[dict[str, Any]]] = [[] for _ in runs]
+    errors: list[BaseException] = []
+
+    def play(r: int) -> None:
+        try:
+            histories[r] = runs[r].run()
+        except BaseException as error:
+            errors.append(error)
+            lockstep.finish(r, error)
+        else:
+            lockstep.finish(r)
+
+    threads = [threading.Thread(target=play, args=(r,), name=f"coplay-population-{r}") for r in range(len(runs))]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        for run in runs:
+            run.sync = None
+            for trainer in run.learners.values():
+                trainer.deferred = False
+    if errors:
+        first = next((e for e in errors if not isinstance(e, RuntimeError) or e.__cause__ is None), errors[0])
+        raise first
+    return histories

@@ -60,6 +60,11 @@ class SACTrainer(PartnerBase):
         self.trials_seen = 0
         self._pending: list[Sample] = []
         self.last_losses: dict[str, float] = {}
+        # Set by trainers.runner.run_lockstep: updates are queued (with the transitions they follow) for a
+        # trainers.population.PopulationLearner to run, instead of run here.
+        self.deferred = False
+        self.pending_updates = 0
+        self.pending_batches: list[TensorDict] = []
 
     # -- the Partner protocol -------------------------------------------------------------------
     def reset(self, seat: str, *, seed: int | None = None) -> None:
@@ -97,13 +102,16 @@ class SACTrainer(PartnerBase):
         """Store the trial's transitions, then run its updates (the policy only changes between trials)."""
         frames = len(self._pending)
         if frames:
-            self.learner.add(self._batch(self._pending))
+            batch = self._batch(self._pending)
+            self.learner.add(batch)
+            if self.deferred:
+                self.pending_batches.append(batch)
             self.frames_seen += frames
             self.trials_seen += 1
         self._pending = []
         n = self.updates_per_frame * frames + (self.updates_per_trial if frames else 0)
         if n:
-            self.last_losses = self.learner.update(n)
+            self.update(n)
 
     def add_rollout(self, rollout: TensorDictBase) -> None:
         """Learn from a TorchRL rollout of ``trainers.torchrl_env`` as from ``observe``: this seat's group only."""
@@ -120,7 +128,10 @@ class SACTrainer(PartnerBase):
             self._take(cast(Sample, {key: value[t].numpy() for key, value in flat.items()}))
 
     def update(self, n: int) -> dict[str, float]:
-        """``n`` offline updates on the whole buffer."""
+        """``n`` updates on the whole buffer (queued, and ``{}`` returned, while ``deferred``)."""
+        if self.deferred:
+            self.pending_updates += max(0, n)
+            return {}
         losses = self.learner.update(n)
         if losses:
             self.last_losses = losses

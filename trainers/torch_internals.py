@@ -25,6 +25,9 @@ The private uses, and why:
 - ``guard_filter()``: composes the public ``torch.compiler.skip_guard_on_*_unsafe``
   filters but keeps the tensor guards by their kind names (``TENSOR_MATCH``,
   ``DUPLICATE_INPUT``, ``NO_TENSOR_ALIASING``), which are dynamo internals.
+- ``static_shapes()``: ``torch._dynamo.config.automatic_dynamic_shapes``
+  off, and ``mark_dynamic()``: ``torch._dynamo.mark_dynamic``, for the
+  population's update: a graph per member count, one for every storage size.
 - ``quiet_tracing_warnings()``: tensordict reads the deprecated
   ``torch._dynamo.config.inline_inbuilt_nn_modules`` while dynamo traces
   ``TensorDictParams``, and torch 2.13 answers with a ``FutureWarning`` that
@@ -130,6 +133,22 @@ def compile_update(update: Callable[..., Any]) -> Callable[..., Any]:
     return torch.compile(
         update, options={"fallback_random": True, "size_asserts": False, "guard_filter_fn": guard_filter}
     )
+
+
+def static_shapes() -> contextlib.AbstractContextManager[Any]:
+    """Within this block dynamo keeps shapes static unless marked (``mark_dynamic``), even after a recompile.
+
+    By default a second shape makes dynamo recompile with that dimension
+    symbolic; for the population's update (``trainers.population``) a
+    symbolic member count made every update 2 to 3 times slower than a graph
+    for that count, so only the storage's row count is marked dynamic there.
+    """
+    return torch._dynamo.config.patch(automatic_dynamic_shapes=False)
+
+
+def mark_dynamic(tensor: torch.Tensor, dim: int) -> None:
+    """Compile graphs for ``tensor`` with dimension ``dim`` symbolic (``torch._dynamo.mark_dynamic``)."""
+    torch._dynamo.mark_dynamic(tensor, dim)
 
 
 def autograd_tracing() -> contextlib.AbstractContextManager[Any]:

@@ -8,7 +8,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from coplay.cli.arguments import add_seed, check_folder, check_output_folder, number, partner_help
+from coplay.cli.arguments import add_seed, check_folder, check_output_folder, integer, number, partner_help
 from coplay.config import PRESETS
 from coplay.env import SEATS
 from coplay.errors import ConfigError
@@ -60,6 +60,11 @@ def add_parser(commands: Any) -> None:
     train.add_argument(
         "--eager", action="store_true", help="do not compile the update (no 15-45 s warm-up, ~6x fewer updates/s)"
     )
+    train.add_argument(
+        "--population", type=integer(1, 1024), metavar="K",
+        help="K runs, seeds SEED..SEED+K-1, side by side, their updates in one batched learner; each run its "
+        "own folder (OUT/sSEED, default runs/PROTOCOL-SEAT-sSEED), learning as it would alone (to float rounding)",
+    )  # fmt: skip
     train.add_argument("--show-protocol", metavar="NAME", help="print a protocol's TOML and exit")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(run=run)
@@ -93,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
     if args.show_protocol:
         print(protocol_text(args.show_protocol)[0], end="")
         return 0
+    if args.population is not None:
+        return _run_population(args)
     if args.resume:
         clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
         if clashing:
@@ -115,15 +122,54 @@ def run(args: argparse.Namespace) -> int:
         for learner in protocol_run.learners.values():
             learner.set_compile(not args.eager)
     else:
-        overrides = {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
         protocol_run = new_run(
             protocol, out, seat=args.seat, partner=args.partner, start=args.start, seed=args.seed,
-            preset=args.preset, sac=overrides, compile=not args.eager, progress=not args.no_progress,
+            preset=args.preset, sac=_overrides(args), compile=not args.eager, progress=not args.no_progress,
         )  # fmt: skip
     protocol_run.loggers = loggers(out)
     print(f"coplay train: {protocol_run.protocol.name} -> {out}", file=sys.stderr)
     history = protocol_run.run()
     _report(history, out)
+    return 0
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return {k: v for k, v in (("version", args.sac_version), ("reward_scale", args.reward_scale)) if v}
+
+
+def _run_population(args: argparse.Namespace) -> int:
+    from trainers.protocol import load_protocol
+
+    if args.resume:
+        raise ConfigError(
+            "--population starts new runs; each member's folder resumes on its own: coplay train --resume DIR"
+        )
+    if not args.protocol:
+        raise ConfigError("give --protocol NAME")
+    protocol = load_protocol(args.protocol)
+    _check_start(args, protocol)
+    seeds = range(args.seed, args.seed + args.population)
+    outs = [
+        check_output_folder(f"{args.out}/s{seed}" if args.out else f"runs/{protocol.name}-{args.seat}-s{seed}", "--out")
+        for seed in seeds
+    ]
+    import torch
+
+    from trainers.launch import loggers, new_population
+    from trainers.runner import run_lockstep
+
+    torch.set_num_threads(1)
+    runs = new_population(
+        protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
+        preset=args.preset, sac=_overrides(args), compile=not args.eager, progress=False,
+    )  # fmt: skip
+    for run, out in zip(runs, outs, strict=True):
+        run.loggers = loggers(out)
+    print(f"coplay train: {protocol.name} x {args.population} (seeds {seeds[0]}..{seeds[-1]}) -> "
+          f"{', '.join(map(str, outs))}", file=sys.stderr)  # fmt: skip
+    for seed, out, history in zip(seeds, outs, run_lockstep(runs), strict=True):
+        print(f"-- seed {seed}: {out}")
+        _report(history, out)
     return 0
 
 
