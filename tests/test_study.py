@@ -3,6 +3,7 @@
 import json
 import re
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -14,6 +15,7 @@ from coplay.analysis.study_config import (
     shipped,
 )
 from coplay.cli import main
+from partners.registry import make_partner
 
 # The alt text of each figure SPEC item 7 lists, and of the relation the issue asks for, as the report writes it.
 FIGURES = {
@@ -111,3 +113,23 @@ def test_participants_may_be_any_partner_spec():
     config = parse_study_config(study(pilot_group={"participants": ["S1", "still=zero"]}))
     assert config.run("still").partner == "zero" and config.run("still").folder == "pilot-group/still"
     assert config.participants == {"P1": "scripted:P1", "P2": "scripted:P2"}
+
+
+def test_a_population_study_trains_each_part_s_runs_together(tmp_path):
+    """population = true: the pilot group's runs in lockstep, one learner for their updates; each run's first
+    trial (before any update) is the one it plays alone, and its agent is an ordinary agent file."""
+    small = config_path("small").parent / "small"
+    head = (
+        f'jobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n[pilot_group]\nprotocol = "{small}/pilot-group.toml"\n'
+    )
+    together, alone = tmp_path / "together.toml", tmp_path / "alone.toml"
+    together.write_text(f'name = "together"\npopulation = true\n{head}participants = ["S1", "S5"]\n')
+    alone.write_text(f'name = "alone"\n{head}participants = ["S1"]\n')
+    assert main(["study", "--config", str(together), "--out", str(tmp_path / "t"), "--no-progress"]) == 0
+    assert main(["study", "--config", str(alone), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    facts = json.loads((tmp_path / "t" / "study.json").read_text())["runs"]
+    assert {facts[p]["together_with"] for p in ("S1", "S5")} == {2}
+    first, solo = (pd.read_csv(tmp_path / s / "pilot-group" / "S1" / "trials.csv") for s in ("t", "a"))
+    assert len(first) == len(solo) and first.iloc[0].equals(solo.iloc[0])
+    agent = make_partner(f"learned:{tmp_path / 't' / 'pilot-group' / 'S5' / 'agent-tilt_x.pt'}", seat="tilt_x")
+    assert agent.act(np.zeros(8, np.float32)).shape == (1,)

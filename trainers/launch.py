@@ -116,14 +116,16 @@ def finished(out: str | Path) -> bool:
     return facts["steps_done"] == facts["steps"]
 
 
-def train(protocol: Protocol, out: str | Path, *, compile: bool = True, **setup: Any) -> str:
-    """Run ``protocol`` to its end in ``out``: ``"done"`` if it already was, ``"resumed"`` or ``"new"``.
+def prepare(
+    protocol: Protocol, out: str | Path, *, compile: bool = True, **setup: Any
+) -> tuple[ProtocolRun | None, str]:
+    """The run in ``out`` ready to play, and how: ``(None, "done")``, ``(run, "resumed")`` or ``(run, "new")``.
 
     ``setup`` is ``new_run``'s keywords; a resumed run keeps the set-up it was started with.
     """
     out = Path(out)
     if finished(out):
-        return "done"
+        return None, "done"
     if (out / RUN_FILE).exists():
         run, how = ProtocolRun.resume(out, progress=setup.get("progress", True)), "resumed"
         for learner in run.learners.values():
@@ -131,5 +133,24 @@ def train(protocol: Protocol, out: str | Path, *, compile: bool = True, **setup:
     else:
         run, how = new_run(protocol, out, compile=compile, **setup), "new"
     run.loggers = loggers(out)
-    run.run()
+    return run, how
+
+
+def train(protocol: Protocol, out: str | Path, *, compile: bool = True, **setup: Any) -> str:
+    """Run ``protocol`` to its end in ``out``: ``"done"`` if it already was, ``"resumed"`` or ``"new"``."""
+    run, how = prepare(protocol, out, compile=compile, **setup)
+    if run is not None:
+        run.run()
     return how
+
+
+def train_together(runs: Sequence[tuple[Protocol, str | Path, dict[str, Any]]], *, compile: bool = True) -> list[str]:
+    """Each ``(protocol, out, setup)`` run to its end as ``train`` would, the unfinished ones in lockstep with one
+    ``PopulationLearner`` for their updates (``trainers.runner.run_lockstep``); how each went."""
+    from trainers.runner import run_lockstep
+
+    prepared = [prepare(protocol, out, compile=compile, **setup) for protocol, out, setup in runs]
+    playing = [run for run, _ in prepared if run is not None]
+    if playing:
+        run_lockstep(playing)
+    return [how for _, how in prepared]

@@ -59,6 +59,41 @@ def _train_one(
     return how, time.perf_counter() - began
 
 
+def _train_group(
+    group: tuple[Run, ...], start: Path | None, out: str, seat: str, preset: str, sac: dict[str, Any], compile: bool
+) -> tuple[list[str], float]:
+    """Runs of one protocol (in one worker process), played in lockstep with one population learner."""
+    import logging
+
+    import torch
+
+    from trainers.launch import train_together
+    from trainers.protocol import load_protocol
+
+    torch.set_num_threads(1)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    began = time.perf_counter()
+    setups = [
+        (load_protocol(run.protocol), Path(out) / run.folder,
+         {"seat": seat, "partner": run.partner, "start": start, "seed": run.seed, "preset": preset, "sac": sac,
+          "progress": False})
+        for run in group
+    ]  # fmt: skip
+    hows = train_together(setups, compile=compile)
+    return hows, time.perf_counter() - began
+
+
+def _units(config: StudyConfig) -> list[tuple[Run, ...]]:
+    """What is trained together: with ``population``, the runs of each part of several participants (one
+    protocol, one start) in one group; otherwise every run on its own."""
+    if not config.population:
+        return [(run,) for run in config.runs]
+    parts: dict[str, list[Run]] = {}
+    for run in config.runs:
+        parts.setdefault(run.part, []).append(run)
+    return [tuple(runs) for runs in parts.values()]
+
+
 def _check_folder(config: StudyConfig, out: Path) -> None:
     """A folder holds one study: the same config may continue it, another may not overwrite it."""
     path = out / STUDY_FILE
@@ -119,46 +154,65 @@ def _train_all(config: StudyConfig, out: Path, runs: Runs, say: Callable[[str], 
     from tqdm import tqdm
 
     done: dict[str, dict[str, Any]] = {}
-    failed: list[tuple[Run, BaseException]] = []
+    failed: list[tuple[tuple[Run, ...], BaseException]] = []
     needed = {run.start_from for run in config.runs}
-    waiting = sorted(config.runs, key=lambda run: run.agent not in needed)  # what others start from goes first
-    bar = tqdm(total=len(waiting), desc="training runs", unit="run", disable=not progress)
+    # What others start from goes first.
+    waiting = sorted(_units(config), key=lambda unit: not any(run.agent in needed for run in unit))
+    bar = tqdm(total=len(config.runs), desc="training runs", unit="run", disable=not progress)
     out = out.resolve()  # the workers may not share this process's working folder
     arguments = (str(out), config.seat, config.preset, config.sac, config.compile)
-    running: dict[Future, Run] = {}
+    running: dict[Future, tuple[Run, ...]] = {}
 
     def show(refresh: bool = True) -> None:
-        bar.set_postfix_str(f"{len(done)} done, {len(running)} running, {len(failed)} failed", refresh=refresh)
+        busy = sum(len(unit) for unit in running.values())
+        failures = sum(len(unit) for unit, _ in failed)
+        bar.set_postfix_str(f"{len(done)} done, {busy} running, {failures} failed", refresh=refresh)
+
+    def ready(unit: tuple[Run, ...]) -> bool:
+        return all(run.start_from is None or run.start_from in done for run in unit)
 
     try:
         while (waiting and not failed) or running:
-            for run in [r for r in waiting if r.start_from is None or r.start_from in done]:
+            for unit in [u for u in waiting if ready(u)]:
                 if failed or (runs.slots is not None and len(running) >= runs.slots):
                     break
-                waiting.remove(run)
-                start = _agent_file(out, config.run(run.start_from), config.seat) if run.start_from else None
-                running[runs.submit(f"train {run.agent}", _train_one, run, start, *arguments)] = run
+                waiting.remove(unit)
+                first = unit[0]
+                start = _agent_file(out, config.run(first.start_from), config.seat) if first.start_from else None
+                if len(unit) == 1:
+                    future = runs.submit(f"train {first.agent}", _train_one, first, start, *arguments)
+                else:
+                    name = f"train {first.part} ({len(unit)} runs together)"
+                    future = runs.submit(name, _train_group, unit, start, *arguments)
+                running[future] = unit
                 show()
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
-                run = running.pop(future)
+                unit = running.pop(future)
                 try:
-                    how, seconds = future.result()
+                    result, seconds = future.result()
                 except Exception as error:
-                    failed.append((run, error))
+                    failed.append((unit, error))
                     show()
-                    say(f"{run.agent}: {run.folder} failed: {error}")
+                    say(f"{', '.join(run.agent for run in unit)}: {unit[0].folder} failed: {error}")
                     continue
-                done[run.agent] = {"folder": run.folder, "how": how, "seconds": round(seconds, 1)}
+                hows = [result] if len(unit) == 1 else list(result)
+                for run, how in zip(unit, hows, strict=True):
+                    done[run.agent] = {"folder": run.folder, "how": how, "seconds": round(seconds, 1)}
+                    if len(unit) > 1:
+                        done[run.agent]["together_with"] = len(unit)
                 show(refresh=False)
-                bar.update(1)
+                bar.update(len(unit))
                 said = {"done": "done", "resumed": f"resumed, trained in {seconds:.0f} s"}
-                say(f"{run.agent}: {run.folder} {said.get(how, f'trained in {seconds:.0f} s')}")
+                agents = ", ".join(run.agent for run in unit)
+                together = f" ({len(unit)} runs together)" if len(unit) > 1 else ""
+                say(f"{agents}: {said.get(hows[0], f'trained in {seconds:.0f} s')}{together}")
     finally:
         bar.close()
     if failed:
         if waiting:
-            say(f"{len(waiting)} runs not started: {', '.join(run.agent for run in waiting)}")
+            names = [run.agent for unit in waiting for run in unit]
+            say(f"{len(names)} runs not started: {', '.join(names)}")
         raise failed[0][1]  # the first failed run's own error
     return done
 

@@ -31,7 +31,7 @@ TRAINING_PARTS = {
     "co_learning": (None, "co-learning"),
 }
 SINGLE = ("pilot", "expert", "pretrained")  # parts with one participant; the others have a list
-TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "preset", "sac", *TRAINING_PARTS,
+TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "population", "preset", "sac", *TRAINING_PARTS,
             "crossplay", "testdrive"}  # fmt: skip
 PART_KEYS = {"protocol", "participant", "participants"}
 CROSSPLAY_KEYS = {"agents", "trials", "order", "seed"}
@@ -64,6 +64,7 @@ class StudyConfig:
     seat: str = "tilt_x"
     jobs: int = 0
     compile: bool = True
+    population: bool = False  # a part's runs (pilot group, co-learning) in lockstep, their updates in one learner
     preset: str = "paper"
     sac: dict[str, Any] = field(default_factory=dict)
     crossplay: dict[str, Any] | None = None
@@ -170,6 +171,8 @@ def parse_study_config(
         raise StudyConfigError(f"{source}: preset must be one of {sorted(PRESETS)}, got {preset!r}")
     if not isinstance(data.get("compile", True), bool):
         raise StudyConfigError(f"{source}: compile must be true or false, got {data['compile']!r}")
+    if not isinstance(data.get("population", False), bool):
+        raise StudyConfigError(f"{source}: population must be true or false, got {data['population']!r}")
     sac = _sac(data.get("sac", {}), f"{source} [sac]")
     runs: list[Run] = []
     participants: dict[str, str] = {}
@@ -227,6 +230,7 @@ def parse_study_config(
             raise StudyConfigError(f"{source} [testdrive]: reference must be one of the agents {sorted(agents)}")
     return StudyConfig(
         name=str(data.get("name", Path(source).stem)), runs=tuple(runs), participants=participants, seed=seed,
-        seat=seat, jobs=jobs, compile=data.get("compile", True), preset=preset, sac=sac, crossplay=crossplay,
+        seat=seat, jobs=jobs, compile=data.get("compile", True), population=data.get("population", False),
+        preset=preset, sac=sac, crossplay=crossplay,
         testdrive=testdrive, description=str(data.get("description", "")), source=source, text=text,
     )  # fmt: skip

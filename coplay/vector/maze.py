@@ -3,7 +3,8 @@
 ``reset(seed=S)`` resets world i as ``MazeEnv.reset(seed=S + i)`` would, and
 ``step`` takes ``{seat: (N, 1)}`` and returns the parallel API's five dicts with
 arrays of N. Infos are batched the way Gymnasium's vector envs batch them: each
-key an array of N beside a ``_key`` mask. A finished world is reset in the same
+key an array of N beside a ``_key`` mask (both seats get the same info object,
+its masks one shared array: read them, copy before changing them). A finished world is reset in the same
 step (Gymnasium's ``SAME_STEP`` autoreset): its last observation and info are
 kept in ``infos[seat]["final_obs"]`` and ``["final_info"]``, masked by
 ``_final_obs`` and ``_final_info``. With ``autoreset=False`` a finished world
@@ -68,6 +69,9 @@ class VectorMazeEnv:
             np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float32
         )
         self._action_space = spaces.Box(-1.0, 1.0, shape=(num_envs, 1), dtype=np.float32)
+        self._max_frames = np.array([c.max_frames for c in configs])
+        self._goal_reward = np.array([c.goal_reward for c in configs], dtype=np.float64)
+        self._step_reward = np.array([c.step_reward for c in configs], dtype=np.float64)
         self._done = np.zeros(num_envs, dtype=bool)  # finished worlds waiting for reset_worlds (autoreset off)
 
     @property
@@ -99,7 +103,7 @@ class VectorMazeEnv:
         out = self._worlds.out
         clipped = np.zeros(n, dtype=bool)
         info = self._infos(out, clipped, clipped)
-        return self._per_seat(out.obs), {seat: _copy(info) for seat in SEATS}
+        return self._per_seat(out.obs), {seat: info for seat in SEATS}
 
     def reset_worlds(
         self,
@@ -159,8 +163,7 @@ class VectorMazeEnv:
         out = self._worlds.step(theta, phi, active)
         stepped = np.ones(self.num_envs, dtype=bool) if active is None else active
         success, truncated = out.success & stepped, out.truncated & stepped
-        goal = np.array([c.goal_reward for c in self.configs])
-        reward = np.where(success, goal, [c.step_reward for c in self.configs]) * stepped
+        reward = np.where(success, self._goal_reward, self._step_reward) * stepped
         info = self._infos(out, theta_clipped & stepped, phi_clipped & stepped, stepped)
         obs = out.obs.copy()
         done = success | truncated
@@ -174,7 +177,7 @@ class VectorMazeEnv:
             {seat: reward.copy() for seat in SEATS},
             {seat: success.copy() for seat in SEATS},
             {seat: truncated.copy() for seat in SEATS},
-            {seat: _copy(info) for seat in SEATS},
+            {seat: info for seat in SEATS},  # one info object, as both seats' infos are equal
         )
 
     def _autoreset(self, done: np.ndarray, obs: np.ndarray, info: Infos, stepped: np.ndarray) -> Infos:
@@ -196,14 +199,13 @@ class VectorMazeEnv:
         self, out: FrameArrays, theta_clipped: np.ndarray, phi_clipped: np.ndarray, present: np.ndarray | None = None
     ) -> Infos:
         n = self.num_envs
-        every = np.ones(n, dtype=bool) if present is None else present
-        max_frames = np.array([c.max_frames for c in self.configs])
+        every = np.ones(n, dtype=bool) if present is None else present.copy()
         truncated = out.truncated & every
         reason = np.full(n, None, dtype=object)
         reason[truncated] = "time_limit"
         info: Infos = {
             "frame": out.frame.copy(),
-            "score": trial_score(max_frames, out.frame, out.success & every),
+            "score": trial_score(self._max_frames, out.frame, out.success & every),
             "success": out.success & every,
             "start_corner": out.start_corner.copy(),
             "truncation_reason": reason,
@@ -226,11 +228,11 @@ class VectorMazeEnv:
 
 
 def _with_masks(info: Infos, mask: np.ndarray) -> Infos:
-    """Gymnasium's batched info: every key beside a ``_key`` mask of the worlds that have it."""
+    """Gymnasium's batched info: every key beside a ``_key`` mask of the worlds that have it (one shared array)."""
     result: Infos = {}
     for key, value in info.items():
         result[key] = _with_masks(value, mask) if isinstance(value, dict) else value
-        result[f"_{key}"] = mask.copy()
+        result[f"_{key}"] = mask
     return result
 
 
@@ -253,10 +255,6 @@ def _where(mask: np.ndarray, chosen: Infos, other: Infos) -> Infos:
         else:
             result[key] = np.where(mask, chosen[key], value)
     return result
-
-
-def _copy(info: Infos) -> Infos:
-    return {key: _copy(v) if isinstance(v, dict) else v.copy() for key, v in info.items()}
 
 
 def vector_env(
