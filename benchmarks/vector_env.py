@@ -30,16 +30,15 @@ import numpy as np
 from mujoco import rollout
 
 import coplay
-from coplay.vector import vector_env
+from coplay.vector import VectorMazeEnv, vector_env
 
 
 def _actions(n: int, frames: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1, 1, size=(frames, n, 2)).astype(np.float32)
 
 
-def time_vector(n: int, threads: int, actions: np.ndarray) -> tuple[float, np.ndarray]:
-    """Seconds for the frames, and the rates the worlds applied (frames, N, 2)."""
-    env = vector_env(n, threads=threads)
+def time_vector(env: VectorMazeEnv, actions: np.ndarray) -> tuple[float, np.ndarray]:
+    """Seconds for the frames from a reset with seed 0, and the rates the worlds applied (frames, N, 2)."""
     env.reset(seed=0)
     applied = np.zeros(actions.shape, dtype=np.float64)
     began = time.perf_counter()
@@ -47,14 +46,11 @@ def time_vector(n: int, threads: int, actions: np.ndarray) -> tuple[float, np.nd
         _, _, _, _, infos = env.step({"tilt_x": a[:, :1], "tilt_y": a[:, 1:]})
         rates = infos["tilt_x"]["applied_rate"]
         applied[f, :, 0], applied[f, :, 1] = rates["tilt_x"], rates["tilt_y"]
-    seconds = time.perf_counter() - began
-    env.close()
-    return seconds, applied
+    return time.perf_counter() - began, applied
 
 
-def time_bare(n: int, applied: np.ndarray) -> float:
-    """The same worlds' physics only: mj_step over each world's MjData, one thread."""
-    env = vector_env(n, threads=1)
+def time_bare(env: VectorMazeEnv, applied: np.ndarray) -> float:
+    """The same worlds' physics only: mj_step over each world's MjData, one thread, from the same starts."""
     env.reset(seed=0)
     scenes = [world.tray.scene() for world in env.envs]
     steps = env.configs[0].steps_per_frame
@@ -63,9 +59,7 @@ def time_bare(n: int, applied: np.ndarray) -> float:
         for (model, data), (theta, phi) in zip(scenes, rates.tolist(), strict=True):
             data.ctrl[0], data.ctrl[1] = theta, phi
             mujoco.mj_step(model, data, nstep=steps)
-    seconds = time.perf_counter() - began
-    env.close()
-    return seconds
+    return time.perf_counter() - began
 
 
 def time_maze_env(frames: int, actions: np.ndarray) -> float:
@@ -80,11 +74,11 @@ def time_maze_env(frames: int, actions: np.ndarray) -> float:
     return time.perf_counter() - began
 
 
-def time_rollout(n: int, threads: int, applied: np.ndarray) -> float:
+def time_rollout(env: VectorMazeEnv, threads: int, applied: np.ndarray) -> float:
     """mujoco.rollout, one call per frame for all N worlds from their states, on a reused pool."""
-    env = vector_env(n, threads=1)
     env.reset(seed=0)
-    model, data = env.envs[0].tray.scene()
+    n = env.num_envs
+    model, _ = env.envs[0].tray.scene()
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
     state = np.zeros((n, mujoco.mj_stateSize(model, spec)))
     for i, world in enumerate(env.envs):
@@ -95,18 +89,16 @@ def time_rollout(n: int, threads: int, applied: np.ndarray) -> float:
     with rollout.Rollout(nthread=threads) as pool:
         for rates in applied:
             control = np.repeat(rates[:, None, :], steps, axis=1)
-            states, _ = pool.rollout(model, datas, state, control, nstep=steps, skip_checks=False)
+            states, _ = pool.rollout(model, datas, state, control, nstep=steps)
             state = states[:, -1, :]
-    seconds = time.perf_counter() - began
-    env.close()
-    return seconds
+    return time.perf_counter() - began
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=150, help="frames per world (under a trial's 200)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 64, 256])
-    parser.add_argument("--repeat", type=int, default=3, help="best of this many runs of each")
+    parser.add_argument("--repeat", type=int, default=5, help="best of this many interleaved rounds of each")
     args = parser.parse_args()
     cores = len(os.sched_getaffinity(0))
     results = []
@@ -114,14 +106,17 @@ def main() -> None:
         actions = _actions(n, args.frames, seed=n)
         frames = n * args.frames
         runs: dict[str, list[float]] = {}
-        for _ in range(args.repeat):
-            for threads in (1, 2):
-                seconds, applied = time_vector(n, threads, actions)
+        envs = {threads: vector_env(n, threads=threads) for threads in (1, 2)}
+        for _ in range(args.repeat):  # interleaved rounds, the best of each kept: the machine's speed drifts
+            for threads, env in envs.items():
+                seconds, applied = time_vector(env, actions)
                 runs.setdefault(f"vector_{threads}", []).append(seconds)
-            runs.setdefault("bare", []).append(time_bare(n, applied))
+            runs.setdefault("bare", []).append(time_bare(envs[1], applied))
             runs.setdefault("maze_env", []).append(time_maze_env(frames, actions))
             for threads in (1, 2):
-                runs.setdefault(f"rollout_{threads}", []).append(time_rollout(n, threads, applied))
+                runs.setdefault(f"rollout_{threads}", []).append(time_rollout(envs[1], threads, applied))
+        for env in envs.values():
+            env.close()
         best = {name: min(seconds) for name, seconds in runs.items()}
         rate = {name: round(frames / seconds) for name, seconds in best.items()}
         results.append(

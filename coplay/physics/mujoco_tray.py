@@ -44,9 +44,14 @@ _BALL_LINVEL, _BALL_ANGVEL = slice(2, 5), slice(5, 8)
 class MujocoTray:
     """The maze simulated in MuJoCo: ``apply`` advances one control frame."""
 
-    def __init__(self, config: MazeConfig | None = None, *, render_size: int = 480) -> None:
+    def __init__(
+        self, config: MazeConfig | None = None, *, render_size: int = 480, model: mujoco.MjModel | None = None
+    ) -> None:
+        """``model``: one built from this ``config`` by another ``MujocoTray``, to share (MuJoCo only reads it)."""
         self.config = config = config or MazeConfig()
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(config, render_size=render_size))
+        self.model = (
+            model if model is not None else mujoco.MjModel.from_xml_string(build_mjcf(config, render_size=render_size))
+        )
         self.data = mujoco.MjData(self.model)
         self._n = config.steps_per_frame
         self._dt = config.timestep

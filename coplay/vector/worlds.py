@@ -21,10 +21,12 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from coplay.config import MazeConfig
 from coplay.env import SEATS, MazeEnv
+from coplay.physics.mujoco_tray import MujocoTray
 
 
 @dataclass
@@ -64,7 +66,13 @@ class Worlds:
     def __init__(self, configs: Sequence[MazeConfig], *, threads: int | None = None) -> None:
         if not configs:
             raise ValueError("a vector env needs at least one world")
-        self.envs = [MazeEnv(config) for config in configs]
+        # Worlds of one config share its MjModel (MuJoCo only reads it): less memory, fewer cache misses.
+        models: dict[MazeConfig, mujoco.MjModel] = {}
+        self.envs = []
+        for config in configs:
+            tray = MujocoTray(config, model=models.get(config))
+            models.setdefault(config, tray.model)
+            self.envs.append(MazeEnv(backend=tray))
         self.n = n = len(self.envs)
         threads = default_threads(n) if threads is None else threads
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
@@ -142,6 +150,19 @@ def check_actions(actions: object, n: int) -> tuple[np.ndarray, np.ndarray, np.n
     """
     if not isinstance(actions, dict):
         raise ValueError(f"actions must be a dict of seat -> (N, 1) array, got {type(actions).__name__}")
+    x, y = actions.get("tilt_x"), actions.get("tilt_y")
+    if (  # the common case in one pass: two float arrays of (N, 1), all finite
+        len(actions) == 2
+        and isinstance(x, np.ndarray)
+        and isinstance(y, np.ndarray)
+        and x.shape == y.shape == (n, 1)
+        and x.dtype.kind == y.dtype.kind == "f"
+    ):
+        both = np.concatenate((x, y), axis=1).astype(np.float64)
+        if np.isfinite(both).all():
+            inside = np.clip(both, -1.0, 1.0)
+            changed = inside != both
+            return inside[:, 0], inside[:, 1], changed[:, 0], changed[:, 1]
     unknown = sorted(set(actions) - set(SEATS), key=str)
     if unknown:
         raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
