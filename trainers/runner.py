@@ -102,6 +102,7 @@ class ProtocolRun:
         self.checkpoint_every_trial = checkpoint_every_trial
         self.history: list[dict[str, Any]] = []
         self._bar: Any = None
+        self.bar_position: int | None = None  # the line of its progress bar, where several runs show theirs at once
         # run_lockstep's rendezvous: called wherever the learners may have updates queued (SACTrainer.deferred).
         self.sync: Callable[[], None] | None = None
         if self.out is not None and (self.out / RUN_FILE).exists():
@@ -231,7 +232,8 @@ class ProtocolRun:
         if self.progress:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, initial=self.position, desc=self.protocol.name, unit="step")
+            desc = self.protocol.name if self.bar_position is None else f"{self.protocol.name} s{self.seed}"
+            self._bar = tqdm(total=total, initial=self.position, desc=desc, unit="step", position=self.bar_position)
 
     def _bar_text(self, text: str) -> None:
         if self._bar is not None:

@@ -163,8 +163,9 @@ def _run_population(args: argparse.Namespace) -> int:
         protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
         preset=args.preset, sac=_overrides(args), compile=not args.eager, progress=False,
     )  # fmt: skip
-    for run, out in zip(runs, outs, strict=True):
+    for position, (run, out) in enumerate(zip(runs, outs, strict=True)):
         run.loggers = loggers(out)
+        run.progress, run.bar_position = not args.no_progress, position  # one bar per run, one line each
     print(f"coplay train: {protocol.name} x {args.population} (seeds {seeds[0]}..{seeds[-1]}) -> "
           f"{', '.join(map(str, outs))}", file=sys.stderr)  # fmt: skip
     for seed, out, history in zip(seeds, outs, run_lockstep(runs), strict=True):
