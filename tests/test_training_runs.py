@@ -209,3 +209,20 @@ def test_a_test_step_can_put_another_player_in_the_agents_seat(tmp_path):
     with pytest.raises(ValueError, match="it needs one learner"):
         both = {s: SACTrainer(seat=s) for s in ("tilt_x", "tilt_y")}
         ProtocolRun(protocol, both, env=env, progress=False)
+
+
+def test_a_run_whose_run_json_was_not_written_after_its_last_step_finishes_on_resume(tmp_path):
+    """A worker killed between run.pt of the last step and run.json: the resumed run counts as finished."""
+    import json
+
+    from trainers.launch import finished, train
+
+    out = tmp_path / "run"
+    tiny_run(out).run()
+    about = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({**about, "steps_done": about["steps"] - 1}))  # the stale one
+    assert not finished(out)
+    protocol = parse_protocol(tomllib.loads(TINY), "tiny.toml", TINY)
+    assert train(protocol, out, compile=False, progress=False) == "resumed"
+    assert finished(out), "run.json now says every step is done"
+    assert train(protocol, out, compile=False, progress=False) == "done"

@@ -114,6 +114,10 @@ class ProtocolRun:
         schedule = self.protocol.schedule()
         if self.position == 0 and not self.history:
             torch.manual_seed(self.seed)
+        if self.position >= len(schedule):
+            # Resumed from a run.pt of its last step whose run.json was never written (a worker killed in
+            # between): write it now, so the run counts as finished.
+            self.checkpoint()
         self._open_bar(len(schedule))
         try:
             for index in range(self.position, len(schedule)):
