@@ -327,3 +327,49 @@ def test_coplay_train_population_writes_each_run_as_its_own_folder(tmp_path, cap
         assert torch.equal(got["loss"][key], value), key
     assert main([*common, "--population", "2", "--resume", str(tmp_path / "pop" / "s3")]) != 0
     assert "resumes on its own: coplay train --resume DIR" in capsys.readouterr().err
+
+
+class _Breaks:
+    """A partner that fails at its 30th frame: the run it plays in raises mid-trial."""
+
+    name = "breaks"
+
+    def __init__(self) -> None:
+        self.frames = 0
+
+    def reset(self, seat, *, seed=None):
+        pass
+
+    def act(self, observation):
+        self.frames += 1
+        if self.frames == 30:
+            raise ValueError("the partner broke")
+        return np.zeros(1, np.float32)
+
+
+@pytest.mark.timeout(120)
+def test_a_run_that_fails_in_lockstep_stops_the_others_with_its_own_error():
+    from trainers.launch import new_population
+    from trainers.runner import run_lockstep
+
+    runs = new_population(protocol(SHORT), [None, None, None], seed=3, compile=False, progress=False)
+    runs[1].seats["tilt_y"] = _Breaks()
+    with pytest.raises(ValueError, match="the partner broke"):
+        run_lockstep(runs)  # the other two stop at their next meeting: no hang
+    assert all(not trainer.deferred and run.sync is None for run in runs for trainer in run.learners.values())
+
+
+def test_runs_started_from_one_checkpoint_follow_their_own_seeds(tmp_path):
+    from trainers.checkpoint import save_checkpoint
+    from trainers.launch import new_run
+
+    start = new_run(protocol(LEARN_ONCE), None, seed=1, compile=False, progress=False)
+    start.run()
+    path = save_checkpoint(tmp_path / "agent-tilt_x.pt", start.learners["tilt_x"])
+
+    def stream(seed):
+        run = new_run(protocol(LEARN_ONCE), None, seed=seed, start=path, compile=False, progress=False)
+        return torch.randint(0, 2**30, (4,), generator=run.learners["tilt_x"].learner.generator).tolist()
+
+    assert stream(5) == stream(5)
+    assert stream(5) != stream(6), "two seeds from one checkpoint draw two streams"

@@ -115,7 +115,7 @@ def test_participants_may_be_any_partner_spec():
     assert config.participants == {"P1": "scripted:P1", "P2": "scripted:P2"}
 
 
-def test_a_population_study_trains_each_part_s_runs_together(tmp_path):
+def test_a_population_study_groups_a_part_s_runs_whose_first_trial_is_the_run_alone_s(tmp_path):
     """population = true: the pilot group's runs in lockstep, one learner for their updates; each run's first
     trial (before any update) is the one it plays alone, and its agent is an ordinary agent file."""
     small = config_path("small").parent / "small"

@@ -257,3 +257,15 @@ def test_stepping_some_worlds_leaves_the_others_as_they_were() -> None:
     obs = env.reset_worlds([0], seeds=[None], options={"start_corner": 2})
     assert np.array_equal(obs["tilt_x"][0], MazeEnv().reset(options={"start_corner": 2})[0]["tilt_x"])
     env.close()
+
+
+def test_worlds_are_named_by_a_bool_mask_or_integer_indices_only() -> None:
+    env = vector_env(3, autoreset=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="bool mask of 3 or world indices"):
+        env.reset_worlds(np.array([0.0, 1.0]))
+    with pytest.raises(ValueError, match=r"in \[0, 3\)"):
+        env.reset_worlds([3])
+    obs = env.reset_worlds(np.array([2]), seeds=np.array([7]))  # numpy seeds are taken as ints
+    assert np.array_equal(obs["tilt_x"][2], MazeEnv().reset(seed=7)[0]["tilt_x"])
+    env.close()

@@ -71,7 +71,9 @@ def new_run(
             if trainer.maze != env.config:
                 raise ConfigError(f"{start} was trained on another maze config than --preset {preset}")
             trainer.set_compile(compile)
-            trainer.learner.use_own_generator()  # a checkpoint from before learners had their own keeps going
+            # A new run's random numbers follow its own seed, not the stream its start left off at.
+            trainer.learner.generator = None
+            trainer.learner.use_own_generator()
         else:
             settings = {**protocol.sac, **(sac or {}), "compile": compile, "buffer_size": protocol.buffer_size}
             trainer = SACTrainer(

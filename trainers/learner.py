@@ -44,7 +44,9 @@ UNBOUNDED = 1_000_000
 
 # Swapping a learner's generator into torch's global one is not thread-safe on its own (coplay serve runs a
 # session per thread): one swap at a time. Only updates swap (act draws from the generator itself), so a
-# session's frames never wait for another session's update.
+# session's frames never wait for another session's update. Only swaps take the lock: code that seeds or draws
+# from the global RNG directly in another thread meanwhile (torch.manual_seed, building networks, a learner
+# without a generator) can still interleave with a swap.
 _GLOBAL_RNG = threading.RLock()
 # A learner's generator seed, when not given, is drawn from torch's global RNG below this bound.
 SEED_BOUND = 2**62

@@ -376,7 +376,7 @@ class _Lockstep:
         with self.condition:
             self.waiting.add(run)
             generation = self.generation
-            if self.waiting >= self.alive:
+            if self.waiting >= self.alive and self.failed is None:
                 self._learn()
             while self.generation == generation and self.failed is None:
                 self.condition.wait()
@@ -389,8 +389,15 @@ class _Lockstep:
             if error is not None and self.failed is None:
                 self.failed = error
                 self.condition.notify_all()
-            elif self.waiting and self.waiting >= self.alive:
+            elif self.waiting and self.waiting >= self.alive and self.failed is None:
                 self._learn()
+
+    def stop(self, error: BaseException) -> None:
+        """Stop every run at its next meeting (an interrupt of the whole population)."""
+        with self.condition:
+            if self.failed is None:
+                self.failed = error
+            self.condition.notify_all()
 
     def _learn(self) -> None:
         # Every unfinished run waits here, so nothing else draws from the members' generators or acts.
@@ -454,7 +461,10 @@ def run_lockstep(runs: Sequence[ProtocolRun]) -> list[list[dict[str, Any]]]:
             errors.append(error)
             lockstep.finish(r, error)
         else:
-            lockstep.finish(r)
+            try:
+                lockstep.finish(r)  # may run the others' last updates
+            except BaseException as error:
+                errors.append(error)
 
     threads = [threading.Thread(target=play, args=(r,), name=f"coplay-population-{r}") for r in range(len(runs))]
     try:
@@ -462,6 +472,11 @@ def run_lockstep(runs: Sequence[ProtocolRun]) -> list[list[dict[str, Any]]]:
             thread.start()
         for thread in threads:
             thread.join()
+    except BaseException as interrupt:  # Ctrl-C: each run stops at its next meeting, its last checkpoint kept
+        lockstep.stop(interrupt)
+        for thread in threads:
+            thread.join()
+        raise
     finally:
         for run in runs:
             run.sync = None

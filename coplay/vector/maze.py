@@ -114,7 +114,7 @@ class VectorMazeEnv:
         """Start a new trial in some worlds only (a bool mask of N, or indices), each as ``MazeEnv.reset(seed,
         options)`` (one options dict for all, or one per world); the observations of all worlds."""
         chosen = self._indices(worlds)
-        seeds = [None] * len(chosen) if seeds is None else list(seeds)
+        seeds = [None] * len(chosen) if seeds is None else [None if x is None else int(x) for x in seeds]
         per_world: list[dict[str, Any] | None] = (
             list(options)
             if isinstance(options, (list, tuple))
@@ -129,6 +129,8 @@ class VectorMazeEnv:
 
     def _indices(self, worlds: Sequence[int] | np.ndarray) -> list[int]:
         index = np.asarray(worlds)
+        if index.dtype != bool and index.size and index.dtype.kind not in "iu":
+            raise ValueError(f"worlds must be a bool mask of {self.num_envs} or world indices, got {index.dtype}")
         if index.dtype == bool:
             if index.shape != (self.num_envs,):
                 raise ValueError(f"a mask of worlds has shape ({self.num_envs},), got {index.shape}")

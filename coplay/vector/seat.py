@@ -7,6 +7,8 @@ the seed that env would give it, bit for bit. The partner is a
 ``BatchedPartner``: one ``act`` call for all N worlds (``partners.batched``
 makes one from any partner spec: a learned agent is one forward for all
 worlds). Finished worlds are reset in the same step (``AutoresetMode.SAME_STEP``).
+The partner does not learn here: unlike ``SingleSeatEnv``, no ``observe`` is
+called (a learning partner plays what it knew at the start).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import mujoco
@@ -107,8 +107,10 @@ class Worlds:
             for worlds in slices:
                 self._step_slice(worlds, theta_list, phi_list)
         else:
-            for future in [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in slices]:
-                future.result()  # re-raises a world's error here
+            futures = [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in slices]
+            wait(futures)  # every slice ends before a world's error is raised here
+            for future in futures:
+                future.result()
         return self.out
 
     def _step_slice(self, worlds: range | list[int], theta: list[float], phi: list[float]) -> None:
