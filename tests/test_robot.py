@@ -29,6 +29,8 @@ from coplay.hardware.robot import (
 from coplay.hardware.timing import LabTiming
 from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, _listen_somewhere
 
+LOG_RESOLUTION = 1e-4  # s: the stand-in controller rounds its log times to 4 decimals
+
 # The tray turned 90 degrees about base z (tray x = base y, tray y = -base x), centre 5 cm along x and 10 cm above.
 ROTATED = TrayMount(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.array([0.05, 0.0, 0.1]))
 
@@ -181,7 +183,9 @@ def test_watchdog_stops_the_robot_when_coplay_falls_silent(standin):
         log = standin.log()
         trip = next(e for e in log if e["event"] == "watchdog")
         last_sent = max(e["t"] for e in log if e.get("name") == "speedL")
-        assert 0.1 <= trip["t"] - last_sent < 0.1 + 0.02
+        # The stand-in logs times rounded to 0.1 ms: a gap of 100.0x ms can read 0.4512 - 0.3512 < 0.1 in floats.
+        assert trip["silent_s"] > 0.1 - LOG_RESOLUTION
+        assert 0.1 - LOG_RESOLUTION <= trip["t"] - last_sent < 0.1 + 0.02
         assert pose_still(standin)
         assert standin.state()["speed"] == [0.0] * 6
         assert not robot.status().program_running
