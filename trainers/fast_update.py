@@ -33,6 +33,7 @@ on releases it was not tested with, ``SACLearner`` does not build this step
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import torch
@@ -89,16 +90,11 @@ def _update(
     return tuple(losses[k].detach() if k in losses.keys() else torch.zeros(()) for k in LOSS_KEYS)
 
 
-_compiled_update = None
-
-
+# One compiled function for every learner: parameters, optimiser state and storage are arguments, so a
+# second learner with the same configuration reuses the graph instead of recompiling.
+@functools.cache
 def _compiled() -> Any:
-    # One compiled function for every learner: parameters, optimiser state and storage are arguments, so a
-    # second learner with the same configuration reuses the graph instead of recompiling.
-    global _compiled_update
-    if _compiled_update is None:
-        _compiled_update = torch_internals.compile_update(_update)
-    return _compiled_update
+    return torch_internals.compile_update(_update)
 
 
 class FusedSACUpdate:

@@ -33,6 +33,7 @@ state), so a member's checkpoint is an ordinary ``agent-SEAT.pt``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -601,11 +602,6 @@ def population_update(
         return torch.stack([loss_actor, loss_q, loss_v, loss_alpha, alpha_out, -log_prob.mean(-1)]).detach()
 
 
-_compiled_update = None
-
-
+@functools.cache
 def _compiled() -> Any:
-    global _compiled_update
-    if _compiled_update is None:
-        _compiled_update = torch_internals.compile_update(population_update)
-    return _compiled_update
+    return torch_internals.compile_update(population_update)
