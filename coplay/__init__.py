@@ -5,6 +5,7 @@ from coplay._version import __version__
 from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
 from coplay.env import SEATS, MazeEnv, parallel_env
 from coplay.single_seat import SingleSeatEnv
+from coplay.tasks import TASKS, make_env
 from coplay.vector import VectorMazeEnv, vector_env
 
 __all__ = [
@@ -13,9 +14,11 @@ __all__ = [
     "MazeConfig",
     "MazeEnv",
     "SingleSeatEnv",
+    "TASKS",
     "TrayLimits",
     "VectorMazeEnv",
     "__version__",
+    "make_env",
     "parallel_env",
     "preset",
     "vector_env",

@@ -120,6 +120,13 @@ class MazeConfig:
     # the human models' and the live human's (OptiTrackHuman) default.
     human_gain: float = 2.0
 
+    # Sensing: what the seats observe of the ball, as motion capture reports it (simulation only; 0 = exact).
+    # White noise on the observed position (m) and velocity (m/s), and the chance that a frame's ball
+    # reading is lost, so the seats see the last one again (a marker occluded for a frame).
+    sensor_position_noise: float = 0.0
+    sensor_velocity_noise: float = 0.0
+    sensor_dropout: float = 0.0
+
     def __post_init__(self) -> None:
         if self.ball not in BALLS:
             raise ConfigError(f"MazeConfig.ball must be one of {BALLS}, got {self.ball!r}")
@@ -142,6 +149,17 @@ class MazeConfig:
             raise ConfigError(f"goal {self.goal_position} with radius {self.goal_radius} is off the tray")
         if self.capture_radius <= 0 or self.capture_speed <= 0:
             raise ConfigError("capture_radius and capture_speed must be positive")
+        for name in ("sensor_position_noise", "sensor_velocity_noise"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"MazeConfig.{name} must be a finite number >= 0, got {value}")
+        if not 0 <= self.sensor_dropout < 1:
+            raise ConfigError(f"MazeConfig.sensor_dropout is a probability in [0, 1), got {self.sensor_dropout}")
+
+    @property
+    def senses_exactly(self) -> bool:
+        """Whether the seats observe the true state (no sensor noise, no dropped frames)."""
+        return not (self.sensor_position_noise or self.sensor_velocity_noise or self.sensor_dropout)
 
     @property
     def half_size(self) -> float:

@@ -150,7 +150,7 @@ class MazeEnv(ParallelEnv):
         self._frame = 0
         self._events = []
         self.agents = list(SEATS)
-        self._obs = s.astype(np.float32)
+        self._obs = self._sensed(s)
         info = self._info(False, False, (False, False), (False, False), (0.0, 0.0))
         return {seat: self._obs.copy() for seat in SEATS}, {seat: info.copy() for seat in SEATS}
 
@@ -199,8 +199,27 @@ class MazeEnv(ParallelEnv):
         self._frame += 1
         success = result.in_goal and result.fault is None
         truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
-        self._obs = np.array(result.state, dtype=np.float32)  # kept private: seats get copies
+        self._obs = self._sensed(result.state)  # kept private: seats get copies
         return result, success, truncated
+
+    def _sensed(self, state: Any) -> np.ndarray:
+        """What the seats observe of ``state``: itself, or with the config's sensor noise and dropped frames.
+
+        The noise is drawn from ``np_random`` (so a seeded reset repeats it), the same draws every frame
+        whether or not the frame is dropped, and the result is clipped into the observation space.
+        """
+        obs = np.array(state, dtype=np.float32)
+        cfg = self.config
+        if cfg.senses_exactly:
+            return obs
+        lost, noise = self.np_random.random(), self.np_random.standard_normal(4)
+        if self._frame > 0 and lost < cfg.sensor_dropout:
+            obs[:4] = self._obs[:4]  # the ball as it was last reported
+        else:
+            obs[:2] += cfg.sensor_position_noise * noise[:2]
+            obs[2:4] += cfg.sensor_velocity_noise * noise[2:]
+        space = self._observation_space
+        return np.clip(obs, space.low, space.high)
 
     def _info(
         self,

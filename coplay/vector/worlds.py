@@ -121,13 +121,13 @@ class Worlds:
             env = envs[i]
             result, success, truncated = env._advance(theta[i], phi[i])
             applied, limited = result.applied, result.limited
-            states.append(result.state)
+            states.append(env._obs)  # what the seats observe: the state, or its sensor reading
             numbers.append((env._frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
         if not states:
             return
         out = self.out
         rows = slice(worlds.start, worlds.stop) if isinstance(worlds, range) else worlds
-        out.obs[rows] = states  # float64 to float32: the same rounding as MazeEnv's np.array(..., float32)
+        out.obs[rows] = states
         columns = list(zip(*numbers, strict=True))
         out.frame[rows], out.success[rows], out.truncated[rows] = columns[0], columns[1], columns[2]
         out.applied[rows, 0], out.applied[rows, 1] = columns[3], columns[4]
