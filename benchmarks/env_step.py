@@ -36,7 +36,7 @@ def record(env: coplay.MazeEnv, actions: np.ndarray) -> tuple[np.ndarray, dict[i
             env.reset()
             starts[i] = np.concatenate([tray.data.qpos, tray.data.qvel])
         _, _, _, _, info = env.step({"tilt_x": ax, "tilt_y": ay})
-        ctrl[i] = info["tilt_x"]["applied_rate"]["tilt_x"], info["tilt_x"]["applied_rate"]["tilt_y"]
+        ctrl[i] = info["tilt_x"]["applied_rate_tilt_x"], info["tilt_x"]["applied_rate_tilt_y"]
     return ctrl, starts
 
 

@@ -44,8 +44,8 @@ def time_vector(env: VectorMazeEnv, actions: np.ndarray) -> tuple[float, np.ndar
     began = time.perf_counter()
     for f, a in enumerate(actions):
         _, _, _, _, infos = env.step({"tilt_x": a[:, :1], "tilt_y": a[:, 1:]})
-        rates = infos["tilt_x"]["applied_rate"]
-        applied[f, :, 0], applied[f, :, 1] = rates["tilt_x"], rates["tilt_y"]
+        info = infos["tilt_x"]
+        applied[f, :, 0], applied[f, :, 1] = info["applied_rate_tilt_x"], info["applied_rate_tilt_y"]
     return time.perf_counter() - began, applied
 
 

@@ -33,16 +33,26 @@ SPEED_BOUND = 3.0
 
 
 class SeatInfo(TypedDict):
-    """A seat's ``info`` from ``MazeEnv.reset`` and ``MazeEnv.step`` (both seats get equal copies)."""
+    """A seat's ``info`` from ``MazeEnv.reset`` and ``MazeEnv.step`` (both seats get equal copies).
+
+    Each key here is a number or a bool, and every reset and step gives them all: TorchRL's
+    ``PettingZooWrapper`` builds its specs from the infos as they are, and has none for None, a string or a
+    dict. Why a trial was truncated, as a name, is ``MazeEnv.truncation_reason``. A real tray adds
+    ``safety_events``, and a real-time one ``timing``.
+    """
 
     frame: int  # control frames played in this trial so far
     score: int  # the paper's score: max_frames minus the frames used on success, else 0
     success: bool
-    start_corner: int | None  # index into the config's starts; None for a trial started from a given state
-    truncation_reason: str | None  # "time_limit", or a real tray's fault ("tracking_lost", ...); None if not truncated
-    action_clipped: dict[str, bool]  # per seat: the action lay outside [-1, 1]
-    rate_limited: dict[str, bool]  # per seat: the tray's limits changed the commanded rate
-    applied_rate: dict[str, float]  # per seat: the rate (rad/s) the tray carried out
+    start_corner: int  # index into the config's starts; -1 for a trial started from a given state
+    fault: bool  # a real tray ended (truncated) the trial on its own; MazeEnv.truncation_reason names why
+    # Per seat, as the recording's columns are named:
+    action_clipped_tilt_x: bool  # the action lay outside [-1, 1]
+    action_clipped_tilt_y: bool
+    rate_limited_tilt_x: bool  # the tray's limits changed the commanded rate
+    rate_limited_tilt_y: bool
+    applied_rate_tilt_x: float  # the rate (rad/s) the tray carried out
+    applied_rate_tilt_y: float
     timing: NotRequired[dict[str, float]]  # a real-time frame's "latency_ms" and "late_ms"
     safety_events: NotRequired[list[dict[str, Any]]]  # a real tray's safety events in the trial so far
 
@@ -97,7 +107,8 @@ class MazeEnv(ParallelEnv):
         self._next_corner = 0
         self._frame = 0
         self._events: list[dict[str, Any]] = []  # safety events of the trial, from a real tray
-        self._start_corner: int | None = None
+        self._start_corner = -1
+        self._truncation_reason: str | None = None
         self._obs = np.zeros(8, dtype=np.float32)
         self.np_random, _ = seeding.np_random(None)
 
@@ -145,13 +156,14 @@ class MazeEnv(ParallelEnv):
             self.np_random, _ = seeding.np_random(seed)
         if corner is not None:
             self._next_corner = (corner + 1) % len(starts)
-        self._start_corner = corner
+        self._start_corner = -1 if corner is None else corner
         s = self.tray.reset(start)
         self._frame = 0
+        self._truncation_reason = None
         self._events = []
         self.agents = list(SEATS)
         self._obs = self._sensed(s)
-        info = self._info(False, False, (False, False), (False, False), (0.0, 0.0))
+        info = self._info(False, (False, False), (False, False), (0.0, 0.0))
         return {seat: self._obs.copy() for seat in SEATS}, {seat: info.copy() for seat in SEATS}
 
     def step(
@@ -170,9 +182,10 @@ class MazeEnv(ParallelEnv):
         result, success, truncated = self._advance(theta_cmd, phi_cmd)
         reward = self.config.goal_reward if success else self.config.step_reward
         obs = self._obs
-        info = self._info(success, truncated, (theta_clipped, phi_clipped), result.limited, result.applied)
-        if result.fault is not None:
-            info["truncation_reason"] = result.fault
+        fault = result.fault is not None  # a fault always truncates: success needs no fault
+        info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied, fault)
+        if truncated:
+            self._truncation_reason = result.fault if fault else "time_limit"
         if result.timing is not None:
             info["timing"] = {"latency_ms": 1e3 * result.timing[0], "late_ms": 1e3 * result.timing[1]}
         if result.events:
@@ -224,10 +237,10 @@ class MazeEnv(ParallelEnv):
     def _info(
         self,
         success: bool,
-        truncated: bool,
         clipped: tuple[bool, bool],
         limited: tuple[bool, bool],
         applied: tuple[float, float],
+        fault: bool = False,
     ) -> SeatInfo:
         frames = self._frame
         return {
@@ -235,11 +248,20 @@ class MazeEnv(ParallelEnv):
             "score": trial_score(self.config.max_frames, frames, success),
             "success": success,
             "start_corner": self._start_corner,
-            "truncation_reason": "time_limit" if truncated else None,
-            "action_clipped": {"tilt_x": clipped[0], "tilt_y": clipped[1]},
-            "rate_limited": {"tilt_x": limited[0], "tilt_y": limited[1]},
-            "applied_rate": {"tilt_x": applied[0], "tilt_y": applied[1]},
+            "fault": fault,
+            "action_clipped_tilt_x": clipped[0],
+            "action_clipped_tilt_y": clipped[1],
+            "rate_limited_tilt_x": limited[0],
+            "rate_limited_tilt_y": limited[1],
+            "applied_rate_tilt_x": applied[0],
+            "applied_rate_tilt_y": applied[1],
         }
+
+    @property
+    def truncation_reason(self) -> str | None:
+        """Why the trial was truncated: ``"time_limit"``, or a real tray's fault (``"tracking_lost"``, ...);
+        None while it runs and once it ends any other way. A name, so it is here and not in the infos."""
+        return self._truncation_reason
 
     def halt(self) -> None:
         """Stop a real tray where it is now (a trial cut short by an error); nothing to do in simulation."""

@@ -49,10 +49,10 @@ def test_out_of_range_actions_are_clipped_and_flagged():
     a = clipped.step({"tilt_x": np.array([3.0]), "tilt_y": np.array([-0.2])})
     b = exact.step({"tilt_x": np.array([1.0]), "tilt_y": np.array([-0.2])})
     np.testing.assert_array_equal(a[0]["tilt_x"], b[0]["tilt_x"])
-    assert a[4]["tilt_x"]["action_clipped"] == {"tilt_x": True, "tilt_y": False}
-    assert b[4]["tilt_x"]["action_clipped"] == {"tilt_x": False, "tilt_y": False}
+    assert a[4]["tilt_x"]["action_clipped_tilt_x"] and not a[4]["tilt_x"]["action_clipped_tilt_y"]
+    assert not b[4]["tilt_x"]["action_clipped_tilt_x"] and not b[4]["tilt_x"]["action_clipped_tilt_y"]
     c = clipped.step({"tilt_x": np.array([0.0]), "tilt_y": np.array([-7.5])})
-    assert c[4]["tilt_y"]["action_clipped"] == {"tilt_x": False, "tilt_y": True}
+    assert not c[4]["tilt_y"]["action_clipped_tilt_x"] and c[4]["tilt_y"]["action_clipped_tilt_y"]
 
 
 @pytest.mark.parametrize(

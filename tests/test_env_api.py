@@ -110,7 +110,7 @@ def test_reset_to_an_exact_state(env):
     obs, infos = env.reset(options={"state": state})
     np.testing.assert_allclose(obs["tilt_x"], state, atol=1e-6)
     np.testing.assert_array_equal(env.state(), obs["tilt_x"])
-    assert infos["tilt_x"]["start_corner"] is None
+    assert infos["tilt_x"]["start_corner"] == -1
 
 
 def test_reward_termination_truncation_and_score(env):

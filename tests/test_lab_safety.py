@@ -163,7 +163,7 @@ def test_a_controller_lost_mid_trial_ends_the_trial_as_robot_lost_and_the_next_r
 
     robot.send_tray_rates = robot.stop = robot.status = lost
     *_, truncated, infos = env.step({"tilt_x": np.array([0.3], np.float32), "tilt_y": np.array([0.3], np.float32)})
-    assert truncated["tilt_x"] and infos["tilt_x"]["truncation_reason"] == "robot_lost"
+    assert truncated["tilt_x"] and infos["tilt_x"]["fault"] and env.truncation_reason == "robot_lost"
     (event,) = infos["tilt_x"]["safety_events"]
     assert event["kind"] == "robot_lost" and "lost the connection" in event["detail"]
     with pytest.raises(TrayFault, match="lost the connection"):

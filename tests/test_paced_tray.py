@@ -65,7 +65,7 @@ def test_a_link_down_ends_the_trial_as_disconnected_without_moving_the_tray(tmp_
     down["now"] = True
     _, _, terminated, truncated, infos = env.step(step)
     assert truncated["tilt_x"] and not terminated["tilt_x"]
-    assert infos["tilt_x"]["truncation_reason"] == "disconnected"
+    assert infos["tilt_x"]["fault"] and env.truncation_reason == "disconnected"
     assert infos["tilt_x"]["safety_events"][0]["kind"] == "disconnected"
     assert np.array_equal(tray.state(), before) and not env.agents
 

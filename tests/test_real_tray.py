@@ -87,7 +87,7 @@ def test_tracking_loss_stops_the_robot_within_a_frame_and_ends_the_trial_with_it
         {"tilt_x": np.array([0.3], np.float32), "tilt_y": np.array([0.3], np.float32)}
     )
     assert truncated["tilt_x"] and not terminated["tilt_x"] and not env.agents
-    assert infos["tilt_x"]["truncation_reason"] == "tracking_lost"
+    assert infos["tilt_x"]["fault"] and env.truncation_reason == "tracking_lost"
     assert robot.log[-1] == ("stop",) and sim.rates == (0.0, 0.0)
     assert time.now() - started < 0.2 and time.now() - lose_at <= tray.clock.poll_interval + 1e-9
     (event,) = infos["tilt_x"]["safety_events"]
@@ -100,7 +100,7 @@ def test_a_protective_stop_ends_the_trial_and_is_never_cleared():
     env.reset(options={"start_corner": 0})
     robot.stopped = "protective_stop"
     *_, truncated, infos = env.step({"tilt_x": np.array([0.5], np.float32), "tilt_y": np.array([0.0], np.float32)})
-    assert truncated["tilt_y"] and infos["tilt_y"]["truncation_reason"] == "protective_stop"
+    assert truncated["tilt_y"] and infos["tilt_y"]["fault"] and env.truncation_reason == "protective_stop"
     assert all(entry[0] != "speed" or entry[1:] == (0.0, 0.0) for entry in robot.log[-2:])
     with pytest.raises(TrayFault, match="an operator must clear it"):
         env.reset(options={"start_corner": 1})

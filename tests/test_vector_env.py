@@ -57,18 +57,16 @@ def play_both(configs: list[MazeConfig], frames: int, threads: int) -> tuple[int
                 assert info["_final_obs"][i]
                 assert np.array_equal(info["final_obs"][i], o1["tilt_x"])
                 final = info["final_info"]
-                for key in ("frame", "score", "success", "truncation_reason"):
+                for key in one:  # every key of MazeEnv's info
                     assert final[key][i] == one[key], key
-                assert final["applied_rate"]["tilt_y"][i] == one["applied_rate"]["tilt_y"]
                 o1, reset_info = env.reset()
                 assert info["start_corner"][i] == reset_info["tilt_x"]["start_corner"]
                 x[i].reset("tilt_x")
                 y[i].reset("tilt_y")
             else:
                 assert "_final_obs" not in info or not info["_final_obs"][i]  # Gymnasium: the key only when one ended
-                assert info["frame"][i] == one["frame"]
-                assert info["action_clipped"]["tilt_x"][i] == one["action_clipped"]["tilt_x"]
-                assert info["rate_limited"]["tilt_y"][i] == one["rate_limited"]["tilt_y"]
+                for key in one:
+                    assert info[key][i] == one[key], key
             assert np.array_equal(obs["tilt_x"][i], o1["tilt_x"]), f"world {i} drifted"
     vec.close()
     return successes, ends

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from pettingzoo.utils.wrappers import BaseParallelWrapper
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
@@ -31,35 +30,10 @@ from coplay.env import MazeEnv, check_seat
 from coplay.play import partner_seed
 
 
-class NumericInfos(BaseParallelWrapper):
-    """MazeEnv with only numeric infos: TorchRL builds specs from them, and None or a string has none.
-
-    Kept: ``frame``, ``score``, ``success`` and ``start_corner`` (-1 for a start given as a state).
-    """
-
-    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        obs, infos = self.env.reset(seed=seed, options=options)
-        return obs, {seat: _numeric(info) for seat, info in infos.items()}
-
-    def step(self, actions: dict) -> tuple[dict, dict, dict, dict, dict]:
-        obs, rewards, terminations, truncations, infos = self.env.step(actions)
-        return obs, rewards, terminations, truncations, {seat: _numeric(info) for seat, info in infos.items()}
-
-
-def _numeric(info: dict[str, Any]) -> dict[str, float]:
-    corner = info.get("start_corner")
-    return {
-        "frame": float(info["frame"]),
-        "score": float(info["score"]),
-        "success": float(info["success"]),
-        "start_corner": -1.0 if corner is None else float(corner),
-    }
-
-
 def torchrl_env(env: MazeEnv | None = None, **env_kwargs: Any) -> TransformedEnv:
     """``env`` (or ``MazeEnv(**env_kwargs)``) as a TorchRL env with a group per seat and an ``is_init`` flag."""
     wrapped = PettingZooWrapper(
-        NumericInfos(env if env is not None else MazeEnv(**env_kwargs)),
+        env if env is not None else MazeEnv(**env_kwargs),
         group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT,
         categorical_actions=False,
         use_mask=False,

@@ -202,18 +202,19 @@ class VectorMazeEnv:
     ) -> Infos:
         n = self.num_envs
         every = np.ones(n, dtype=bool) if present is None else present.copy()
-        truncated = out.truncated & every
-        reason = np.full(n, None, dtype=object)
-        reason[truncated] = "time_limit"
+        # MazeEnv's keys (coplay.env.SeatInfo); a simulated world has no fault to end its trial.
         info: Infos = {
             "frame": out.frame.copy(),
             "score": trial_score(self._max_frames, out.frame, out.success & every),
             "success": out.success & every,
             "start_corner": out.start_corner.copy(),
-            "truncation_reason": reason,
-            "action_clipped": {"tilt_x": theta_clipped.copy(), "tilt_y": phi_clipped.copy()},
-            "rate_limited": {"tilt_x": out.limited[:, 0].copy(), "tilt_y": out.limited[:, 1].copy()},
-            "applied_rate": {"tilt_x": out.applied[:, 0].copy(), "tilt_y": out.applied[:, 1].copy()},
+            "fault": np.zeros(n, dtype=bool),
+            "action_clipped_tilt_x": theta_clipped.copy(),
+            "action_clipped_tilt_y": phi_clipped.copy(),
+            "rate_limited_tilt_x": out.limited[:, 0].copy(),
+            "rate_limited_tilt_y": out.limited[:, 1].copy(),
+            "applied_rate_tilt_x": out.applied[:, 0].copy(),
+            "applied_rate_tilt_y": out.applied[:, 1].copy(),
         }
         return _with_masks(info, every)
 
