@@ -5,6 +5,7 @@ Partners, for --tilt-x and --tilt-y:
   random                  uniform random actions
   waypoint[:noise=X]      the scripted strategy with action noise, no human traits
   scripted:PERSONA        a scripted human: expert, intermediate, novice, S1..S10, P1..P7
+  personas:NAMES|all      a persona drawn anew each trial from NAMES (comma-separated) or from all of them
   replay:DIR[:open-loop]  that seat of a recording, closed-loop (default) or open-loop
   proxy:FILE              a human proxy saved by `coplay fit-proxy`
   learned:FILE            a trained SAC agent (agent-SEAT.pt from `coplay train`), frozen
@@ -65,6 +66,19 @@ def _scripted(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     return ScriptedHuman(arg, config=config)
 
 
+def _personas(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.persona_draw import PersonaDraw
+    from partners.scripted import PERSONAS
+
+    names = list(PERSONAS) if arg == "all" else [name.strip() for name in arg.split(",") if name.strip()]
+    if not names:
+        raise ConfigError(f"partner {spec!r}: name the personas to draw from, as in personas:S1,S2 or personas:all")
+    unknown = [name for name in names if name not in PERSONAS]
+    if unknown:
+        raise ConfigError(f"partner {spec!r}: unknown persona(s) {unknown}; known: {', '.join(PERSONAS)}")
+    return PersonaDraw(names, config=config)
+
+
 def _replay(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     from partners.replay import MODES, ReplayPartner
 
@@ -104,6 +118,7 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
     "random": _random,
     "waypoint": _waypoint,
     "scripted": _scripted,
+    "personas": _personas,
     "replay": _replay,
     "proxy": _proxy,
     "learned": _learned,

@@ -24,7 +24,7 @@ from coplay.env import check_seat
 from coplay.errors import ConfigError
 from coplay.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
-from partners.waypoint import AXIS, WaypointGains, p_law, target_tilt
+from partners.waypoint import AXIS, STRATEGIES, p_law, target_tilt
 
 AIM_DRIFT_TIME = 2.0  # s, time scale of the drift in where a person aims
 
@@ -40,6 +40,8 @@ class Persona:
     steer: float = 1.0
     anticipation: float = 1.0
     gain: float | None = None
+    strategy: str = "steady"
+    waits_for: float = 0.0
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -50,6 +52,10 @@ class Persona:
                 raise ConfigError(f"persona {self.name!r}: {key} must be >= 0")
         if self.gain is not None and self.gain <= 0:
             raise ConfigError(f"persona {self.name!r}: gain must be positive")
+        if self.strategy not in STRATEGIES:
+            raise ConfigError(f"persona {self.name!r}: unknown strategy {self.strategy!r}; known: {', '.join(STRATEGIES)}")
+        if not 0 <= self.waits_for < 1:
+            raise ConfigError(f"persona {self.name!r}: waits_for {self.waits_for} m/s is not in [0, 1)")
 
 
 def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
@@ -86,7 +92,7 @@ class ScriptedHuman(PartnerBase):
         self.name = persona.name
         self.config = config or MazeConfig()
         self.gain = persona.gain if persona.gain is not None else self.config.human_gain
-        self.gains = WaypointGains()
+        self.gains = STRATEGIES[persona.strategy]
         frames_late = persona.reaction_delay / self.config.frame_duration
         self._late, self._blend = int(frames_late), frames_late - int(frames_late)
         self._decay = math.exp(-self.config.frame_duration / AIM_DRIFT_TIME)
@@ -98,6 +104,7 @@ class ScriptedHuman(PartnerBase):
         self._noise: list[list[float]] = []
         self._aim = (0.0, 0.0)
         self._intent: float | None = None
+        self._waiting = persona.waits_for > 0
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         self.seat = check_seat(seat)
@@ -108,6 +115,7 @@ class ScriptedHuman(PartnerBase):
         self._aim = tuple((self.persona.target_noise * self._rng.standard_normal(2)).tolist())
         self._noise = []
         self._intent = None
+        self._waiting = self.persona.waits_for > 0
 
     def _perceived(self) -> list[float]:
         """The ball (x, y, x_dot, y_dot) as it was reaction_delay ago, between the frames seen.
@@ -133,7 +141,11 @@ class ScriptedHuman(PartnerBase):
         # The aim drifts as an Ornstein-Uhlenbeck process with spread target_noise.
         decay, spread = self._decay, self._spread
         self._aim = aim = (decay * self._aim[0] + spread * drift_x, decay * self._aim[1] + spread * drift_y)
-        tilt = target_tilt(self._perceived(), self.seat, self.config, self.gains, aim, p.steer, p.anticipation)
+        perceived = self._perceived()
+        if self._waiting and math.hypot(perceived[2], perceived[3]) > p.waits_for:
+            self._waiting = False  # the partner has set the ball moving: now this person plays too
+        tilt = 0.0 if self._waiting else target_tilt(perceived, self.seat, self.config, self.gains, aim, p.steer,
+                                                     p.anticipation)  # fmt: skip
         self._intent = tilt + p.motor_noise * tremor
         return np.array([p_law(self._intent, state[self._angle], self.gain)], dtype=np.float32)
 

@@ -54,6 +54,20 @@ class WaypointGains:
     max_tilt: float = 0.1  # rad, the largest target tilt it asks for
 
 
+# Ways to play the same maze, as gains of the one strategy: how fast a person lets the ball go, how
+# far before the opening they line it up, how hard they correct. A partner expecting another way
+# plays worse with them: these are conventions as much as skills.
+STRATEGIES: dict[str, WaypointGains] = {
+    "steady": WaypointGains(),  # the default: the scripted expert's way
+    # Keeps the ball slow everywhere and creeps through the opening.
+    "cautious": WaypointGains(approach=0.5, max_speed=0.12, pass_speed=0.15, response=0.7),
+    # Carries speed: fast approach, fast through the opening, sharp corrections.
+    "hasty": WaypointGains(approach=1.4, max_speed=0.45, pass_speed=0.5, response=0.3),
+    # Lines the ball up far before the opening, and only counts it as lined up when it is close to the axis.
+    "wide": WaypointGains(entry=0.11, lined_up=0.01, pass_speed=0.25),
+}
+
+
 def wanted_velocity(
     observation: Sequence[float] | np.ndarray,
     config: MazeConfig,

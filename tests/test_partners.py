@@ -5,7 +5,7 @@ import pytest
 
 import coplay
 from coplay.play import run_trials
-from partners import Partner, Random, WaypointController, Zero, make_partner
+from partners import PERSONAS, Partner, Random, WaypointController, Zero, make_partner
 
 
 def test_partners_follow_the_protocol():
@@ -139,3 +139,28 @@ def test_every_module_imports_first(module):
 
     done = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_a_persona_draw_meets_a_new_person_each_trial_by_the_trials_seed():
+    from partners.persona_draw import PersonaDraw
+
+    draw = make_partner("personas:S1,S2,P3", coplay.MazeConfig(), seat="tilt_y")
+    assert isinstance(draw, PersonaDraw)
+    met = []
+    for seed in range(30):
+        draw.reset("tilt_y", seed=seed)
+        met.append(draw.describe()["name"])
+    assert set(met) == {"S1", "S2", "P3"}
+    again = PersonaDraw(["S1", "S2", "P3"])
+    for seed, name in enumerate(met):
+        again.reset("tilt_y", seed=seed)
+        assert again.current.name == name
+    assert len({p.name for p in make_partner("personas:all", coplay.MazeConfig(), seat="tilt_x").people}) == len(
+        PERSONAS
+    )
+
+
+@pytest.mark.parametrize(("spec", "named"), [("personas:", "name the personas"), ("personas:S1,zorro", "zorro")])
+def test_a_bad_persona_draw_is_named(spec, named):
+    with pytest.raises(ValueError, match=named):
+        make_partner(spec, coplay.MazeConfig(), seat="tilt_x")

@@ -8,7 +8,7 @@ import pytest
 import coplay
 from coplay.play import Summary, run_trials
 from partners import PERSONAS, Persona, Random, ScriptedHuman, Zero, load_personas
-from partners.waypoint import AXIS
+from partners.waypoint import AXIS, THETA
 
 
 def test_the_persona_table():
@@ -97,3 +97,50 @@ def test_difficulty_and_collaboration_are_measurable():
     gap = 3 * max(experts.score_sem, with_random.score_sem, novices.score_sem)
     assert with_random.mean_score < experts.mean_score - gap
     assert novices.mean_score < experts.mean_score - gap
+
+
+def _ball_paths(persona, partner, trials=3, seed=5):
+    """Each trial's ball (x, y, speed) per frame, ``persona`` in tilt_x next to ``partner`` in tilt_y."""
+    env = coplay.parallel_env()
+    people = {"tilt_x": ScriptedHuman(persona, config=env.config), "tilt_y": partner}
+    paths = []
+    for trial in range(trials):
+        obs, _ = env.reset(seed=seed + trial, options={"start_corner": trial % 3})
+        for seat, person in people.items():
+            person.reset(seat, seed=seed + trial)
+        frames = []
+        while env.agents:
+            frames.append(obs["tilt_x"].copy())
+            obs, *_ = env.step({seat: person.act(obs[seat]) for seat, person in people.items()})
+        paths.append(np.array(frames))
+    return paths
+
+
+def test_a_persona_who_waits_holds_the_tray_level_until_the_ball_moves():
+    patient = Persona(name="patient", reaction_delay=0.25, motor_noise=0.0, target_noise=0.0, waits_for=0.05)
+    eager = dataclasses.replace(patient, name="eager", waits_for=0.0)
+    # Next to a partner that never moves, the ball never starts: the one who waits never tilts.
+    for path in _ball_paths(patient, Zero(), trials=1):
+        assert np.abs(path[:, THETA]).max() < 1e-6
+    assert np.abs(_ball_paths(eager, Zero(), trials=1)[0][:, THETA]).max() > 0.01
+    # Next to the expert, who moves first, they join in and the two solve the maze.
+    results = run_trials(coplay.parallel_env(), {"tilt_x": ScriptedHuman(patient), "tilt_y": ScriptedHuman("expert")},
+                         6, seed=1)  # fmt: skip
+    assert Summary.of(results).success_rate >= 0.5
+
+
+def test_the_strategies_play_measurably_differently():
+    speeds = {}
+    for strategy in ("cautious", "steady", "hasty"):
+        persona = Persona(name=strategy, reaction_delay=0.2, motor_noise=0.0, target_noise=0.0, strategy=strategy)
+        paths = _ball_paths(persona, ScriptedHuman("expert"))
+        speeds[strategy] = np.mean([np.hypot(p[:, 2], p[:, 3]).mean() for p in paths])
+    assert speeds["cautious"] < 0.8 * speeds["steady"] and speeds["steady"] < 0.9 * speeds["hasty"], speeds
+
+
+def test_bad_strategies_and_waiting_are_refused():
+    with pytest.raises(ValueError, match="unknown strategy 'reckless'; known: steady, cautious, hasty, wide"):
+        Persona(name="x", strategy="reckless")
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="waits_for"):
+            Persona(name="x", waits_for=bad)
