@@ -53,7 +53,8 @@ class Persona:
         if self.gain is not None and self.gain <= 0:
             raise ConfigError(f"persona {self.name!r}: gain must be positive")
         if self.strategy not in STRATEGIES:
-            raise ConfigError(f"persona {self.name!r}: unknown strategy {self.strategy!r}; known: {', '.join(STRATEGIES)}")
+            known = ", ".join(STRATEGIES)
+            raise ConfigError(f"persona {self.name!r}: unknown strategy {self.strategy!r}; known: {known}")
         if not 0 <= self.waits_for < 1:
             raise ConfigError(f"persona {self.name!r}: waits_for {self.waits_for} m/s is not in [0, 1)")
 
