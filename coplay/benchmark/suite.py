@@ -1,0 +1,159 @@
+"""Partner suites: versioned, held-out populations of partners to evaluate an agent against.
+
+A suite is data (``coplay/benchmark/suites/NAME.toml``): which partners fill
+each seat, how each is built, the session seed every evaluation plays with,
+and each partner's place on the suite's difficulty ladder. The ladder is fixed
+by a rule that uses no learned agent: members are ranked by their success, then
+score, next to ``scripted:expert`` in the other seat, measured on the suite's
+own seeds and stored with the suite (a test measures it again).
+
+A suite's personas are outside the training table (``partners/personas.toml``)
+that coplay's own training draws from; a test enforces that the two are
+disjoint, by name and by traits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from coplay.config import MazeConfig
+from coplay.env import SEATS, check_seat
+from coplay.errors import ConfigError
+from coplay.partner import Partner
+from partners.registry import make_partner
+from partners.scripted import Persona, ScriptedHuman
+
+KINDS = ("persona", "strategy", "convention", "waypoint", "proxy", "learned")
+SCRIPTED = ("persona", "strategy", "convention")  # built from a persona of the suite's own table
+
+
+@dataclass(frozen=True)
+class Member:
+    """One partner of a suite, for one seat."""
+
+    name: str
+    kind: str
+    seat: str  # the seat it fills
+    description: str
+    rung: int  # its place on the ladder for this seat: 0 is the easiest to play with
+    expert_success: float  # its success next to scripted:expert, as the suite measured it
+    expert_score: float
+    persona: Persona | None = None
+    spec: str | None = None  # a waypoint's partner spec
+    file: Path | None = None  # a proxy's or learned agent's file, shipped with the suite
+
+    def make(self, config: MazeConfig, seat: str | None = None) -> Partner:
+        """A fresh partner object for this member, on the maze ``config``."""
+        if seat is not None and check_seat(seat) != self.seat:
+            raise ConfigError(f"suite member {self.name!r} fills {self.seat}, not {seat}")
+        if self.persona is not None:
+            return ScriptedHuman(self.persona, config=config)
+        if self.spec is not None:
+            return make_partner(self.spec, config, seat=self.seat)
+        assert self.file is not None
+        return make_partner(f"{self.kind}:{self.file}", config, seat=self.seat)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A versioned partner population: ``members(seat)`` are the partners that fill ``seat``."""
+
+    name: str
+    version: int
+    description: str
+    seed: int  # every evaluation's session seed: the same trials for every agent
+    default_trials: int
+    by_seat: Mapping[str, tuple[Member, ...]] = field(default_factory=dict)
+
+    def members(self, seat: str) -> tuple[Member, ...]:
+        """The partners that fill ``seat``, easiest first (by rung)."""
+        return self.by_seat[check_seat(seat)]
+
+    def personas(self) -> dict[str, Persona]:
+        """Every persona the suite builds its scripted members from."""
+        return {m.persona.name: m.persona for ms in self.by_seat.values() for m in ms if m.persona is not None}
+
+
+def suite_names() -> list[str]:
+    """The suites shipped with coplay."""
+    folder = resources.files("coplay.benchmark").joinpath("suites")
+    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_suite(name: str | Path) -> Suite:
+    """A shipped suite by name (``eval-v1``), or a suite TOML file of the same shape."""
+    if str(name).endswith(".toml"):
+        path = Path(name)
+        if not path.is_file():
+            raise ConfigError(f"suite file {path} does not exist")
+    else:
+        if name not in suite_names():
+            raise ConfigError(f"unknown suite {name!r}; known: {', '.join(suite_names())}")
+        path = Path(str(resources.files("coplay.benchmark").joinpath("suites", f"{name}.toml")))
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"suite {path}: {error}") from None
+    return _suite(data, path)
+
+
+def _suite(data: dict[str, Any], path: Path) -> Suite:
+    where = f"suite {path.name}"
+    try:
+        name, version, seed, trials = data["name"], data["version"], data["seed"], data["trials"]
+    except KeyError as missing:
+        raise ConfigError(f"{where}: missing {missing}") from None
+    personas = {}
+    for persona_name, traits in data.get("personas", {}).items():
+        unknown = set(traits) - {f.name for f in dataclasses.fields(Persona)}
+        if unknown:
+            raise ConfigError(f"{where}: persona {persona_name!r} has unknown trait(s) {sorted(unknown)}")
+        personas[persona_name] = Persona(name=persona_name, **traits)
+    by_seat: dict[str, list[Member]] = {seat: [] for seat in SEATS}
+    for entry in data.get("partners", []):
+        for member in _members(entry, personas, path.parent, where):
+            by_seat[member.seat].append(member)
+    return Suite(
+        name=name,
+        version=version,
+        description=data.get("description", ""),
+        seed=seed,
+        default_trials=trials,
+        by_seat={seat: tuple(sorted(ms, key=lambda m: m.rung)) for seat, ms in by_seat.items()},
+    )
+
+
+def _members(entry: dict[str, Any], personas: dict[str, Persona], folder: Path, where: str) -> list[Member]:
+    """The suite members of one ``[[partners]]`` entry: one per seat it fills."""
+    name, kind = entry.get("name"), entry.get("kind")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{where}: a [[partners]] entry has no name")
+    if kind not in KINDS:
+        raise ConfigError(f"{where}: partner {name!r} has kind {kind!r}; the kinds are {list(KINDS)}")
+    # A partner not yet measured (no ladder) fills both seats, unranked: tools/build_eval_v1.py ranks it.
+    ladder = entry.get("ladder") or {seat: [-1, math.nan, math.nan] for seat in SEATS}
+    members = []
+    for seat, (rung, success, score) in ladder.items():
+        check_seat(seat)
+        common = dict(name=name, kind=kind, seat=seat, description=entry.get("description", ""), rung=rung,
+                      expert_success=success, expert_score=score)  # fmt: skip
+        if kind in SCRIPTED:
+            persona = personas.get(entry.get("persona", name))
+            if persona is None:
+                raise ConfigError(f"{where}: partner {name!r} names no persona of the suite's [personas]")
+            members.append(Member(**common, persona=persona))
+        elif kind == "waypoint":
+            members.append(Member(**common, spec=entry["spec"]))
+        else:
+            file = entry.get("file", {}).get(seat)
+            if not file:
+                raise ConfigError(f"{where}: partner {name!r} has no file for {seat}")
+            members.append(Member(**common, file=folder / file))
+    return members
