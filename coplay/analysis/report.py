@@ -1,8 +1,8 @@
 """``coplay report DIR``: one self-contained HTML page of every table and figure found under DIR.
 
 It recognises what coplay writes: training runs (``run.json`` with
-``trials.csv`` and ``learning_curve.png``), test-drives (``grid.json``) and
-cross-plays (``settings.json``). Each section is captioned with what was run.
+``trials.csv`` and ``learning_curve.png``), test-drives (``grid.json``),
+cross-plays (``settings.json``) and evaluations (``evaluation.json``). Each section is captioned with what was run.
 With two or more co-learning runs it also draws the co-learning curve over
 them; for a cross-play with own agents (``--own``) and a test-drive of them,
 the score against the correlation with the own agent. Figures are embedded
@@ -216,6 +216,38 @@ def _crossplay_section(folder: Path, root: Path, drives: list[Path], scratch: Pa
     return parts
 
 
+def _evaluation_section(folder: Path, root: Path) -> list[str]:
+    """An evaluation by ``coplay evaluate``: its figure, its table, and the comparison with a baseline if made."""
+    from coplay.benchmark.evaluation_output import FIGURE_NAME, load_evaluation, table_rows
+
+    record = load_evaluation(folder)
+    task, suite, boot = record["task"], record["suite"], record.get("bootstrap", {})
+    parts = [f"<h2>Evaluation: {html.escape(str(folder.relative_to(root)))}</h2>"]
+    if (folder / FIGURE_NAME).exists():
+        parts.append(_image(folder / FIGURE_NAME, "mean score and its 95% interval per partner"))
+    parts.append(_table(pd.DataFrame(table_rows(record))))
+    parts.append(
+        _caption(
+            f"agent {record['agent']['spec']} in {record['seat']}; task {task['id']} (version {task['version']}), "
+            f"suite {suite['name']} (version {suite['version']}, seed {suite.get('seed')}), {record['trials']} "
+            f"trials per partner; coplay {record.get('coplay_version')}. ci95: percentile bootstrap of the mean "
+            f"score ({boot.get('resamples', '?')} resamples), overall stratified by partner; iqm: the mean of "
+            "the middle 50% of the trials"
+        )
+    )
+    against = record.get("against")
+    if against:
+        low, high = against["ci95"]
+        parts.append(
+            _caption(
+                f"probability of improvement over {against['agent']} ({against['file']}): "
+                f"{against['probability_of_improvement']:.2f} [{low:.2f}, {high:.2f}], over all pairs of trials "
+                "with each partner, averaged over partners (columns poi, poi_low, poi_high per partner)"
+            )
+        )
+    return parts
+
+
 def _relation_part(folder: Path, own: dict[str, str], drives: list[Path], root: Path, scratch: Path) -> list[str]:
     """Score against the test-drive correlation with the own agent, from the first test-drive that has them all."""
     for drive in drives:
@@ -259,8 +291,12 @@ def build_report(root: str | Path) -> str:
     runs = _runs(root)
     drives = sorted(p.parent for p in root.rglob("grid.json"))
     plays = sorted(p.parent for p in root.rglob("settings.json") if (p.parent / "summary.csv").exists())
-    if not (runs or drives or plays):
-        raise FileError(f"{root}: no training run, test-drive or cross-play found (run.json, grid.json, settings.json)")
+    evaluations = sorted((p.parent for p in root.rglob("evaluation.json")), key=_natural)
+    if not (runs or drives or plays or evaluations):
+        raise FileError(
+            f"{root}: no training run, test-drive or cross-play found, nor an evaluation "
+            "(run.json, grid.json, settings.json, evaluation.json)"
+        )
     import mujoco
     import torch
 
@@ -275,6 +311,8 @@ def build_report(root: str | Path) -> str:
         body += _training_section(pilots, root, "The pilot: learning curve")
         body += _pilot_group_section(runs, Path(scratch))
         body += _colearning_section(runs, Path(scratch))
+        for folder in evaluations:
+            body += _evaluation_section(folder, root)
         for folder in plays:
             body += _crossplay_section(folder, root, drives, Path(scratch))
         for folder in drives:
