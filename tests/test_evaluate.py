@@ -3,8 +3,10 @@
 import json
 import shutil
 
+import mujoco
 import numpy as np
 import pytest
+import torch
 
 from coplay.benchmark.evaluate import PolicyPartner, evaluate, load_agent
 from coplay.benchmark.evaluation_output import evaluation_record, load_evaluation
@@ -50,6 +52,7 @@ def test_an_evaluation_writes_its_record_table_and_figure(expert):
     assert record["seat"] == SEAT and record["agent"]["spec"] == "scripted:expert"
     assert record["agent"]["describe"]["kind"] == "scripted"
     assert record["coplay_version"] and record["trials"] == 4
+    assert record["versions"]["mujoco"] == mujoco.__version__ and record["versions"]["torch"] == torch.__version__
     assert [p["name"] for p in record["partners"]] == sorted(MEMBERS, key=lambda n: _rung(n))
     for entry in [*record["partners"], record["overall"]]:
         low, high = entry["ci95"]

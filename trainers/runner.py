@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 import coplay
+from coplay._version import stack_versions
 from coplay.env import SEATS, MazeEnv
 from coplay.errors import OutputExistsError
 from coplay.play import Summary, TrialResult, iter_trials
@@ -290,6 +291,7 @@ class ProtocolRun:
             "steps_done": self.position,
             "steps": len(self.protocol.schedule()),
             "coplay_version": coplay.__version__,
+            "versions": stack_versions(),
         }
         tmp = self.out / "run.json.tmp"
         tmp.write_text(json.dumps(about, indent=1))

@@ -107,9 +107,11 @@ def _check_folder(config: StudyConfig, out: Path) -> None:
 
 def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:
     import coplay
+    from coplay._version import stack_versions
 
     facts = {
         "config_source": config.source, "config_text": config.text, "coplay_version": coplay.__version__,
+        "versions": stack_versions(),
         "agents": {r.agent: {"folder": r.folder, "protocol": r.protocol, "partner": r.partner, "seed": r.seed,
                              "start_from": r.start_from} for r in config.runs},
         **state,

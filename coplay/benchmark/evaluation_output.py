@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from coplay._version import __version__
+from coplay._version import __version__, stack_versions
 from coplay.benchmark import stats
 from coplay.benchmark.evaluate import Evaluation, MemberResult
 from coplay.errors import ConfigError, FileError
@@ -94,6 +94,7 @@ def evaluation_record(evaluation: Evaluation) -> dict[str, Any]:
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "coplay_version": __version__,
+        "versions": stack_versions(),
         "agent": {"spec": evaluation.agent, "describe": evaluation.agent_description},
         "seat": evaluation.seat,
         "task": {"id": evaluation.task_id, "version": evaluation.task_version,
