@@ -6,6 +6,7 @@ Partners, for --tilt-x and --tilt-y:
   waypoint[:noise=X]      the scripted strategy with action noise, no human traits
   scripted:PERSONA        a scripted human: expert, intermediate, novice, S1..S10, P1..P7
   personas:NAMES|all      a persona drawn anew each trial from NAMES (comma-separated) or from all of them
+  adaptive:PERSONA        a scripted human who learns with practice and adapts to the partner: P1..P7
   replay:DIR[:open-loop]  that seat of a recording, closed-loop (default) or open-loop
   proxy:FILE              a human proxy saved by `coplay fit-proxy`
   learned:FILE            a trained SAC agent (agent-SEAT.pt from `coplay train`), frozen
@@ -79,6 +80,12 @@ def _personas(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     return PersonaDraw(names, config=config)
 
 
+def _adaptive(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    from partners.adaptive import make_adaptive
+
+    return make_adaptive(arg, config=config)
+
+
 def _replay(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     from partners.replay import MODES, ReplayPartner
 
@@ -119,6 +126,7 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
     "waypoint": _waypoint,
     "scripted": _scripted,
     "personas": _personas,
+    "adaptive": _adaptive,
     "replay": _replay,
     "proxy": _proxy,
     "learned": _learned,

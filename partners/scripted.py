@@ -66,13 +66,15 @@ def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"persona table {path or 'personas.toml'}: {error}") from None
-    personas = {}
-    for name, values in table.items():
-        unknown = set(values) - {f.name for f in dataclasses.fields(Persona)}
-        if unknown:
-            raise ConfigError(f"persona {name!r}: unknown trait(s) {sorted(unknown)}")
-        personas[name] = Persona(name=name, **values)
-    return personas
+    return {name: persona_from_table(name, values) for name, values in table.items()}
+
+
+def persona_from_table(name: str, values: dict[str, object]) -> Persona:
+    """The persona ``name`` of a table's entry; ConfigError naming a trait that is not one."""
+    unknown = set(values) - {f.name for f in dataclasses.fields(Persona)}
+    if unknown:
+        raise ConfigError(f"persona {name!r}: unknown trait(s) {sorted(unknown)}")
+    return Persona(name=name, **values)  # type: ignore[arg-type]
 
 
 PERSONAS = load_personas()
@@ -89,23 +91,30 @@ class ScriptedHuman(PartnerBase):
                 persona = PERSONAS[persona]
             except KeyError:
                 raise ConfigError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}") from None
-        self.persona = persona
         self.name = persona.name
         self.config = config or MazeConfig()
-        self.gain = persona.gain if persona.gain is not None else self.config.human_gain
-        self.gains = STRATEGIES[persona.strategy]
-        frames_late = persona.reaction_delay / self.config.frame_duration
-        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
         self._decay = math.exp(-self.config.frame_duration / AIM_DRIFT_TIME)
-        self._spread = persona.target_noise * math.sqrt(1 - self._decay**2)  # the drift's step, for spread target_noise
+        self._seen: deque[list[float]] = deque(maxlen=2)
+        self._take(persona)
         self._rng = np.random.default_rng(seed)
         self.seat = "tilt_y"
         self._angle = AXIS[self.seat].angle
-        self._seen: deque[list[float]] = deque(maxlen=self._late + 2)
+        self.pace = 1.0  # the strategy's pace on this axis; an adaptive person changes it to suit the partner
         self._noise: list[list[float]] = []
         self._aim = (0.0, 0.0)
         self._intent: float | None = None
         self._waiting = persona.waits_for > 0
+
+    def _take(self, persona: Persona) -> None:
+        """Play with ``persona``'s traits from now on (a person whose traits change with practice calls it)."""
+        self.persona = persona
+        self.gain = persona.gain if persona.gain is not None else self.config.human_gain
+        self.gains = STRATEGIES[persona.strategy]
+        frames_late = persona.reaction_delay / self.config.frame_duration
+        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
+        self._spread = persona.target_noise * math.sqrt(1 - self._decay**2)  # the drift's step, for spread target_noise
+        if self._seen.maxlen != self._late + 2:
+            self._seen = deque(self._seen, maxlen=self._late + 2)
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         self.seat = check_seat(seat)
@@ -146,7 +155,7 @@ class ScriptedHuman(PartnerBase):
         if self._waiting and math.hypot(perceived[2], perceived[3]) > p.waits_for:
             self._waiting = False  # the partner has set the ball moving: now this person plays too
         tilt = 0.0 if self._waiting else target_tilt(perceived, self.seat, self.config, self.gains, aim, p.steer,
-                                                     p.anticipation)  # fmt: skip
+                                                     p.anticipation, self.pace)  # fmt: skip
         self._intent = tilt + p.motor_noise * tremor
         return np.array([p_law(self._intent, state[self._angle], self.gain)], dtype=np.float32)
 

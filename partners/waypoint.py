@@ -100,14 +100,17 @@ def target_tilt(
     aim_offset: tuple[float, float] = (0.0, 0.0),
     steer: float = 1.0,
     anticipation: float = 1.0,
+    pace: float = 1.0,
 ) -> float:
     """The tilt (rad) ``seat`` wants for its own axis.
 
     ``steer`` > 1 oversteers and < 1 understeers; ``anticipation`` < 1 heeds
-    less of the ball's own velocity (brakes late).
+    less of the ball's own velocity (brakes late); ``pace`` scales the velocity
+    the strategy wants on this axis (a person matching a partner slower or
+    quicker than the strategy's own pace, so the ball keeps to the planned path).
     """
     coord, _, _, sign = AXIS[seat]
-    wanted = wanted_velocity(observation, config, gains, aim_offset)[coord]
+    wanted = pace * wanted_velocity(observation, config, gains, aim_offset)[coord]
     lacking = wanted - anticipation * float(observation[2 + coord])
     tilt = steer * lacking / (G_ROLL * gains.response)
     return sign * min(max(tilt, -gains.max_tilt), gains.max_tilt)

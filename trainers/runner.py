@@ -268,6 +268,12 @@ class ProtocolRun:
                 "maze_config": config_to_dict(self.env.config),
                 "learners": {seat: checkpoint_dict(learner) for seat, learner in self.learners.items()},
                 "partners": {s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
+                # What a partner that learns (an adaptive persona) has learnt, so a resumed run meets the same person.
+                "partner_states": {
+                    s: state
+                    for s, p in self.seats.items()
+                    if s not in self.learners and (state := _learnt_state(p)) is not None
+                },
                 "position": self.position,
                 "trials_played": self.trials_played,
                 "step_trials": self.step_trials,
@@ -347,6 +353,11 @@ class ProtocolRun:
                 raise CheckpointError(f"{path}: the {seat} partner was not made from a spec, so it cannot be rebuilt")
             else:
                 players[seat] = make_partner(spec, env.config, seat=seat)
+        for seat, state in data.get("partner_states", {}).items():
+            restore = getattr(players.get(seat), "load_learnt_state", None)
+            if not callable(restore):
+                raise CheckpointError(f"{path}: the {seat} partner learnt in the run, but the one rebuilt cannot learn")
+            restore(state)
         run = cls(
             protocol, players, env=env, seed=data["seed"], partner_specs=data["partners"],
             progress=progress, on_rest=on_rest, loggers=loggers, **hooks,
@@ -357,6 +368,12 @@ class ProtocolRun:
         run.history = list(data["history"])
         torch.set_rng_state(data["torch_rng"])
         return run
+
+
+def _learnt_state(partner: Partner) -> dict[str, Any] | None:
+    """What ``partner`` has learnt (``learnt_state()``), if it is a partner that learns, as an adaptive persona."""
+    learnt = getattr(partner, "learnt_state", None)
+    return learnt() if callable(learnt) else None
 
 
 # -- several runs, one population ---------------------------------------------------------------------
