@@ -61,6 +61,10 @@ nav:
   - The environment and its rules: environment.md
   - Partners: partners.md
   - Training: training.md
+  - The benchmark:
+      - Tasks, eval-v1 and baselines: benchmark.md
+      - Evaluating an agent: evaluation.md
+      - Using coplay from other libraries: examples.md
   - Analysis:
       - Test-drive, cross-play, curves, report: analysis.md
       - The study: study.md
@@ -83,9 +87,11 @@ nav:
       - coplay.play: api/play.md
       - coplay.recording: api/recording.md
       - coplay.single_seat: api/single_seat.md
+      - coplay.tasks: api/tasks.md
       - coplay.vector: api/vector.md
       - partners: api/partners.md
       - trainers: api/trainers.md
+      - coplay.benchmark: api/benchmark.md
       - coplay.analysis: api/analysis.md
       - coplay.hardware: api/hardware.md
       - coplay.web and coplay.live: api/web.md
