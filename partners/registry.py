@@ -6,7 +6,8 @@ Partners, for --tilt-x and --tilt-y:
   waypoint[:noise=X]      the scripted strategy with action noise, no human traits
   scripted:PERSONA        a scripted human: expert, intermediate, novice, S1..S10, P1..P7
   personas:NAMES|all      a persona drawn anew each trial from NAMES (comma-separated) or from all of them
-  adaptive:PERSONA        a scripted human who learns with practice and adapts to the partner: P1..P7
+  adaptive:PERSONA        a scripted human who learns with practice and adapts to the partner: P1..P7;
+                          adaptive:P1:from=FILE as a run left them (its partner-SEAT.json)
   replay:DIR[:open-loop]  that seat of a recording, closed-loop (default) or open-loop
   proxy:FILE              a human proxy saved by `coplay fit-proxy`
   learned:FILE            a trained SAC agent (agent-SEAT.pt from `coplay train`), frozen
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 from coplay.config import MazeConfig
 from coplay.errors import ConfigError
@@ -81,9 +83,24 @@ def _personas(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
 
 
 def _adaptive(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
+    import json
+
     from partners.adaptive import make_adaptive
 
-    return make_adaptive(arg, config=config)
+    name, _, rest = arg.partition(":")
+    person = make_adaptive(name, config=config)
+    if rest:  # NAME:from=FILE: the person as a run left them (partner-SEAT.json, written by coplay train)
+        key, _, path = rest.partition("=")
+        if key != "from" or not path:
+            raise ConfigError(f"partner {spec!r}: give adaptive:NAME or adaptive:NAME:from=FILE")
+        try:
+            saved = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as error:
+            raise ConfigError(f"partner {spec!r}: cannot read {path}: {error}") from None
+        if not isinstance(saved, dict) or saved.get("name") != name or "learnt" not in saved:
+            raise ConfigError(f"partner {spec!r}: {path} is not what adaptive persona {name} learnt")
+        person.load_learnt_state(saved["learnt"])
+    return person
 
 
 def _replay(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:

@@ -12,11 +12,10 @@ from coplay.errors import ConfigError
 from coplay.play import run_trials
 from partners import Persona, ScriptedHuman, make_partner
 from partners.adaptive import (
-    AdaptiveHuman,
     Adaptation,
+    AdaptiveHuman,
     Fatigue,
     Learning,
-    Practice,
     load_adaptive_personas,
     make_adaptive,
 )
@@ -180,3 +179,11 @@ def test_a_co_learning_run_with_an_adaptive_person_resumes_as_if_uninterrupted(t
     assert resumed.seats["tilt_y"].learnt_state()["trials"] == 4, "the person's practice was checkpointed"
     assert resumed.run() == history
     assert resumed.seats["tilt_y"].learnt_state() == learnt
+    # The person as the run left them, for what comes after (the study's cross-play): adaptive:NAME:from=FILE
+    saved = tmp_path / "whole" / "partner-tilt_y.json"
+    again = make_partner(f"adaptive:P4:from={saved}", coplay.MazeConfig(), seat="tilt_y")
+    assert again.learnt_state() == learnt and again.persona == whole.seats["tilt_y"].persona
+    with pytest.raises(ConfigError, match="is not what adaptive persona P2 learnt"):
+        make_partner(f"adaptive:P2:from={saved}", coplay.MazeConfig(), seat="tilt_y")
+    with pytest.raises(ConfigError, match="give adaptive:NAME or adaptive:NAME:from=FILE"):
+        make_partner("adaptive:P4:to=x", coplay.MazeConfig(), seat="tilt_y")

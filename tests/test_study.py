@@ -1,7 +1,9 @@
 """coplay study: the whole study from a config, continued when run again, and its config checked up front."""
 
 import json
+import os
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -54,6 +56,8 @@ def test_small_study_runs_every_part_continues_and_reports_every_figure(tmp_path
     matrix = pd.read_csv(out / "testdrive" / "correlation.csv", index_col=0)
     assert list(matrix.index) == config.agents()
 
+    check_reference(out, config)
+
     page = (out / "report.html").read_text()
     alts = re.findall(r'<img alt="([^"]*)" src="data:image/png;base64,[A-Za-z0-9+/=]{1000,}"', page)
     for figure, alt in FIGURES.items():
@@ -71,6 +75,34 @@ def test_small_study_runs_every_part_continues_and_reports_every_figure(tmp_path
     other.write_text(config.text.replace('name = "small"', 'name = "other"').replace('"small/', shipped_protocols))
     assert main(["study", "--config", str(other), "--out", str(out), "--no-progress"]) == 2
     assert "holds a study of another config" in capsys.readouterr().err
+
+
+REFERENCE = Path(__file__).parent / "data" / "small_study_reference.json"
+
+
+def results(out, config):
+    """What the small study measured: every trial's score in every run and in cross-play, the test-drive matrix."""
+    runs = {run.agent: pd.read_csv(out / run.folder / "trials.csv")["score"].tolist() for run in config.runs}
+    crossplay = pd.read_csv(out / "crossplay" / "trials.csv")["score"].tolist()
+    matrix = pd.read_csv(out / "testdrive" / "correlation.csv", index_col=0).round(6).values.tolist()
+    return {"runs": runs, "crossplay": crossplay, "testdrive_correlation": matrix}
+
+
+def check_reference(out, config):
+    """The small study's numbers equal the stored ones, measured with the pinned stack (tests/data).
+
+    A release of MuJoCo, torch or TorchRL that changes the physics or the learning changes them: this fails and
+    names the versions, rather than letting the README's figures drift. COPLAY_WRITE_REFERENCE=1 stores new ones
+    (then re-measure the figures the README quotes).
+    """
+    measured = {"versions": json.loads((out / "study.json").read_text())["versions"], **results(out, config)}
+    if os.environ.get("COPLAY_WRITE_REFERENCE"):
+        REFERENCE.write_text(json.dumps(measured, indent=1) + "\n")
+    stored = json.loads(REFERENCE.read_text())
+    stack = {k: v for k, v in stored["versions"].items() if k != "coplay"}
+    now = {k: measured["versions"][k] for k in stack}
+    for key in ("runs", "crossplay", "testdrive_correlation"):
+        assert measured[key] == stored[key], f"the small study's {key} changed; stack now {now}, reference {stack}"
 
 
 def study(**parts):
@@ -113,6 +145,15 @@ def test_participants_may_be_any_partner_spec():
     config = parse_study_config(study(pilot_group={"participants": ["S1", "still=zero"]}))
     assert config.run("still").partner == "zero" and config.run("still").folder == "pilot-group/still"
     assert config.participants == {"P1": "scripted:P1", "P2": "scripted:P2"}
+
+
+def test_personas_adaptive_makes_every_participant_with_an_adaptive_persona_adaptive():
+    config = parse_study_config({**study(pilot_group={"participants": ["S1"]}), "personas": "adaptive"})
+    assert config.participants == {"P1": "adaptive:P1", "P2": "adaptive:P2"}
+    assert config.run("S1").partner == "scripted:S1", "S1 has no adaptive persona: it stays scripted"
+    assert load_study_config("paper-adaptive").participants == {f"P{i}": f"adaptive:P{i}" for i in range(1, 8)}
+    with pytest.raises(StudyConfigError, match="personas must be one of"):
+        parse_study_config({**study(), "personas": "learning"})
 
 
 def test_a_population_study_groups_a_part_s_runs_whose_first_trial_is_the_run_alone_s(tmp_path):

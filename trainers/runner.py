@@ -256,6 +256,13 @@ class ProtocolRun:
         self.out.mkdir(parents=True, exist_ok=True)
         for seat, learner in self.learners.items():
             save_checkpoint(self.out / f"agent-{seat}.pt", learner, extra={"protocol": self.protocol.name})
+        learnt = {s: state for s, p in self.seats.items() if s not in self.learners and (state := _learnt_state(p))}
+        for seat, state in learnt.items():  # a person as the run left them: adaptive:NAME:from=partner-SEAT.json
+            person = {"name": getattr(self.seats[seat], "name", seat), "spec": self.partner_specs.get(seat),
+                      "learnt": state}  # fmt: skip
+            tmp = self.out / f"partner-{seat}.json.tmp"
+            tmp.write_text(json.dumps(person, indent=1))
+            tmp.replace(self.out / f"partner-{seat}.json")
         write_atomic(
             self.out / RUN_FILE,
             {
@@ -269,11 +276,7 @@ class ProtocolRun:
                 "learners": {seat: checkpoint_dict(learner) for seat, learner in self.learners.items()},
                 "partners": {s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
                 # What a partner that learns (an adaptive persona) has learnt, so a resumed run meets the same person.
-                "partner_states": {
-                    s: state
-                    for s, p in self.seats.items()
-                    if s not in self.learners and (state := _learnt_state(p)) is not None
-                },
+                "partner_states": learnt,
                 "position": self.position,
                 "trials_played": self.trials_played,
                 "step_trials": self.step_trials,

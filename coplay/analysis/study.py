@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from coplay.analysis.study_config import Run, StudyConfig
+from coplay.env import SEATS
 from coplay.errors import FileError, OutputExistsError
 from coplay.files import read_text
 
@@ -103,6 +104,17 @@ def _check_folder(config: StudyConfig, out: Path) -> None:
         if not isinstance(before, dict) or before.get("config_text") != config.text:
             source = before.get("config_source") if isinstance(before, dict) else None
             raise OutputExistsError(f"{out} holds a study of another config ({source}): choose another --out")
+
+
+def _practised(config: StudyConfig, out: Path) -> dict[str, str]:
+    """The cross-play's participants: an adaptive person comes as co-learning left them (practised, adapted)."""
+    person_seat = SEATS[1 - SEATS.index(config.seat)]
+    folders = {r.agent: r.folder for r in config.runs if r.part == "co_learning"}
+    people = {}
+    for name, spec in config.participants.items():
+        learnt = out / folders[name] / f"partner-{person_seat}.json"
+        people[name] = f"{spec}:from={learnt}" if spec.startswith("adaptive:") else spec
+    return people
 
 
 def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:
@@ -268,7 +280,7 @@ def run_study(
         cp = config.crossplay
         agents = {name: f"learned:{files[name]}" for name in (*config.participants, *cp["agents"])}
         written = run_crossplay(
-            agents, config.participants, out / "crossplay", trials=cp["trials"], seat=config.seat, seed=cp["seed"],
+            agents, _practised(config, out), out / "crossplay", trials=cp["trials"], seat=config.seat, seed=cp["seed"],
             order=cp["order"], own={p: p for p in config.participants}, preset=config.preset, progress=progress,
         )  # fmt: skip
         state["seconds"]["crossplay"] = round(time.perf_counter() - began_part, 1)

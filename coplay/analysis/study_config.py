@@ -31,7 +31,8 @@ TRAINING_PARTS = {
     "co_learning": (None, "co-learning"),
 }
 SINGLE = ("pilot", "expert", "pretrained")  # parts with one participant; the others have a list
-TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "population", "preset", "sac", *TRAINING_PARTS,
+TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "population", "preset", "personas", "sac",
+            *TRAINING_PARTS,
             "crossplay", "testdrive"}  # fmt: skip
 PART_KEYS = {"protocol", "participant", "participants"}
 CROSSPLAY_KEYS = {"agents", "trials", "order", "seed"}
@@ -109,11 +110,23 @@ def load_study_config(name_or_path: str | Path) -> StudyConfig:
     return parse_study_config(data, str(path), text, base=path.parent)
 
 
-def _participant(item: Any, where: str) -> tuple[str, str]:
+PERSONA_KINDS = ("scripted", "adaptive")  # what a participant named without a spec is
+
+
+def _participant(item: Any, where: str, adaptive: frozenset[str] = frozenset()) -> tuple[str, str]:
+    """(name, partner spec): NAME=SPEC as given; a bare NAME is adaptive:NAME if in ``adaptive``, else scripted."""
     if not isinstance(item, str) or not item:
         raise StudyConfigError(f"{where}: a participant is a persona's name or NAME=SPEC, got {item!r}")
     name, sep, spec = item.partition("=")
-    return (name, spec) if sep else (item, f"scripted:{item}")
+    if sep:
+        return name, spec
+    return item, f"adaptive:{item}" if item in adaptive else f"scripted:{item}"
+
+
+def _adaptive_names() -> list[str]:
+    from partners.adaptive import load_adaptive_personas
+
+    return list(load_adaptive_personas())
 
 
 def _protocol(value: Any, default: str, where: str, base: Path) -> str:
@@ -174,6 +187,10 @@ def parse_study_config(
     if not isinstance(data.get("population", False), bool):
         raise StudyConfigError(f"{source}: population must be true or false, got {data['population']!r}")
     sac = _sac(data.get("sac", {}), f"{source} [sac]")
+    kind = data.get("personas", "scripted")
+    if kind not in PERSONA_KINDS:
+        raise StudyConfigError(f"{source}: personas must be one of {PERSONA_KINDS}, got {kind!r}")
+    adaptive = frozenset(_adaptive_names()) if kind == "adaptive" else frozenset()
     runs: list[Run] = []
     participants: dict[str, str] = {}
     for part, (agent_name, folder) in TRAINING_PARTS.items():
@@ -183,12 +200,12 @@ def parse_study_config(
         table = _known(data[part], PART_KEYS, where)
         protocol = _protocol(table.get("protocol"), folder, where, base)
         if part in SINGLE:
-            people = [_participant(table.get("participant", "expert"), where)]
+            people = [_participant(table.get("participant", "expert"), where, adaptive)]
         else:
             raw = table.get("participants")
             if not isinstance(raw, list) or not raw:
                 raise StudyConfigError(f"{where}: participants must be a non-empty list")
-            people = [_participant(item, where) for item in raw]
+            people = [_participant(item, where, adaptive) for item in raw]
         for person, spec in people:
             agent = agent_name or person
             if agent in {r.agent for r in runs}:
