@@ -57,3 +57,8 @@ def needs_three(a, b, c):
 
 
 NOT_CALLABLE = 3
+
+
+def variadic(*args, **kwargs):
+    """A callable of *args alone, as a torch module's __call__ is: a policy, not a factory."""
+    return steer(*args)

@@ -48,6 +48,9 @@ def test_iqm_is_the_mean_of_the_middle_half():
     assert iqm(range(8)) == 3.5  # drops 0, 1 and 6, 7
     assert iqm([0, 0, 0, 100, 100, 100, 1000, -1000]) == 50.0
     assert iqm([1, 2, 3]) == 2.0  # under 4 scores nothing is dropped
+    # scipy.stats.trim_mean(x, 0.25)'s own values (scipy is not installed here): it cuts int(0.25 n) per end
+    assert iqm([1, 2, 3, 4, 5, 6, 7, 8, 100]) == 5.0
+    assert iqm([5, 1, 9, 3, 7, 200, -50]) == 5.0
 
 
 @settings(max_examples=60, deadline=None)

@@ -111,6 +111,8 @@ def test_every_shape_of_module_callable_becomes_a_partner():
     assert made.name == "example-agent" and made.config is CONFIG
     assert isinstance(load_agent("tests.example_policy:ready", SEAT, CONFIG), WaypointController)
     assert load_agent("scripted:expert", SEAT, CONFIG).name == "expert"
+    variadic = load_agent("tests.example_policy:variadic", SEAT, CONFIG)  # *args alone, as a torch module
+    assert isinstance(variadic, PolicyPartner) and variadic.act(np.zeros(8, np.float32)).shape == (1,)
 
 
 def test_a_policy_that_returns_nan_or_a_wrong_shape_is_stopped(capsys, tmp_path):

@@ -14,6 +14,7 @@ from coplay.env import SEATS
 from coplay.errors import ConfigError
 from coplay.tasks import get_task
 from partners import PERSONAS
+from partners.adaptive import load_adaptive_personas
 
 SUITE = load_suite("eval-v1")
 NUMERIC_TRAITS = ("reaction_delay", "motor_noise", "target_noise", "steer", "anticipation")
@@ -31,19 +32,27 @@ def test_eval_v1_is_shipped_with_its_version_and_seed():
         assert sorted(m.rung for m in SUITE.members(seat)) == list(range(len(SUITE.members(seat))))
 
 
+def training_personas():
+    """Every person coplay trains with: the persona table, and each adaptive person as they start and end."""
+    people = list(PERSONAS.values())
+    for persona, learning in load_adaptive_personas().values():
+        people.append(persona)
+        if learning.practice is not None:
+            people.append(dataclasses.replace(persona, **learning.practice.at(persona, 10**9)))
+    return people
+
+
 def test_the_suite_personas_are_not_training_personas_by_name_or_by_traits():
-    held_out = SUITE.personas()
-    assert not set(held_out) & set(PERSONAS)
-    trained = {traits(p) for p in PERSONAS.values()}
-    ranges = {t: (min(getattr(p, t) for p in PERSONAS.values()), max(getattr(p, t) for p in PERSONAS.values()))
-              for t in NUMERIC_TRAITS}  # fmt: skip
-    strategies = {p.strategy for p in PERSONAS.values()}
-    waits = any(p.waits_for > 0 for p in PERSONAS.values())
+    held_out, trained_with = SUITE.personas(), training_personas()
+    assert not set(held_out) & ({p.name for p in trained_with} | set(load_adaptive_personas()))
+    trained = {traits(p) for p in trained_with}
+    ranges = {t: (min(getattr(p, t) for p in trained_with), max(getattr(p, t) for p in trained_with))
+              for t in (*NUMERIC_TRAITS, "waits_for")}  # fmt: skip
+    strategies = {p.strategy for p in trained_with}
     for persona in held_out.values():
         assert traits(persona) not in trained, persona.name
         outside = [t for t, (low, high) in ranges.items() if not low <= getattr(persona, t) <= high]
-        new_way = persona.strategy not in strategies or (persona.waits_for > 0 and not waits)
-        assert outside or new_way, f"{persona.name} is a training persona's traits recombined, not held out"
+        assert outside or persona.strategy not in strategies, f"{persona.name} recombines training traits"
 
 
 def test_no_protocol_or_study_trains_with_a_suite_member():
@@ -53,9 +62,12 @@ def test_no_protocol_or_study_trains_with_a_suite_member():
     ]
     studies = resources.files("coplay.analysis").joinpath("studies")
     texts += [f.read_text() for f in studies.iterdir() if f.name.endswith(".toml")]
+    specs = {m.spec for seat in SEATS for m in SUITE.members(seat) if m.spec} | {
+        str(m.file.name) for seat in SEATS for m in SUITE.members(seat) if m.file
+    }
     for text in texts:
         for value in _strings(tomllib.loads(text)):
-            assert not any(name in value for name in names), value
+            assert not any(name in value for name in names | specs), value
 
 
 def _strings(data):
@@ -127,6 +139,13 @@ def test_unknown_suites_and_bad_suite_files_are_named(tmp_path):
         load_suite(bad)
     bad.write_text('name = "x"\nversion = 1\nseed = 1\ntrials = 2\n[personas.p]\nwobble = 1\n')
     with pytest.raises(ConfigError, match=r"unknown trait\(s\) \['wobble'\]"):
+        load_suite(bad)
+    bad.write_text('name = "x"\nversion = 1\nseed = 1\ntrials = 2\n[[partners]]\nname = "w"\nkind = "waypoint"\n')
+    with pytest.raises(ConfigError, match="waypoint partner 'w' needs spec"):
+        load_suite(bad)
+    bad.write_text('name = "x"\nversion = 1\nseed = 1\ntrials = 2\n[[partners]]\nname = "w"\nkind = "waypoint"\n'
+                   'spec = "waypoint"\nladder = {tilt_x = [0, 1.0]}\n')  # fmt: skip
+    with pytest.raises(ConfigError, match=r"ladder.tilt_x must be \[rung, success, score\]"):
         load_suite(bad)
     bad.write_text('name = "x"\nversion = 1\ntrials = 2\n')
     with pytest.raises(ConfigError, match="missing 'seed'"):

@@ -81,7 +81,8 @@ def test_two_experts_solve_each_task_and_one_alone_does_not(task_id):
     env = coplay.make_env(task_id)
     config = env.config
     together = rate(env, {seat: ScriptedHuman("expert", config=config) for seat in coplay.SEATS})
-    # Measured (30 trials, seed 1): 100% on every task but maze-latency-v1, 23% there (the paper's worst case).
+    # Measured once with 30 trials, seed 1 (the test plays TRIALS): 100% on every task but maze-latency-v1,
+    # 23% there (the paper's worst case).
     assert together >= (0.1 if task_id == "maze-latency-v1" else 0.9)
     for solo, other in (coplay.SEATS, coplay.SEATS[::-1]):
         alone = rate(env, {solo: ScriptedHuman("expert", config=config), other: Zero()})

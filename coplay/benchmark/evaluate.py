@@ -4,8 +4,8 @@ An agent is a partner spec (``scripted:expert``, ``learned:runs/pilot/agent-tilt
 written with another library, ``module:callable`` (``mypkg.policies:act``, ``policies.py:make_agent``): a
 function from an observation to an action, a ``Partner``, or a factory returning one. Every member of the
 suite that fills the other seat plays the same seeded trials with the agent (the suite's seed: the same starts
-and partner seeds for every agent, so two evaluations compare trial by trial), each with a fresh agent and a
-fresh partner, so no member's result depends on the order they are played in.
+and partner seeds for every agent, so two evaluations compare trial by trial), each with a fresh partner and a
+fresh agent (a Partner object named by module:callable is the one object, reset each trial).
 """
 
 from __future__ import annotations
@@ -45,10 +45,11 @@ def _lacks(candidate: Any) -> list[str]:
 class PolicyPartner(PartnerBase):
     """A function from an observation to an action, as a partner; every action it returns is checked.
 
-    A policy from another library (Stable-Baselines3's ``model.predict``, a torch module, a hand-written rule)
-    gets the seat's observation, 8 floats (``coplay.physics.STATE_NAMES``), and must return an array of shape
-    (1,): a NaN or a wrong shape stops the evaluation with a ``ConfigError`` (a ValueError) naming the agent,
-    never reaching the tray as a silent zero.
+    A policy (a hand-written rule, or a model wrapped to return the action alone: ``lambda obs:
+    model.predict(obs, deterministic=True)[0]`` for Stable-Baselines3, ``lambda obs:
+    module(torch.as_tensor(obs)).detach().numpy()`` for a torch module) gets the seat's observation, 8 floats
+    (``coplay.physics.STATE_NAMES``), and must return an array of shape (1,): a NaN or a wrong shape stops the
+    evaluation with a ``ConfigError`` (a ValueError) naming the agent, never reaching the tray as a silent zero.
     """
 
     def __init__(self, policy: Callable[[np.ndarray], Any], name: str) -> None:
@@ -84,6 +85,9 @@ def _import(module: str, spec: str) -> Any:
         if not path.is_file():
             raise ConfigError(f"agent {spec!r}: no such Python file {path}")
         name = f"coplay_agent_{path.stem}"
+        # As `python path/to/file.py` would: the file's own folder on the path, so it imports its neighbours.
+        if str(path.resolve().parent) not in sys.path:
+            sys.path.insert(0, str(path.resolve().parent))
         loader = importlib.util.spec_from_file_location(name, path)
         if loader is None or loader.loader is None:
             raise ConfigError(f"agent {spec!r}: {path} cannot be imported as a Python module")
@@ -148,6 +152,14 @@ def _accepted(candidate: Any) -> dict[str, bool]:
     return {key: varkw or key in named for key in FACTORY_KEYWORDS}
 
 
+def _only_variadic(candidate: Any) -> bool:
+    """Whether ``candidate`` takes ``*args`` (and perhaps ``**kwargs``) and no named parameter."""
+    parameters = inspect.signature(candidate).parameters.values()
+    return any(p.kind is p.VAR_POSITIONAL for p in parameters) and all(
+        p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in parameters
+    )
+
+
 def _required(candidate: Any) -> list[str] | None:
     """The names of ``candidate``'s parameters without a default; None where its signature cannot be read."""
     try:
@@ -167,8 +179,9 @@ def _from_object(found: Any, spec: str, seat: str, config: MazeConfig) -> Partne
             "a Partner, or a factory returning one"
         )
     required = _required(found)
-    if required is None:
-        return PolicyPartner(found, spec)  # a builtin or C function: taken as a policy, its actions checked
+    if required is None or (not isinstance(found, type) and _only_variadic(found)):
+        # A builtin, or a callable of *args alone (a torch module's __call__): taken as a policy, its actions checked
+        return PolicyPartner(found, spec)
     if isinstance(found, type) or set(required) <= set(FACTORY_KEYWORDS):
         others = [name for name in required if name not in FACTORY_KEYWORDS]
         if others:

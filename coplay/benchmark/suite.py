@@ -140,8 +140,11 @@ def _members(entry: dict[str, Any], personas: dict[str, Persona], folder: Path, 
     # A partner not yet measured (no ladder) fills both seats, unranked: tools/build_eval_v1.py ranks it.
     ladder = entry.get("ladder") or {seat: [-1, math.nan, math.nan] for seat in SEATS}
     members = []
-    for seat, (rung, success, score) in ladder.items():
+    for seat, place in ladder.items():
         check_seat(seat)
+        if not (isinstance(place, list) and len(place) == 3):
+            raise ConfigError(f"{where}: partner {name!r}: ladder.{seat} must be [rung, success, score], got {place!r}")
+        rung, success, score = place
         common = dict(name=name, kind=kind, seat=seat, description=entry.get("description", ""), rung=rung,
                       expert_success=success, expert_score=score)  # fmt: skip
         if kind in SCRIPTED:
@@ -150,6 +153,10 @@ def _members(entry: dict[str, Any], personas: dict[str, Persona], folder: Path, 
                 raise ConfigError(f"{where}: partner {name!r} names no persona of the suite's [personas]")
             members.append(Member(**common, persona=persona))
         elif kind == "waypoint":
+            if not isinstance(entry.get("spec"), str):
+                raise ConfigError(
+                    f"{where}: waypoint partner {name!r} needs spec, a partner spec such as waypoint:noise=1"
+                )
             members.append(Member(**common, spec=entry["spec"]))
         else:
             file = entry.get("file", {}).get(seat)
