@@ -65,6 +65,11 @@ STRATEGIES: dict[str, WaypointGains] = {
     "hasty": WaypointGains(approach=1.4, max_speed=0.45, pass_speed=0.5, response=0.3),
     # Lines the ball up far before the opening, and only counts it as lined up when it is close to the axis.
     "wide": WaypointGains(entry=0.11, lined_up=0.01, pass_speed=0.25),
+    # The adaptive personas' ways (partners/adaptive_personas.toml), kept apart from the held-out suite's above:
+    # brings the ball almost to a stop at the opening, then eases it through ...
+    "stop-first": WaypointGains(approach=0.8, max_speed=0.2, pass_speed=0.08, lined_up=0.03),
+    # ... or carries speed through it, correcting briskly.
+    "carry": WaypointGains(approach=1.2, max_speed=0.35, pass_speed=0.4, response=0.4),
 }
 
 

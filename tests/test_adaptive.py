@@ -32,7 +32,7 @@ def play(person, partner, trials, seed=0):
 def test_the_shipped_people_learn_and_play_three_ways():
     assert set(PEOPLE) == {f"P{i}" for i in range(1, 8)}
     strategies = {p.strategy for p, _ in PEOPLE.values()}
-    assert {"cautious", "hasty", "steady"} <= strategies and any(p.waits_for > 0 for p, _ in PEOPLE.values())
+    assert {"stop-first", "carry", "steady"} <= strategies and any(p.waits_for > 0 for p, _ in PEOPLE.values())
     for persona, learning in PEOPLE.values():
         assert learning.practice is not None and learning.adaptation is not None
         for key in ("reaction_delay", "motor_noise", "target_noise"):
