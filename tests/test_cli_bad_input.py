@@ -138,6 +138,13 @@ FILE_CASES: list[tuple[str, str]] = [
         for k in RECORDINGS
     ),  # fmt: skip
     ("crossplay out is a file", "crossplay --agents zero --partners zero --out {text}"),
+    *((f"evaluate agent {k}", f"evaluate learned:{{{k}}} --seat tilt_x --out {{missing}}.e") for k in TORCH_FILES),
+    *(
+        (f"evaluate against {k}", f"evaluate zero --seat tilt_x --against {{{k}}} --out {{missing}}.e")
+        for k in ("missing", "empty", "text", "folder")
+    ),  # fmt: skip
+    ("evaluate out is a file", "evaluate zero --seat tilt_x --out {text}"),
+    ("tasks takes no argument", "tasks --nope"),
     *(
         (f"report {k}", f"report {{{k}}} -o {{missing}}.html")
         for k in (
@@ -215,6 +222,7 @@ NUMBER_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("crossplay --agents zero --partners zero --out {missing}.o", "--trials", BAD_NUMBERS),
     ("crossplay --agents zero --partners zero --out {missing}.o", "--seed", ("-3", "nan", "1e400")),
     ("curves {rec-truncated} --out {missing}.c", "--block", BAD_NUMBERS),
+    ("evaluate zero --seat tilt_x --out {missing}.e", "--trials", BAD_NUMBERS),
     ("study --config small", "--jobs", BAD_NUMBERS),
     ("train --protocol pilot", "--seed", ("-3", "nan", "99999999999999999999999")),
     ("train --protocol pilot", "--reward-scale", BAD_NUMBERS),
@@ -247,6 +255,10 @@ VALUE_CASES: list[tuple[str, str, str]] = [
     ("empty agent name", "crossplay --agents =zero --partners zero --out {missing}.o", "=zero"),
     ("two sources of one name", "curves a={rec-truncated} a={rec-truncated} --out {missing}.c", "'a'"),
     ("study without a config", "study", "--config"),
+    ("evaluate unknown agent", "evaluate wizard --seat tilt_x --out {missing}.e", "wizard"),
+    ("evaluate unknown task", "evaluate zero --seat tilt_x --task maze-moon-v1 --out {missing}.e", "maze-moon-v1"),
+    ("evaluate unknown suite", "evaluate zero --seat tilt_x --suite eval-v0 --out {missing}.e", "eval-v0"),
+    ("evaluate unknown member", "evaluate zero --seat tilt_x --members nobody --out {missing}.e", "nobody"),
     ("unknown shipped protocol", "train --protocol nope", "nope"),
     ("resume with set-up arguments", "train --resume {folder} --partner zero", "--partner"),
     ("a protocol that needs --from", "train --protocol co-learning --out {missing}.t", "--from"),
