@@ -74,6 +74,7 @@ nav:
       - Safety checks: lab-safety.md
       - Testing without a robot: lab-testing.md
   - Physics validation: physics.md
+  - Fitting the simulation: fit-sim.md
   - Many mazes at once: vector.md
   - Speed and benchmarks: speed.md
   - Architecture: architecture.md

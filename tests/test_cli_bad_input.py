@@ -127,6 +127,9 @@ FILE_CASES: list[tuple[str, str]] = [
     ("play out is a file", "play --out {text}"),
     *((f"fit-proxy {k}", f"fit-proxy {{{k}}} --seat tilt_x -o {{missing}}.proxy") for k in RECORDINGS),
     ("fit-proxy output is a folder", "fit-proxy {rec-truncated} --seat tilt_x -o {folder}"),
+    *((f"fit-sim {k}", f"fit-sim {{{k}}} -o {{missing}}.toml") for k in RECORDINGS),
+    ("fit-sim output is a folder", "fit-sim {rec-truncated} -o {folder}"),
+    ("fit-sim report is a file", "fit-sim {rec-truncated} -o {missing}.toml --report {text}"),
     *((f"testdrive {k}", f"testdrive x={{{k}}} --out {{missing}}.out") for k in TORCH_FILES),
     ("testdrive out is a file", "testdrive {truncated} --out {text}"),
     *(
@@ -207,6 +210,8 @@ NAMED = {
     "serve out is a file": "--out",
     "serve record is a file": "--record",
     "train resume missing": "--resume",
+    "fit-sim output is a folder": "-o",
+    "fit-sim report is a file": "--report",
     "train resume text": "--resume",
 }
 
@@ -222,6 +227,8 @@ NUMBER_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("crossplay --agents zero --partners zero --out {missing}.o", "--trials", BAD_NUMBERS),
     ("crossplay --agents zero --partners zero --out {missing}.o", "--seed", ("-3", "nan", "1e400")),
     ("curves {rec-truncated} --out {missing}.c", "--block", BAD_NUMBERS),
+    ("fit-sim {rec-truncated} -o {missing}.toml", "--rate-filter", ("-3", "nan", "inf", "1e400", "2")),
+    ("fit-sim {rec-truncated} -o {missing}.toml", "--latency", ("-3", "nan", "inf", "2", "soon")),
     ("evaluate zero --seat tilt_x --out {missing}.e", "--trials", BAD_NUMBERS),
     ("study --config small", "--jobs", BAD_NUMBERS),
     ("train --protocol pilot", "--seed", ("-3", "nan", "99999999999999999999999")),
@@ -255,6 +262,7 @@ VALUE_CASES: list[tuple[str, str, str]] = [
     ("empty agent name", "crossplay --agents =zero --partners zero --out {missing}.o", "=zero"),
     ("two sources of one name", "curves a={rec-truncated} a={rec-truncated} --out {missing}.c", "'a'"),
     ("study without a config", "study", "--config"),
+    ("fit-sim unknown drive input", "fit-sim {rec-truncated} -o {missing}.toml --drive-input x", "--drive-input"),
     ("evaluate unknown agent", "evaluate wizard --seat tilt_x --out {missing}.e", "wizard"),
     ("evaluate unknown task", "evaluate zero --seat tilt_x --task maze-moon-v1 --out {missing}.e", "maze-moon-v1"),
     ("evaluate unknown suite", "evaluate zero --seat tilt_x --suite eval-v0 --out {missing}.e", "eval-v0"),

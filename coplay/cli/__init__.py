@@ -14,14 +14,42 @@ import logging
 import os
 import sys
 
-from coplay.cli import crossplay, curves, evaluate, fit_proxy, lab, play, report, serve, study, tasks, testdrive, train
+from coplay.cli import (
+    crossplay,
+    curves,
+    evaluate,
+    fit_proxy,
+    fit_sim,
+    lab,
+    play,
+    report,
+    serve,
+    study,
+    tasks,
+    testdrive,
+    train,
+)
 from coplay.cli.arguments import Parser
 from coplay.errors import CoplayError
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 # In the order `coplay --help` lists them.
-SUBCOMMANDS = (play, tasks, evaluate, fit_proxy, testdrive, crossplay, report, curves, study, lab, serve, train)
+SUBCOMMANDS = (
+    play,
+    tasks,
+    evaluate,
+    fit_proxy,
+    fit_sim,
+    testdrive,
+    crossplay,
+    report,
+    curves,
+    study,
+    lab,
+    serve,
+    train,
+)
 
 
 def build_parser() -> Parser:
