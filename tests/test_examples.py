@@ -14,18 +14,12 @@ import pytest
 import torch
 
 from coplay.benchmark.evaluate import load_agent
-from coplay.benchmark.suite import load_suite
 from coplay.cli import main
 from coplay.config import MazeConfig
+from tests.test_evaluate import cheap_members
 
 ROOT = Path(__file__).resolve().parent.parent
 SEAT, OTHER = "tilt_x", "tilt_y"
-
-
-def cheap_members(count=2):
-    """The easiest members that fill the other seat and load no network (as tests/test_evaluate.py picks them)."""
-    members = sorted(load_suite("eval-v1").members(OTHER), key=lambda m: (m.kind == "learned", m.rung, m.name))
-    return [m.name for m in members[:count]]
 
 
 MEMBERS = cheap_members()
