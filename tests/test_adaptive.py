@@ -187,3 +187,24 @@ def test_a_co_learning_run_with_an_adaptive_person_resumes_as_if_uninterrupted(t
         make_partner(f"adaptive:P2:from={saved}", coplay.MazeConfig(), seat="tilt_y")
     with pytest.raises(ConfigError, match="give adaptive:NAME or adaptive:NAME:from=FILE"):
         make_partner("adaptive:P4:to=x", coplay.MazeConfig(), seat="tilt_y")
+
+
+def test_the_three_ways_of_the_adaptive_people_play_measurably_differently():
+    """stop-first brings the ball slowly through the opening, carry quickly; the waiting one holds still at first."""
+    from tests.test_scripted import _ball_paths
+
+    crossing = {}
+    for strategy in ("stop-first", "steady", "carry"):
+        persona = Persona(name=strategy, reaction_delay=0.2, motor_noise=0.0, target_noise=0.0, strategy=strategy)
+        speeds = []
+        for path in _ball_paths(persona, ScriptedHuman("expert")):
+            x, y = path[:, 0], path[:, 1]
+            near = np.abs(x + y) < 0.05  # within 5 cm of the opening's axis ...
+            near &= np.abs(x - y) < 0.05  # ... and of the opening
+            speeds += list(np.hypot(path[near, 2], path[near, 3]))
+        crossing[strategy] = float(np.mean(speeds))
+    assert crossing["stop-first"] < 0.9 * crossing["steady"] < 0.9 * crossing["carry"], crossing
+    waiting, _ = PEOPLE["P4"]
+    assert waiting.waits_for > 0
+    still = _ball_paths(dataclasses.replace(waiting, motor_noise=0.0), make_partner("zero", coplay.MazeConfig()), 1)
+    assert np.abs(still[0][:, 4]).max() < 1e-6, "next to a partner who never moves, they never start"
