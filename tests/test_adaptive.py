@@ -203,7 +203,7 @@ def test_the_three_ways_of_the_adaptive_people_play_measurably_differently():
             near &= np.abs(x - y) < 0.05  # ... and of the opening
             speeds += list(np.hypot(path[near, 2], path[near, 3]))
         crossing[strategy] = float(np.mean(speeds))
-    assert crossing["stop-first"] < 0.9 * crossing["steady"] < 0.9 * crossing["carry"], crossing
+    assert crossing["stop-first"] < 0.9 * crossing["steady"] and crossing["steady"] < 0.9 * crossing["carry"], crossing
     waiting, _ = PEOPLE["P4"]
     assert waiting.waits_for > 0
     still = _ball_paths(dataclasses.replace(waiting, motor_noise=0.0), make_partner("zero", coplay.MazeConfig()), 1)
