@@ -64,6 +64,11 @@ def check_seat(seat: str) -> str:
     return seat
 
 
+def other_seat(seat: str) -> str:
+    """The seat that is not ``seat``."""
+    return SEATS[1 - SEATS.index(check_seat(seat))]
+
+
 class MazeEnv(ParallelEnv):
     """The paper's two-player maze. See ``coplay.config.MazeConfig`` for every number."""
 

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +31,7 @@ import numpy as np
 from coplay.config import MazeConfig
 from coplay.errors import ConfigError
 from coplay.partner import PartnerDescription, Transition
-from partners.scripted import Persona, ScriptedHuman, persona_from_table
+from partners.scripted import Persona, ScriptedHuman, persona_from_table, read_persona_table
 from partners.waypoint import AXIS, wanted_velocity
 
 LEARNED = ("reaction_delay", "motor_noise", "target_noise")  # the traits practice improves
@@ -241,13 +239,7 @@ class AdaptiveHuman(ScriptedHuman):
 
 def load_adaptive_personas(path: str | Path | None = None) -> dict[str, tuple[Persona, Learning]]:
     """The adaptive persona table: the one shipped with coplay (``adaptive_personas.toml``), or a file like it."""
-    where = str(path) if path else "adaptive_personas.toml"
-    shipped = resources.files("partners").joinpath("adaptive_personas.toml")
-    text = Path(path).read_text() if path else shipped.read_text()
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"adaptive persona table {where}: {error}") from None
+    table = read_persona_table(path, "adaptive_personas.toml", "adaptive persona table")
     people = {}
     for name, values in table.items():
         tables = {key: values.pop(key) for key in ("practice", "fatigue", "adaptation") if key in values}

@@ -24,9 +24,8 @@ class PersonaDraw(PartnerBase):
     """At each ``reset`` one of ``personas`` (names in ``PERSONAS``) takes the seat, drawn by the trial's seed."""
 
     def __init__(self, personas: Sequence[str], *, config: MazeConfig | None = None, seed: int | None = None) -> None:
-        unknown = [name for name in personas if name not in PERSONAS]
-        if unknown or not personas:
-            raise ConfigError(f"PersonaDraw needs personas from {', '.join(PERSONAS)}; got unknown {unknown}")
+        if not personas:
+            raise ConfigError(f"PersonaDraw needs at least one persona, from {', '.join(PERSONAS)}")
         self.people = [ScriptedHuman(name, config=config) for name in personas]
         self.name = "personas(" + ",".join(personas) + ")"
         self._rng = np.random.default_rng(seed)

@@ -76,10 +76,7 @@ def _personas(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
     names = list(PERSONAS) if arg == "all" else [name.strip() for name in arg.split(",") if name.strip()]
     if not names:
         raise ConfigError(f"partner {spec!r}: name the personas to draw from, as in personas:S1,S2 or personas:all")
-    unknown = [name for name in names if name not in PERSONAS]
-    if unknown:
-        raise ConfigError(f"partner {spec!r}: unknown persona(s) {unknown}; known: {', '.join(PERSONAS)}")
-    return PersonaDraw(names, config=config)
+    return PersonaDraw(names, config=config)  # ScriptedHuman names an unknown persona and the known ones
 
 
 def _adaptive(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:

@@ -16,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,13 +60,18 @@ class Persona:
             raise ConfigError(f"persona {self.name!r}: waits_for {self.waits_for} m/s is not in [0, 1)")
 
 
+def read_persona_table(path: str | Path | None, shipped: str, what: str = "persona table") -> dict[str, Any]:
+    """The TOML table at ``path``, or the one shipped in ``partners/`` as ``shipped``; ConfigError if not TOML."""
+    text = Path(path).read_text() if path else resources.files("partners").joinpath(shipped).read_text()
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{what} {path or shipped}: {error}") from None
+
+
 def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
     """The persona table: the one shipped with coplay, or a TOML file of the same shape."""
-    text = Path(path).read_text() if path else resources.files("partners").joinpath("personas.toml").read_text()
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"persona table {path or 'personas.toml'}: {error}") from None
+    table = read_persona_table(path, "personas.toml")
     return {name: persona_from_table(name, values) for name, values in table.items()}
 
 

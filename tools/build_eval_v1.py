@@ -30,7 +30,7 @@ import torch
 
 from coplay.benchmark.ladder import LADDER_TASK, expert_results, rank
 from coplay.benchmark.suite import load_suite
-from coplay.env import SEATS
+from coplay.env import SEATS, other_seat
 from coplay.play import run_trials
 from coplay.recording import Recorder
 from coplay.tasks import get_task
@@ -46,10 +46,6 @@ PROXY_SEED = 16
 TRAINED_BY = ("protocol", "seed", "seats", "coplay_version")  # from the run's run.json
 
 
-def other(seat: str) -> str:
-    return SEATS[1 - SEATS.index(seat)]
-
-
 def recording_folder(seat: str) -> Path:
     return FOLDER / "recordings" / f"{RECORDED}-{seat}"
 
@@ -61,7 +57,10 @@ def record() -> None:
         folder = recording_folder(seat)
         if folder.exists():
             sys.exit(f"{folder} exists: delete it to record it again")
-        partners = {seat: ScriptedHuman(persona, config=config), other(seat): ScriptedHuman("expert", config=config)}
+        partners = {
+            seat: ScriptedHuman(persona, config=config),
+            other_seat(seat): ScriptedHuman("expert", config=config),
+        }
         recorder = Recorder(folder, config=config, partners=partners, participant=RECORDED,
                             notes=f"eval-v1: {RECORDED} in {seat} next to scripted:expert")  # fmt: skip
         env = get_task(LADDER_TASK).make_env()

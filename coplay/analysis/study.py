@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from coplay.analysis.study_config import Run, StudyConfig
-from coplay.env import SEATS
+from coplay.env import other_seat
 from coplay.errors import FileError, OutputExistsError
 from coplay.files import read_text
 
@@ -108,7 +108,7 @@ def _check_folder(config: StudyConfig, out: Path) -> None:
 
 def _practised(config: StudyConfig, out: Path) -> dict[str, str]:
     """The cross-play's participants: an adaptive person comes as co-learning left them (practised, adapted)."""
-    person_seat = SEATS[1 - SEATS.index(config.seat)]
+    person_seat = other_seat(config.seat)
     folders = {r.agent: r.folder for r in config.runs if r.part == "co_learning"}
     people = {}
     for name, spec in config.participants.items():

@@ -22,20 +22,15 @@ from typing import Any
 import numpy as np
 
 from coplay.config import MazeConfig
-from coplay.env import SEATS, check_seat
+from coplay.env import check_seat, other_seat
 from coplay.errors import ConfigError
 from coplay.partner import Partner, PartnerBase, PartnerDescription
 
-__all__ = ["Evaluation", "MemberResult", "PolicyPartner", "evaluate", "load_agent", "other_seat"]
+__all__ = ["Evaluation", "MemberResult", "PolicyPartner", "evaluate", "load_agent"]
 
 # What a factory may be handed, by keyword, where it takes it.
 FACTORY_KEYWORDS = ("seat", "config")
 PARTNER_ATTRIBUTES = ("name", "reset", "act")
-
-
-def other_seat(seat: str) -> str:
-    """The seat that is not ``seat``: where the suite's partners sit."""
-    return SEATS[1 - SEATS.index(check_seat(seat))]
 
 
 def _lacks(candidate: Any) -> list[str]:

@@ -11,7 +11,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from coplay.benchmark.suite import Member, Suite
-from coplay.env import SEATS
+from coplay.env import other_seat
 from coplay.play import run_trials
 from coplay.tasks import get_task
 from partners.scripted import ScriptedHuman
@@ -22,8 +22,10 @@ LADDER_TASK = "maze-paper-v1"
 def expert_results(suite: Suite, member: Member, trials: int | None = None) -> tuple[float, float]:
     """``member``'s success rate and mean score next to scripted:expert, on the suite's seed."""
     env = get_task(LADDER_TASK).make_env()
-    other = SEATS[1 - SEATS.index(member.seat)]
-    partners = {member.seat: member.make(env.config), other: ScriptedHuman("expert", config=env.config)}
+    partners = {
+        member.seat: member.make(env.config),
+        other_seat(member.seat): ScriptedHuman("expert", config=env.config),
+    }
     results = run_trials(env, partners, trials or suite.default_trials, seed=suite.seed)
     return float(np.mean([r.success for r in results])), float(np.mean([r.score for r in results]))
 

@@ -14,7 +14,6 @@ disjoint, by name and by traits.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
@@ -28,7 +27,7 @@ from coplay.env import SEATS, check_seat
 from coplay.errors import ConfigError
 from coplay.partner import Partner
 from partners.registry import make_partner
-from partners.scripted import Persona, ScriptedHuman
+from partners.scripted import Persona, ScriptedHuman, persona_from_table
 
 KINDS = ("persona", "strategy", "convention", "waypoint", "proxy", "learned")
 SCRIPTED = ("persona", "strategy", "convention")  # built from a persona of the suite's own table
@@ -110,12 +109,10 @@ def _suite(data: dict[str, Any], path: Path) -> Suite:
         name, version, seed, trials = data["name"], data["version"], data["seed"], data["trials"]
     except KeyError as missing:
         raise ConfigError(f"{where}: missing {missing}") from None
-    personas = {}
-    for persona_name, traits in data.get("personas", {}).items():
-        unknown = set(traits) - {f.name for f in dataclasses.fields(Persona)}
-        if unknown:
-            raise ConfigError(f"{where}: persona {persona_name!r} has unknown trait(s) {sorted(unknown)}")
-        personas[persona_name] = Persona(name=persona_name, **traits)
+    try:
+        personas = {name: persona_from_table(name, traits) for name, traits in data.get("personas", {}).items()}
+    except ConfigError as error:
+        raise ConfigError(f"{where}: {error}") from None
     by_seat: dict[str, list[Member]] = {seat: [] for seat in SEATS}
     for entry in data.get("partners", []):
         for member in _members(entry, personas, path.parent, where):

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.cli.arguments import check_output_folder, count
-from coplay.env import SEATS
+from coplay.env import SEATS, other_seat
 
 DESCRIPTION = """\
 Plays AGENT in --seat with every partner of the suite that fills the other seat, on the task, and writes
@@ -73,7 +73,7 @@ def default_out(agent: str, seat: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     out = check_output_folder(args.out or default_out(args.agent, args.seat), "--out")
-    from coplay.benchmark.evaluate import evaluate, other_seat
+    from coplay.benchmark.evaluate import evaluate
     from coplay.benchmark.evaluation_output import check_baseline, format_table, load_evaluation, write_evaluation
     from coplay.benchmark.suite import load_suite
     from coplay.tasks import get_task
