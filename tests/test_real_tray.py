@@ -51,8 +51,10 @@ def test_state_comes_from_mocap_and_commands_are_cut_at_the_angle_limit():
     tray.reset(np.array([-0.15, 0.15, 0, 0, 0, 0, 0, 0]))
     limit = tray.config.limits.max_angle
     limited = []
-    for _ in range(6):  # 0.3 rad/s on theta would pass the limit in the second frame: the governor stops it there
-        result = tray.apply(0.3, -0.2)
+    # 0.25 rad/s on theta would pass the limit in the second frame: the governor stops it there. (0.3 rad/s is cut
+    # in the first: held a frame and the watchdog's period, then stopped, a ramp up and a lag's stop would pass it.)
+    for _ in range(6):
+        result = tray.apply(0.25, -0.2)
         truth = sim.truth()
         assert result.fault is None
         assert np.abs(np.asarray(result.state)[[0, 1, 4, 5]] - truth[[0, 1, 4, 5]]).max() < 1e-6

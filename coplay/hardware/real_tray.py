@@ -5,9 +5,10 @@ the same rules code as in simulation. Per control frame the tray:
 
 1. reads the state from mocap: ball x, y in the tray frame, the tray's two
    angles, and their velocities by low-pass-filtered finite differences;
-2. cuts the two rate commands with the same governor as the simulated tray
-   (``coplay.limits.safe_rate``: rate, acceleration, and the angle limit the
-   tray then stops at), whatever a partner or agent asked for;
+2. cuts the two rate commands with the lab's governor
+   (``coplay.hardware.governor``: the rate and acceleration limits of the
+   simulated tray's, and an angle limit kept for every drive between the
+   simulation's lag and UR's speedL ramp), whatever a partner or agent asked for;
 3. sends them, and until the frame's deadline watches tracking at mocap rate
    and feeds the robot's watchdog.
 
@@ -16,8 +17,9 @@ trial with a truncation reason, recorded as a safety event:
 
 - ``tracking_lost``: a watched body invalid, or its latest frame older than the
   mocap's ``max_age``; ``mocap_failed``: the mocap's receiver died;
-- ``bad_measurement``: a pose that is not finite, or a jump no ball or tray can
-  make (``MAX_BALL_SPEED``, ``MAX_TILT_RATE``);
+- ``bad_measurement``: a pose that is not finite, a jump no ball or tray can
+  make (``MAX_BALL_SPEED``, ``MAX_TILT_RATE``), or a frame whose Motive time
+  does not come after the last one's (a stalled or backward clock);
 - ``bad_command``: a rate command that is not finite (the robot refuses one
   past the limits itself);
 - ``limit_exceeded``: the tray measured past its angle or rate limits, or
@@ -36,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,11 +46,11 @@ import numpy as np
 from coplay.config import MazeConfig
 from coplay.errors import CoplayError
 from coplay.hardware.calibration import Calibration, tray_angles
+from coplay.hardware.governor import Governor
 from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
 from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
 from coplay.hardware.safety import FrameClock, safety_event
 from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
-from coplay.limits import safe_rate
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X_DOT, Y_DOT, FrameResult, X, Y, captured
 
 # Faster than this, a measured ball or tray did not move: the measurement is wrong (a swapped marker, a glitch). A
@@ -111,22 +114,32 @@ class StateEstimator:
         self.calibration, self.filter_time = calibration, filter_time  # s, the velocities' low-pass time constant
         self.state = np.zeros(8)
         self.yaw = 0.0  # the tray's turn about its normal from level (rad): the hinges allow none
-        self._last: tuple[float, int] | None = None  # (time, frame number) of the pose last used
+        self.source: Pose | None = None  # the tray's pose the state was last measured from
+        self._last: Stamp | None = None  # that pose's frame number and times
 
     def reset(self) -> None:
-        self._last = None
+        self._last = self.source = None
         self.state[[X_DOT, Y_DOT]] = self.state[[THETA_DOT, PHI_DOT]] = 0.0
 
     def update(self, tray: Pose, ball: Pose) -> np.ndarray:
         """Fold in the latest poses of the tray body and the ball; the state (8,).
 
-        Raises ``BadMeasurement``, leaving the state as it was, for a pose that is not finite or a jump from the
-        last one that neither the ball nor the tray can make: one bad sample must not poison the filter.
+        The same frame again (its number) is nothing new: the state stays, and so does ``source``, the
+        pose it came from, whose time the governor uses. Raises ``BadMeasurement``, leaving the state as it was,
+        for a pose that is not finite, a jump from the last one that neither the ball nor the tray can make, or a
+        frame whose time does not come after the last one's: a Motive clock that stalls or runs back (a restarted
+        Motive, a take played back, a clock resynchronised) would otherwise freeze the state while the tray moves.
+        One bad sample must not poison the filter.
         """
-        # Motive's frame time, free of the network's jitter (the arrival time where Motive gives none).
-        stamp = (tray.mocap_timestamp or tray.received, tray.frame_number)
-        if self._last is not None and (stamp[1] == self._last[1] or stamp[0] <= self._last[0]):
-            return self.state  # the same mocap frame as before, or no later: nothing new
+        stamp = Stamp(tray.frame_number, tray.mocap_timestamp, tray.received)
+        dt = 0.0
+        if self._last is not None:
+            since = stamp.since(self._last)
+            if since is None:
+                return self.state
+            if isinstance(since, str):
+                raise BadMeasurement(since)
+            dt = since
         for name, pose in (("tray", tray), ("ball", ball)):
             if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.rotation))):
                 raise BadMeasurement(f"the {name}'s pose is not finite (frame {pose.frame_number})")
@@ -139,7 +152,6 @@ class StateEstimator:
             raise BadMeasurement(f"the state from frame {tray.frame_number} is not finite: {values.tolist()}")
         previous = self.state[MEASURED].copy()
         if self._last is not None:
-            dt = stamp[0] - self._last[0]
             raw = (values - previous) / dt
             if math.hypot(raw[0], raw[1]) > MAX_BALL_SPEED or np.abs(raw[2:]).max() > MAX_TILT_RATE:
                 raise BadMeasurement(
@@ -151,8 +163,34 @@ class StateEstimator:
             self.state[RATES] = rates + alpha * (raw - rates)
         self.state[MEASURED] = values
         self.yaw = math.atan2(-float(relative[0, 1]), float(relative[0, 0]))  # Rx Ry Rz(yaw): 0 for the hinges
-        self._last = stamp
+        self._last, self.source = stamp, tray
         return self.state
+
+
+@dataclass(frozen=True)
+class Stamp:
+    """When a frame was taken, as the estimator reads it: its number, Motive's frame time (s; 0 where Motive
+    gives none, as in its very first frame) and its arrival here (s, monotonic)."""
+
+    number: int
+    motive: float
+    received: float
+
+    def since(self, last: Stamp) -> float | str | None:
+        """Seconds from ``last`` to this frame, by Motive's clock (free of the network's jitter) where both have
+        its time, else by their arrival; None for the same frame again (by its number: a mocap may stamp it
+        again with a later arrival); a reason, for a frame that cannot be a newer measurement."""
+        if self.number == last.number:
+            return None
+        if self.number < last.number:
+            return f"frame {self.number} is older than frame {last.number}, already used"
+        motive = bool(self.motive and last.motive)
+        dt = self.motive - last.motive if motive else self.received - last.received
+        if math.isfinite(dt) and dt > 0:
+            return dt
+        clock = "Motive's frame time" if motive else "the arrival time"
+        how = "is not finite" if not math.isfinite(dt) else "stood still" if dt == 0 else f"ran back {-1e3 * dt:.3f} ms"
+        return f"{clock} {how} from frame {last.number} to frame {self.number}: the frame is not a newer measurement"
 
 
 class RealTray:
@@ -198,10 +236,8 @@ class RealTray:
         self.angle_margin = angle_margin  # measured past the limit by this much, the tray is stopped (rad)
         self.yaw_limit = yaw_limit  # turned about its normal by this much (a slipping mount), the tray is stopped
         self._now, self._sleep = now, sleep
-        self._rates = (0.0, 0.0)  # the rates last sent, which the drive follows
-        # (when the drive began to follow, rates) of every command since the oldest measurement that may be used:
-        # a measurement is as old as mocap's delay, and the tray turned at these rates since.
-        self._history: list[tuple[float, tuple[float, float]]] = [(-math.inf, (0.0, 0.0))]
+        # Every command sent, for the angle limit: the governor bounds every drive between a lag and a ramp.
+        self.governor = Governor(base.limits, timing.command_delay, timing.history_horizon)
         self.latencies: list[float] = []  # per frame: mocap exposure (or arrival) to command sent, s
         seats = calibration.handheld_bodies if human_seats is None else human_seats
         self._watched = [calibration.tray_body, calibration.ball_body,
@@ -209,11 +245,20 @@ class RealTray:
 
     # -- reading --------------------------------------------------------------------------------
     def _read(self) -> tuple[np.ndarray, Pose]:
-        """The state from the latest poses; TrackingLost (or its kinds) if a watched body is lost, stale or wrong."""
+        """The state from the latest poses, and the tray's pose it was measured from; TrackingLost (or its kinds)
+        if a watched body is lost, stale or wrong. Stale whatever the mocap says: the pose the state came from
+        arrived more than the mocap's ``max_age`` ago (the same frame served again and again)."""
         now = self._now()
         poses = {body: self.mocap.require(body, now) for body in self._watched}
-        tray = poses[self.calibration.tray_body]
-        return self.estimator.update(tray, poses[self.calibration.ball_body]).copy(), tray
+        state = self.estimator.update(poses[self.calibration.tray_body], poses[self.calibration.ball_body]).copy()
+        source = self.estimator.source
+        assert source is not None  # update() succeeded
+        if now - source.received > self.timing.max_age:
+            raise TrackingLost(
+                f"no new mocap frame since frame {source.frame_number}, {now - source.received:.3g} s ago "
+                f"(limit {self.timing.max_age:.3g} s)", self.calibration.tray_body
+            )  # fmt: skip
+        return state, source
 
     def state(self) -> np.ndarray:
         return self._read()[0]
@@ -221,7 +266,7 @@ class RealTray:
     @property
     def moving(self) -> bool:
         """Whether the last command sent was a motion (not a stop)."""
-        return self._rates != (0.0, 0.0)
+        return self.governor.last != (0.0, 0.0)
 
     @property
     def hold_until(self) -> float:
@@ -329,93 +374,26 @@ class RealTray:
     ) -> tuple[tuple[float, float], bool]:
         """Cut ``commands`` with the governor and send them; (the rates sent, whether the robot took them).
 
-        The governor keeps the drive's rest point (angle + response_time x rate: where the axis stops if told
-        to) inside the limit. For the first-order drive the rest point moves at exactly the commanded rate, so
-        the rest point when this command takes effect (``command_delay`` from now) is the measured angle, plus
-        response_time x the drive's rate when the frame was taken (the lag run through the rates sent), plus
-        every rate sent since. The frame was taken somewhere in ``taken`` (earliest, latest): the command is cut
-        for every time in it. It is cut so that the tray stops at the limit even if it is held ``command_gap``
-        longer than ``duration``. The model of the drive's rate, as the governor's, is the rates sent, not the
-        mocap estimate, whose filter lags.
+        The governor keeps the tray inside its angle limit for every drive between the simulation's lag and
+        speedL's ramp (docs/lab-safety.md), from the angles measured at some time within ``taken`` and every
+        command sent since, with this one held ``duration`` plus ``command_gap`` (the watchdog's period) and the
+        tray then stopped: the latest the real-time process lets it run without a new command.
         """
-        limits = self.config.limits
-        # The command holds until the next one is sent: a frame, plus however long the partners take then.
-        duration += self.timing.command_gap
-        effect = self._now() + self.timing.command_delay
-        earliest, latest = min(taken[0], effect), min(taken[1], effect)
-        tau = limits.response_time
-        rates = []
-        for k in range(2):
-            low, high = self._rest_offsets(k, earliest, latest, effect)
-            # safe_rate adds tau x the rate it is given (the last sent) to the angle: take it off here.
-            base = float(s[ANGLES[k]]) - tau * self._rates[k]
-            rates.append(float(safe_rate(base + low, self._rates[k], commands[k], duration, limits, base + high)))
+        now = self._now()
+        hold = duration + self.timing.command_gap
+        rates = self.governor.cut(commands, (float(s[THETA]), float(s[PHI])), taken, now, hold)
         sent = self.robot.send_tray_rates(rates[0], rates[1], float(s[THETA]), float(s[PHI]))
-        self._follow((rates[0], rates[1]) if sent else (0.0, 0.0), effect)
-        return (rates[0], rates[1]), sent
-
-    def _rest_offsets(self, axis: int, earliest: float, latest: float, effect: float) -> tuple[float, float]:
-        """The least and the most the axis's rest point at ``effect`` can be past an angle measured at a time
-        between ``earliest`` and ``latest``: response_time x the drive's rate then, plus every rate sent since.
-
-        Its derivative in the measurement's time is minus the drive's rate, so its extremes over the interval
-        are at the ends and where the drive's rate crosses zero.
-        """
-        tau = self.config.limits.response_time
-        times = {earliest, latest}
-        for start, end, rate_at_start, command in self._segments(axis):
-            if command != 0.0 and rate_at_start * command < 0.0:  # the lag crosses zero in this segment
-                crossing = start + tau * math.log(1.0 - rate_at_start / command)
-                if max(start, earliest) < crossing < min(end, latest):
-                    times.add(crossing)
-            if earliest < start < latest:
-                times.add(start)
-        values = [tau * self._drive_rate(axis, t) + self._sent_since(axis, t, effect) for t in times]
-        return min(values), max(values)
-
-    def _segments(self, axis: int) -> list[tuple[float, float, float, float]]:
-        """The rates sent as (start, end, the drive's rate at the start, rate commanded), oldest first: the drive
-        follows each command as the first-order lag of the limits, from when it took effect."""
-        tau = self.config.limits.response_time
-        segments, rate = [], self._history[0][1][axis]  # long before: settled at what was sent then
-        ends = [start for start, _ in self._history[1:]] + [math.inf]
-        for (start, commanded), end in zip(self._history, ends, strict=True):
-            segments.append((start, end, rate, commanded[axis]))
-            if end < math.inf:
-                rate = commanded[axis] + (rate - commanded[axis]) * math.exp(-(end - start) / tau)
-        return segments
-
-    def _drive_rate(self, axis: int, t: float) -> float:
-        tau = self.config.limits.response_time
-        for start, end, rate, command in self._segments(axis):
-            if t < end:
-                return command if start == -math.inf else command + (rate - command) * math.exp(-(t - start) / tau)
-        return 0.0
-
-    def _sent_since(self, axis: int, since: float, until: float) -> float:
-        """How far the rates sent turn the axis from ``since`` to ``until`` (each from when it took effect)."""
-        turned = 0.0
-        for start, end, _, command in self._segments(axis):
-            overlap = min(end, until) - max(start, since)
-            if overlap > 0:
-                turned += command * overlap
-        return turned
-
-    def _follow(self, rates: tuple[float, float], effect: float) -> None:
-        """The drive follows ``rates`` from ``effect`` on; history older than any usable measurement is dropped."""
-        self._rates = rates
-        self._history.append((effect, rates))
-        horizon = effect - self.timing.history_horizon  # far older than any measurement the mocap lets through
-        while len(self._history) > 1 and self._history[1][0] < horizon:
-            self._history.pop(0)
+        self.governor.record(now, rates if sent else (0.0, 0.0))
+        return rates, sent
 
     def _stop(self) -> None:
         """Stop the drive; with the robot's link gone its watchdog does (and the reason is reported elsewhere)."""
+        now = self._now()
         try:
             self.robot.stop()
         except RobotLost:
             pass
-        self._follow((0.0, 0.0), self._now() + self.timing.command_delay)
+        self.governor.record(now, (0.0, 0.0))
 
     def _fault(self, kind: str, detail: str, events: list[dict]) -> FrameResult:
         """Stop the robot first, then say why: the trial ends with ``kind`` as its truncation reason."""

@@ -12,6 +12,7 @@ protocol servers.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -183,7 +184,9 @@ class DelayedMocap(FakeMocap):
             raise TrackingLost(f"body {body_id} not tracked")
         t = self.time.now()
         taken = t - self.delay(t)
-        at, poses = next(((at, p) for at, p in reversed(self.time.history) if at <= taken), (0.0, self.lab.poses()))
+        # Before the history begins the tray was at rest as it started, and the cameras saw it so, frame by frame.
+        before = (math.floor(taken * self.rate) / self.rate, self.lab.poses())
+        at, poses = next(((at, p) for at, p in reversed(self.time.history) if at <= taken), before)
         position, rotation = poses[body_id]
         if body_id in self.bad:  # one NaN sample, as a mocap that does not check would pass it on
             self.bad.discard(body_id)

@@ -1,0 +1,310 @@
+"""The lab's rate governor: the rates the real tray may send, for any drive between a lag and a ramp.
+
+The simulated tray's servo is a first-order lag, for which ``coplay.limits.safe_rate`` is exact. The UR10 is
+driven by ``speedL``, whose rate ramps to the command at a fixed acceleration, and a real controller may be
+anything between. ``DriveBand`` is that class of drives: the rate moves towards the command, never past it,
+no slower than the lag of ``response_time`` and no faster than the ramp of ``max_accel`` (a speed of approach
+between ``gap / response_time`` and ``max_accel``, whichever order they come in). ``Governor`` keeps every drive
+of the band inside the angle limit, whatever the measurement's age and the command's delay, by carrying
+intervals: the drive's rate lies between the band's fastest and slowest approach to the highest (or lowest)
+command that may be in effect, and the angle between the measured one plus what those rates turn it.
+
+The derivation, what it assumes and the worst case it bounds are in docs/lab-safety.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from coplay.config import TrayLimits
+
+__all__ = ["DriveBand", "Governor"]
+
+_BISECTIONS = 48  # halvings of the 2 rad/s range of commands: well under 1e-12 rad/s, far below any drive's resolution
+
+
+@dataclass(frozen=True)
+class DriveBand:
+    """Every drive whose rate approaches its command no slower than a first-order lag of ``response_time`` (s)
+    and no faster than a ramp of ``max_accel`` (rad/s^2), and never overshoots it.
+
+    The speed at which the gap ``g`` to the command closes lies between ``g / response_time`` and ``max_accel``:
+    the *fastest* approach closes it at the larger of the two, the *slowest* at the smaller. The lag (MuJoCo's
+    servo), ``speedL``'s ramp and ``speedStop``'s braking at ``max_accel`` are all in the band.
+    """
+
+    response_time: float
+    max_accel: float
+
+    @classmethod
+    def of(cls, limits: TrayLimits) -> DriveBand:
+        return cls(limits.response_time, limits.max_accel)
+
+    @property
+    def knee(self) -> float:
+        """The gap (rad/s) at which the lag closes at exactly ``max_accel``: there the two approaches swap."""
+        return self.max_accel * self.response_time
+
+    def gap(self, g0: float, t: float, fastest: bool) -> float:
+        """The gap to the command ``t`` s after it was ``g0`` (>= 0), by the fastest or the slowest approach."""
+        tau, accel, knee = self.response_time, self.max_accel, self.knee
+        if fastest:  # exponential while the gap is above the knee, then linear at max_accel to nothing
+            t_exp = tau * math.log(g0 / knee) if g0 > knee else 0.0
+            if t <= t_exp:
+                return g0 * math.exp(-t / tau)
+            return max(min(g0, knee) - accel * (t - t_exp), 0.0)
+        t_lin = (g0 - knee) / accel if g0 > knee else 0.0  # linear while above the knee, then exponential
+        if t <= t_lin:
+            return g0 - accel * t
+        return min(g0, knee) * math.exp(-(t - t_lin) / tau)
+
+    def gap_integral(self, g0: float, t: float, fastest: bool) -> float:
+        """The integral of the gap over ``t`` s from ``g0``: how far the drive falls behind the command meanwhile."""
+        tau, accel, knee = self.response_time, self.max_accel, self.knee
+        g_knee = min(g0, knee)
+        if fastest:
+            t_exp = tau * math.log(g0 / knee) if g0 > knee else 0.0
+            s = min(t, t_exp)
+            s_lin = min(max(t - t_exp, 0.0), g_knee / accel)
+            return g0 * tau * -math.expm1(-s / tau) + g_knee * s_lin - accel * s_lin * s_lin / 2
+        t_lin = (g0 - knee) / accel if g0 > knee else 0.0
+        s = min(t, t_lin)
+        s_exp = max(t - t_lin, 0.0)
+        return g0 * s - accel * s * s / 2 + g_knee * tau * -math.expm1(-s_exp / tau)
+
+    def time_to_gap(self, g0: float, g: float, fastest: bool) -> float:
+        """How long the gap takes from ``g0`` down to ``g`` (0 <= g): inf where the approach never gets there."""
+        if g >= g0:
+            return 0.0
+        tau, accel, knee = self.response_time, self.max_accel, self.knee
+        if fastest:
+            t_exp = tau * math.log(g0 / knee) if g0 > knee else 0.0
+            return tau * math.log(g0 / g) if g >= knee else t_exp + (min(g0, knee) - g) / accel
+        if g >= knee:
+            return (g0 - g) / accel
+        t_lin = (g0 - knee) / accel if g0 > knee else 0.0
+        return t_lin + tau * math.log(min(g0, knee) / g) if g > 0 else math.inf
+
+    def follow(self, rate: float, command: float, t: float, fastest: bool) -> tuple[float, float]:
+        """The rate ``t`` s on, approaching ``command`` from ``rate``, and the angle it turns meanwhile (rad)."""
+        g0 = abs(command - rate)
+        if g0 == 0.0:
+            return rate, rate * t
+        side = 1.0 if command > rate else -1.0
+        return command - side * self.gap(g0, t, fastest), command * t - side * self.gap_integral(g0, t, fastest)
+
+
+@dataclass
+class _Envelope:
+    """The band's bound on one axis, ``upper`` or lower: its rate, and how far it has turned since a reference."""
+
+    upper: bool
+    rate: float
+    turned: float = 0.0
+
+    def advance(self, band: DriveBand, command: float, t: float) -> None:
+        # The upper bound approaches the highest command in effect as fast as the band allows when it rises and as
+        # slowly as it allows when it falls; the lower bound the other way round.
+        rising = command > self.rate
+        rate, turned = band.follow(self.rate, command, t, fastest=rising == self.upper)
+        self.rate, self.turned = rate, self.turned + turned
+
+    def crossing(self, band: DriveBand, command: float, t: float) -> float | None:
+        """When, within the next ``t`` s, the rate passes through zero on its way to ``command`` (or None)."""
+        if not self.rate * command < 0.0:
+            return None
+        rising = command > self.rate
+        when = band.time_to_gap(abs(command - self.rate), abs(command), fastest=rising == self.upper)
+        return when if when < t else None
+
+
+Sent = list[tuple[float, tuple[float, float]]]  # (when sent, (theta rate, phi rate)), oldest first
+Piece = tuple[float, float, float, float]  # (begin, end, lowest, highest command that may be in effect)
+
+
+class Governor:
+    """What the real tray may send: rates that keep every drive of ``DriveBand`` inside the angle limit.
+
+    ``record(when, rates)`` is told of every command sent, stops included; each takes effect somewhere between
+    its sending and ``command_delay`` s later. ``cut`` answers the rates to send now, given the angles measured
+    at some time within ``taken`` and how long the command may be held (its frame plus the watchdog's period,
+    after which the tray is stopped).
+    """
+
+    def __init__(self, limits: TrayLimits, command_delay: float, horizon: float) -> None:
+        self.limits, self.band = limits, DriveBand.of(limits)
+        self.command_delay, self.horizon = command_delay, horizon
+        # The first entry stands for everything before the others: the drive long since at its rates.
+        self._sent: Sent = [(-math.inf, (0.0, 0.0))]
+
+    @property
+    def last(self) -> tuple[float, float]:
+        """The rates last sent."""
+        return self._sent[-1][1]
+
+    def record(self, when: float, rates: tuple[float, float]) -> None:
+        """A command sent at ``when``. Commands older than ``horizon`` are forgotten, the oldest kept taken as long
+        since in effect: 2 s on, any drive of the band is within 1e-14 rad/s of its command, whatever it did."""
+        self._sent.append((when, (float(rates[0]), float(rates[1]))))
+        while len(self._sent) > 1 and self._sent[1][0] < when - self.horizon:
+            del self._sent[0]
+            self._sent[0] = (-math.inf, self._sent[0][1])
+
+    def cut(
+        self, commands: Sequence[float], angles: Sequence[float], taken: tuple[float, float], now: float, hold: float
+    ) -> tuple[float, float]:
+        """The rates (rad/s) to send at ``now`` instead of ``commands``: within the rate limit, within the
+        acceleration limit of the rates last sent, and keeping every drive of the band inside the angle limit
+        from now on, if the command is held ``hold`` s and the tray then stopped. ``angles`` were measured at some
+        time within ``taken`` (earliest, latest). The angle limit wins over the acceleration limit. Where no
+        command keeps it (the bound is past it already, or the last command may still take it past), no command
+        may take the bound further than the command farthest from the limit does; where the two limits leave no
+        command between them, the answer is a stop.
+
+        Finite or stop: a command that is not finite is taken as a stop; angles or times that are not finite, or
+        a measurement interval that runs backwards, give a stop.
+        """
+        if not (math.isfinite(now) and math.isfinite(hold) and hold > 0):
+            raise ValueError(f"Governor.cut needs a finite time and a positive, finite hold, got {now!r}, {hold!r}")
+        earliest, latest = min(taken[0], now), min(taken[1], now)
+        if not all(math.isfinite(float(v)) for v in (*angles, earliest, latest)) or earliest > latest:
+            return 0.0, 0.0
+        if earliest < now - self.horizon:  # older than the commands kept: what the drive did since is not known
+            return 0.0, 0.0
+        top, step = self.limits.max_rate, self.limits.max_accel * self.limits.response_time
+        rates = []
+        for axis in range(2):
+            command = float(commands[axis])
+            command = command if math.isfinite(command) else 0.0
+            last = self.last[axis]
+            wanted = min(max(command, -top, last - step), top, last + step)
+            low, high = self._allowed(axis, float(angles[axis]), earliest, latest, now, hold)
+            rates.append(0.0 if low > high else min(max(wanted, low), high))
+        return rates[0], rates[1]
+
+    # -- the bound -----------------------------------------------------------------------------------------------
+    def _allowed(
+        self, axis: int, angle: float, earliest: float, latest: float, now: float, hold: float
+    ) -> tuple[float, float]:
+        """The lowest and the highest command that keep the axis inside the limit (low > high where none does)."""
+        top, limit = self.limits.max_rate, self.limits.max_angle
+        past = self._pieces(axis, self._sent, min(earliest, self._first_change()), now)
+        oldest = self._sent[0][1][axis]  # before the first change the drive was at these rates
+        upper = self._carry(past, oldest, angle, earliest, latest, now, upper=True)
+        lower = self._carry(past, oldest, angle, earliest, latest, now, upper=False)
+        # Only the commands still taking effect at ``now`` matter from here on, with the one sent now and the stop.
+        pending = self._sent[self._settled(now) :]
+
+        def peak(u: float) -> float:
+            return self._extreme(axis, upper, pending, u, now, hold)
+
+        def trough(u: float) -> float:
+            return self._extreme(axis, lower, pending, u, now, hold)
+
+        # Where not even the command farthest from the limit keeps it (the bound is past it already, or the last
+        # command may still take it past), the limit is what that command reaches: no command may take it further.
+        ceiling, floor = max(limit, peak(-top)), min(-limit, trough(top))
+        high = _largest(lambda u: peak(u) <= ceiling, -top, top)
+        low = _smallest(lambda u: trough(u) >= floor, -top, top)
+        assert high is not None and low is not None  # -top keeps the ceiling, top the floor
+        return low, high
+
+    def _first_change(self) -> float:
+        """When the first command after the oldest was sent (inf if none was): before it the drive was at rest."""
+        return self._sent[1][0] if len(self._sent) > 1 else math.inf
+
+    def _settled(self, t: float) -> int:
+        """The index of the newest command surely in effect at ``t``."""
+        delay = self.command_delay
+        return max(j for j, (s, _) in enumerate(self._sent) if s + delay <= t or j == 0)
+
+    def _carry(
+        self, past: list[Piece], rate: float, angle: float, earliest: float, latest: float, now: float, *,
+        upper: bool,
+    ) -> _Envelope:
+        """The upper (or lower) bound at ``now``: its rate, and as ``turned`` the angle it allows then.
+
+        ``rate`` is the drive's at the walk's start. The angle now is the measured one plus what the drive turned since it was measured. With the measurement's
+        time known only within (earliest, latest), the bound takes the time that turns it most (least); the turn
+        from there to now is extreme at the interval's ends or where the bound's rate passes through zero.
+        """
+        band = self.band
+        env = _Envelope(upper, rate)
+        candidates: list[float] = []  # the bound's turn, from the walk's start, at each possible extreme
+        here: _Envelope | None = None
+        for begin, end, lowest, highest in past:
+            command = highest if upper else lowest
+            marks = {end, *(t for t in (earliest, latest) if begin <= t <= end)}
+            cross = env.crossing(band, command, end - begin)
+            if cross is not None and earliest <= begin + cross <= latest:
+                marks.add(begin + cross)
+            for t in sorted(marks):
+                probe = _Envelope(upper, env.rate, env.turned)
+                probe.advance(band, command, t - begin)
+                if earliest <= t <= latest:
+                    candidates.append(probe.turned)
+                if t == end == now:
+                    here = probe
+            env.advance(band, command, end - begin)
+        if here is None:  # no piece: the walk starts at now (measured now, nothing sent for ever)
+            here, candidates = env, [env.turned]
+        extreme = min(candidates) if upper else max(candidates)
+        return _Envelope(upper, here.rate, angle + here.turned - extreme)
+
+    def _extreme(self, axis: int, bound: _Envelope, pending: Sent, command: float, now: float, hold: float) -> float:
+        """The highest (lowest) rest point the bound reaches from ``now`` on, with ``command`` sent now and a stop
+        ``hold`` s later. The rest point is the bound's angle plus response_time x its rate towards the limit:
+        the farthest any drive of the band still turns when stopped. Within a piece it is monotone, or falls and
+        then rises, so its extremes are at the joins; after the stop has taken effect it is constant or falls."""
+        tau, sign = self.limits.response_time, 1.0 if bound.upper else -1.0
+        sent = [*pending, (now, _with(self.last, axis, command)), (now + hold, (0.0, 0.0))]
+        env = _Envelope(bound.upper, bound.rate, bound.turned)
+        best = sign * env.turned + tau * max(sign * env.rate, 0.0)
+        for begin, end, lowest, highest in self._pieces(axis, sent, now, now + hold + self.command_delay):
+            env.advance(self.band, highest if bound.upper else lowest, end - begin)
+            best = max(best, sign * env.turned + tau * max(sign * env.rate, 0.0))
+        return sign * best
+
+    def _pieces(self, axis: int, sent: Sent, start: float, end: float) -> list[Piece]:
+        """(begin, end, lowest, highest command that may be in effect) from ``start`` to ``end``. A command sent at
+        ``s`` takes effect somewhere in [s, s + command_delay] and lasts until the next one does; while it may or
+        may not have, either drives the axis."""
+        delay = self.command_delay
+        times = sorted({start, end, *(t for s, _ in sent for t in (s, s + delay) if start < t < end)})
+        pieces = []
+        for begin, stop in zip(times, times[1:], strict=False):
+            newest = max((j for j, (s, _) in enumerate(sent) if s <= begin), default=0)
+            settled = max((j for j, (s, _) in enumerate(sent) if s + delay <= begin), default=0)
+            values = [rates[axis] for _, rates in sent[settled : newest + 1]]
+            pieces.append((begin, stop, min(values), max(values)))
+        return pieces
+
+
+def _with(rates: tuple[float, float], axis: int, value: float) -> tuple[float, float]:
+    return (value, rates[1]) if axis == 0 else (rates[0], value)
+
+
+def _largest(ok: Callable[[float], bool], low: float, high: float) -> float | None:
+    """The largest x in [low, high] with ok(x), for ok true up to some point and false past it (None: nowhere)."""
+    if ok(high):
+        return high
+    if not ok(low):
+        return None
+    for _ in range(_BISECTIONS):
+        mid = (low + high) / 2
+        low, high = (mid, high) if ok(mid) else (low, mid)
+    return low
+
+
+def _smallest(ok: Callable[[float], bool], low: float, high: float) -> float | None:
+    """The smallest x in [low, high] with ok(x), for ok false up to some point and true past it (None: nowhere)."""
+    if ok(low):
+        return low
+    if not ok(high):
+        return None
+    for _ in range(_BISECTIONS):
+        mid = (low + high) / 2
+        low, high = (low, mid) if ok(mid) else (mid, high)
+    return high
