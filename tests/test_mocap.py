@@ -517,6 +517,39 @@ def test_out_of_order_frames_are_dropped_and_counted():
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.parametrize("clock", ["stalled", "backward"])
+def test_frames_whose_motive_time_stalls_or_runs_back_are_refused_as_bad_measurements(clock):
+    """Frames 25 to 29 stamped 999.999 s down to 999.995 s (or all 999.999 s) after frame 24 at 1000.000 s: each is
+    newer by its number, and none is a newer measurement. A frame whose time advances again is served as before."""
+    with MotiveStandIn((3, 0), ports=(0, 0), scene=SCENE) as standin, connect(standin, axes=AxisMap.z_up()) as mocap:
+        mocap.wait_for_frame(5.0)
+        applied = standin.pause()
+        n = mocap.wait_for_frame(2.0, after=applied - 2).frame_number
+        base = n + 24
+
+        def frame(number: int, timestamp: float) -> bytes:
+            return packet(
+                FRAMEOFDATA, encode_frame(number, [Body(1, (0.1, 0.0, 0.0))], [], (3, 0), timestamp=timestamp)
+            )
+
+        standin.send_raw(frame(base, 1000.0))
+        assert mocap.wait_for_frame(2.0, after=base - 1).frame_number == base
+        mocap.require(1, now=mocap.latest().received)  # a good frame
+        for k in range(1, 6):
+            stamp = 1000.0 - 0.001 * k if clock == "backward" else 999.999
+            standin.send_raw(frame(base + k, stamp))
+            latest = mocap.wait_for_frame(2.0, after=base + k - 1)
+            with pytest.raises(BadMeasurement, match="frame time did not advance") as refused:
+                mocap.require(1, now=latest.received)
+            assert refused.value.kind == "bad_measurement" and not latest.bodies[1].trusted
+        assert mocap.stalled_clock == 5 and mocap.out_of_order == 0
+        standin.send_raw(frame(base + 6, 1000.1))  # Motive's clock runs on: its frames are measurements again
+        latest = mocap.wait_for_frame(2.0, after=base + 5)
+        np.testing.assert_allclose(mocap.require(1, now=latest.received).position, [0.1, 0.0, 0.0], atol=1e-6)
+        assert mocap.stalled_clock == 5
+
+
+@pytest.mark.timeout(60)
 @pytest.mark.parametrize("multicast", [True, False], ids=["multicast", "unicast"])
 def test_frames_from_another_host_are_not_served(multicast):
     with MotiveStandIn((3, 0), multicast, ports=(0, 0), scene=SCENE) as standin, connect(standin) as mocap:

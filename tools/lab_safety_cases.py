@@ -28,7 +28,12 @@ FRAMES = 100
 
 
 def run(
-    commands: Callable[[int], float], *, drive, delay: float = 0.0, held_late: Callable[[int], bool] = lambda k: False, **mocap
+    commands: Callable[[int], float],
+    *,
+    drive: Lag | Ramp,
+    delay: float = 0.0,
+    held_late: Callable[[int], bool] = lambda k: False,
+    **mocap: object,
 ) -> dict:
     """Drive theta by ``commands(k)`` for FRAMES frames; the next command comes at ``hold_until`` where
     ``held_late(k)``. The tray's worst angle and the faults raised."""

@@ -221,14 +221,22 @@ class Governor:
         return max(j for j, (s, _) in enumerate(self._sent) if s + delay <= t or j == 0)
 
     def _carry(
-        self, past: list[Piece], rate: float, angle: float, earliest: float, latest: float, now: float, *,
+        self,
+        past: list[Piece],
+        rate: float,
+        angle: float,
+        earliest: float,
+        latest: float,
+        now: float,
+        *,
         upper: bool,
     ) -> _Envelope:
         """The upper (or lower) bound at ``now``: its rate, and as ``turned`` the angle it allows then.
 
-        ``rate`` is the drive's at the walk's start. The angle now is the measured one plus what the drive turned since it was measured. With the measurement's
-        time known only within (earliest, latest), the bound takes the time that turns it most (least); the turn
-        from there to now is extreme at the interval's ends or where the bound's rate passes through zero.
+        ``rate`` is the drive's at the walk's start. The angle now is the measured one plus what the drive turned
+        since it was measured. With the measurement's time known only within (earliest, latest), the bound takes
+        the time that turns it most (least); the turn from there to now is extreme at the interval's ends or where
+        the bound's rate passes through zero.
         """
         band = self.band
         env = _Envelope(upper, rate)

@@ -25,11 +25,14 @@ is the truncation reason a trial ends with.
 What reaches natnet's decoder is checked first (``_GuardedClient``): packets
 from any host but the configured server are dropped (``foreign``), and a packet
 that fails to decode is dropped (``errors``) instead of ending the receive
-thread. A frame not newer than the latest is dropped too (``out_of_order``).
+thread. A frame not newer than the latest is dropped too (``out_of_order``), and one numbered newer whose
+Motive frame time is not later than the last frame's (a stalled or backward clock: a restarted Motive, a take
+played back, a clock resynchronised) is kept with every body marked as no real pose (``stalled_clock``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import threading
@@ -352,6 +355,15 @@ def convert_frame(
     return Frame(df.prefix.frame_number, bodies, markers, received, s.timestamp, latency, df)
 
 
+def _refused(frame: Frame, problem: str) -> Frame:
+    """``frame`` with every body marked as no real pose (``problem``): served, and refused by ``require``."""
+    nan = _frozen(np.full(3, np.nan)), _frozen(np.full((3, 3), np.nan))
+    bodies = {
+        i: dataclasses.replace(b, position=nan[0], rotation=nan[1], problem=problem) for i, b in frame.bodies.items()
+    }
+    return dataclasses.replace(frame, bodies=bodies)
+
+
 def decode_frame(
     payload: bytes,
     version: Version | str | Iterable[int] = (3, 0),
@@ -488,6 +500,7 @@ class OptiTrackMocap:
         self.errors = 0  # packets that failed to decode, frames or descriptions that failed to convert (dropped)
         self.out_of_order = 0  # frames numbered no higher than the latest (dropped)
         self.foreign = 0  # packets from a host other than the server (dropped)
+        self.stalled_clock = 0  # frames numbered newer whose Motive time is not later (kept, every body refused)
         self._client: _GuardedClient | None = None
         self._frame: Frame | None = None
         self._count = 0  # frames kept, for wait_for_frame
@@ -580,9 +593,16 @@ class OptiTrackMocap:
             self._drop("errors")
             return
         with self._cond:
-            if self._frame is not None and frame.frame_number <= self._frame.frame_number:
+            last = self._frame
+            if last is not None and frame.frame_number <= last.frame_number:
                 self.out_of_order += 1
                 return
+            if last is not None and frame.mocap_timestamp and last.mocap_timestamp:
+                if not frame.mocap_timestamp > last.mocap_timestamp:
+                    self.stalled_clock += 1
+                    why = (f"Motive's frame time did not advance ({last.mocap_timestamp:.6f} s in frame "
+                           f"{last.frame_number}, then {frame.mocap_timestamp:.6f} s)")  # fmt: skip
+                    frame = _refused(frame, why)
             self._frame = frame
             self._count += 1
             self._cond.notify_all()

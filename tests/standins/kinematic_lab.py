@@ -153,8 +153,13 @@ class StampedMocap:
         frame = max(k for k in self.tray.frames if k * FRAME_PERIOD_MS / 1000 + self.latency <= now + 1e-12)
         theta, phi = self.tray.frames[frame]
         rotation = tray_rotation(theta, phi)
-        poses = {TRAY: (np.zeros(3), rotation), BALL: (rotation @ self.ball, np.eye(3)),
-                 HANDHELD_X: (np.array([0.5, 0.0, 1.0]), np.eye(3)), HANDHELD_Y: (np.array([0.5, 0.0, 1.0]), np.eye(3))}  # fmt: skip
+        held = (np.array([0.5, 0.0, 1.0]), np.eye(3))  # the handheld trays, still on a table
+        poses = {
+            TRAY: (np.zeros(3), rotation),
+            BALL: (rotation @ self.ball, np.eye(3)),
+            HANDHELD_X: held,
+            HANDHELD_Y: held,
+        }
         position, body_rotation = poses[body_id]
         return BodyPose(
             body_id, position, body_rotation, True, frame, frame * FRAME_PERIOD_MS / 1000 + self.latency,
