@@ -47,6 +47,20 @@ def test_frames_keep_a_deadline_and_an_overrun_is_counted_and_restarts_it():
     assert stats["frames"] == 4 and stats["overruns"] == 1
 
 
+def test_a_frame_begun_exactly_one_period_after_its_deadline_is_a_whole_frame_not_an_empty_one():
+    # Begun at deadline + period, the frame would keep the old deadline and last no time at all: tracking unwatched
+    # for the frame, and the command due then held to the next deadline without a look.
+    clock = Clock()
+    frames = FrameClock(period=0.25, poll_interval=0.0625, clock=clock, sleep=clock.sleep)  # exact in binary
+    frames.begin()
+    frames.wait()  # to its deadline, 0.25
+    clock.t = 0.5  # the next command comes at that deadline plus one period
+    assert frames.begin() == 0.5 and frames.deadline == 0.75
+    polls = []
+    assert frames.wait(lambda: polls.append(clock.t) or False) is False
+    assert clock.t == 0.75 and polls == [0.5, 0.5625, 0.625, 0.6875, 0.75], "a whole period, watched at every poll"
+
+
 def test_cues_beep_three_times_before_and_once_after():
     rings = []
     bell = Bell(gap=0.0, sleep=lambda dt: None)

@@ -168,9 +168,9 @@ class Governor:
         """
         if not (math.isfinite(now) and math.isfinite(hold) and hold > 0):
             raise ValueError(f"Governor.cut needs a finite time and a positive, finite hold, got {now!r}, {hold!r}")
-        earliest, latest = min(taken[0], now), min(taken[1], now)
-        if not all(math.isfinite(float(v)) for v in (*angles, earliest, latest)) or earliest > latest:
+        if not all(math.isfinite(float(v)) for v in (*angles, *taken)) or taken[0] > taken[1]:
             return 0.0, 0.0
+        earliest, latest = min(taken[0], now), min(taken[1], now)
         if earliest < now - self.horizon:  # older than the commands kept: what the drive did since is not known
             return 0.0, 0.0
         top, step = self.limits.max_rate, self.limits.max_accel * self.limits.response_time

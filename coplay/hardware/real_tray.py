@@ -221,6 +221,12 @@ class RealTray:
     ) -> None:
         self.robot, self.mocap, self.calibration = robot, mocap, calibration
         base = config or MazeConfig()
+        ramp = getattr(robot, "acceleration", None)  # URRobot's speedL ramp; a stand-in may have none
+        if ramp is not None and ramp != base.limits.max_accel:
+            raise ValueError(
+                f"the robot ramps at {ramp} rad/s^2 but the governor bounds a ramp of {base.limits.max_accel} "
+                "(TrayLimits.max_accel): give URRobot the limits' acceleration"
+            )
         if calibration.goal_position is not None:
             from dataclasses import replace
 

@@ -140,7 +140,7 @@ class RTDEControl(Protocol):
     def setWatchdog(self, min_frequency: float) -> bool: ...
     def kickWatchdog(self) -> bool: ...
     def speedL(self, xd: list[float], acceleration: float, time: float) -> bool: ...
-    def speedStop(self) -> bool: ...
+    def speedStop(self, a: float = 10.0) -> bool: ...
     def stopScript(self) -> None: ...
     def isProgramRunning(self) -> bool: ...
     def isPoseWithinSafetyLimits(self, pose: list[float]) -> bool: ...
@@ -171,9 +171,11 @@ class URRobot:
                 robot.send_tray_rates(theta_rate, phi_rate)  # faster than watchdog_hz, or kick()
 
     ``frequency``: RTDE rate (-1: ur_rtde's default, 125 Hz on CB3, 500 Hz on e-Series). ``acceleration``:
-    speedL's ``a`` (m/s^2, also used for rad/s^2). ``limits``: the tray's limits; a command past them (or not
-    finite) is refused. ``timing`` (``LabTiming``): ``watchdog_hz``, the least rate at which the controller must
-    hear from us before it stops the program (and the robot); ``command_time``, speedL's ``t``;
+    speedL's and speedStop's ``a`` (m/s^2, also used for rad/s^2), by default the limits' ``max_accel``: the ramp
+    the lab's governor bounds (``RealTray`` refuses a robot with any other). ``limits``: the tray's limits; a
+    command past them (or not finite) is refused. ``timing`` (``LabTiming``): ``watchdog_hz``, the least rate at
+    which the controller must hear from us before it stops the program (and the robot); ``command_time``,
+    speedL's ``t``;
     ``connect_timeout``, how long each of the controller's three ports may take to answer before connect() gives
     up (s); ``max_silence``, how long the controller's state may stand still (it streams at 125 or 500 Hz) before
     the link counts as lost (s).
@@ -185,7 +187,7 @@ class URRobot:
         mount: TrayMount | None = None,
         *,
         frequency: float = -1.0,
-        acceleration: float = 0.5,
+        acceleration: float | None = None,
         limits: TrayLimits | None = None,
         timing: LabTiming = DEFAULT_TIMING,
     ):
@@ -194,8 +196,11 @@ class URRobot:
         if not timing.watchdog_hz > 0:
             raise ValueError("watchdog_hz must be > 0: the controller-side watchdog is not optional")
         self.host, self.mount = host, mount
-        self.frequency, self.acceleration = frequency, acceleration
         self.limits = limits or TrayLimits()
+        self.frequency = frequency
+        self.acceleration = self.limits.max_accel if acceleration is None else float(acceleration)
+        if not (math.isfinite(self.acceleration) and self.acceleration > 0):
+            raise ValueError(f"URRobot acceleration must be a finite number of rad/s^2 > 0, got {acceleration!r}")
         self.timing = timing
         self._control: RTDEControl | None = None
         self._receive: RTDEReceive | None = None
@@ -350,7 +355,7 @@ class URRobot:
                 problem = f"the twist {twist} is not finite"
         with self._link():
             if problem is not None:
-                self._ctl.speedStop()
+                self._ctl.speedStop(self.acceleration)
                 raise BadCommand(f"refused to send the tray command: {problem}; the robot was told to stop")
             self._raise_if_stopped()
             ok = self._ctl.speedL(twist, self.acceleration, self.timing.command_time)
@@ -397,10 +402,10 @@ class URRobot:
             return bool(self._ctl.kickWatchdog())
 
     def stop(self) -> bool:
-        """Decelerate the tray to rest (speedStop); the control script keeps running."""
+        """Decelerate the tray to rest (speedStop, at ``acceleration``); the control script keeps running."""
         self._require()
         with self._link():
-            return bool(self._ctl.speedStop())
+            return bool(self._ctl.speedStop(self.acceleration))
 
     def status(self) -> RobotStatus:
         self._require()  # a lost connection leaves the last state in place: never report it as current

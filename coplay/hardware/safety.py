@@ -60,7 +60,7 @@ class FrameClock:
     def begin(self) -> float:
         """Start a frame; its start time."""
         now = self.clock()
-        if self._deadline is None or now > self._deadline + self.period or now < self._deadline:
+        if self._deadline is None or now >= self._deadline + self.period or now < self._deadline:
             # The first frame, after a pause (a rest between trials), or after a frame that ended early (a fault):
             # from the old deadline the frame would last up to two periods, longer than the governor assumes.
             self._deadline = now

@@ -169,17 +169,18 @@ class LabSession:
         calibration = Calibration.load(cfg.calibration)
         if not calibration.mount:
             raise SessionConfigError(f"{cfg.calibration}: no robot mount calibrated (the tray's axes in the base)")
-        # The drive must turn as briskly as the governor assumes (TrayLimits.max_accel) unless told otherwise.
+        # speedL must ramp at the acceleration the governor bounds (TrayLimits.max_accel): neither slower nor faster.
         # The controller stops the robot if coplay is silent for 1 / watchdog_hz (one frame by default):
         # commands are cut so that the limits hold even if one is held that long past its frame. A shorter
         # watchdog tripped now and then on a loaded machine, when a stall of the interpreter held the
         # thread that feeds it past 100 ms.
         maze = self.maze
         options = {"acceleration": maze.limits.max_accel, "watchdog_hz": 1.0 / maze.frame_duration, **cfg.robot}
-        if options["acceleration"] < maze.limits.max_accel:
+        if options["acceleration"] != maze.limits.max_accel:
             raise SessionConfigError(
-                f"{cfg.source} [robot]: acceleration {options['acceleration']} is below the {maze.limits.max_accel} "
-                "rad/s^2 the limits assume (TrayLimits.max_accel): the tray could not stop where they expect"
+                f"{cfg.source} [robot]: acceleration {options['acceleration']} is not the {maze.limits.max_accel} "
+                "rad/s^2 the governor bounds speedL's ramp by (TrayLimits.max_accel): slower, the tray could not stop "
+                "where it expects; faster, it would run further than it allows for: leave [robot] acceleration out"
             )
         if options["watchdog_hz"] < 1.0 / maze.frame_duration:
             raise SessionConfigError(

@@ -12,13 +12,16 @@ command it is given. Nothing here is MuJoCo, and nothing is shared with ``sim_la
 from __future__ import annotations
 
 import math
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from coplay.hardware.mocap import BodyPose
+from coplay.hardware.real_tray import RealTray
 from coplay.physics.tray import tray_rotation
-from tests.standins.sim_lab import BALL, HANDHELD_X, HANDHELD_Y, TRAY
+from tests.standins.sim_lab import BALL, HANDHELD_X, HANDHELD_Y, TRAY, identity_calibration
 
 FRAME_PERIOD_MS = 10  # Motive at 100 Hz
 MOTIVE_EPOCH = 100.0  # s: Motive's frame time at the first frame (not 0, which natnet's users read as "none")
@@ -201,3 +204,56 @@ class LoggingRobot:
 
     def rates_sent(self) -> np.ndarray:
         return np.array([entry[2:] for entry in self.log if entry[0] == "speed"], dtype=float).reshape(-1, 2)
+
+
+def drive_real_tray(
+    commands: Callable[[int], float],
+    *,
+    drive: Lag | Ramp,
+    delay: float = 0.0,
+    held_late: Callable[[int], bool] = lambda k: False,
+    frames: int = 100,
+    **mocap: object,
+) -> dict:
+    """Drive theta by ``commands(k)`` for ``frames`` frames; the next command comes at ``hold_until`` where
+    ``held_late(k)``. The tray's worst angle and the faults raised."""
+    tray = KinematicTray(drive, delay=delay)
+    clock = VirtualClock(tray)
+    robot = LoggingRobot(tray)
+    mocap_ = StampedMocap(tray, **mocap)  # type: ignore[arg-type]
+    real = RealTray(robot, mocap_, identity_calibration(), now=clock.now, sleep=clock.sleep)
+    faults: Counter[str] = Counter()
+    for k in range(frames):
+        result = real.apply(commands(k), 0.0)
+        if result.fault:
+            faults[result.fault] += 1
+        if held_late(k):
+            clock.sleep(real.hold_until - clock.now())
+    sent = robot.rates_sent()
+    return {"worst_rad": round(tray.worst, 6), "faults": dict(faults), "sent_finite": bool(np.isfinite(sent).all())}
+
+
+def issue_24_cases() -> dict[str, dict]:
+    rng = np.random.default_rng(24)
+    randoms = rng.uniform(-1, 1, 100)
+    late = {"latency": 0.15, "latency_known": True, "assumed_latency": 0.15}
+    return {
+        "constant +1, Motive's time back 1 ms a frame": dict(commands=lambda k: 1.0, clock="backward", fault_from=20),
+        "constant +1, Motive's time stalled": dict(commands=lambda k: 1.0, clock="stalled", fault_from=20),
+        "random commands, Motive's time back": dict(commands=lambda k: randoms[k], clock="backward", fault_from=20),
+        "flip every 3 frames, Motive's time back": dict(
+            commands=lambda k: (-1.0) ** (k // 3), clock="backward", fault_from=20
+        ),
+        "flip every frame, every other held to hold_until, fresh mocap": dict(
+            commands=lambda k: (-1.0) ** k, held_late=lambda k: k % 2 == 0
+        ),
+        "flip every frame, held late, mocap 150 ms late (exposure known)": dict(
+            commands=lambda k: (-1.0) ** k, held_late=lambda k: True, **late
+        ),
+        "flip every 2 frames, every 2nd held late, mocap 150 ms late (exposure known)": dict(
+            commands=lambda k: (-1.0) ** (k // 2), held_late=lambda k: k % 2 == 1, **late
+        ),
+        "flip every frame, held late, mocap 150 ms late (arrival only)": dict(
+            commands=lambda k: (-1.0) ** k, held_late=lambda k: True, latency=0.15, assumed_latency=0.15
+        ),
+    }
