@@ -1,7 +1,8 @@
-"""The rate governor: what any tray backend may command, given its limits.
+"""The simulation's rate governor: what the simulated tray may command, given its limits.
 
-Shared by the simulated and the real tray, so the rules that keep the tray
-safe are the same code in both. The drive is modelled as a first-order lag
+The real tray's governor (``coplay.hardware.governor``) applies the same rate
+and acceleration limits and bounds the angle for every drive between this lag
+and the UR's speedL ramp (docs/lab-safety.md). Here the drive is modelled as a first-order lag
 (time constant ``response_time``) from commanded to actual rate; for that
 drive ``angle + response_time * rate`` is exactly the angle the axis comes to
 rest at if commanded to stop, and it moves by ``command * duration`` over a

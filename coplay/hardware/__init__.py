@@ -6,6 +6,8 @@
   ``RobotStopped``, ``RobotLost``, ``RobotUnreachable``, ``BadCommand``;
 - ``real_tray``: ``RealTray``, the ``Tray`` backend of the lab (the state from mocap, the governor, finite or stop),
   and ``TrayFault``;
+- ``governor``: ``Governor``, the rates the real tray may send, for every drive of ``DriveBand`` (between the
+  simulation's lag and speedL's ramp);
 - ``realtime``: ``RealtimeTray``, that tray run by a process of its own (``LabSpec``), and ``RealtimeFailed``;
 - ``calibration``: the lab's geometry (``Calibration``); ``calibrate``: the steps of ``coplay lab calibrate``
   (``calibrate.calibrate``);
@@ -26,6 +28,7 @@ from coplay._lazy import lazy_exports
 if TYPE_CHECKING:
     from coplay.hardware.calibration import Calibration, CalibrationError
     from coplay.hardware.cues import Bell, Silent, WavCue, make_cue
+    from coplay.hardware.governor import DriveBand, Governor
     from coplay.hardware.mocap import (
         AxisMap,
         BadMeasurement,
@@ -56,6 +59,7 @@ if TYPE_CHECKING:
 _MODULES = {
     "calibration": ("Calibration", "CalibrationError"),
     "cues": ("Bell", "Silent", "WavCue", "make_cue"),
+    "governor": ("DriveBand", "Governor"),
     "mocap": (
         "AxisMap",
         "BadMeasurement",
@@ -84,8 +88,10 @@ __all__ = [
     "BodyPose",
     "Calibration",
     "CalibrationError",
+    "DriveBand",
     "Frame",
     "FrameClock",
+    "Governor",
     "LabSession",
     "LabSpec",
     "LabTiming",

@@ -22,7 +22,7 @@ from coplay.config import TrayLimits
 
 __all__ = ["DriveBand", "Governor"]
 
-_BISECTIONS = 48  # halvings of the 2 rad/s range of commands: well under 1e-12 rad/s, far below any drive's resolution
+_BISECTIONS = 32  # halvings of the 2 rad/s range of commands: under 1e-9 rad/s, far below any drive's resolution
 
 
 @dataclass(frozen=True)
@@ -194,25 +194,33 @@ class Governor:
         oldest = self._sent[0][1][axis]  # before the first change the drive was at these rates
         upper = self._carry(past, oldest, angle, earliest, latest, now, upper=True)
         lower = self._carry(past, oldest, angle, earliest, latest, now, upper=False)
-        # Only the commands still taking effect at ``now`` matter from here on, with the one sent now and the stop.
+        # Only the commands still taking effect at ``now`` matter from here on, with the one sent now and the stop
+        # ``hold`` later: when each may be in effect does not depend on the command, so it is laid out once.
         pending = self._sent[self._settled(now) :]
+        times = [*(s for s, _ in pending), now, now + hold]
+        layout = self._layout(times, now, now + hold + self.command_delay)
+
+        def future(u: float) -> list[Piece]:
+            return _fill(layout, [*pending, (now, _with(self.last, axis, u)), (now + hold, (0.0, 0.0))], axis)
 
         def peak(u: float) -> float:
-            return self._extreme(axis, upper, pending, u, now, hold)
+            return self._extreme(upper, future(u))
 
         def trough(u: float) -> float:
-            return self._extreme(axis, lower, pending, u, now, hold)
+            return self._extreme(lower, future(u))
 
         # Where not even the command farthest from the limit keeps it (the bound is past it already, or the last
         # command may still take it past), the limit is what that command reaches: no command may take it further.
         ceiling, floor = max(limit, peak(-top)), min(-limit, trough(top))
         high = _largest(lambda u: peak(u) <= ceiling, -top, top)
         low = _smallest(lambda u: trough(u) >= floor, -top, top)
-        assert high is not None and low is not None  # -top keeps the ceiling, top the floor
+        if high is None or low is None:  # not for a finite bound: -top keeps the ceiling, top the floor
+            return 1.0, -1.0
         return low, high
 
     def _first_change(self) -> float:
-        """When the first command after the oldest was sent (inf if none was): before it the drive was at rest."""
+        """When the first command after the oldest was sent (inf if none was): before it the drive was at the
+        oldest rates."""
         return self._sent[1][0] if len(self._sent) > 1 else math.inf
 
     def _settled(self, t: float) -> int:
@@ -261,16 +269,16 @@ class Governor:
         extreme = min(candidates) if upper else max(candidates)
         return _Envelope(upper, here.rate, angle + here.turned - extreme)
 
-    def _extreme(self, axis: int, bound: _Envelope, pending: Sent, command: float, now: float, hold: float) -> float:
-        """The highest (lowest) rest point the bound reaches from ``now`` on, with ``command`` sent now and a stop
-        ``hold`` s later. The rest point is the bound's angle plus response_time x its rate towards the limit:
-        the farthest any drive of the band still turns when stopped. Within a piece it is monotone, or falls and
-        then rises, so its extremes are at the joins; after the stop has taken effect it is constant or falls."""
+    def _extreme(self, bound: _Envelope, future: list[Piece]) -> float:
+        """The highest (lowest) rest point the bound reaches from now on, through the ``future`` pieces: the
+        command sent now, then the stop. The rest point is the bound's angle plus response_time x its rate towards
+        the limit: the farthest any drive of the band still turns when stopped. Within a piece it is monotone, or
+        falls and then rises, so its extremes are at the joins; after the stop has taken effect it is constant or
+        falls."""
         tau, sign = self.limits.response_time, 1.0 if bound.upper else -1.0
-        sent = [*pending, (now, _with(self.last, axis, command)), (now + hold, (0.0, 0.0))]
         env = _Envelope(bound.upper, bound.rate, bound.turned)
         best = sign * env.turned + tau * max(sign * env.rate, 0.0)
-        for begin, end, lowest, highest in self._pieces(axis, sent, now, now + hold + self.command_delay):
+        for begin, end, lowest, highest in future:
             env.advance(self.band, highest if bound.upper else lowest, end - begin)
             best = max(best, sign * env.turned + tau * max(sign * env.rate, 0.0))
         return sign * best
@@ -279,15 +287,28 @@ class Governor:
         """(begin, end, lowest, highest command that may be in effect) from ``start`` to ``end``. A command sent at
         ``s`` takes effect somewhere in [s, s + command_delay] and lasts until the next one does; while it may or
         may not have, either drives the axis."""
+        return _fill(self._layout([s for s, _ in sent], start, end), sent, axis)
+
+    def _layout(self, sent: list[float], start: float, end: float) -> list[tuple[float, float, int, int]]:
+        """(begin, end, first, last): from ``start`` to ``end``, the intervals in which the commands sent at the
+        times ``sent`` (oldest first), from the ``first``-th to the ``last``-th, may each be the one in effect."""
         delay = self.command_delay
-        times = sorted({start, end, *(t for s, _ in sent for t in (s, s + delay) if start < t < end)})
-        pieces = []
+        times = sorted({start, end, *(t for s in sent for t in (s, s + delay) if start < t < end)})
+        layout = []
         for begin, stop in zip(times, times[1:], strict=False):
-            newest = max((j for j, (s, _) in enumerate(sent) if s <= begin), default=0)
-            settled = max((j for j, (s, _) in enumerate(sent) if s + delay <= begin), default=0)
-            values = [rates[axis] for _, rates in sent[settled : newest + 1]]
-            pieces.append((begin, stop, min(values), max(values)))
-        return pieces
+            newest = max((j for j, s in enumerate(sent) if s <= begin), default=0)
+            settled = max((j for j, s in enumerate(sent) if s + delay <= begin), default=0)
+            layout.append((begin, stop, min(settled, newest), newest))
+        return layout
+
+
+def _fill(layout: list[tuple[float, float, int, int]], sent: Sent, axis: int) -> list[Piece]:
+    """The layout's intervals with the lowest and the highest of the commands that may be in effect in each."""
+    pieces = []
+    for begin, stop, first, last in layout:
+        values = [rates[axis] for _, rates in sent[first : last + 1]]
+        pieces.append((begin, stop, min(values), max(values)))
+    return pieces
 
 
 def _with(rates: tuple[float, float], axis: int, value: float) -> tuple[float, float]:
