@@ -329,11 +329,5 @@ def _largest(ok: Callable[[float], bool], low: float, high: float) -> float | No
 
 def _smallest(ok: Callable[[float], bool], low: float, high: float) -> float | None:
     """The smallest x in [low, high] with ok(x), for ok false up to some point and true past it (None: nowhere)."""
-    if ok(low):
-        return low
-    if not ok(high):
-        return None
-    for _ in range(_BISECTIONS):
-        mid = (low + high) / 2
-        low, high = (low, mid) if ok(mid) else (mid, high)
-    return high
+    found = _largest(lambda x: ok(-x), -high, -low)
+    return None if found is None else -found
