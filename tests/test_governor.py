@@ -107,6 +107,28 @@ def test_a_measurement_older_than_the_commands_kept_is_a_stop():
     assert governor.cut((0.1, 0.1), (0.0, 0.0), (5.05, 5.1), 5.1, 0.3) == (0.1, 0.1), "a fresh one is not"
 
 
+def test_commands_forgotten_past_the_horizon_leave_the_drives_rate_unknown_not_settled():
+    """Found in review: a command sent 1 ms before the next, forgotten 2 s later, was taken as long since in
+    effect, so the lower bound started at its 1 rad/s and the governor let a ramp reach 0.121 rad."""
+    tray = KinematicTray(Ramp(), angles=[-0.1, 0.0])
+    governor = Governor(LIMITS, command_delay=0.0, horizon=2.0)
+
+    def send(rates, then):
+        governor.record(tray.t, rates)
+        tray.command(rates)
+        tray.advance(then)
+
+    send((1.0, 0.0), 0.001)
+    send((0.0, 0.0), 0.0001)
+    measured = (tray.angles[0], 0.0)  # at 1.1 ms
+    tray.advance(2.0005 - tray.t)
+    send((0.0, 0.0), 0.0001)  # forgets the 1 rad/s
+    rates = governor.cut((-1.0, 0.0), measured, (0.0011, 0.0011), tray.t, 0.3)
+    send(rates, 0.3)
+    send((0.0, 0.0), 1.0)
+    assert tray.worst <= LIMIT + ROUNDING
+
+
 # -- RealTray on the exact tray -----------------------------------------------------------------------------------
 CLOCKS = {
     "fresh": dict(latency=0.0, assumed_latency=0.0),

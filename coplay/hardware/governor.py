@@ -145,12 +145,12 @@ class Governor:
         return self._sent[-1][1]
 
     def record(self, when: float, rates: tuple[float, float]) -> None:
-        """A command sent at ``when``. Commands older than ``horizon`` are forgotten, the oldest kept taken as long
-        since in effect: 2 s on, any drive of the band is within 1e-14 rad/s of its command, whatever it did."""
+        """A command sent at ``when``. Those replaced more than ``horizon`` ago are forgotten; what the drive did
+        before the oldest one kept is then unknown, and the bounds start from any rate within the rate limit
+        once that command has surely taken effect."""
         self._sent.append((when, (float(rates[0]), float(rates[1]))))
         while len(self._sent) > 1 and self._sent[1][0] < when - self.horizon:
             del self._sent[0]
-            self._sent[0] = (-math.inf, self._sent[0][1])
 
     def cut(
         self, commands: Sequence[float], angles: Sequence[float], taken: tuple[float, float], now: float, hold: float
@@ -190,10 +190,16 @@ class Governor:
     ) -> tuple[float, float]:
         """The lowest and the highest command that keep the axis inside the limit (low > high where none does)."""
         top, limit = self.limits.max_rate, self.limits.max_angle
-        past = self._pieces(axis, self._sent, min(earliest, self._first_change()), now)
-        oldest = self._sent[0][1][axis]  # before the first change the drive was at these rates
-        upper = self._carry(past, oldest, angle, earliest, latest, now, upper=True)
-        lower = self._carry(past, oldest, angle, earliest, latest, now, upper=False)
+        if self._sent[0][0] == -math.inf:  # nothing forgotten: before the first change, the drive at the first rates
+            start = min(earliest, self._first_change())
+            highest = lowest = self._sent[0][1][axis]
+        else:  # before the oldest command kept, forgotten: from when it surely took effect, any rate
+            start, highest, lowest = self._sent[0][0] + self.command_delay, top, -top
+            if earliest < start:
+                return 1.0, -1.0
+        past = self._pieces(axis, self._sent, start, now)
+        upper = self._carry(past, highest, angle, earliest, latest, now, upper=True)
+        lower = self._carry(past, lowest, angle, earliest, latest, now, upper=False)
         # Only the commands still taking effect at ``now`` matter from here on, with the one sent now and the stop
         # ``hold`` later: when each may be in effect does not depend on the command, so it is laid out once.
         pending = self._sent[self._settled(now) :]
@@ -219,8 +225,7 @@ class Governor:
         return low, high
 
     def _first_change(self) -> float:
-        """When the first command after the oldest was sent (inf if none was): before it the drive was at the
-        oldest rates."""
+        """When the first command after the first was sent (inf if none was)."""
         return self._sent[1][0] if len(self._sent) > 1 else math.inf
 
     def _settled(self, t: float) -> int:
