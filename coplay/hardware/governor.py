@@ -122,6 +122,7 @@ class _Envelope:
 
 Sent = list[tuple[float, tuple[float, float]]]  # (when sent, (theta rate, phi rate)), oldest first
 Piece = tuple[float, float, float, float]  # (begin, end, lowest, highest command that may be in effect)
+Layout = tuple[float, float, int, int]  # (begin, end, first, last): the commands that may be in effect, by index
 
 
 class Governor:
@@ -136,7 +137,8 @@ class Governor:
     def __init__(self, limits: TrayLimits, command_delay: float, horizon: float) -> None:
         self.limits, self.band = limits, DriveBand.of(limits)
         self.command_delay, self.horizon = command_delay, horizon
-        # The first entry stands for everything before the others: the drive long since at its rates.
+        # Sent at -inf: the drive at rest for ever before the others. Once commands are forgotten (``record``), the
+        # oldest kept has its own time, and before it nothing is known.
         self._sent: Sent = [(-math.inf, (0.0, 0.0))]
 
     @property
@@ -173,6 +175,18 @@ class Governor:
         earliest, latest = min(taken[0], now), min(taken[1], now)
         if earliest < now - self.horizon:  # older than the commands kept: what the drive did since is not known
             return 0.0, 0.0
+        forgotten = self._sent[0][0] != -math.inf
+        # The walk starts where the drive's rate is known: before the first change (nothing forgotten), or from any
+        # rate once the oldest command kept has surely taken effect.
+        start = self._sent[0][0] + self.command_delay if forgotten else min(earliest, self._first_change())
+        if earliest < start:
+            return 0.0, 0.0
+        # When each command may be in effect is the same for both axes, and does not depend on the command sent
+        # now: laid out once. From now on only the commands still taking effect matter, the one sent now, and
+        # the stop ``hold`` later.
+        past = self._layout([s for s, _ in self._sent], start, now)
+        pending = self._sent[self._settled(now) :]
+        future = self._layout([*(s for s, _ in pending), now, now + hold], now, now + hold + self.command_delay)
         top, step = self.limits.max_rate, self.limits.max_accel * self.limits.response_time
         rates = []
         for axis in range(2):
@@ -180,34 +194,28 @@ class Governor:
             command = command if math.isfinite(command) else 0.0
             last = self.last[axis]
             wanted = min(max(command, -top, last - step), top, last + step)
-            low, high = self._allowed(axis, float(angles[axis]), earliest, latest, now, hold)
+            highest, lowest = (top, -top) if forgotten else (self._sent[0][1][axis],) * 2
+            pieces, angle = _fill(past, self._sent, axis), float(angles[axis])
+            upper = self._carry(pieces, highest, angle, earliest, latest, now, upper=True)
+            lower = self._carry(pieces, lowest, angle, earliest, latest, now, upper=False)
+            ahead = [*pending, (now, _with(self.last, axis, 0.0)), (now + hold, (0.0, 0.0))]
+            low, high = self._allowed(axis, upper, lower, future, ahead)
             rates.append(0.0 if low > high else min(max(wanted, low), high))
         return rates[0], rates[1]
 
     # -- the bound -----------------------------------------------------------------------------------------------
     def _allowed(
-        self, axis: int, angle: float, earliest: float, latest: float, now: float, hold: float
+        self, axis: int, upper: _Envelope, lower: _Envelope, layout: list[Layout], ahead: Sent
     ) -> tuple[float, float]:
-        """The lowest and the highest command that keep the axis inside the limit (low > high where none does)."""
+        """The lowest and the highest command that keep the axis inside the limit (low > high where none does),
+        from the bounds now and the commands ``ahead`` laid out as ``layout``; the one sent now is set to each
+        candidate in turn."""
         top, limit = self.limits.max_rate, self.limits.max_angle
-        if self._sent[0][0] == -math.inf:  # nothing forgotten: before the first change, the drive at the first rates
-            start = min(earliest, self._first_change())
-            highest = lowest = self._sent[0][1][axis]
-        else:  # before the oldest command kept, forgotten: from when it surely took effect, any rate
-            start, highest, lowest = self._sent[0][0] + self.command_delay, top, -top
-            if earliest < start:
-                return 1.0, -1.0
-        past = self._pieces(axis, self._sent, start, now)
-        upper = self._carry(past, highest, angle, earliest, latest, now, upper=True)
-        lower = self._carry(past, lowest, angle, earliest, latest, now, upper=False)
-        # Only the commands still taking effect at ``now`` matter from here on, with the one sent now and the stop
-        # ``hold`` later: when each may be in effect does not depend on the command, so it is laid out once.
-        pending = self._sent[self._settled(now) :]
-        times = [*(s for s, _ in pending), now, now + hold]
-        layout = self._layout(times, now, now + hold + self.command_delay)
+        sent_now = len(ahead) - 2
 
         def future(u: float) -> list[Piece]:
-            return _fill(layout, [*pending, (now, _with(self.last, axis, u)), (now + hold, (0.0, 0.0))], axis)
+            ahead[sent_now] = (ahead[sent_now][0], _with(self.last, axis, u))
+            return _fill(layout, ahead, axis)
 
         def peak(u: float) -> float:
             return self._extreme(upper, future(u))
@@ -288,15 +296,11 @@ class Governor:
             best = max(best, sign * env.turned + tau * max(sign * env.rate, 0.0))
         return sign * best
 
-    def _pieces(self, axis: int, sent: Sent, start: float, end: float) -> list[Piece]:
-        """(begin, end, lowest, highest command that may be in effect) from ``start`` to ``end``. A command sent at
-        ``s`` takes effect somewhere in [s, s + command_delay] and lasts until the next one does; while it may or
-        may not have, either drives the axis."""
-        return _fill(self._layout([s for s, _ in sent], start, end), sent, axis)
-
-    def _layout(self, sent: list[float], start: float, end: float) -> list[tuple[float, float, int, int]]:
+    def _layout(self, sent: list[float], start: float, end: float) -> list[Layout]:
         """(begin, end, first, last): from ``start`` to ``end``, the intervals in which the commands sent at the
-        times ``sent`` (oldest first), from the ``first``-th to the ``last``-th, may each be the one in effect."""
+        times ``sent`` (oldest first), from the ``first``-th to the ``last``-th, may each be the one in effect. A
+        command sent at ``s`` takes effect somewhere in [s, s + command_delay] and lasts until the next one does;
+        while it may or may not have, either drives the axis."""
         delay = self.command_delay
         times = sorted({start, end, *(t for s in sent for t in (s, s + delay) if start < t < end)})
         layout = []
@@ -307,7 +311,7 @@ class Governor:
         return layout
 
 
-def _fill(layout: list[tuple[float, float, int, int]], sent: Sent, axis: int) -> list[Piece]:
+def _fill(layout: list[Layout], sent: Sent, axis: int) -> list[Piece]:
     """The layout's intervals with the lowest and the highest of the commands that may be in effect in each."""
     pieces = []
     for begin, stop, first, last in layout:

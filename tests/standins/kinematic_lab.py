@@ -220,8 +220,7 @@ def drive_real_tray(
     tray = KinematicTray(drive, delay=delay)
     clock = VirtualClock(tray)
     robot = LoggingRobot(tray)
-    mocap_ = StampedMocap(tray, **mocap)  # type: ignore[arg-type]
-    real = RealTray(robot, mocap_, identity_calibration(), now=clock.now, sleep=clock.sleep)
+    real = RealTray(robot, StampedMocap(tray, **mocap), identity_calibration(), now=clock.now, sleep=clock.sleep)
     faults: Counter[str] = Counter()
     for k in range(frames):
         result = real.apply(commands(k), 0.0)
