@@ -1,5 +1,6 @@
 """coplay report: one self-contained HTML page of the runs, test-drives and cross-plays in a folder."""
 
+import json
 import re
 
 import torch
@@ -32,13 +33,17 @@ def test_report_embeds_every_result_with_its_caption(tmp_path, capsys):
     assert main([*argv, "--seed", "4", "--out", str(study / "cp")]) == 0
     capsys.readouterr()
     (study / "P2" / "run.json").unlink()  # a run from before run.json existed: its facts come from run.pt
+    about = json.loads((study / "S3" / "run.json").read_text())
+    about["warnings"] = {"tilt_x": [{"kind": "saturation", "updates": 9, "text": "the policy has saturated"}]}
+    (study / "S3" / "run.json").write_text(json.dumps(about))
 
     assert main(["report", str(study), "-o", str(tmp_path / "report.html")]) == 0
     page = (tmp_path / "report.html").read_text()
     images = re.findall(r'src="data:image/png;base64,[A-Za-z0-9+/=]{1000,}"', page)
-    # 3 learning curves, the pilot-group bars, the co-learning curve, the correlation matrix (no --reference,
-    # so no spatial map), the cross-play heat map and box plot
-    assert len(images) == 3 + 1 + 1 + 1 + 2
+    # 3 learning curves and 3 learners' diagnostics, the pilot-group bars, the co-learning curve, the correlation
+    # matrix (no --reference, so no spatial map), the cross-play heat map and box plot
+    assert len(images) == 3 + 3 + 1 + 1 + 1 + 2
+    assert "tilt_x: the policy has saturated" in page and "learner paper" in page
     assert not re.search(r'(src|href)="(http|file|/)', page), "nothing outside the page"
     captions = ("protocol co-learning", "tilt_y: scripted:P1", "tilt_y: scripted:P2", "1,265,625 states", "seed 4")
     for caption in (*captions, "Co-learning over", "with the expert in its seat"):

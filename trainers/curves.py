@@ -122,3 +122,64 @@ def plot_runs(runs: dict[str, Sequence[dict[str, Any]]], path: str | Path, *, ti
 
 def _sem_bars(points: list[dict[str, float]]) -> list[float]:
     return [0.0 if np.isnan(p["score_sem"]) else p["score_sem"] for p in points]
+
+
+def plot_diagnostics(rows: Sequence[dict[str, Any]], path: str | Path, *, title: str = "") -> Path | None:
+    """What the learner did (``trainers.diagnostics.probe`` rows) against its updates, to ``path`` (PNG).
+
+    Four panels: value estimates within the possible returns (shaded), TD error and gradient norms, alpha and
+    the policy's entropy, the actor's saturation and the buffer's goal share. None without rows.
+    """
+    from coplay.plotting import FIGURE_LOCK
+
+    if not rows:
+        return None
+    with FIGURE_LOCK:
+        return _plot_diagnostics(rows, path, title=title)
+
+
+def _plot_diagnostics(rows: Sequence[dict[str, Any]], path: str | Path, *, title: str) -> Path | None:
+    plt = pyplot()
+    seats = sorted({r["seat"] for r in rows})
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), dpi=100)
+    values, errors, entropy, saturation = axes
+    alpha_axis = entropy.twinx()
+    for seat in seats:
+        mine = [r for r in rows if r["seat"] == seat]
+        x = [r["updates"] for r in mine]
+        tag = f" ({seat})" if len(seats) > 1 else ""
+
+        def column(name: str, mine: list[dict[str, Any]] = mine) -> list[float]:
+            return [float(r[name]) for r in mine]
+
+        values.plot(x, column("q_mean"), label=f"Q on stored actions{tag}")
+        values.fill_between(x, column("q_min"), column("q_max"), alpha=0.15)
+        values.plot(x, column("v_mean"), "--", label=f"V{tag}")
+        errors.semilogy(x, column("td_error"), label=f"TD error (RMS){tag}")
+        errors.semilogy(x, column("grad_norm_q"), ":", label=f"|grad Q|{tag}")
+        errors.semilogy(x, column("grad_norm_actor"), "-.", label=f"|grad actor|{tag}")
+        entropy.plot(x, column("entropy"), label=f"entropy (nats){tag}")
+        entropy.plot(x, column("log_std"), "--", label=f"mean log-std{tag}")
+        alpha_axis.semilogy(x, column("alpha"), ":", color="black", label=f"alpha{tag}")
+        saturation.plot(x, column("saturation"), label=f"|mean action| > 0.99{tag}")
+        saturation.plot(x, column("buffer_goal_share"), "--", label=f"buffer frames at the goal{tag}")
+    first = [r for r in rows if r["seat"] == seats[0]]
+    x = [r["updates"] for r in first]
+    low, high = [float(r["return_low"]) for r in first], [float(r["return_high"]) for r in first]
+    values.fill_between(x, low, high, color="tab:green", alpha=0.07, label="possible soft values")
+    # The estimates set the scale: a fresh learner's soft bounds (alpha 1) reach 70.
+    shown = [float(r[k]) for r in rows for k in ("q_min", "q_max", "v_mean")]
+    pad = max(0.5 * (max(shown) - min(shown)), 0.5)
+    values.set_ylim(min(shown) - pad, max(shown) + pad)
+    values.set_title("value estimates (probed buffer rows)", fontsize=9)
+    errors.set_title("TD error and gradient norms", fontsize=9)
+    entropy.set_title("policy entropy; alpha (right, dotted)", fontsize=9)
+    saturation.set_title("saturation and buffer", fontsize=9)
+    saturation.set_ylim(-0.02, 1.02)
+    for axis in axes:
+        axis.set_xlabel("gradient updates")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7, loc="best")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save(fig, path)

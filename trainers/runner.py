@@ -17,6 +17,7 @@ an update may amplify: a run beside others is not the run alone to the bit).
 from __future__ import annotations
 
 import json
+import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -43,6 +44,7 @@ from trainers.checkpoint import (
     trainer_from_dict,
     write_atomic,
 )
+from trainers.diagnostics import CollapseWatch, bounds_for, probe
 from trainers.protocol import Protocol, Step, parse_protocol, parse_toml
 from trainers.sac import SACTrainer
 
@@ -81,6 +83,7 @@ class ProtocolRun:
         on_trial_start: Callable[[int], None] | None = None,
         on_trial_end: Callable[[dict[str, Any]], None] | None = None,
         checkpoint_every_trial: bool = False,
+        diagnose: bool = True,
     ) -> None:
         self.protocol, self.env, self.seed = protocol, env, int(seed)
         self.seats = dict(seats)
@@ -102,6 +105,11 @@ class ProtocolRun:
         self.recorder, self.on_trial_start, self.on_trial_end = recorder, on_trial_start, on_trial_end
         self.checkpoint_every_trial = checkpoint_every_trial
         self.history: list[dict[str, Any]] = []
+        # trainers.diagnostics: each learner probed after every training trial and offline chunk (learner.csv),
+        # and a run that shows the signature of collapse says so (run.json's "warnings").
+        self.diagnose = diagnose
+        self.diagnostics: list[dict[str, Any]] = []
+        self.watches = {seat: CollapseWatch() for seat in self.learners}
         self._bar: Any = None
         self.bar_position: int | None = None  # the line of its progress bar, where several runs show theirs at once
         # run_lockstep's rendezvous: called wherever the learners may have updates queued (SACTrainer.deferred).
@@ -139,6 +147,10 @@ class ProtocolRun:
             from trainers.curves import plot_learning_curve
 
             plot_learning_curve(self.history, self.out / "learning_curve.png", title=self._title())
+            if self.diagnostics:
+                from trainers.curves import plot_diagnostics
+
+                plot_diagnostics(self.diagnostics, self.out / "learner.png", title=self._title())
         return self.history
 
     def _train(self, step: Step, index: int) -> None:
@@ -159,6 +171,7 @@ class ProtocolRun:
             frames += result.frames
             self.step_trials, self.step_frames = self.step_trials + 1, frames
             row = self._add("train", index, result)
+            self._probe("train", index)
             if self.checkpoint_every_trial:
                 self.checkpoint()  # first: a lab session that crashes from here on resumes at the next trial
             if self.on_trial_end is not None:
@@ -175,6 +188,7 @@ class ProtocolRun:
             if self.sync is not None:
                 self.sync()
             done += n
+            self._probe("offline", index)
             self._bar_text(f"step {index + 1}: offline {done}/{step.updates} updates")
 
     def _test(self, step: Step, index: int) -> None:
@@ -200,6 +214,9 @@ class ProtocolRun:
         tag = "test_expert" if step.agent else "test"
         for name, value in (("success_rate", summary.success_rate), ("mean_score", summary.mean_score)):
             self._log(f"{tag}/{name}", value, frames)
+        if step.agent is None:
+            for seat, learner in self.learners.items():
+                self._warn(self.watches[seat].on_test(summary.success_rate, learner.learner.updates), seat)
         self._bar_text(f"test: {summary.success_rate:.0%} success, score {summary.mean_score:.1f}")
 
     def _partner(self, spec: str, seat: str) -> Partner:
@@ -227,6 +244,32 @@ class ProtocolRun:
             recent = [r["success"] for r in self.history if r["kind"] == "train"][-10:]
             self._bar_text(f"trial {row['trial'] + 1}: score {result.score}, success (last 10) {np.mean(recent):.0%}")
         return row
+
+    def _probe(self, kind: str, index: int) -> None:
+        """Probe every learner (``trainers.diagnostics.probe``): a row of learner.csv, ``learner/*`` scalars."""
+        if not self.diagnose:
+            return
+        cfg = self.env.config
+        for seat, trainer in self.learners.items():
+            learner = trainer.learner
+            numbers = probe(learner, bounds_for(learner, step_reward=cfg.step_reward, goal_reward=cfg.goal_reward))
+            if not numbers:
+                continue
+            self.diagnostics.append({"seat": seat, "kind": kind, "step": index, "trial": self.trials_played,
+                                     "frames": trainer.frames_seen, "updates": learner.updates, **numbers})  # fmt: skip
+            prefix = "learner" if len(self.learners) == 1 else f"learner/{seat}"
+            for name, value in numbers.items():
+                self._log(f"{prefix}/{name}", value, learner.updates)
+            phase = index if kind == "offline" else None
+            self._warn(self.watches[seat].on_probe(numbers, learner.updates, phase), seat)
+
+    def _warn(self, said: list[str], seat: str) -> None:
+        for text in said:
+            line = f"coplay train: {self.protocol.name} seed {self.seed} ({seat}): warning: {text}"
+            if self._bar is not None:
+                self._bar.write(line, file=sys.stderr)
+            else:
+                print(line, file=sys.stderr, flush=True)
 
     # -- output ---------------------------------------------------------------------------------
     def _log(self, name: str, value: float, step: int) -> None:
@@ -282,6 +325,8 @@ class ProtocolRun:
                 "step_trials": self.step_trials,
                 "step_frames": self.step_frames,
                 "history": self.history,
+                "diagnostics": self.diagnostics,
+                "watches": {seat: watch.state() for seat, watch in self.watches.items()},
                 "torch_rng": torch.get_rng_state(),
             },
         )
@@ -290,6 +335,10 @@ class ProtocolRun:
         tmp = self.out / "trials.csv.tmp"
         pd.DataFrame(self.history).to_csv(tmp, index=False)
         tmp.replace(self.out / "trials.csv")
+        if self.diagnostics:
+            tmp = self.out / "learner.csv.tmp"
+            pd.DataFrame(self.diagnostics).to_csv(tmp, index=False)
+            tmp.replace(self.out / "learner.csv")
         # What was run, readable without torch (the report's captions).
         about = {
             "protocol": self.protocol.name,
@@ -299,6 +348,7 @@ class ProtocolRun:
             "sac": {s: learner.config.to_dict() for s, learner in self.learners.items()},
             "steps_done": self.position,
             "steps": len(self.protocol.schedule()),
+            "warnings": {seat: watch.warnings for seat, watch in self.watches.items() if watch.warnings},
             "coplay_version": coplay.__version__,
             "versions": stack_versions(),
         }
@@ -369,6 +419,10 @@ class ProtocolRun:
         run.position, run.trials_played = int(data["position"]), int(data["trials_played"])
         run.step_trials, run.step_frames = int(data.get("step_trials", 0)), int(data.get("step_frames", 0))
         run.history = list(data["history"])
+        run.diagnostics = list(data.get("diagnostics", []))  # runs from before the diagnostics have none
+        for seat, state in data.get("watches", {}).items():
+            if seat in run.watches:
+                run.watches[seat].load(state)
         torch.set_rng_state(data["torch_rng"])
         return run
 

@@ -137,12 +137,29 @@ def _training_section(runs: list[tuple[Path, dict[str, Any]]], root: Path, headi
         parts.append(f"<h3>{html.escape(str(folder.relative_to(root)))}</h3>")
         if (folder / "learning_curve.png").exists():
             parts.append(_image(folder / "learning_curve.png", f"learning curve of {folder.name}"))
+        learners = sorted({str(sac.get("learner", "paper")) for sac in about.get("sac", {}).values()})
+        learner = f"learner {', '.join(learners)}, " if learners else ""
         parts.append(
             _caption(
                 f"protocol {about['protocol']} ({about['protocol_source']}), seed {about['seed']}, {seats}; "
-                f"{about['steps_done']} of {about['steps']} steps done; coplay {about['coplay_version']}"
+                f"{learner}{about['steps_done']} of {about['steps']} steps done; coplay {about['coplay_version']}"
             )
         )
+        parts.extend(_learner_part(folder, about))
+    return parts
+
+
+def _learner_part(folder: Path, about: dict[str, Any]) -> list[str]:
+    """What the learner did (learner.png, from trainers.diagnostics) and the signatures of collapse it showed."""
+    parts = []
+    if (folder / "learner.png").exists():
+        parts.append(_image(folder / "learner.png", f"the learner's diagnostics in {folder.name}"))
+    warnings = [(seat, w) for seat, said in about.get("warnings", {}).items() for w in said]
+    if warnings:
+        items = "".join(f"<li>{html.escape(seat)}: {html.escape(str(w['text']))}</li>" for seat, w in warnings)
+        parts.append(f'<p class="warning">Signatures of collapse:</p><ul class="warning">{items}</ul>')
+    elif (folder / "learner.png").exists():
+        parts.append(_caption("no signature of collapse (diverging values, a saturated actor, a test that fell)"))
     return parts
 
 
