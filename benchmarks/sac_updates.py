@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine, pin_to_one_core  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from trainers.config import SACConfig  # noqa: E402
+from trainers.config import LEARNERS, SACConfig, named_config  # noqa: E402
 from trainers.learner import SACLearner  # noqa: E402
 from trainers.population import PopulationLearner  # noqa: E402
 
@@ -150,6 +150,7 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=20000, help="transitions in each buffer")
     parser.add_argument("--population", default="1,8,32", help="population sizes K to time ('' for none)")
     parser.add_argument("--skip-single", action="store_true", help="only the population section")
+    parser.add_argument("--learners-only", action="store_true", help="only the named learners' section")
     args = parser.parse_args()
     core = pin_to_one_core()
     torch.set_num_threads(1)
@@ -157,6 +158,10 @@ def main() -> None:
 
     config = SACConfig()  # the paper's: v1, 2 x 32 tanh, batch 128, whole batch for each Q
     result: dict = {"benchmark": "sac_updates", "batch_size": config.batch_size, "rounds": args.rounds}
+    result["learners"] = learners(args)
+    if args.learners_only:
+        print(json.dumps({**result, "machine": {**machine(), "torch": torch.__version__}}, indent=2))
+        return
     if not args.skip_single:
         result.update(single(args, config))
     sizes = [int(k) for k in args.population.split(",") if k.strip()]
@@ -166,6 +171,40 @@ def main() -> None:
         {"threads": torch.get_num_threads(), "pinned_core": core, "machine": {**machine(), "torch": torch.__version__}}
     )
     print(json.dumps(result, indent=2))
+
+
+def learners(args: argparse.Namespace, k: int = 10) -> dict:
+    """Each named learner's compiled update, alone and as a population of ``k`` (what --population 10 runs),
+    rounds alternating between the learners; every ratio is against the paper's learner in the same round."""
+    configs = {name: named_config(name, {"compile": True, "buffer_size": args.rows}) for name in LEARNERS}
+    alone, together = {}, {}
+    for name, cfg in configs.items():
+        alone[name] = SACLearner(cfg, seed=0)
+        alone[name].add(transitions(args.rows, seed=0))
+        alone[name].update(1)  # compiles
+        together[name] = PopulationLearner(cfg, seeds=range(k))
+        for m in range(k):
+            together[name].add(m, transitions(args.rows, seed=m))
+        together[name].update(1)
+    rates: dict[str, dict[str, list[float]]] = {name: {"alone": [], "population": []} for name in configs}
+    for _ in range(args.rounds):
+        for name in configs:
+            rates[name]["alone"].append(rate(lambda name=name: alone[name].update(1), args.updates))
+            steps = max(1, args.updates // k)
+            rates[name]["population"].append(k * rate(lambda name=name: together[name].update(1), steps))
+    what = (
+        f"compiled updates/s of each named learner alone and in a population of {k} (member updates/s); "
+        "cost_over_paper: the time per update over the paper's learner's, per round, median"
+    )
+    out: dict = {"what": what}
+    for name in configs:
+        out[name] = {}
+        for where in ("alone", "population"):
+            ratios = [paper / mine for mine, paper in zip(rates[name][where], rates["paper"][where], strict=True)]
+            out[name][where] = {"updates_per_s": round(statistics.median(rates[name][where])),
+                                "cost_over_paper": round(statistics.median(ratios), 3)}  # fmt: skip
+    out["targets"] = {"robust_cost_over_paper_at_most": 1.5}
+    return out
 
 
 def population(args: argparse.Namespace, config: SACConfig, sizes: list[int]) -> dict:

@@ -162,7 +162,7 @@ class LiveSession:
 
     def _agent(self, protocol: Any) -> dict[str, Partner]:
         from trainers.checkpoint import load_trainer
-        from trainers.config import SACConfig
+        from trainers.config import named_config
         from trainers.sac import SACTrainer
 
         plan, seat = self.plan, self.plan.other_seat
@@ -175,8 +175,9 @@ class LiveSession:
                 raise ConfigError(f"{plan.agent} is an agent for {agent.seat}, not {seat}")
             agent.set_compile(plan.compile)
         else:
-            settings = {**protocol.sac, "buffer_size": protocol.buffer_size, "compile": plan.compile}
-            agent = SACTrainer(SACConfig.from_dict(settings), seat=seat, maze=self.env.config, name="sac")
+            run_settings = {"buffer_size": protocol.buffer_size, "compile": plan.compile}
+            config = named_config(protocol.learner, protocol.sac, run_settings)
+            agent = SACTrainer(config, seat=seat, maze=self.env.config, name="sac")
         return {seat: agent}
 
     # -- a fixed partner, or two people -----------------------------------------------------------------------------

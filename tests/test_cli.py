@@ -110,10 +110,11 @@ def test_a_bug_keeps_its_traceback_and_only_coplay_s_errors_become_a_line(monkey
 
 def test_choices_the_cli_writes_down_are_the_ones_their_modules_take():
     from coplay.cli import train
-    from trainers.config import VERSIONS
+    from trainers.config import LEARNERS, VERSIONS
     from trainers.launch import SEAT_CHOICES
 
     assert train.SAC_VERSIONS == VERSIONS and train.SEAT_CHOICES == SEAT_CHOICES
+    assert train.LEARNER_CHOICES == tuple(LEARNERS)
 
 
 TINY = 'name = "tiny"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_frame = 1\n[[steps]]\nkind = "test"\n'

@@ -48,10 +48,10 @@ def assert_same_losses(got, want):
         assert got[key] == pytest.approx(want[key], rel=1e-5, abs=1e-6), key
 
 
-@pytest.mark.parametrize("version", ["v1", "v2"])
-def test_a_member_trained_in_a_population_is_the_learner_trained_alone(version):
+@pytest.mark.parametrize(("version", "critic_norm"), [("v1", False), ("v2", False), ("v1", True), ("v2", True)])
+def test_a_member_trained_in_a_population_is_the_learner_trained_alone(version, critic_norm):
     # A ring buffer of 300 rows that wraps for some members; members hold different numbers of transitions.
-    config = SACConfig(version=version, buffer_size=300)
+    config = SACConfig(version=version, buffer_size=300, critic_norm=critic_norm)
     population = PopulationLearner(config, SEEDS)
     alone = [SACLearner(config, seed=seed) for seed in SEEDS]  # what coplay train's learner is, seeded
     for m, learner in enumerate(alone):

@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from coplay.env import MazeEnv
+from coplay.errors import ConfigError
 from coplay.play import run_trials
 from partners import make_partner
 from trainers.config import SACConfig
@@ -247,3 +248,47 @@ def test_v2_has_no_value_network_and_polyak_targets_for_q():
     assert "loss_value" not in losses and math.isfinite(losses["loss_qvalue"])
     q, target = learner.loss.qvalue_network_params, learner.loss.target_qvalue_network_params
     assert any(not torch.equal(q[k], target[k]) for k in q.keys(True, True)), "v2 bootstraps from a delayed Q copy"
+
+
+# -- the named learners -----------------------------------------------------------------------------------------
+def test_the_paper_learner_is_the_defaults_and_the_robust_one_is_sac_v2():
+    from trainers.config import named_config
+
+    assert named_config("paper") == SACConfig()
+    robust = named_config("robust", {"reward_scale": 0.1}, {"compile": True})
+    assert robust.learner == "robust" and robust.version == "v2" and robust.reward_scale == 0.1 and robust.compile
+    assert named_config("paper", {"version": "v2"}).version == "v2", "a protocol's [sac] goes over the learner"
+
+
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda c: c.named_config("fast"), "unknown learner 'fast'"),
+        (lambda c: c.named_config("paper", {"learner": "robust"}), "name the learner with --learner"),
+        (lambda c: c.SACConfig(learner="robust-ish"), "SACConfig.learner must be one of"),
+    ],
+)
+def test_unknown_learners_are_refused_by_name(call, words):
+    from trainers import config
+
+    with pytest.raises(ConfigError, match=words):
+        call(config)
+
+
+def test_a_protocol_names_its_learner_and_a_wrong_name_is_refused():
+    text = 'name="x"\nlearner="robust"\n[sac]\nreward_scale=0.1\n[[steps]]\nkind="test"\ntrials=1\n'
+    assert parse_protocol(tomllib.loads(text), "mine.toml").learner == "robust"
+    assert parse_protocol(tomllib.loads('name="x"\n[[steps]]\nkind="test"\ntrials=1\n')).learner == "paper"
+    with pytest.raises(ProtocolError, match="learner must be one of"):
+        parse_protocol(tomllib.loads(text.replace('"robust"', '"sturdy"')), "mine.toml")
+    with pytest.raises(ProtocolError, match=r"mine.toml \[sac\]: name the learner"):
+        parse_protocol(tomllib.loads(text.replace("reward_scale=0.1", 'learner="paper"')), "mine.toml")
+
+
+def test_critic_norm_puts_a_layer_norm_in_each_critic_layer_and_leaves_the_actor_alone():
+    from torch import nn
+
+    learner = SACLearner(SACConfig(critic_norm=True), seed=0)
+    for critic in (learner.qvalue, learner.value):
+        assert sum(isinstance(m, nn.LayerNorm) for m in critic.modules()) == 2
+    assert not any(isinstance(m, nn.LayerNorm) for m in learner.actor.modules())

@@ -1,5 +1,6 @@
 """Training runs end to end: coplay train, resume, checkpoints, learned partners, both seats, co-learning."""
 
+import json
 import tomllib
 
 import numpy as np
@@ -139,6 +140,22 @@ def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
     assert "give --from CHECKPOINT" in capsys.readouterr().err
     assert main(["train", "--show-protocol", "pilot"]) == 0
     assert tomllib.loads(capsys.readouterr().out)["name"] == "pilot"
+
+
+def test_coplay_train_learner_picks_the_named_learner_and_says_so(tmp_path, capsys):
+    proto = tmp_path / "tiny.toml"
+    proto.write_text(TINY)
+    argv = ["train", "--protocol", str(proto), "--partner", "scripted:novice", "--no-progress", "--eager"]
+    assert main([*argv, "--learner", "robust", "--out", str(tmp_path / "r")]) == 0
+    about = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert about["sac"]["tilt_x"]["learner"] == "robust" and about["sac"]["tilt_x"]["version"] == "v2"
+    assert main([*argv, "--out", str(tmp_path / "p")]) == 0
+    assert json.loads((tmp_path / "p" / "run.json").read_text())["sac"]["tilt_x"]["learner"] == "paper"
+    capsys.readouterr()
+    agent = str(tmp_path / "p" / "agent-tilt_x.pt")
+    assert main([*argv, "--from", agent, "--learner", "robust", "--out", str(tmp_path / "x")]) == 2
+    assert "continues an agent as the learner it is: drop --learner" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "p"), "--learner", "robust"]) == 2
 
 
 def test_both_seats_learn_each_from_its_own_transitions(tmp_path):

@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from coplay.errors import ConfigError
 
 VERSIONS = ("v1", "v2")
+
+# The named learners: each the SACConfig fields it sets over the defaults (docs/training.md#the-learners).
+# "paper" is the paper's SAC v1, exactly as the reproduction has always run it. "robust" is the one chosen by
+# the ten-seed sweep in docs/training.md: SAC v2 (target Q networks, no V) with layer-normalised critics.
+LEARNERS: dict[str, Mapping[str, Any]] = {
+    "paper": {},
+    "robust": {"version": "v2"},
+}
 
 
 @dataclass(frozen=True)
@@ -19,6 +28,9 @@ class SACConfig:
     Each field's line below says what it is, its unit or range, and where its default comes from.
     """
 
+    learner: str = "paper"
+    """the named learner these settings were built from (``LEARNERS``): "paper" or "robust". A label kept with
+    every agent; the fields below are what the learner is."""
     version: str = "v1"
     """SAC's variant, "v1" or "v2". "v1" (the paper's, III-B): a separate state-value network V, whose target uses
     the current Q networks, and a Q target from a Polyak target of V. "v2" drops V and bootstraps from target Q
@@ -54,12 +66,18 @@ class SACConfig:
     twin_q_full_batch: bool = True
     """True gives each of the two Q networks the whole batch, as the paper's code does; False, TorchRL's SAC v1 split
     of the batch between them (docs/spec.md#choice-learner)."""
+    critic_norm: bool = False
+    """True puts layer normalisation (``torch.nn.LayerNorm``, learnt scale and shift) after every hidden layer of
+    the critics (Q and V), before its tanh, as DroQ and the high update-to-data learners after it do; the actor
+    stays the paper's. False: the paper's critics."""
     compile: bool = False
     """run each update as one ``torch.compile`` graph (``trainers.fast_update``): 15 to 45 s of warm-up once per
     process and config, then about 6 times the eager updates per second. Off by default: the warm-up stalls a
     session's first rest (``coplay.hardware.session``)."""
 
     def __post_init__(self) -> None:
+        if self.learner not in LEARNERS:
+            raise ConfigError(f"SACConfig.learner must be one of {sorted(LEARNERS)}, got {self.learner!r}")
         if self.version not in VERSIONS:
             raise ConfigError(f"SACConfig.version must be one of {VERSIONS}, got {self.version!r}")
         positive = {"hidden": self.hidden, "layers": self.layers, "lr": self.lr, "batch_size": self.batch_size}
@@ -88,3 +106,19 @@ class SACConfig:
         if unknown:
             raise ConfigError(f"unknown SAC hyperparameter(s) {unknown}; known: {sorted(known)}")
         return cls(**values)
+
+
+def named_config(learner: str, *settings: Mapping[str, Any]) -> SACConfig:
+    """The ``learner``'s configuration (``LEARNERS``) with ``settings`` over it, later ones winning.
+
+    What a run's learner is: the named learner, then the protocol's [sac] table, then the command line's
+    options. A ``learner`` key in ``settings`` is refused (name the learner here).
+    """
+    if learner not in LEARNERS:
+        raise ConfigError(f"unknown learner {learner!r}; the learners are {sorted(LEARNERS)}")
+    merged: dict[str, Any] = dict(LEARNERS[learner])
+    for layer in settings:
+        if "learner" in layer:
+            raise ConfigError("name the learner with --learner (or a protocol's `learner = ...`), not in [sac]")
+        merged.update(layer)
+    return SACConfig.from_dict({**merged, "learner": learner})

@@ -22,7 +22,7 @@ from coplay.env import SEATS, MazeEnv
 from coplay.errors import ConfigError
 from partners.registry import make_partner
 from trainers.checkpoint import load_trainer
-from trainers.config import SACConfig
+from trainers.config import named_config
 from trainers.protocol import Protocol
 from trainers.runner import RUN_FILE, ProtocolRun
 from trainers.sac import SACTrainer
@@ -40,13 +40,15 @@ def new_run(
     seed: int = 0,
     preset: str = "paper",
     sac: Mapping[str, Any] | None = None,
+    learner: str | None = None,
     compile: bool = True,
     progress: bool = True,
 ) -> ProtocolRun:
     """A ``ProtocolRun`` of ``protocol`` with a learner in ``seat`` (or ``both``) and ``partner`` in the other.
 
     ``start`` is an agent checkpoint to start from (a protocol with ``start =
-    "checkpoint"`` needs one); ``sac`` overrides the protocol's SAC settings.
+    "checkpoint"`` needs one). A new learner is the named ``learner``
+    (default: the protocol's) with the protocol's [sac] and then ``sac`` over it.
     """
     if seat not in SEAT_CHOICES:
         raise ConfigError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
@@ -61,6 +63,8 @@ def new_run(
         raise ConfigError("--from starts one learner; it cannot be used with --seat both")
     if seat == "both" and partner:
         raise ConfigError("with --seat both both seats learn: there is no --partner")
+    if start and learner:
+        raise ConfigError("--from continues an agent as the learner it is: drop --learner")
     torch.manual_seed(seed)  # the networks' initial weights
     seats: dict[str, Any] = {}
     for learner_seat in learner_seats:
@@ -75,10 +79,9 @@ def new_run(
             trainer.learner.generator = None
             trainer.learner.use_own_generator()
         else:
-            settings = {**protocol.sac, **(sac or {}), "compile": compile, "buffer_size": protocol.buffer_size}
-            trainer = SACTrainer(
-                SACConfig.from_dict(settings), seat=learner_seat, maze=env.config, name=f"sac-{learner_seat}"
-            )
+            run_settings = {"compile": compile, "buffer_size": protocol.buffer_size}
+            config = named_config(learner or protocol.learner, protocol.sac, sac or {}, run_settings)
+            trainer = SACTrainer(config, seat=learner_seat, maze=env.config, name=f"sac-{learner_seat}")
             # Its own random numbers (seeded from this seed): the run is then what it would be beside others in a
             # population (trainers.runner.run_lockstep), to float rounding.
             trainer.learner.use_own_generator()

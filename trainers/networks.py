@@ -3,13 +3,15 @@
 Actor: a tanh-squashed Gaussian whose mean, tanh(loc), is the test-time
 action (``partners.actor``, where the learned partner rebuilds it from an
 agent file). Critics: Q(s, a) and, for SAC v1, V(s) (``ValueOperator``).
-Every network is ``layers`` x ``hidden`` tanh units, 2 x 32 by default.
+Every network is ``layers`` x ``hidden`` tanh units, 2 x 32 by default;
+``config.critic_norm`` adds layer normalisation to the critics' hidden layers.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from torchrl.modules import ValueOperator
+from torch import nn
+from torchrl.modules import MLP, ValueOperator
 
 from coplay.config import MazeConfig
 from coplay.partner import OBSERVATION_SIZE
@@ -39,9 +41,19 @@ def observation_scales(config: MazeConfig) -> np.ndarray:
     return np.array([half, half, SPEED_SCALE, SPEED_SCALE, ang, ang, rate, rate], dtype=np.float32)
 
 
+def _critic(inputs: int, config: SACConfig) -> MLP:
+    if not config.critic_norm:
+        return _mlp(inputs, 1, config)
+    # TorchRL's MLP puts the norm after each hidden Linear, before the activation.
+    return MLP(
+        in_features=inputs, out_features=1, num_cells=[config.hidden] * config.layers, activation_class=nn.Tanh,
+        norm_class=nn.LayerNorm, norm_kwargs={"normalized_shape": config.hidden},
+    )  # fmt: skip
+
+
 def make_qvalue(config: SACConfig) -> ValueOperator:
-    return ValueOperator(_mlp(OBSERVATION_SIZE + ACTION_SIZE, 1, config), in_keys=["observation", "action"])
+    return ValueOperator(_critic(OBSERVATION_SIZE + ACTION_SIZE, config), in_keys=["observation", "action"])
 
 
 def make_value(config: SACConfig) -> ValueOperator:
-    return ValueOperator(_mlp(OBSERVATION_SIZE, 1, config), in_keys=["observation"])
+    return ValueOperator(_critic(OBSERVATION_SIZE, config), in_keys=["observation"])

@@ -457,12 +457,24 @@ def _flatten(rows: dict[str, Any], prefix: tuple[str, ...] = ()) -> dict[tuple[s
 
 # -- the batched update ---------------------------------------------------------------------------
 def _mlp(x: torch.Tensor, tensors: Sequence[torch.Tensor]) -> torch.Tensor:
-    """Tanh MLP on stacked weights: x [G, rows, in], (weight [G, out, in], bias [G, out]) per layer."""
-    layers = len(tensors) // 2
-    for i in range(layers):
-        weight, bias = tensors[2 * i], tensors[2 * i + 1]
+    """Tanh MLP on stacked weights: x [G, rows, in], (weight [G, out, in], bias [G, out]) per layer.
+
+    A hidden layer of a critic with ``SACConfig.critic_norm`` has its LayerNorm's scale and shift [G, out] after
+    its bias (TorchRL's MLP order): two 2-D tensors more before the next 3-D weight.
+    """
+    layers: list[list[torch.Tensor]] = []
+    for tensor in tensors:
+        if tensor.dim() == 3:
+            layers.append([tensor])
+        else:
+            layers[-1].append(tensor)
+    for i, layer in enumerate(layers):
+        weight, bias, *norm = layer
         x = torch.baddbmm(bias.unsqueeze(-2), x, weight.transpose(-1, -2))
-        if i < layers - 1:
+        if norm:
+            scale, shift = norm
+            x = torch.addcmul(shift.unsqueeze(-2), F.layer_norm(x, x.shape[-1:]), scale.unsqueeze(-2))
+        if i < len(layers) - 1:
             x = torch.tanh(x)
     return x
 

@@ -33,7 +33,7 @@ STEP_KEYS = {
     "offline": {"kind", "updates"},
     "test": {"kind", "trials", "agent"},
 }
-TOP_KEYS = {"name", "description", "start", "partner", "buffer_size", "repeat", "steps", "sac"}
+TOP_KEYS = {"name", "description", "start", "partner", "buffer_size", "repeat", "steps", "sac", "learner"}
 
 
 class ProtocolError(ConfigError):
@@ -62,6 +62,7 @@ class Protocol:
     buffer_size: int = 0
     repeat: int = 1
     sac: dict[str, Any] = field(default_factory=dict)
+    learner: str = "paper"  # the named learner (trainers.config.LEARNERS) a new learner starts as; [sac] over it
     source: str = ""
     text: str = ""  # the TOML it was read from: saved with a run so that it can be resumed
 
@@ -123,7 +124,8 @@ def parse_protocol(data: dict[str, Any], source: str = "<protocol>", text: str =
     sac = data.get("sac", {})
     if not isinstance(sac, dict):
         raise ProtocolError(f"{source}: [sac] must be a table of SAC hyperparameters")
-    _check_sac(sac, source)
+    learner = data.get("learner", "paper")
+    _check_sac(sac, learner, source)
     partner = data.get("partner")
     if partner is not None and not isinstance(partner, str):
         raise ProtocolError(f"{source}: partner must be a partner spec such as 'scripted:expert'")
@@ -136,17 +138,20 @@ def parse_protocol(data: dict[str, Any], source: str = "<protocol>", text: str =
         buffer_size=_count(source, "buffer_size", data.get("buffer_size", 0)),
         repeat=_count(source, "repeat", data.get("repeat", 1), minimum=1),
         sac=dict(sac),
+        learner=learner,
         source=source,
         text=text,
     )
 
 
-def _check_sac(sac: dict[str, Any], source: str) -> None:
-    """The [sac] table makes a valid ``SACConfig`` (with any buffer size and compile setting a run adds)."""
-    from trainers.config import SACConfig
+def _check_sac(sac: dict[str, Any], learner: Any, source: str) -> None:
+    """The named learner with the [sac] table over it makes a valid ``SACConfig`` (as a run builds it)."""
+    from trainers.config import LEARNERS, named_config
 
+    if not isinstance(learner, str) or learner not in LEARNERS:
+        raise ProtocolError(f"{source}: learner must be one of {sorted(LEARNERS)}, got {learner!r}")
     try:
-        SACConfig.from_dict(sac)
+        named_config(learner, sac)
     except (TypeError, ValueError) as error:
         raise ProtocolError(f"{source} [sac]: {error}") from None
 

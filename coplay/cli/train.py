@@ -15,6 +15,7 @@ from coplay.errors import ConfigError
 
 SEAT_CHOICES = (*SEATS, "both")  # as trainers.launch takes them
 SAC_VERSIONS = ("v1", "v2")  # trainers.config.VERSIONS, without importing the trainers (and torch) for --help
+LEARNER_CHOICES = ("paper", "robust")  # trainers.config.LEARNERS, likewise
 
 
 def _description() -> str:
@@ -54,6 +55,11 @@ def add_parser(commands: Any) -> None:
     train.add_argument("--out", help="output folder (default runs/PROTOCOL-SEAT-sSEED)")
     train.add_argument("--resume", metavar="DIR", help="continue the run saved in DIR")
     train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    train.add_argument(
+        "--learner", choices=LEARNER_CHOICES,
+        help="the named learner: paper (the paper's SAC v1, the reproduction's) or robust (SAC v2 with "
+        "layer-normalised critics, docs/training.md); default: the protocol's, else paper",
+    )  # fmt: skip
     train.add_argument("--sac-version", choices=SAC_VERSIONS, help="SAC with a value network (v1, default) or not")
     train.add_argument("--reward-scale", type=number(positive=True, high=1e6),
                        help="multiply stored rewards by this (default 1)")  # fmt: skip
@@ -79,6 +85,8 @@ def _check_start(args: argparse.Namespace, protocol: Any) -> None:
         )
     if args.seat == "both" and args.start:
         raise ConfigError("--from starts one learner; it cannot be used with --seat both")
+    if args.start and args.learner:
+        raise ConfigError(f"--from {args.start} continues an agent as the learner it is: drop --learner")
     if args.seat == "both" and args.partner:
         raise ConfigError("with --seat both both seats learn: there is no --partner")
     if args.start:
@@ -101,7 +109,9 @@ def run(args: argparse.Namespace) -> int:
     if args.population is not None:
         return _run_population(args)
     if args.resume:
-        clashing = [f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out") if getattr(args, k)]
+        clashing = [
+            f"--{k.replace('_', '-')}" for k in ("protocol", "partner", "start", "out", "learner") if getattr(args, k)
+        ]
         if clashing:
             raise ConfigError(f"--resume continues a run as it was set up; drop {clashing}")
         out = check_folder(args.resume, "--resume", "run folder")
@@ -124,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         protocol_run = new_run(
             protocol, out, seat=args.seat, partner=args.partner, start=args.start, seed=args.seed,
-            preset=args.preset, sac=_overrides(args), compile=not args.eager, progress=not args.no_progress,
+            preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager,
+            progress=not args.no_progress,
         )  # fmt: skip
     protocol_run.loggers = loggers(out)
     print(f"coplay train: {protocol_run.protocol.name} -> {out}", file=sys.stderr)
@@ -161,7 +172,7 @@ def _run_population(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     runs = new_population(
         protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
-        preset=args.preset, sac=_overrides(args), compile=not args.eager, progress=False,
+        preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager, progress=False,
     )  # fmt: skip
     for position, (run, out) in enumerate(zip(runs, outs, strict=True)):
         run.loggers = loggers(out)
