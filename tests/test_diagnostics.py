@@ -159,3 +159,11 @@ def test_alpha_that_swings_through_an_offline_phase_is_an_oscillation_and_a_stea
     other_phases = CollapseWatch()
     for i in range(20):  # the same swing, spread over phases of 4 probes: never 5 late ones in one phase
         assert other_phases.on_probe({"alpha": 0.004 if i % 4 < 2 else 0.02}, updates=i, phase=i // 4) == []
+
+
+def test_a_buffer_without_a_frame_at_the_goal_is_said_to_have_nothing_to_learn_from():
+    watch = CollapseWatch()
+    assert watch.on_probe({"buffer_size": 999.0, "buffer_goal_share": 0.0}, updates=1) == []
+    assert watch.on_probe({"buffer_size": 1200.0, "buffer_goal_share": 0.001}, updates=2) == []
+    said = watch.on_probe({"buffer_size": 1200.0, "buffer_goal_share": 0.0}, updates=3)
+    assert len(said) == 1 and "none of the 1200 frames stored reached the goal" in said[0]

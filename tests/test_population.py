@@ -373,3 +373,46 @@ def test_runs_started_from_one_checkpoint_follow_their_own_seeds(tmp_path):
 
     assert stream(5) == stream(5)
     assert stream(5) != stream(6), "two seeds from one checkpoint draw two streams"
+
+
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_a_member_reset_in_a_population_is_the_learner_reset_alone(version):
+    config = SACConfig(version=version, reset_offline=True)
+    population = PopulationLearner(config, SEEDS[:2])
+    alone = [SACLearner(config, seed=seed) for seed in SEEDS[:2]]
+    for m, learner in enumerate(alone):
+        population.add(m, data(m, 0))
+        learner.add(data(m, 0))
+    population.update(12)
+    for learner in alone:
+        learner.update(12)
+    before = population.member_state_dict(1)
+    population.reset(1)
+    alone[1].reset()
+    after = population.member_state_dict(1)
+    assert not torch.equal(after["loss"]["log_alpha"], before["loss"]["log_alpha"]), "alpha back to its start"
+    assert after["optimizer"]["state"] == {} and after["updates"] == before["updates"] == 12
+    assert torch.equal(after["buffer"]["observation"], before["buffer"]["observation"]), "the buffer is kept"
+    assert_same_learner(population.member_state_dict(0), alone[0])  # the other member is untouched
+    got = population.update(8)
+    for m, learner in enumerate(alone):
+        assert_same_losses(got[m], learner.update(8))
+        assert_same_learner(population.member_state_dict(m), learner)
+
+
+def test_runs_that_reset_before_offline_steps_learn_in_lockstep_what_they_learn_alone():
+    from trainers.launch import new_population, new_run
+    from trainers.runner import run_lockstep
+
+    setup = {"partner": "scripted:intermediate", "compile": False, "progress": False, "sac": {"reset_offline": True}}
+    runs = new_population(protocol(LEARN_ONCE), [None, None], seed=3, **setup)
+    histories = run_lockstep(runs)
+    for k, run in enumerate(runs):
+        alone = new_run(protocol(LEARN_ONCE), None, seed=3 + k, **setup)
+        assert histories[k] == alone.run()
+        member, learner = run.learners["tilt_x"].learner.state_dict(), alone.learners["tilt_x"].learner.state_dict()
+        assert member["updates"] == learner["updates"] and torch.equal(member["generator"], learner["generator"])
+        # Adam's first steps from the fresh start (m / sqrt(v) of gradients near 0) amplify the population's
+        # rounding: measured at most 1e-5 after 40 offline updates.
+        for key, value in learner["loss"].items():
+            torch.testing.assert_close(member["loss"][key], value, rtol=1e-4, atol=1e-4, msg=key)

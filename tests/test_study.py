@@ -133,12 +133,19 @@ def test_the_shipped_studies_parse_and_name_the_paper_s_agents(capsys):
         (study(crossplay={"agents": ["S9"]}), "missing: \\['S9'\\]"),
         (study(testdrive={"reference": "nobody"}), "reference must be one of"),
         ({"seat": "tilt_z", "pilot": {}}, "seat must be one of"),
+        ({"learner": "sturdy", "pilot": {}}, "learner must be one of \\['paper', 'robust'\\]"),
+        ({"sac": {"learner": "robust"}, "pilot": {}}, "name the learner with"),
         ({}, "at least one training part"),
     ],
 )
 def test_a_bad_study_config_is_refused_naming_what_is_wrong(tmp_path, data, message):
     with pytest.raises(StudyConfigError if "nowhere" not in message else ValueError, match=message):
         parse_study_config(data, "my.toml", base=tmp_path)
+
+
+def test_a_study_names_the_learner_of_its_untrained_runs():
+    assert load_study_config("paper").learner == "paper"
+    assert parse_study_config({**study(), "learner": "robust"}).learner == "robust"
 
 
 def test_participants_may_be_any_partner_spec():

@@ -66,6 +66,11 @@ class SACConfig:
     twin_q_full_batch: bool = True
     """True gives each of the two Q networks the whole batch, as the paper's code does; False, TorchRL's SAC v1 split
     of the batch between them (docs/spec.md#choice-learner)."""
+    reset_offline: bool = False
+    """True starts every offline step of a protocol from fresh networks: actor, critics, targets, alpha and Adam
+    drawn anew from the learner's own generator, the buffer kept (the primacy bias's remedy, Nikishin et al.
+    2022: a network fitted to the first few trials stops adapting to the many that follow). False: the paper's
+    learner, which goes on from where it was."""
     critic_norm: bool = False
     """True puts layer normalisation (``torch.nn.LayerNorm``, learnt scale and shift) after every hidden layer of
     the critics (Q and V), before its tanh, as DroQ and the high update-to-data learners after it do; the actor

@@ -14,8 +14,9 @@ the bit (``tests/test_diagnostics.py``).
 runs: value estimates outside the possible returns (divergence), an actor
 whose mean action sits at the end of its range everywhere (saturation), alpha
 swinging through a long offline phase (oscillation: the signature of the
-paper's learner's failed pre-trainings, docs/training.md#why-runs-fail), and a
-test that falls from a pass to a failure.
+paper's learner's failed pre-trainings, docs/training.md#why-runs-fail), a
+buffer that holds no frame at the goal after many frames (nothing to learn the
+goal from), and a test that falls from a pass to a failure.
 """
 
 from __future__ import annotations
@@ -188,6 +189,7 @@ class CollapseWatch:
 
     ``excess``: value estimates beyond the possible returns by this share of their span (divergence).
     ``saturation``: the share of probed states whose mean action is at the end of the range.
+    ``blind``: frames stored without one at the goal after which the buffer has nothing to learn the goal from.
     ``swing``: alpha's coefficient of variation over an offline phase's probes from the ``settle``-th on
     (oscillation), judged once ``settle + 5`` probes are in.
     A test is a pass at ``pass_rate`` or above; one at or below ``fail_rate`` after a pass is a collapse.
@@ -197,6 +199,7 @@ class CollapseWatch:
     saturation: float = 0.95
     pass_rate: float = 0.8
     fail_rate: float = 0.5
+    blind: int = 1000
     swing: float = 0.35
     settle: int = 10
     warnings: list[dict[str, Any]] = dataclasses.field(default_factory=list)
@@ -213,6 +216,15 @@ class CollapseWatch:
     def on_probe(self, numbers: dict[str, float], updates: int, phase: Any = None) -> list[str]:
         """Judge one probe; ``phase`` names the offline phase it was taken in (None: not in one)."""
         said = []
+        if numbers.get("buffer_size", 0.0) >= self.blind and numbers.get("buffer_goal_share", 1.0) == 0.0:
+            said.append(
+                self._say(
+                    "no_goal",
+                    f"none of the {numbers['buffer_size']:.0f} frames stored reached the goal (after {updates} "
+                    "updates): with a reward of -1 everywhere there is nothing to learn the goal from",
+                    updates,
+                )
+            )
         if phase is not None and "alpha" in numbers:
             if phase != self._phase:
                 self._phase, self._alphas = phase, []

@@ -65,6 +65,12 @@ def own_rng(generator: torch.Generator) -> Iterator[None]:
             torch.set_rng_state(outside)
 
 
+def fresh_seed(generator: torch.Generator) -> int:
+    """The seed of a reset's fresh networks: one draw from the learner's generator (so a population's member
+    resets to what the learner alone resets to)."""
+    return int(torch.randint(0, SEED_BOUND, (), generator=generator).item())
+
+
 def squash(preimage: torch.Tensor) -> torch.Tensor:
     """The actor's TanhNormal transform of a Gaussian draw: tanh, kept inside (-1, 1) as TorchRL keeps it."""
     return safetanh_noeps(preimage)
@@ -192,6 +198,15 @@ class SACLearner:
         self.optimizer.step()
         self.target_updater.step()
         return losses.select(*(k for k in losses.keys() if k.startswith("loss_")), "alpha", "entropy").detach()
+
+    def reset(self) -> None:
+        """Fresh networks, alpha and Adam (``SACConfig.reset_offline``), the buffer, update count and generator
+        kept: the new weights are ``SACLearner(config, seed=s)``'s, ``s`` one draw from this learner's generator."""
+        fresh = SACLearner(self.config, seed=fresh_seed(self.use_own_generator()))
+        self.loss.load_state_dict(fresh.loss.state_dict())
+        self.optimizer.load_state_dict(copy.deepcopy(fresh.optimizer.state_dict()))
+        if self._fused is not None:
+            self._fused = self._make_fused()
 
     # -- acting ---------------------------------------------------------------------------------
     @torch.no_grad()

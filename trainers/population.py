@@ -46,7 +46,7 @@ from coplay.errors import ConfigError
 from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.fast_update import LOSS_KEYS
-from trainers.learner import UNBOUNDED, SACLearner, squash
+from trainers.learner import UNBOUNDED, SACLearner, fresh_seed, squash
 
 # Prefixes of SACLoss's state keys, by role.
 ACTOR, QVALUE, VALUE = "actor_network_params.", "qvalue_network_params.", "value_network_params."
@@ -356,6 +356,19 @@ class PopulationLearner:
                 losses = _compiled()(*args)
             self._traced = True
             return losses
+
+    def reset(self, member: int) -> None:
+        """Member ``member`` starts afresh as ``SACLearner.reset`` does (the same draw, the same weights)."""
+        self._check_member(member)
+        fresh = SACLearner(self.config, seed=fresh_seed(self.generators[member])).loss.state_dict()
+        with torch.no_grad():
+            for key, value in zip(self.param_keys, self.params, strict=True):
+                value[member] = fresh[key]
+            for key, value in zip(self.target_keys, self.targets, strict=True):
+                value[member] = fresh[key]
+            for moments in (*self.exp_avgs, *self.exp_avg_sqs):
+                moments[member] = 0.0
+            self.steps[member] = 0.0
 
     # -- acting ---------------------------------------------------------------------------------
     @torch.no_grad()

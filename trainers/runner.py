@@ -181,6 +181,10 @@ class ProtocolRun:
 
     def _offline(self, step: Step, index: int) -> None:
         done = 0
+        # An offline step runs whole between checkpoints, so a resumed run starts it again from the top too.
+        for learner in self.learners.values():
+            if learner.config.reset_offline:
+                learner.reset_networks()
         while done < step.updates:
             n = min(OFFLINE_CHUNK, step.updates - done)
             for learner in self.learners.values():
@@ -483,6 +487,10 @@ class _Lockstep:
                 for batch in trainer.pending_batches:
                     population.add(m, batch)
                 trainer.pending_batches = []
+            for m, (_, trainer) in enumerate(self.members):
+                if trainer.pending_reset:
+                    population.reset(m)
+                    trainer.pending_reset = False
             counts = [trainer.pending_updates for _, trainer in self.members]
             losses = population.update(counts)
             for m, (_, trainer) in enumerate(self.members):

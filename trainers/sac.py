@@ -65,6 +65,7 @@ class SACTrainer(PartnerBase):
         self.deferred = False
         self.pending_updates = 0
         self.pending_batches: list[TensorDict] = []
+        self.pending_reset = False
 
     # -- the Partner protocol -------------------------------------------------------------------
     def reset(self, seat: str, *, seed: int | None = None) -> None:
@@ -136,6 +137,13 @@ class SACTrainer(PartnerBase):
         if losses:
             self.last_losses = losses
         return losses
+
+    def reset_networks(self) -> None:
+        """Start the networks afresh (``SACLearner.reset``), keeping the buffer; queued while ``deferred``."""
+        if self.deferred:
+            self.pending_reset = True
+        else:
+            self.learner.reset()
 
     def _batch(self, transitions: list[Sample]) -> TensorDict:
         def column(key: Literal["observation", "action", "next_observation"]) -> np.ndarray:

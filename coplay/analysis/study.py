@@ -40,7 +40,7 @@ def _agent_file(out: Path, run: Run, seat: str) -> Path:
 
 
 def _train_one(
-    run: Run, start: Path | None, out: str, seat: str, preset: str, sac: dict[str, Any], compile: bool
+    run: Run, start: Path | None, out: str, seat: str, preset: str, sac: dict[str, Any], compile: bool, learner: str
 ) -> tuple[str, float]:
     """One training run (in a worker process): how it went (new, resumed, done) and its wall time."""
     import logging
@@ -56,12 +56,20 @@ def _train_one(
     how = train(
         load_protocol(run.protocol), Path(out) / run.folder, seat=seat, partner=run.partner, start=start,
         seed=run.seed, preset=preset, sac=sac, compile=compile, progress=False,
+        learner=None if start else learner,  # an agent started from continues as the learner it is
     )  # fmt: skip
     return how, time.perf_counter() - began
 
 
 def _train_group(
-    group: tuple[Run, ...], start: Path | None, out: str, seat: str, preset: str, sac: dict[str, Any], compile: bool
+    group: tuple[Run, ...],
+    start: Path | None,
+    out: str,
+    seat: str,
+    preset: str,
+    sac: dict[str, Any],
+    compile: bool,
+    learner: str,
 ) -> tuple[list[str], float]:
     """Runs of one protocol (in one worker process), played in lockstep with one population learner."""
     import logging
@@ -77,7 +85,7 @@ def _train_group(
     setups = [
         (load_protocol(run.protocol), Path(out) / run.folder,
          {"seat": seat, "partner": run.partner, "start": start, "seed": run.seed, "preset": preset, "sac": sac,
-          "progress": False})
+          "learner": None if start else learner, "progress": False})
         for run in group
     ]  # fmt: skip
     hows = train_together(setups, compile=compile)
@@ -174,7 +182,7 @@ def _train_all(config: StudyConfig, out: Path, runs: Runs, say: Callable[[str], 
     waiting = sorted(_units(config), key=lambda unit: not any(run.agent in needed for run in unit))
     bar = tqdm(total=len(config.runs), desc="training runs", unit="run", disable=not progress)
     out = out.resolve()  # the workers may not share this process's working folder
-    arguments = (str(out), config.seat, config.preset, config.sac, config.compile)
+    arguments = (str(out), config.seat, config.preset, config.sac, config.compile, config.learner)
     running: dict[Future, tuple[Run, ...]] = {}
 
     def show(refresh: bool = True) -> None:

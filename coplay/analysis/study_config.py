@@ -32,6 +32,7 @@ TRAINING_PARTS = {
 }
 SINGLE = ("pilot", "expert", "pretrained")  # parts with one participant; the others have a list
 TOP_KEYS = {"name", "description", "seed", "seat", "jobs", "compile", "population", "preset", "personas", "sac",
+            "learner",
             *TRAINING_PARTS,
             "crossplay", "testdrive"}  # fmt: skip
 PART_KEYS = {"protocol", "participant", "participants"}
@@ -68,6 +69,7 @@ class StudyConfig:
     population: bool = False  # a part's runs (pilot group, co-learning) in lockstep, their updates in one learner
     preset: str = "paper"
     sac: dict[str, Any] = field(default_factory=dict)
+    learner: str = "paper"  # the named learner (trainers.config.LEARNERS) of every run not started from an agent
     crossplay: dict[str, Any] | None = None
     testdrive: dict[str, Any] | None = None
     description: str = ""
@@ -155,14 +157,16 @@ def _whole(value: Any, what: str, low: int, high: int) -> int:
     return value
 
 
-def _sac(table: Any, where: str) -> dict[str, Any]:
-    """The [sac] table, checked as a ``SACConfig`` now rather than in a training run an hour in."""
-    from trainers.config import SACConfig
+def _sac(table: Any, learner: Any, where: str) -> dict[str, Any]:
+    """The learner and the [sac] table, checked as a ``SACConfig`` now rather than in a training run an hour in."""
+    from trainers.config import LEARNERS, named_config
 
+    if not isinstance(learner, str) or learner not in LEARNERS:
+        raise StudyConfigError(f"{where}: learner must be one of {sorted(LEARNERS)}, got {learner!r}")
     if not isinstance(table, dict):
         raise StudyConfigError(f"{where} must be a table of SAC hyperparameters")
     try:
-        SACConfig.from_dict(table)
+        named_config(learner, table)
     except (TypeError, ValueError) as error:
         raise StudyConfigError(f"{where}: {error}") from None
     return dict(table)
@@ -186,7 +190,8 @@ def parse_study_config(
         raise StudyConfigError(f"{source}: compile must be true or false, got {data['compile']!r}")
     if not isinstance(data.get("population", False), bool):
         raise StudyConfigError(f"{source}: population must be true or false, got {data['population']!r}")
-    sac = _sac(data.get("sac", {}), f"{source} [sac]")
+    learner = data.get("learner", "paper")
+    sac = _sac(data.get("sac", {}), learner, f"{source} [sac]")
     kind = data.get("personas", "scripted")
     if kind not in PERSONA_KINDS:
         raise StudyConfigError(f"{source}: personas must be one of {PERSONA_KINDS}, got {kind!r}")
@@ -248,6 +253,6 @@ def parse_study_config(
     return StudyConfig(
         name=str(data.get("name", Path(source).stem)), runs=tuple(runs), participants=participants, seed=seed,
         seat=seat, jobs=jobs, compile=data.get("compile", True), population=data.get("population", False),
-        preset=preset, sac=sac, crossplay=crossplay,
+        preset=preset, sac=sac, learner=learner, crossplay=crossplay,
         testdrive=testdrive, description=str(data.get("description", "")), source=source, text=text,
     )  # fmt: skip
