@@ -256,7 +256,8 @@ def test_the_paper_learner_is_the_defaults_and_the_robust_one_is_sac_v2():
 
     assert named_config("paper") == SACConfig()
     robust = named_config("robust", {"reward_scale": 0.1}, {"compile": True})
-    assert robust.learner == "robust" and robust.version == "v2" and robust.reward_scale == 0.1 and robust.compile
+    assert robust.learner == "robust" and (robust.version, robust.hidden) == ("v2", 64)
+    assert robust.reward_scale == 0.1 and robust.compile
     assert named_config("paper", {"version": "v2"}).version == "v2", "a protocol's [sac] goes over the learner"
 
 

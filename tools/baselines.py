@@ -71,9 +71,12 @@ def seed_folder(root: Path, learner: str, baseline: str, seed: int) -> Path:
     return root / learner / baseline / f"s{seed}"
 
 
-def train_jobs(root: Path, learners: Sequence[str], seeds: Sequence[int]) -> list[tuple[list[str], Path]]:
+def train_jobs(
+    root: Path, learners: Sequence[str], seeds: Sequence[int], baselines: Sequence[str]
+) -> list[tuple[list[str], Path]]:
     jobs = []
-    for learner, (baseline, options) in itertools.product(learners, TRAINED.items()):
+    for learner, baseline in itertools.product(learners, baselines):
+        options = TRAINED[baseline]
         folder = root / learner / baseline
         if all((seed_folder(root, learner, baseline, s) / "run.json").exists() for s in seeds):
             continue
@@ -116,17 +119,20 @@ def evaluation_folder(root: Path, key: tuple[str, str, int]) -> Path:
     )
 
 
-def evaluate_jobs(root: Path, specs: dict[tuple[str, str, int], str]) -> list[tuple[list[str], Path]]:
+def evaluate_jobs(
+    root: Path, specs: dict[tuple[str, str, int], str], trials: int | None
+) -> list[tuple[list[str], Path]]:
+    per_partner = ["--trials", str(trials)] if trials else []
     jobs = []
     reference = root / "evaluations" / "expert"
     if not (reference / "evaluation.json").exists():
         jobs.append((coplay("evaluate", "scripted:expert", "--seat", "tilt_x", "--out", str(reference),
-                            "--no-progress"), reference.with_suffix(".log")))  # fmt: skip
+                            "--no-progress", *per_partner), reference.with_suffix(".log")))  # fmt: skip
     for key, spec in specs.items():
         folder = evaluation_folder(root, key)
         if not (folder / "evaluation.json").exists():
-            jobs.append((coplay("evaluate", spec, "--seat", "tilt_x", "--out", str(folder), "--no-progress"),
-                         folder.with_suffix(".log")))  # fmt: skip
+            jobs.append((coplay("evaluate", spec, "--seat", "tilt_x", "--out", str(folder), "--no-progress",
+                                *per_partner), folder.with_suffix(".log")))  # fmt: skip
     return jobs
 
 
@@ -191,11 +197,11 @@ def improvement(x: Sequence[dict[str, Any]], y: Sequence[dict[str, Any]]) -> tup
     return stats.probability_of_improvement([xs[n] for n in names], [ys[n] for n in names])
 
 
-def table(root: Path, learners: Sequence[str], seeds: Sequence[int]) -> dict[str, Any]:
+def table(root: Path, learners: Sequence[str], seeds: Sequence[int], baselines: Sequence[str]) -> dict[str, Any]:
     methods: dict[str, list[dict[str, Any]]] = {"scripted:expert": [json.loads(
         (root / "evaluations" / "expert" / "evaluation.json").read_text())]}  # fmt: skip
     rows = []
-    for learner, baseline in itertools.product(learners, TRAINED):
+    for learner, baseline in itertools.product(learners, baselines):
         row = {"learner": learner, "baseline": baseline, **training_row(root, learner, baseline, seeds)}
         if baseline in EVALUATED:
             records = [evaluation(root, (learner, baseline, s)) for s in seeds]
@@ -242,13 +248,15 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def curves(root: Path, learners: Sequence[str], seeds: Sequence[int], path: Path) -> None:
+def curves(root: Path, learners: Sequence[str], seeds: Sequence[int], baselines: Sequence[str], path: Path) -> None:
     from coplay.plotting import pyplot, save
     from trainers.curves import curve_points
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(TRAINED), figsize=(4.2 * len(TRAINED), 3.8), dpi=100, sharey=True)
-    for axis, baseline in zip(axes, TRAINED, strict=True):
+    fig, axes = plt.subplots(1, len(baselines), figsize=(4.2 * len(baselines), 3.8), dpi=100, sharey=True,
+                             squeeze=False)  # fmt: skip
+    axes = axes[0]
+    for axis, baseline in zip(axes, baselines, strict=True):
         for learner in learners:
             runs = [pd.read_csv(seed_folder(root, learner, baseline, s) / "trials.csv") for s in seeds]
             points = [curve_points(r.to_dict("records")) for r in runs]
@@ -275,19 +283,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--learners", nargs="+", default=list(LEARNERS), choices=list(LEARNERS))
     parser.add_argument("--jobs", type=int, default=2, help="commands at once (default %(default)s)")
     parser.add_argument("--only", choices=("train", "bc", "evaluate", "table"))
+    parser.add_argument("--trials", type=int, help="evaluation trials per partner (default: the suite's, 30)")
+    parser.add_argument(
+        "--baselines",
+        nargs="+",
+        choices=list(TRAINED),
+        default=list(TRAINED),
+        help="the trained baselines to run and table (default: all)",
+    )
     args = parser.parse_args(argv)
     seeds = list(range(args.seed, args.seed + args.count))
     if args.only in (None, "train"):
-        pool(train_jobs(args.out, args.learners, seeds), args.jobs)
+        pool(train_jobs(args.out, args.learners, seeds, args.baselines), args.jobs)
     if args.only in (None, "bc"):
         pool(bc_jobs(args.out, seeds), args.jobs)
     if args.only in (None, "evaluate"):
-        pool(evaluate_jobs(args.out, agents(args.out, args.learners, seeds)), args.jobs)
+        specs = agents(args.out, args.learners, seeds)
+        specs = {key: spec for key, spec in specs.items() if key[1] in (*args.baselines, "bc")}
+        pool(evaluate_jobs(args.out, specs, args.trials), args.jobs)
     if args.only in (None, "table"):
-        result = table(args.out, args.learners, seeds)
+        result = table(args.out, args.learners, seeds, args.baselines)
         (args.out / "baselines.json").write_text(json.dumps(result, indent=1))
         (args.out / "baselines.md").write_text(markdown(result))
-        curves(args.out, args.learners, seeds, args.out / "curves.png")
+        curves(args.out, args.learners, seeds, args.baselines, args.out / "curves.png")
         print(markdown(result))
     return 0
 

@@ -12,11 +12,12 @@ from coplay.errors import ConfigError
 VERSIONS = ("v1", "v2")
 
 # The named learners: each the SACConfig fields it sets over the defaults (docs/training.md#the-learners).
-# "paper" is the paper's SAC v1, exactly as the reproduction has always run it. "robust" is the one chosen by
-# the ten-seed sweep in docs/training.md: SAC v2 (target Q networks, no V) with layer-normalised critics.
+# "paper" is the paper's SAC v1, exactly as the reproduction has always run it. "robust" is the candidate that
+# passed every tuning run in docs/training.md#the-learners: SAC v2 (Polyak target Q networks, no V, so no
+# V-Q-alpha swing) with 64 units a layer in every network.
 LEARNERS: dict[str, Mapping[str, Any]] = {
     "paper": {},
-    "robust": {"version": "v2"},
+    "robust": {"version": "v2", "hidden": 64},
 }
 
 

@@ -57,8 +57,8 @@ def add_parser(commands: Any) -> None:
     train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
     train.add_argument(
         "--learner", choices=LEARNER_CHOICES,
-        help="the named learner: paper (the paper's SAC v1, the reproduction's) or robust (SAC v2 with "
-        "layer-normalised critics, docs/training.md); default: the protocol's, else paper",
+        help="the named learner: paper (the paper's SAC v1, the reproduction's) or robust (SAC v2, 2 x 64 "
+        "networks: docs/training.md#the-learners); default: the protocol's, else paper",
     )  # fmt: skip
     train.add_argument("--sac-version", choices=SAC_VERSIONS, help="SAC with a value network (v1, default) or not")
     train.add_argument("--reward-scale", type=number(positive=True, high=1e6),
