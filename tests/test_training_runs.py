@@ -149,6 +149,8 @@ def test_coplay_train_learner_picks_the_named_learner_and_says_so(tmp_path, caps
     assert main([*argv, "--learner", "robust", "--out", str(tmp_path / "r")]) == 0
     about = json.loads((tmp_path / "r" / "run.json").read_text())
     assert about["sac"]["tilt_x"]["learner"] == "robust" and about["sac"]["tilt_x"]["version"] == "v2"
+    robust = str(tmp_path / "r" / "agent-tilt_x.pt")
+    assert main(["play", "--tilt-x", f"learned:{robust}", "--trials", "1", "--no-render"]) == 0, "a 2 x 64 agent plays"
     assert main([*argv, "--out", str(tmp_path / "p")]) == 0
     assert json.loads((tmp_path / "p" / "run.json").read_text())["sac"]["tilt_x"]["learner"] == "paper"
     capsys.readouterr()
