@@ -177,6 +177,16 @@ def by_partner(records: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
     return {name: np.asarray(scores) for name, scores in pooled.items()}
 
 
+def pooled_iqm_ci(strata: Sequence[np.ndarray], resamples: int = stats.RESAMPLES) -> tuple[float, float]:
+    """rliable's interval of the aggregate IQM: resample the trials within each stratum (here a seed and a
+    partner), pool the resampled strata, take the IQM; the percentile interval over resamples."""
+    generator = np.random.default_rng(stats.DEFAULT_SEED)
+    picks = [s[generator.integers(0, s.size, size=(resamples, s.size))] for s in strata]
+    pooled = np.concatenate(picks, axis=1)
+    low, high = np.percentile(stats.iqm(pooled, axis=1), [2.5, 97.5])
+    return float(low), float(high)
+
+
 def evaluation_row(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     success = np.array([r["overall"]["success"] for r in records])
     strata = [np.asarray(p["scores"], dtype=float) for r in records for p in r["partners"]]
@@ -187,7 +197,7 @@ def evaluation_row(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "success_iqr": float(q3 - q1),
         "mean_score": float(np.mean([r["overall"]["mean_score"] for r in records])),
         "iqm": float(stats.iqm(np.concatenate(strata))),
-        "iqm_ci95": list(stats.stratified_bootstrap_ci(strata, stats.iqm)),
+        "iqm_ci95": list(pooled_iqm_ci(strata)),
     }
 
 
@@ -261,13 +271,19 @@ def curves(root: Path, learners: Sequence[str], seeds: Sequence[int], baselines:
             runs = [pd.read_csv(seed_folder(root, learner, baseline, s) / "trials.csv") for s in seeds]
             points = [curve_points(r.to_dict("records")) for r in runs]
             length = min(len(p) for p in points)
+            if length == 1:  # one test (the pre-training): every seed's result, not a curve
+                finals = [p[0]["success_rate"] for p in points]
+                x = learners.index(learner) + np.linspace(-0.15, 0.15, len(finals))
+                axis.scatter(x, finals, label=f"{learner}: each seed's test")
+                axis.set_xticks(range(len(learners)), learners)
+                continue
             frames = np.mean([[p[i]["frames"] for i in range(length)] for p in points], axis=0)
             success = np.array([[p[i]["success_rate"] for i in range(length)] for p in points])
             low, mid, high = np.percentile(success, [25, 50, 75], axis=0)
             axis.plot(frames, mid, marker="o", label=f"{learner}: median over {len(seeds)} seeds")
             axis.fill_between(frames, low, high, alpha=0.2, label=f"{learner}: interquartile band")
         axis.set_title(LABELS[baseline], fontsize=9)
-        axis.set_xlabel("frames of training play")
+        axis.set_xlabel("learner" if baseline == "pretrain" else "frames of training play")
         axis.set_ylim(-0.02, 1.02)
         axis.grid(alpha=0.3)
     axes[0].set_ylabel("test success with the training partner")
