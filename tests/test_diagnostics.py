@@ -167,3 +167,9 @@ def test_a_buffer_without_a_frame_at_the_goal_is_said_to_have_nothing_to_learn_f
     assert watch.on_probe({"buffer_size": 1200.0, "buffer_goal_share": 0.001}, updates=2) == []
     said = watch.on_probe({"buffer_size": 1200.0, "buffer_goal_share": 0.0}, updates=3)
     assert len(said) == 1 and "none of the 1200 frames stored reached the goal" in said[0]
+
+
+def test_without_discount_a_trial_that_never_ends_is_unbounded_by_its_step_rewards_sign():
+    assert ReturnBounds.of(step_reward=-1.0, goal_reward=10.0, reward_scale=0.1, gamma=1.0).low == float("-inf")
+    assert ReturnBounds.of(step_reward=1.0, goal_reward=10.0, reward_scale=1.0, gamma=1.0).high == float("inf")
+    assert ReturnBounds.of(step_reward=0.0, goal_reward=10.0, reward_scale=1.0, gamma=1.0).low == 0.0

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -58,7 +59,9 @@ class ReturnBounds:
     @classmethod
     def of(cls, *, step_reward: float, goal_reward: float, reward_scale: float, gamma: float) -> ReturnBounds:
         goal = goal_reward * reward_scale
-        forever = step_reward * reward_scale / (1.0 - gamma) if gamma < 1.0 else float("-inf") * step_reward
+        step = step_reward * reward_scale
+        # gamma 1: a trial that never ends sums its step rewards without bound (of their sign), or to 0.
+        forever = step / (1.0 - gamma) if gamma < 1.0 else math.copysign(math.inf, step) if step else 0.0
         return cls(min(goal, forever), max(goal, forever))
 
     def soft(self, *, alpha: float, entropy: float, gamma: float) -> ReturnBounds:
@@ -231,7 +234,7 @@ class CollapseWatch:
             self._alphas.append(float(numbers["alpha"]))
             late = self._alphas[self.settle :]
             if len(late) >= 5:
-                spread = float(torch.tensor(late, dtype=torch.float64).std() / torch.tensor(late).mean())
+                spread = statistics.stdev(late) / statistics.fmean(late)
                 if spread > self.swing:
                     said.append(
                         self._say(
