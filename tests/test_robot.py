@@ -27,7 +27,13 @@ from coplay.hardware.robot import (
     URRobot,
 )
 from coplay.hardware.timing import LabTiming
-from tests.standins.ur_controller import E_SERIES, IntegratingPlant, URControllerStandIn, _listen_somewhere
+from tests.standins.ur_controller import (
+    E_SERIES,
+    IntegratingPlant,
+    URControllerStandIn,
+    _Controller,
+    _listen_somewhere,
+)
 
 LOG_RESOLUTION = 1e-4  # s: the stand-in controller rounds its log times to 4 decimals
 
@@ -95,6 +101,31 @@ def test_stop_reason():
 def test_robot_needs_a_mount():
     with pytest.raises(TypeError, match="TrayMount"):
         URRobot("127.0.0.1")
+
+
+# ---- the stand-in's own clock
+
+
+@pytest.mark.timeout(10)
+def test_standin_reports_the_time_its_plant_was_stepped_to():
+    """The reported timestamp and the integrated motion share one clock reading, even when a tick waits for the lock.
+
+    (It used to read the clock twice, once before and once under the lock, and a tick held up between the two made
+    rates from reported poses and timestamps a few percent slow: a flaky test_tray_turns_at_the_commanded_rates.)
+    """
+    steps = []
+    ctl = _Controller(lambda dt, speed: steps.append(dt) or np.zeros(6), E_SERIES)
+    start = ctl.t0 + 1.0
+    ctl.tick(start)
+    holder = threading.Thread(target=lambda: (ctl.lock.acquire(), time.sleep(0.05), ctl.lock.release()))
+    with ctl.lock:
+        holder.start()  # it now waits for the lock and then holds it for 50 ms
+    time.sleep(0.01)
+    for k in range(1, 6):
+        ctl.tick(start + 0.002 * k)  # the first of these waits for the holder
+    holder.join()
+    assert ctl.time == pytest.approx(1.0 + 0.010, abs=1e-9)
+    assert math.fsum(steps[1:]) == pytest.approx(ctl.time, abs=1e-9)  # steps[0] is the initial pose (dt 0)
 
 
 # ---- the real ur_rtde clients against the stand-in

@@ -297,9 +297,15 @@ class _Controller:
             raise ValueError(f"unknown request {request!r}")
 
     # ---- the controller's clock
-    def tick(self, dt: float) -> None:
+    def tick(self, now: float) -> None:
+        """Advance the plant to ``now`` (time.monotonic()).
+
+        The step and the reported timestamp come from this one clock reading: reading the clock again under the
+        lock (which a packing stream thread may hold for a GIL switch, ~5 ms) made the timestamp run ahead of the
+        integrated motion, so rates computed from reported poses and timestamps came out a few percent slow.
+        """
         with self.lock:
-            now = time.monotonic()
+            dt = max(0.0, now - self.t0 - self.time)
             if self.watchdog_s is not None and self.program_running and now - self.last_input > self.watchdog_s:
                 self._log("watchdog", silent_s=round(now - self.last_input, 4))
                 self._stop_program("watchdog")
@@ -483,11 +489,8 @@ def _accept(server: socket.socket, handler, ctl: _Controller, clients: list) -> 
 
 
 def _plant_loop(ctl: _Controller, stop: threading.Event) -> None:
-    last = time.monotonic()
     while not stop.wait(TICK_S):
-        now = time.monotonic()
-        ctl.tick(now - last)
-        last = now
+        ctl.tick(time.monotonic())
 
 
 def _listen(host: str) -> list[socket.socket]:
