@@ -9,6 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from coplay.analysis.curves import colearning_curve, read_trials
+from coplay.analysis.findings import FINDINGS, study_findings
 from coplay.analysis.study_config import (
     StudyConfigError,
     config_path,
@@ -63,6 +65,13 @@ def test_small_study_runs_every_part_continues_and_reports_every_figure(tmp_path
     for figure, alt in FIGURES.items():
         assert any(alt in a for a in alts), f"{figure} is missing from the report"
     assert "The study" in page and "small.toml" in page
+    assert "The paper&#x27;s findings in this study" in page or "The paper's findings in this study" in page
+    found = {f.key: f for f in study_findings(out)}
+    assert len(found) == len(FINDINGS)
+    blocks = colearning_curve({p: read_trials(out / "co-learning" / p / "trials.csv") for p in ("P1", "P2")})
+    assert found["colearning_rises"].measured == ", ".join(f"{100 * v:.0f}%" for v in blocks["mean_success"])
+    expert = trials[(trials["agent"] == "expert")].groupby("partner")["score"].mean().mean()
+    assert f"expert {expert:.1f}" in found["expert_agent_best"].measured
 
     capsys.readouterr()
     assert main(["study", "--config", "small", "--out", str(out), "--no-progress"]) == 0, "run again: it continues"

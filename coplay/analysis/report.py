@@ -96,6 +96,19 @@ def _study_section(study: dict[str, Any]) -> list[str]:
     ]
 
 
+def _findings_section(root: Path) -> list[str]:
+    """The paper's findings, each judged on this study's files (coplay.analysis.findings)."""
+    from coplay.analysis.findings import study_findings
+
+    marks = {True: "holds", False: "does not hold", None: "nothing to judge"}
+    rows = [{"the paper says": f.claim, "here": marks[f.holds], "measured": f.measured} for f in study_findings(root)]
+    return [
+        "<h2>The paper's findings in this study</h2>",
+        _table(pd.DataFrame(rows)),
+        _caption("one study seed: a finding is reproduced only where it holds over seeds (docs/study.md)"),
+    ]
+
+
 def _runs(root: Path) -> list[tuple[Path, dict[str, Any]]]:
     found = {p.parent for p in root.rglob("run.json")} | {p.parent for p in root.rglob("run.pt")}
     folders = sorted(found, key=_natural)
@@ -322,6 +335,7 @@ def build_report(root: str | Path) -> str:
     body = [f"<h1>coplay report: {html.escape(root.name)}</h1>", _caption(f"{root.resolve()}; {versions}")]
     if (root / "study.json").exists():
         body += _study_section(_json(root / "study.json", "study file", STUDY_KEYS))
+        body += _findings_section(root)
     pilots = [(folder, about) for folder, about in runs if about["protocol"] == "pilot"]
     with tempfile.TemporaryDirectory() as scratch:
         # The paper's figures first (SPEC item 7), in the order of its experiments; every other run last.
