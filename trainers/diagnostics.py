@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from trainers.population import _gaussian, _mlp, _sample, _twin_q
+from trainers.stacked import stacked_gaussian, stacked_mlp, tanh_normal_sample, twin_q
 
 if TYPE_CHECKING:
     from trainers.learner import SACLearner
@@ -91,7 +91,7 @@ def bounds_for(learner: SACLearner, *, step_reward: float, goal_reward: float) -
 
 
 def _weights(state: dict[str, torch.Tensor], prefix: str) -> list[torch.Tensor]:
-    # SACLoss's state lists each network's layers in order, weight then bias: what population._mlp takes.
+    # SACLoss's state lists each network's layers in order, weight then bias: what trainers.stacked.stacked_mlp takes.
     return [value.detach().clone() for key, value in state.items() if key.startswith(prefix)]
 
 
@@ -130,25 +130,25 @@ def probe(learner: SACLearner, bounds: ReturnBounds) -> dict[str, float]:
     actor_p = [t.requires_grad_(True) for t in actor]
     q_p = [t.requires_grad_(True) for t in q]
 
-    loc, scale = _gaussian(obs, actor_p, (cfg.log_std_min, cfg.log_std_max))
+    loc, scale = stacked_gaussian(obs, actor_p, (cfg.log_std_min, cfg.log_std_max))
     with torch.no_grad():
         mean_action = torch.tanh(loc)
-        q_mean_action = _twin_q(obs, mean_action, [t.detach() for t in q]).min(1)[0].reshape(-1)
+        q_mean_action = twin_q(obs, mean_action, [t.detach() for t in q]).min(1)[0].reshape(-1)
         if v1:
-            value = _mlp(obs, [t.unsqueeze(0) for t in _weights(state, "value_network_params.")]).reshape(-1)
-            next_value = _mlp(nxt, [t.unsqueeze(0) for t in _weights(state, "target_value_network_params.")])
+            value = stacked_mlp(obs, [t.unsqueeze(0) for t in _weights(state, "value_network_params.")]).reshape(-1)
+            next_value = stacked_mlp(nxt, [t.unsqueeze(0) for t in _weights(state, "target_value_network_params.")])
             next_value = next_value.reshape(-1)
         else:
             value = q_mean_action
             target_q = [t.unsqueeze(0) for t in _weights(state, "target_qvalue_network_params.")]
-            next_loc, _ = _gaussian(nxt, [t.detach() for t in actor], (cfg.log_std_min, cfg.log_std_max))
-            next_value = _twin_q(nxt, torch.tanh(next_loc), target_q).min(1)[0].reshape(-1)
+            next_loc, _ = stacked_gaussian(nxt, [t.detach() for t in actor], (cfg.log_std_min, cfg.log_std_max))
+            next_value = twin_q(nxt, torch.tanh(next_loc), target_q).min(1)[0].reshape(-1)
         target = rows["reward"] + cfg.gamma * not_terminated * next_value
-    q_data = _twin_q(obs, act, q_p)  # [1, 2, n]
+    q_data = twin_q(obs, act, q_p)  # [1, 2, n]
     td = q_data - target.reshape(1, 1, -1)
     grad_q = torch.autograd.grad((td**2).mean(), q_p)
-    action, log_prob = _sample(loc, scale, noise)
-    loss_actor = (alpha * log_prob - _twin_q(obs, action, [t.detach() for t in q]).min(1)[0]).mean()
+    action, log_prob = tanh_normal_sample(loc, scale, noise)
+    loss_actor = (alpha * log_prob - twin_q(obs, action, [t.detach() for t in q]).min(1)[0]).mean()
     grad_actor = torch.autograd.grad(loss_actor, actor_p)
 
     with torch.no_grad():

@@ -40,13 +40,13 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torch.nn import functional as F
 
 from coplay.errors import ConfigError
 from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.fast_update import LOSS_KEYS
 from trainers.learner import UNBOUNDED, SACLearner, fresh_seed, squash
+from trainers.stacked import split_q, stacked_gaussian, stacked_mlp, tanh_normal_sample, twin_q
 
 # Prefixes of SACLoss's state keys, by role.
 ACTOR, QVALUE, VALUE = "actor_network_params.", "qvalue_network_params.", "value_network_params."
@@ -59,8 +59,6 @@ FIRST_ROWS = 4096
 # The update's columns of the packed storage: observation, action, next observation, reward, terminated.
 _WIDTHS = (8, 1, 8, 1, 1)
 _COLUMNS = sum(_WIDTHS)
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
-_LOG_2 = math.log(2.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -380,7 +378,7 @@ class PopulationLearner:
         weights = self.params[lo:hi]
         shape = observation.shape
         flat = observation.reshape(self.k, -1, shape[-1])
-        loc, scale = _gaussian(flat, weights, self.layout.log_std)
+        loc, scale = stacked_gaussian(flat, weights, self.layout.log_std)
         if deterministic:
             return torch.tanh(loc).reshape(*shape[:-1], -1)
         noise = torch.stack([torch.randn(loc.shape[1:], generator=g) for g in self.generators])
@@ -469,62 +467,6 @@ def _flatten(rows: dict[str, Any], prefix: tuple[str, ...] = ()) -> dict[tuple[s
 
 
 # -- the batched update ---------------------------------------------------------------------------
-def _mlp(x: torch.Tensor, tensors: Sequence[torch.Tensor]) -> torch.Tensor:
-    """Tanh MLP on stacked weights: x [G, rows, in], (weight [G, out, in], bias [G, out]) per layer.
-
-    A hidden layer of a critic with ``SACConfig.critic_norm`` has its LayerNorm's scale and shift [G, out] after
-    its bias (TorchRL's MLP order): two 2-D tensors more before the next 3-D weight.
-    """
-    layers: list[list[torch.Tensor]] = []
-    for tensor in tensors:
-        if tensor.dim() == 3:
-            layers.append([tensor])
-        else:
-            layers[-1].append(tensor)
-    for i, layer in enumerate(layers):
-        weight, bias, *norm = layer
-        x = torch.baddbmm(bias.unsqueeze(-2), x, weight.transpose(-1, -2))
-        if norm:
-            scale, shift = norm
-            x = torch.addcmul(shift.unsqueeze(-2), F.layer_norm(x, x.shape[-1:]), scale.unsqueeze(-2))
-        if i < len(layers) - 1:
-            x = torch.tanh(x)
-    return x
-
-
-def _gaussian(
-    obs: torch.Tensor, actor: Sequence[torch.Tensor], log_std: tuple[float, float]
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``partners.actor.GaussianHead`` on stacked weights: loc and scale [K, rows, 1]."""
-    loc, raw = _mlp(obs, actor).chunk(2, dim=-1)
-    return loc, raw.clamp(*log_std).exp()
-
-
-def _sample(loc: torch.Tensor, scale: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """TanhNormal's ``rsample_and_log_prob`` with the given standard-normal noise: action, log-prob [K, rows]."""
-    preimage = loc + noise * scale
-    action = squash(preimage)
-    base = -((preimage - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
-    jacobian = 2.0 * (_LOG_2 - preimage - F.softplus(-2.0 * preimage))
-    return action, base.sum(-1) - jacobian.sum(-1)
-
-
-def _twin_q(obs: torch.Tensor, action: torch.Tensor, q: Sequence[torch.Tensor]) -> torch.Tensor:
-    """Both Q networks on the same rows: [K, 2, rows]."""
-    k, rows = obs.shape[0], obs.shape[1]
-    x = torch.cat([obs, action], dim=-1).unsqueeze(1).expand(k, 2, rows, -1).reshape(2 * k, rows, -1)
-    flat = [t.reshape(2 * k, *t.shape[2:]) for t in q]
-    return _mlp(x, flat).reshape(k, 2, rows)
-
-
-def _split_q(obs: torch.Tensor, action: torch.Tensor, q: Sequence[torch.Tensor]) -> torch.Tensor:
-    """SACLoss v1's Q loss input: Q network i on the i-th half of the rows: [K, 2, rows / 2]."""
-    k, rows = obs.shape[0], obs.shape[1]
-    x = torch.cat([obs, action], dim=-1).reshape(2 * k, rows // 2, -1)
-    flat = [t.reshape(2 * k, *t.shape[2:]) for t in q]
-    return _mlp(x, flat).reshape(k, 2, rows // 2)
-
-
 def population_update(
     params: list[torch.Tensor],
     exp_avgs: list[torch.Tensor],
@@ -570,32 +512,33 @@ def population_update(
         value = params[slice(*layout.value)]
         target_value = [target_of[i] for i in range(*layout.value)]
         with torch.no_grad():
-            q_target = (reward + layout.gamma * not_terminated * _mlp(nxt, target_value)).squeeze(-1)  # [K, batch]
+            next_value = stacked_mlp(nxt, target_value)
+            q_target = (reward + layout.gamma * not_terminated * next_value).squeeze(-1)  # [K, batch]
         if repeat == 2:
             # TorchRL's Q network i on the i-th half of the doubled batch: both on the whole batch.
-            loss_q = ((_twin_q(obs, act, q) - q_target.unsqueeze(1)) ** 2).reshape(k, 2 * batch).mean(-1)
+            loss_q = ((twin_q(obs, act, q) - q_target.unsqueeze(1)) ** 2).reshape(k, 2 * batch).mean(-1)
         else:
             halves = q_target.reshape(k, 2, batch // 2)
-            loss_q = ((_split_q(obs, act, q) - halves) ** 2).reshape(k, batch).mean(-1)
+            loss_q = ((split_q(obs, act, q) - halves) ** 2).reshape(k, batch).mean(-1)
         # V's target from the current Q and actor (both frozen) and the value loss's noise.
-        pred_v = doubled(_mlp(obs, value).squeeze(-1))
+        pred_v = doubled(stacked_mlp(obs, value).squeeze(-1))
         with torch.no_grad():
-            loc, scale = _gaussian(obs, [t.detach() for t in actor], layout.log_std)
-            a1, lp1 = _sample(doubled(loc), doubled(scale), eps1)
-            v_target = _twin_q(obs_n, a1, q_frozen).min(1)[0] - alpha * lp1
+            loc, scale = stacked_gaussian(obs, [t.detach() for t in actor], layout.log_std)
+            a1, lp1 = tanh_normal_sample(doubled(loc), doubled(scale), eps1)
+            v_target = twin_q(obs_n, a1, q_frozen).min(1)[0] - alpha * lp1
         loss_v = ((pred_v - v_target) ** 2).mean(-1)
     else:
         target_q = [target_of[i] for i in range(*layout.qvalue)]
         with torch.no_grad():
-            a1, lp1 = _sample(*_gaussian(nxt, [t.detach() for t in actor], layout.log_std), eps1)
-            next_value = (_twin_q(nxt, a1, target_q) - (alpha * lp1).unsqueeze(1)).min(1)[0].unsqueeze(-1)
+            a1, lp1 = tanh_normal_sample(*stacked_gaussian(nxt, [t.detach() for t in actor], layout.log_std), eps1)
+            next_value = (twin_q(nxt, a1, target_q) - (alpha * lp1).unsqueeze(1)).min(1)[0].unsqueeze(-1)
             q_target = (reward + layout.gamma * not_terminated * next_value).squeeze(-1)
-        pred = _twin_q(obs, act, q)
+        pred = twin_q(obs, act, q)
         loss_q = ((pred - q_target.unsqueeze(1)) ** 2).sum(1).mean(-1)
         loss_v = zero
-    loc, scale = _gaussian(obs, actor, layout.log_std)
-    a2, lp2 = _sample(doubled(loc), doubled(scale), eps2)
-    loss_actor = (alpha * lp2 - _twin_q(obs_n, a2, q_frozen).min(1)[0]).mean(-1)
+    loc, scale = stacked_gaussian(obs, actor, layout.log_std)
+    a2, lp2 = tanh_normal_sample(doubled(loc), doubled(scale), eps2)
+    loss_actor = (alpha * lp2 - twin_q(obs_n, a2, q_frozen).min(1)[0]).mean(-1)
     log_prob = lp2.detach()
     loss_alpha = (-log_alpha.unsqueeze(1) * (log_prob + layout.target_entropy)).mean(-1)
     total = loss_actor + loss_q + loss_alpha
