@@ -123,8 +123,9 @@ def pilot_group_half_worse(study: Study) -> Finding:
     if table.empty or table["with"].nunique() < 2:
         return Finding("pilot_group_half_worse", claim, "no pilot group with both tests", None)
     scores = table.pivot_table(index="participant", columns="with", values="mean_score")
+    scores = scores.reindex(list(dict.fromkeys(table["participant"])))  # the study's order: S1, S2, ..., S10
     other = next(c for c in scores.columns if c != "learner")
-    worse = sorted(scores.index[scores["learner"] < scores[other]], key=lambda p: list(scores.index).index(p))
+    worse = list(scores.index[scores["learner"] < scores[other]])
     measured = f"{len(worse)} of {len(scores)} worse with their agent ({', '.join(worse) or 'none'})"
     return Finding("pilot_group_half_worse", claim, measured, HALF[0] <= len(worse) <= HALF[1])
 
