@@ -78,6 +78,10 @@ def test_each_rule_fails_when_its_figures_do_not_hold():
     base = study()
     flat = {p: training([0.5] * 6) for p in ("P1", "P2")}
     assert judged(study(histories={**base.histories, **flat}))["colearning_rises"] is False
+    just = {p: training([0.8, 0.9, 1.0, 1.0, 1.0, 1.0]) for p in ("P1", "P2")}  # 1.0 - 0.8 < 0.2 in floats
+    assert judged(study(histories={**base.histories, **just}))["colearning_rises"] is True, "20 points is a rise"
+    short = {p: training([0.8, 0.9, 0.9, 0.9, 0.9, 0.9]) for p in ("P1", "P2")}
+    assert judged(study(histories={**base.histories, **short}))["colearning_rises"] is False
     wobbly = {p: training([0.2, 0.5, 0.9, 0.3, 0.9, 0.4]) for p in ("P1", "P2")}
     assert judged(study(histories={**base.histories, **wobbly}))["colearning_plateaus"] is False
     assert (

@@ -31,6 +31,15 @@ RISE = 0.2  # co-learning success, last block minus first
 PLATEAU = 0.15  # the last three blocks' spread
 WEAK = 0.5  # own agent, last: success at or below this
 HALF = (3, 7)  # of the pilot group's ten, "about half"
+_ROUNDING = 1e-9  # rates are means of counts: 1.0 - 0.8 is 0.19999999999999996, which is a 20-point rise
+
+
+def _at_least(rate: float, threshold: float) -> bool:
+    return bool(rate >= threshold - _ROUNDING)
+
+
+def _at_most(rate: float, threshold: float) -> bool:
+    return bool(rate <= threshold + _ROUNDING)
 
 
 @dataclass(frozen=True)
@@ -105,7 +114,7 @@ def pilot_learns(study: Study) -> Finding:
     success = _last_test_success(next(iter(pilots.values())))
     if success is None:
         return Finding("pilot_learns", claim, "the pilot has no test", None)
-    return Finding("pilot_learns", claim, f"last test {100 * success:.0f}%", success >= PASS)
+    return Finding("pilot_learns", claim, f"last test {100 * success:.0f}%", _at_least(success, PASS))
 
 
 def pretrained_plays(study: Study) -> Finding:
@@ -114,7 +123,7 @@ def pretrained_plays(study: Study) -> Finding:
     success = _last_test_success(next(iter(runs.values()))) if runs else None
     if success is None:
         return Finding("pretrained_plays", claim, "no pre-training test", None)
-    return Finding("pretrained_plays", claim, f"test {100 * success:.0f}%", success >= PASS)
+    return Finding("pretrained_plays", claim, f"test {100 * success:.0f}%", _at_least(success, PASS))
 
 
 def pilot_group_half_worse(study: Study) -> Finding:
@@ -141,7 +150,7 @@ def colearning_rises(study: Study) -> Finding:
     if curve is None or len(curve) < 2:
         return Finding("colearning_rises", claim, "fewer than two co-learning runs or blocks", None)
     success = curve["mean_success"].tolist()
-    return Finding("colearning_rises", claim, _percent(success), success[-1] - success[0] >= RISE)
+    return Finding("colearning_rises", claim, _percent(success), _at_least(success[-1] - success[0], RISE))
 
 
 def colearning_plateaus(study: Study) -> Finding:
@@ -150,7 +159,8 @@ def colearning_plateaus(study: Study) -> Finding:
     if curve is None or len(curve) < 3:
         return Finding("colearning_plateaus", claim, "fewer than three co-learning blocks", None)
     last = curve["mean_success"].tolist()[-3:]
-    return Finding("colearning_plateaus", claim, f"last three blocks {_percent(last)}", bool(np.ptp(last) <= PLATEAU))
+    spread = float(np.ptp(last))
+    return Finding("colearning_plateaus", claim, f"last three blocks {_percent(last)}", _at_most(spread, PLATEAU))
 
 
 def _own_last(study: Study) -> pd.DataFrame | None:
@@ -169,8 +179,8 @@ def participants_divide(study: Study) -> Finding:
     table = _own_last(study)
     if table is None:
         return Finding("participants_divide", claim, "no cross-play with own agents", None)
-    weak = list(table.index[table["success"] <= WEAK])
-    strong = list(table.index[table["success"] >= PASS])
+    weak = [p for p, rate in table["success"].items() if _at_most(rate, WEAK)]
+    strong = [p for p, rate in table["success"].items() if _at_least(rate, PASS)]
     measured = f"own agent, last: {len(strong)} at 80% or more, weak (50% or less): {', '.join(weak) or 'none'}"
     return Finding("participants_divide", claim, measured, bool(weak) and bool(strong))
 
@@ -178,7 +188,7 @@ def participants_divide(study: Study) -> Finding:
 def weak_helped_by_others(study: Study) -> Finding:
     claim = "The weak participants' problem is their agent: other agents improve their game."
     table = _own_last(study)
-    weak = table[table["success"] <= WEAK] if table is not None else None
+    weak = table[table["success"] <= WEAK + _ROUNDING] if table is not None else None
     if weak is None or weak.empty:
         return Finding("weak_helped_by_others", claim, "no weak participant", None)
     helped = weak["others_score"] > weak["own_score"]
