@@ -11,6 +11,7 @@ from coplay.benchmark.stats import (
     bootstrap_ci,
     iqm,
     mean,
+    pooled_bootstrap_ci,
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
@@ -127,3 +128,15 @@ def test_bad_options_and_mismatched_partners_are_refused():
         bootstrap_ci([1, 2], confidence=1.5)
     with pytest.raises(ValueError, match="resamples"):
         bootstrap_ci([1, 2], resamples=0)
+
+
+def test_the_pooled_interval_brackets_the_pooled_statistic_and_weighs_strata_by_their_trials():
+    big, small = np.arange(100.0), np.full(4, 1000.0)
+    low, high = pooled_bootstrap_ci([big, small], mean, **FAST)
+    assert low <= mean(np.concatenate([big, small])) <= high  # about 87, where the mean of means is about 525
+    assert high < 200
+    one = np.array([3.0, 9.0, 4.0, 150.0, 77.0])
+    same = stratified_bootstrap_ci([one], iqm, **FAST)
+    assert pooled_bootstrap_ci([one], iqm, **FAST) == same, "one stratum: the same draws, the same interval"
+    with pytest.raises(ValueError, match="scores_by_stratum"):
+        pooled_bootstrap_ci([], mean)

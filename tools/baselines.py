@@ -177,16 +177,6 @@ def by_partner(records: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
     return {name: np.asarray(scores) for name, scores in pooled.items()}
 
 
-def pooled_iqm_ci(strata: Sequence[np.ndarray], resamples: int = stats.RESAMPLES) -> tuple[float, float]:
-    """rliable's interval of the aggregate IQM: resample the trials within each stratum (here a seed and a
-    partner), pool the resampled strata, take the IQM; the percentile interval over resamples."""
-    generator = np.random.default_rng(stats.DEFAULT_SEED)
-    picks = [s[generator.integers(0, s.size, size=(resamples, s.size))] for s in strata]
-    pooled = np.concatenate(picks, axis=1)
-    low, high = np.percentile(stats.iqm(pooled, axis=1), [2.5, 97.5])
-    return float(low), float(high)
-
-
 def evaluation_row(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     success = np.array([r["overall"]["success"] for r in records])
     strata = [np.asarray(p["scores"], dtype=float) for r in records for p in r["partners"]]
@@ -197,7 +187,7 @@ def evaluation_row(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "success_iqr": float(q3 - q1),
         "mean_score": float(np.mean([r["overall"]["mean_score"] for r in records])),
         "iqm": float(stats.iqm(np.concatenate(strata))),
-        "iqm_ci95": list(pooled_iqm_ci(strata)),
+        "iqm_ci95": list(stats.pooled_bootstrap_ci(strata, stats.iqm)),
     }
 
 

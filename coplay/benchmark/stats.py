@@ -29,6 +29,7 @@ __all__ = [
     "bootstrap_ci",
     "iqm",
     "mean",
+    "pooled_bootstrap_ci",
     "probability_of_improvement",
     "stratified_bootstrap_ci",
 ]
@@ -147,6 +148,26 @@ def stratified_bootstrap_ci(
         picks = generator.integers(0, group.size, size=(resamples, group.size))
         total += np.asarray(statistic(group[picks], axis=1), dtype=np.float64)
     return _interval(total / len(groups), confidence)
+
+
+def pooled_bootstrap_ci(
+    scores_by_stratum: Sequence[Any],
+    statistic: Statistic = mean,
+    confidence: float = CONFIDENCE,
+    resamples: int = RESAMPLES,
+    rng: Rng = None,
+) -> tuple[float, float]:
+    """rliable's interval of an aggregate: the ``statistic`` of all trials pooled, resampling within strata.
+
+    Each resample draws every stratum's trials (a seed and a partner, say) with replacement from its own, then
+    pools them; a stratum weighs by its number of trials. The point estimate it brackets is
+    ``statistic(concatenate(scores_by_stratum))``.
+    """
+    _check_options(confidence, resamples)
+    groups = _groups(scores_by_stratum, "scores_by_stratum")
+    generator = _rng(rng)
+    pooled = np.concatenate([g[generator.integers(0, g.size, size=(resamples, g.size))] for g in groups], axis=1)
+    return _interval(np.asarray(statistic(pooled, axis=1), dtype=np.float64), confidence)
 
 
 def _wins(x: np.ndarray, y: np.ndarray) -> np.ndarray:
