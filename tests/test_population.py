@@ -67,6 +67,9 @@ def test_a_member_trained_in_a_population_is_the_learner_trained_alone(version, 
         assert_same_losses(got[m], learner.update(15))
         assert_same_learner(population.member_state_dict(m), learner)
     assert population.sizes == [len(learner) for learner in alone] == [300, 300, 300, 300]
+    # Copies: torch.save writes a view's whole storage, here every member's rows.
+    for value in population.member_state_dict(0)["buffer"]["next"].values():
+        assert value.untyped_storage().nbytes() == value.numel() * value.element_size()
 
 
 def test_the_alone_learner_is_the_one_coplay_train_builds():

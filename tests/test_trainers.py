@@ -116,6 +116,21 @@ def test_state_dict_round_trip_continues_identically():
     assert la == lb and a.updates == b.updates == 7
 
 
+def test_a_checkpoint_holds_the_transitions_stored_not_the_buffers_capacity(tmp_path):
+    # The unbounded buffer preallocates a million rows: a state that kept views of them wrote 74 MB a seat.
+    from trainers.checkpoint import save_checkpoint
+
+    trainer = SACTrainer(SACConfig(), seat="tilt_x")
+    trainer.learner.add(random_batch(200))
+    for value in trainer.learner.state_dict()["buffer"]["next"].values():
+        assert value.untyped_storage().nbytes() == value.numel() * value.element_size()
+    path = save_checkpoint(tmp_path / "agent.pt", trainer)
+    assert path.stat().st_size < 500_000
+    again = SACLearner(SACConfig())
+    again.load_state_dict(torch.load(path, weights_only=False)["trainer"]["learner"])
+    assert len(again) == 200
+
+
 # -- the trainer as a partner -----------------------------------------------------------------------
 @pytest.fixture
 def env():

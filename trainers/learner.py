@@ -228,8 +228,10 @@ class SACLearner:
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
-            # Rows in storage order with the writer's cursor: a restored ring buffer overwrites the same rows.
-            "buffer": self.buffer[:n].to_dict() if n else {},
+            # Rows in storage order with the writer's cursor: a restored ring buffer overwrites the same rows. Copied:
+            # a slice of the storage is a view, and torch.save writes a view's whole storage (the capacity, a
+            # million rows unbounded: 74 MB for a run of 1,600 frames).
+            "buffer": self.buffer[:n].clone().to_dict() if n else {},
             "buffer_writer": self.buffer.writer.state_dict(),
             **({"generator": self.generator.get_state()} if self.generator is not None else {}),
         }

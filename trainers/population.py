@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -418,7 +417,7 @@ class PopulationLearner:
                 node = rows
                 for part in key[:-1]:
                     node = node.setdefault(part, {})
-                node[key[-1]] = self.rows[member, :n, start:stop].reshape(n, *shape).to(dtype)
+                node[key[-1]] = self.rows[member, :n, start:stop].reshape(n, *shape).to(dtype, copy=True)
         return {
             "loss": loss,
             "optimizer": optimizer,
