@@ -135,6 +135,37 @@ def test_uneven_update_counts_and_empty_buffers_leave_the_others_as_they_were():
     assert torch.equal(before["generator"], after["generator"])
 
 
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_a_floor_under_alpha_holds_it_and_a_member_is_still_the_learner_alone(version):
+    # Alpha starts just above the floor and the entropy is above its target, so tuning pushes alpha down within a
+    # few updates: the floor binds for the members that update most, and member 1 (no updates) keeps its own.
+    floored = SACConfig(version=version, alpha_init=0.05, alpha_min=0.045, lr=0.01)
+    population = PopulationLearner(floored, SEEDS)
+    alone = [SACLearner(floored, seed=seed) for seed in SEEDS]
+    free = SACLearner(floored.replace(alpha_min=0.0), seed=SEEDS[3])
+    for m, learner in enumerate(alone):
+        population.add(m, data(m, 0))
+        learner.add(data(m, 0))
+    free.add(data(3, 0))
+    counts = [3, 0, 12, 30]
+    got = population.update(counts)
+    for m, (learner, n) in enumerate(zip(alone, counts, strict=True)):
+        if n:
+            assert_same_losses(got[m], learner.update(n))
+        assert_same_learner(population.member_state_dict(m), learner)
+    free.update(30)
+    # The reported alpha is the one the update used: never below the floor, and at it once tuning has pushed.
+    assert got[3]["alpha"] == pytest.approx(0.045, rel=1e-6)
+    assert all(got[m]["alpha"] >= 0.045 * (1 - 1e-6) for m in (0, 2, 3))
+    assert free.loss.log_alpha.exp().item() < 0.04, "without the floor the same updates take alpha below it"
+
+
+def test_an_alpha_floor_outside_its_range_is_refused():
+    for bad in (-0.1, 1.0, 2.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="alpha_min"):
+            SACConfig(alpha_min=bad)
+
+
 def test_from_learners_continues_each_learner_and_shares_its_generator():
     config = SACConfig()
     learners = [SACLearner(config, seed=seed) for seed in SEEDS[:3]]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -54,6 +55,13 @@ class SACConfig:
     code has -2, a bug (docs/spec.md#choice-learner)."""
     alpha_init: float = 1.0
     """the entropy weight alpha before any tuning, > 0; 1.0, TorchRL's default (the paper does not give one)."""
+    alpha_min: float = 0.0
+    """a floor under alpha, in [0, alpha_init); 0 (the paper's): none. Entropy tuning lowers alpha for as long as
+    the policy's entropy is above its target, and a run that has not reached the goal has nothing but a critic
+    fitted to -1 everywhere to follow: with alpha near 0 the actor's mean drifts wherever that critic's slopes
+    point, and an agent whose mean is off centre stops finding the goal (docs/training.md#why-runs-fail). Above
+    the floor the entropy bonus still outweighs slopes that carry no information. Applied as TorchRL's
+    ``SACLoss(min_alpha=...)`` is: log alpha is clamped before every update uses it."""
     log_std_min: float = -20.0
     """the actor's log standard deviation is clamped from below to this; -20 (authors' code)."""
     log_std_max: float = 2.0
@@ -96,6 +104,10 @@ class SACConfig:
             )
         if self.buffer_size < 0:
             raise ConfigError(f"SACConfig.buffer_size must be >= 0 (0 keeps every transition), got {self.buffer_size}")
+        if not (math.isfinite(self.alpha_min) and 0.0 <= self.alpha_min < self.alpha_init):
+            raise ConfigError(
+                f"SACConfig.alpha_min must be in [0, alpha_init = {self.alpha_init}), got {self.alpha_min}"
+            )
         if not self.log_std_min < self.log_std_max:
             raise ConfigError("SACConfig: log_std_min must be below log_std_max")
 

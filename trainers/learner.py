@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -183,12 +184,14 @@ class SACLearner:
         losses: tuple[torch.Tensor, ...] = ()
         for _ in range(n):
             index = torch.randint(0, rows, (size,))
+            self._floor_alpha()
             losses = fused(storage, torch.cat([index, index]) if doubled else index)
             self.updates += 1
         keys = LOSS_KEYS if self.value is not None else tuple(k for k in LOSS_KEYS if k != "loss_value")
         return {k: float(v) for k, v in zip(LOSS_KEYS, losses, strict=True) if k in keys}
 
     def _update_step(self, batch: TensorDict) -> TensorDict:
+        self._floor_alpha()
         losses = self.loss(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         if "loss_value" in losses.keys():
@@ -198,6 +201,13 @@ class SACLearner:
         self.optimizer.step()
         self.target_updater.step()
         return losses.select(*(k for k in losses.keys() if k.startswith("loss_")), "alpha", "entropy").detach()
+
+    def _floor_alpha(self) -> None:
+        # SACConfig.alpha_min, as SACLoss(min_alpha=...) applies it: log alpha clamped in place before the update
+        # reads it. Done here, outside the loss, so the compiled update's graph is the paper's.
+        if self.config.alpha_min > 0.0:
+            with torch.no_grad():
+                self.loss.log_alpha.clamp_(min=math.log(self.config.alpha_min))
 
     def reset(self) -> None:
         """Fresh networks, alpha and Adam (``SACConfig.reset_offline``), the buffer, update count and generator

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -336,6 +337,11 @@ class PopulationLearner:
         return self._draws
 
     def _step(self, index: torch.Tensor, eps1: torch.Tensor, eps2: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        if self.config.alpha_min > 0.0:
+            # SACLearner._floor_alpha for the members this step updates; the others keep theirs as it is.
+            with torch.no_grad():
+                log_alpha = self.params[0]
+                log_alpha.copy_(torch.where(active, log_alpha.clamp(min=math.log(self.config.alpha_min)), log_alpha))
         args = (
             self.params, self.exp_avgs, self.exp_avg_sqs, self.steps, self.targets,
             self.rows, index, eps1, eps2, active, self.layout,
