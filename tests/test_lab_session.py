@@ -287,7 +287,12 @@ def test_a_controller_killed_mid_trial_ends_it_as_robot_lost_and_coplay_lab_run_
 
 
 @pytest.mark.timeout(120)
-def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_stops_the_robot(tmp_path, twin):
+# The request after the death meets either the child's closed end (its exit already done: a broken pipe) or, sent
+# while the child is still exiting, an end of file on the answer; both are the same death and say so.
+@pytest.mark.parametrize("exit_done", [False, True], ids=["exiting", "exited"])
+def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_stops_the_robot(
+    tmp_path, twin, exit_done
+):
     import signal
 
     from coplay.hardware.calibration import Calibration
@@ -307,6 +312,8 @@ def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_
         assert np.linalg.norm(ur.state()["speed"]) > 0, "the tray is turning"
         os.kill(tray._process.pid, signal.SIGKILL)
         killed = time.monotonic()
+        if exit_done:
+            tray._process.join()
         with pytest.raises(RealtimeFailed, match="died"):
             tray.apply(0.3, 0.0)
     time.sleep(0.3)

@@ -151,6 +151,10 @@ class RealtimeTray:
         self._sequence += 1
         try:
             self._conn.send((self._sequence, name, *args))
+        except (BrokenPipeError, ConnectionResetError) as error:
+            # The child's end closed: it exited, or is exiting, before it read this. The same death as an EOF on
+            # the answer, which is what a send just before the child's end closes meets instead.
+            raise self._failed(f"it died before {name!r} reached it ({error})") from None
         except (OSError, ValueError) as error:
             raise self._failed(f"could not send {name!r} to it ({error})") from None
         return self._answer(name, timeout + self.spec.timing.answer_margin, self._sequence)
