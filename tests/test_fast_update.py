@@ -55,6 +55,18 @@ def test_compiled_updates_match_eager_ones_for_two_learners_sharing_the_graph():
     assert_same_run(restored, second_eager, 2)
 
 
+@pytest.mark.slow
+def test_a_compiled_learner_with_a_floor_under_alpha_holds_it_as_the_eager_one_does():
+    # Alpha starts just above the floor and tuning pushes it down: the floor binds within the 30 updates.
+    learner = SACLearner(SACConfig(version="v2", alpha_init=0.05, alpha_min=0.045, lr=0.01, compile=True), seed=3)
+    learner.add(random_batch(300, seed=4))
+    eager = eager_twin(learner)
+    assert_same_run(learner, eager, 30)
+    # Adam leaves log alpha below the floor after an update; the next update uses the floor (float32).
+    assert learner.loss.log_alpha.exp().item() < 0.0449
+    assert learner.update(1)["alpha"] == pytest.approx(0.045, rel=1e-6)
+
+
 # -- the version check: the compiled update only on the torch and TorchRL it was tested with ------
 def test_only_the_tested_releases_count_as_tested():
     tested = torch_internals.TESTED
