@@ -102,6 +102,11 @@ def iqm(scores: Any, axis: int | None = None) -> Any:
     return np.mean(middle, axis=axis)
 
 
+def _resampled(scores: np.ndarray, resamples: int, generator: np.random.Generator) -> np.ndarray:
+    """``resamples`` rows, each the 1-D ``scores`` drawn with replacement to their own size: [resamples, size]."""
+    return scores[generator.integers(0, scores.size, size=(resamples, scores.size))]
+
+
 def _interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
     tail = (1 - confidence) / 2 * 100
     low, high = np.percentile(values, [tail, 100 - tail])
@@ -122,9 +127,8 @@ def bootstrap_ci(
     ``np.median``). ``rng``: a Generator or a seed; by default ``DEFAULT_SEED``, so the interval is reproducible.
     """
     _check_options(confidence, resamples)
-    array = scores_array(scores)
-    picks = _rng(rng).integers(0, array.size, size=(resamples, array.size))
-    return _interval(np.asarray(statistic(array[picks], axis=1), dtype=np.float64), confidence)
+    resampled = _resampled(scores_array(scores), resamples, _rng(rng))
+    return _interval(np.asarray(statistic(resampled, axis=1), dtype=np.float64), confidence)
 
 
 def stratified_bootstrap_ci(
@@ -145,8 +149,7 @@ def stratified_bootstrap_ci(
     generator = _rng(rng)
     total = np.zeros(resamples)
     for group in groups:
-        picks = generator.integers(0, group.size, size=(resamples, group.size))
-        total += np.asarray(statistic(group[picks], axis=1), dtype=np.float64)
+        total += np.asarray(statistic(_resampled(group, resamples, generator), axis=1), dtype=np.float64)
     return _interval(total / len(groups), confidence)
 
 
@@ -166,7 +169,7 @@ def pooled_bootstrap_ci(
     _check_options(confidence, resamples)
     groups = _groups(scores_by_stratum, "scores_by_stratum")
     generator = _rng(rng)
-    pooled = np.concatenate([g[generator.integers(0, g.size, size=(resamples, g.size))] for g in groups], axis=1)
+    pooled = np.concatenate([_resampled(group, resamples, generator) for group in groups], axis=1)
     return _interval(np.asarray(statistic(pooled, axis=1), dtype=np.float64), confidence)
 
 
