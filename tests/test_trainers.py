@@ -203,6 +203,20 @@ def test_buffer_resize_keeps_the_newest_transitions():
 
 
 # -- protocols ------------------------------------------------------------------------------------
+def test_the_benchmarks_first_phase_is_nine_random_trials_long_and_eval_v1s_agents_keep_the_three_they_had():
+    # docs/training.md#why-runs-fail: three trials of random play missed the goal in 16 of 40 self-play runs.
+    def phases(name: str) -> list[tuple[str, int]]:
+        return [(s.kind, s.frames or s.updates or s.trials) for s in load_protocol(name).schedule()]
+
+    later = [("train", 500), ("offline", 20000), ("test", 10)]
+    assert phases("benchmark") == [("train", 1500), ("offline", 20000), ("test", 10), *later, *later]
+    assert phases("eval-v1-agents") == later * 3
+    for name in ("benchmark", "eval-v1-agents"):
+        protocol = load_protocol(name)
+        assert protocol.sac == {"reward_scale": 0.1} and protocol.buffer_size == 0
+        assert all(s.updates_per_frame == 1 for s in protocol.schedule() if s.kind == "train")
+
+
 def test_shipped_protocols_carry_the_specs_numbers():
     assert set(names()) >= {"pilot", "pilot-group", "pretrain", "co-learning", "expert-agent"}
     pilot = load_protocol("pilot").schedule()

@@ -10,8 +10,8 @@ Run once when eval-v1 is made, in this order (each step reads what the one befor
 
 The agents are trained by
 
-    coplay train --protocol benchmark --partner waypoint:noise=1.0 --seat tilt_x --seed 160 --out RUN_TILT_X
-    coplay train --protocol benchmark --partner waypoint:noise=1.0 --seat tilt_y --seed 161 --out RUN_TILT_Y
+    coplay train --protocol eval-v1-agents --partner waypoint:noise=1.0 --seat tilt_x --seed 160 --out RUN_TILT_X
+    coplay train --protocol eval-v1-agents --partner waypoint:noise=1.0 --seat tilt_y --seed 161 --out RUN_TILT_Y
 
 A shipped agent keeps what playing it needs (the actor and its settings) and drops the trainer's state (the
 replay buffer, the critics: 74 MB), which `learned:` never reads. Changing any of these files after eval-v1 has
