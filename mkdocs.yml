@@ -83,11 +83,11 @@ nav:
       - api/index.md
       - coplay: api/coplay.md
       - coplay.env: api/env.md
-      - coplay.config: api/config.md
-      - coplay.partner: api/partner.md
+      - coplay.core.config: api/config.md
+      - coplay.play.partner: api/partner.md
       - coplay.play: api/play.md
-      - coplay.recording: api/recording.md
-      - coplay.single_seat: api/single_seat.md
+      - coplay.play.recording: api/recording.md
+      - coplay.play.single_seat: api/single_seat.md
       - coplay.tasks: api/tasks.md
       - coplay.vector: api/vector.md
       - partners: api/partners.md

@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 from _machine import machine  # noqa: E402
 
-from coplay.recording import load  # noqa: E402
+from coplay.play.recording import load  # noqa: E402
 from coplay.web.sessions import LATE_FRAME_MS  # noqa: E402
 from tests.browser import CHROMIUM_ARGS, Server, chromium_path, wait_phase  # noqa: E402
 

@@ -1,7 +1,7 @@
 """The lab governor's cost per control frame, against the simulation's governor in the same process.
 
 ``Governor.cut`` (both axes, a 2 s history of commands at 5 Hz, a measurement up to 150 ms old) against two
-calls of ``coplay.limits.safe_rate`` (the simulated tray's, exact for its lag), in alternating timed rounds.
+calls of ``coplay.physics.limits.safe_rate`` (the simulated tray's, exact for its lag), in alternating timed rounds.
 The lab pays the cut between reading mocap and sending the command, inside a 200 ms frame. Prints one JSON
 object.
 
@@ -20,9 +20,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine, pin_to_one_core  # noqa: E402
 
-from coplay.config import TrayLimits  # noqa: E402
+from coplay.core.config import TrayLimits  # noqa: E402
 from coplay.hardware.governor import Governor  # noqa: E402
-from coplay.limits import safe_rate  # noqa: E402
+from coplay.physics.limits import safe_rate  # noqa: E402
 
 
 def main() -> None:

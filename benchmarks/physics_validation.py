@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine, pin_to_one_core  # noqa: E402
 
 import coplay  # noqa: E402
-from coplay.config import MazeConfig  # noqa: E402
+from coplay.core.config import MazeConfig  # noqa: E402
 from coplay.physics import MujocoTray  # noqa: E402
 from coplay.physics.mjcf import ball_inertia  # noqa: E402
 

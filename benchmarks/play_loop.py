@@ -27,7 +27,7 @@ from _machine import machine, pin_to_one_core  # noqa: E402
 
 import coplay  # noqa: E402
 from coplay.play import iter_trials  # noqa: E402
-from coplay.recording import Recorder, trial_file  # noqa: E402
+from coplay.play.recording import Recorder, trial_file  # noqa: E402
 from partners import ScriptedHuman  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """Stable-Baselines3 PPO trains one seat on the batched mazes, against PPO on SB3's own DummyVecEnv.
 
 SB3 steps its own ``VecEnv`` API, not Gymnasium's vector one, so a thin
-adapter (``SeatVecEnv`` below) puts ``coplay.vector.seat.SeatVectorEnv`` behind
+adapter (``SeatVecEnv`` below) puts ``coplay.play.seat_vector.SeatVectorEnv`` behind
 it: observations (N, 8), ``dones``, and each finished world's last observation
 in ``infos[i]["terminal_observation"]`` as SB3 expects. The same PPO (same
 seed, hyperparameters and frames) also runs on ``DummyVecEnv`` of N
@@ -25,7 +25,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from coplay import SingleSeatEnv
-from coplay.vector.seat import SeatVectorEnv
+from coplay.play.seat_vector import SeatVectorEnv
 from partners.batched import batched_partner
 from partners.registry import make_partner
 

@@ -25,7 +25,7 @@ from _machine import machine  # noqa: E402
 
 import coplay  # noqa: E402
 from coplay.play import Summary, run_trials  # noqa: E402
-from coplay.recording import Recorder, load  # noqa: E402
+from coplay.play.recording import Recorder, load  # noqa: E402
 from partners import ProxyPartner, ReplayPartner, ScriptedHuman  # noqa: E402
 
 SEED = 31

@@ -1,10 +1,10 @@
 """coplay: the collaborative maze of "Real-World Human-Robot Collaborative RL", as software."""
 
-import coplay._gl  # noqa: F401  (must run before mujoco is imported)
-from coplay._version import __version__
-from coplay.config import PRESETS, MazeConfig, TrayLimits, preset
+import coplay.core.gl  # noqa: F401  (must run before mujoco is imported)
+from coplay.core.config import PRESETS, MazeConfig, TrayLimits, preset
+from coplay.core.version import __version__
 from coplay.env import SEATS, MazeEnv, parallel_env
-from coplay.single_seat import SingleSeatEnv
+from coplay.play.single_seat import SingleSeatEnv
 from coplay.tasks import TASKS, make_env
 from coplay.vector import VectorMazeEnv, vector_env
 

@@ -21,8 +21,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 from coplay import MazeConfig, SingleSeatEnv
-from coplay.errors import ConfigError
-from coplay.partner import PartnerBase, PartnerDescription
+from coplay.core.errors import ConfigError
+from coplay.play.partner import PartnerBase, PartnerDescription
 from partners import make_partner
 from trainers.networks import observation_scales
 

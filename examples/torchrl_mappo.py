@@ -61,8 +61,8 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 import coplay
-from coplay.errors import ConfigError
-from coplay.partner import PartnerBase, PartnerDescription
+from coplay.core.errors import ConfigError
+from coplay.play.partner import PartnerBase, PartnerDescription
 from trainers.networks import observation_scales
 
 SEATS = ("tilt_x", "tilt_y")

@@ -12,7 +12,7 @@
 first use.
 """
 
-from coplay._lazy import lazy_exports
+from coplay.core.lazy import lazy_exports
 from partners.agent_file import AgentFile, CheckpointError, read_agent_file
 from partners.base import Partner, PartnerBase, Random, Zero
 from partners.registry import make_partner

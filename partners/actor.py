@@ -16,7 +16,7 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
-from coplay.partner import OBSERVATION_SIZE
+from coplay.play.partner import OBSERVATION_SIZE
 
 ACTION_SIZE = 1
 

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.errors import ConfigError
-from coplay.partner import PartnerDescription, Transition
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
+from coplay.play.partner import PartnerDescription, Transition
 from partners.scripted import Persona, ScriptedHuman, persona_from_table, read_persona_table
 from partners.waypoint import AXIS, wanted_velocity
 

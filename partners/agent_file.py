@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from coplay._version import __version__
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import CoplayError, FileError
+from coplay.core.files import read_file
+from coplay.core.version import __version__
 from coplay.env import check_seat
-from coplay.errors import CoplayError, FileError
-from coplay.files import read_file
-from coplay.recording import config_from_dict
+from coplay.play.recording import config_from_dict
 
 FORMAT = "coplay-sac"
 FORMAT_VERSION = 1

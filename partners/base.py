@@ -1,13 +1,13 @@
 """The simplest partners, and the Partner protocol's names where partners have always found them.
 
-The protocol itself lives in ``coplay.partner`` (the play layer), so the play loop needs no partner.
+The protocol itself lives in ``coplay.play.partner`` (the play layer), so the play loop needs no partner.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from coplay.partner import Partner, PartnerBase, step_info
+from coplay.play.partner import Partner, PartnerBase, step_info
 
 __all__ = ["Partner", "PartnerBase", "Random", "Zero", "step_info"]
 

@@ -11,8 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.vector.seat import BatchedPartner, PartnerPerWorld
+from coplay.core.config import MazeConfig
+from coplay.play.seat_vector import BatchedPartner, PartnerPerWorld
 from partners.learned import LearnedPartner
 from partners.registry import make_partner
 

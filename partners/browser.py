@@ -17,10 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.partner import InputInfo, PartnerDescription, StepInfo
-from coplay.web.link import SeatLink
+from coplay.core.config import MazeConfig
+from coplay.play.partner import InputInfo, PartnerDescription, StepInfo
 from partners.base import PartnerBase
+from partners.link import SeatLink
 from partners.waypoint import AXIS, p_law
 
 

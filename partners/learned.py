@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from coplay.partner import PartnerBase, PartnerDescription, check_observation
+from coplay.play.partner import PartnerBase, PartnerDescription, check_observation
 from partners.actor import make_actor
 from partners.agent_file import CheckpointError, read_agent_file
 

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, stack_module_state
 
-from coplay.partner import OBSERVATION_SIZE
+from coplay.play.partner import OBSERVATION_SIZE
 from partners.actor import GaussianHead
 from partners.learned import LearnedPartner
 

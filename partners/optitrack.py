@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.hardware.calibration import Calibration
 from coplay.hardware.mocap import TrackingLost
-from coplay.partner import PartnerDescription, StepInfo
 from coplay.physics.tray import PHI, THETA
+from coplay.play.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
 from partners.waypoint import p_law
 

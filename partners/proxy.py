@@ -22,12 +22,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from coplay.core.errors import ConfigError, FileError
+from coplay.core.files import error_detail, write_atomic
 from coplay.env import check_seat
-from coplay.errors import ConfigError, FileError
-from coplay.files import error_detail
-from coplay.partner import PartnerDescription, StepInfo
 from coplay.physics.tray import STATE_NAMES
-from coplay.recording import Recording, load
+from coplay.play.partner import PartnerDescription, StepInfo
+from coplay.play.recording import Recording, load
 from partners.agent_file import read_torch_file
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, p_law
@@ -242,7 +242,7 @@ class ProxyPartner(PartnerBase):
 
     def save(self, path: str | Path) -> Path:
         """Write the proxy (weights and settings) to ``path``, atomically."""
-        from coplay import __version__
+        from coplay.core.version import __version__
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -253,9 +253,7 @@ class ProxyPartner(PartnerBase):
             "settings": self.settings,
             "state_dict": self.network.state_dict(),
         }
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(path)
+        write_atomic(path, lambda file: torch.save(payload, file))
         self.file, self.sha256 = str(path), _sha256(path)
         return path
 

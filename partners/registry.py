@@ -20,8 +20,8 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from coplay.config import MazeConfig
-from coplay.errors import ConfigError
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from partners.base import Partner, Random, Zero
 from partners.waypoint import WaypointController
 
@@ -151,7 +151,7 @@ def make_partner(spec: str, config: MazeConfig | None = None, *, seat: str = "ti
     """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``waypoint:noise=0.1``.
 
     ``seat`` is the seat it will fill; a replay replays that seat of its recording. A spec that names no
-    partner raises ``ConfigError``, a file that cannot be used a ``FileError`` (``coplay.errors``).
+    partner raises ``ConfigError``, a file that cannot be used a ``FileError`` (``coplay.core.errors``).
     """
     kind, _, rest = spec.partition(":")
     try:

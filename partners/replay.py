@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from coplay.core.errors import ConfigError
 from coplay.env import check_seat
-from coplay.errors import ConfigError
-from coplay.partner import PartnerDescription, StepInfo
-from coplay.recording import Recording, load
+from coplay.play.partner import PartnerDescription, StepInfo
+from coplay.play.recording import Recording, load
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, p_law
 

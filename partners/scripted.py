@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import check_seat
-from coplay.errors import ConfigError
-from coplay.partner import PartnerDescription, StepInfo
+from coplay.play.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
 from partners.waypoint import AXIS, STRATEGIES, p_law, target_tilt
 

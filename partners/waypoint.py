@@ -22,10 +22,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import check_seat
-from coplay.partner import PartnerDescription
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X, Y
+from coplay.play.partner import PartnerDescription
 from partners.base import PartnerBase
 
 

@@ -7,7 +7,7 @@ can be wrong.
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from partners.waypoint import THETA, WaypointController, WaypointGains, p_law, target_tilt
 
 GAINS, CONFIG = WaypointGains(), MazeConfig()

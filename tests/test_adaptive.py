@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import coplay
+from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
-from coplay.errors import ConfigError
 from coplay.play import run_trials
 from partners import Persona, ScriptedHuman, make_partner
 from partners.adaptive import (

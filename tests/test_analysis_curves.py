@@ -58,8 +58,8 @@ def test_agent_vs_expert_takes_the_last_test_of_each_kind(tmp_path):
 
 
 def test_coplay_curves_reads_training_runs_and_recordings(tmp_path, capsys):
-    from coplay import recording
     from coplay.cli import main
+    from coplay.play import recording
 
     recorded = tmp_path / "session"
     assert main(["play", "--trials", "4", "--record", str(recorded), "--no-render", "--out", str(tmp_path)]) == 0

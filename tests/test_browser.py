@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from coplay.recording import load
+from coplay.play.recording import load
 from tests.browser import Server, browser, session_folder, wait_phase
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
@@ -80,7 +80,7 @@ def test_a_whole_trial_with_the_arrow_keys_next_to_the_scripted_expert(chromium,
     # The recording is any other recording: a replay plays the person's intents again, a proxy clones them, the
     # curves read it.
     from coplay.cli import main
-    from coplay.config import MazeConfig
+    from coplay.core.config import MazeConfig
     from coplay.env import MazeEnv
     from coplay.play import run_trials
     from partners import make_partner

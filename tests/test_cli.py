@@ -91,7 +91,7 @@ def test_the_parser_is_built_without_torch_pandas_or_the_partners():
 
 def test_a_bug_keeps_its_traceback_and_only_coplay_s_errors_become_a_line(monkeypatch, capsys):
     from coplay.cli import report
-    from coplay.errors import ConfigError
+    from coplay.core.errors import ConfigError
 
     def buggy(args):
         raise ValueError("a bug, not bad input")

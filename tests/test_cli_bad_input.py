@@ -69,7 +69,7 @@ def _files(root: Path) -> dict[str, Path]:
     # Folders: a recording whose files are damaged, a run with a bad run.pt, results a report cannot read.
     from coplay.env import MazeEnv
     from coplay.play import run_trials
-    from coplay.recording import Recorder
+    from coplay.play.recording import Recorder
     from partners import Zero
 
     def recording(name: str) -> Path:
@@ -296,7 +296,7 @@ VALUE_CASES: list[tuple[str, str, str]] = [
 @pytest.fixture(scope="module")
 def agent(files, tmp_path_factory):
     """A policy-only agent file for tilt_x, on the paper's maze."""
-    from coplay.config import MazeConfig
+    from coplay.core.config import MazeConfig
     from trainers.checkpoint import save_checkpoint
     from trainers.config import SACConfig
     from trainers.sac import SACTrainer

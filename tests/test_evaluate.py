@@ -12,7 +12,7 @@ from coplay.benchmark.evaluate import PolicyPartner, evaluate, load_agent
 from coplay.benchmark.evaluation_output import evaluation_record, load_evaluation
 from coplay.benchmark.suite import load_suite
 from coplay.cli import main
-from coplay.errors import ConfigError, FileError
+from coplay.core.errors import ConfigError, FileError
 from coplay.tasks import get_task
 from partners import WaypointController
 

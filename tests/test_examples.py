@@ -15,7 +15,7 @@ import torch
 
 from coplay.benchmark.evaluate import load_agent
 from coplay.cli import main
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from tests.test_evaluate import cheap_members
 
 ROOT = Path(__file__).resolve().parent.parent

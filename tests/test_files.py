@@ -1,4 +1,4 @@
-"""coplay.files: one way to read a file a user named, and one kind of error (CoplayError) that names it."""
+"""coplay.core.files: one way to read a file a user named, and one kind of error (CoplayError) that names it."""
 
 import json
 import os
@@ -6,8 +6,8 @@ import pickle
 
 import pytest
 
-from coplay.errors import ConfigError, CoplayError, FileError, OutputExistsError
-from coplay.files import error_detail, read_file, read_text
+from coplay.core.errors import ConfigError, CoplayError, FileError, OutputExistsError
+from coplay.core.files import error_detail, read_file, read_text
 
 
 class Mine(FileError):
@@ -88,7 +88,7 @@ def test_a_detail_is_one_sentence_and_never_advice_to_load_less_safely():
 
 def test_coplay_s_errors_are_coplay_errors_and_keep_their_builtin_base():
     from coplay.analysis.study_config import StudyConfigError
-    from coplay.recording import RecordingError
+    from coplay.play.recording import RecordingError
     from partners.agent_file import CheckpointError
     from partners.proxy import ProxyFileError
     from trainers.protocol import ProtocolError

@@ -12,7 +12,7 @@ import pytest
 
 from coplay.analysis.findings import FINDINGS, Study, findings_table, study_findings
 from coplay.analysis.study_config import load_study_config, parse_study_config
-from coplay.errors import ConfigError, FileError
+from coplay.core.errors import ConfigError, FileError
 
 
 def last_test(successes, *, agent="learner", step=5):

@@ -23,12 +23,12 @@ import pytest
 
 from coplay.analysis.fit_sim import FitError, fit_sim, inertia_factor, load_config, trials_of
 from coplay.cli import main
-from coplay.config import MazeConfig, TrayLimits
+from coplay.core.config import MazeConfig, TrayLimits
 from coplay.env import MazeEnv
 from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import FrameResult
 from coplay.play import run_trials
-from coplay.recording import Recorder, config_from_dict, load
+from coplay.play.recording import Recorder, config_from_dict, load
 from partners import make_partner
 
 PRIOR = MazeConfig()  # what the lab's manifest says
@@ -39,7 +39,7 @@ TRUTH = PRIOR.replace(
     shell_thickness=0.005,  # inertia factor 0.568, against the default ball's 0.624
 )
 LATENCY_STEPS = (2, 3, 4)  # physics steps (10 ms) a frame's observed state is old: 30 ms on average
-RATE_FILTER = 0.05  # s, as coplay.hardware.timing.LabTiming.filter_time
+RATE_FILTER = 0.05  # s, as coplay.clock.timing.LabTiming.filter_time
 # Mocap noise: ball position (m), ball velocity (m/s), tray angle (rad), tray rate (rad/s).
 NOISE = np.array([5e-4, 5e-4, 0.02, 0.02, 3e-4, 3e-4, 5e-3, 5e-3])
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from coplay.config import TrayLimits
+from coplay.core.config import TrayLimits
 from coplay.hardware.governor import DriveBand, Governor
 from coplay.hardware.real_tray import RealTray
 from coplay.hardware.robot import TrayMount, URRobot

@@ -7,10 +7,10 @@ import wave
 import pytest
 
 from coplay.cli import main
+from coplay.clock.frame_clock import FrameClock
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
 from coplay.hardware.cues import Bell, Silent, WavCue, beep_wav, make_cue
-from coplay.hardware.safety import FrameClock
-from coplay.hardware.session import LabSession, SessionConfig, SessionConfigError
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+from coplay.lab.session import LabSession, SessionConfig, SessionConfigError
 
 
 class Clock:

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import MazeEnv
 from coplay.hardware.real_tray import RealTray, TrayFault
 from coplay.hardware.robot import RobotLost

@@ -16,12 +16,12 @@ import time
 import numpy as np
 import pytest
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.hardware.cues import Silent
 from coplay.hardware.mocap import AxisMap
 from coplay.hardware.robot import TrayMount
-from coplay.hardware.session import LabSession, SessionConfig
-from coplay.recording import load
+from coplay.lab.session import LabSession, SessionConfig
+from coplay.play.recording import load
 from tests.standins.motive import MotiveStandIn
 from tests.standins.sim_lab import identity_calibration
 from tests.standins.twin import TwinPlant, TwinScene, shared_state
@@ -295,9 +295,9 @@ def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_
 ):
     import signal
 
+    from coplay.clock.timing import LabTiming
     from coplay.hardware.calibration import Calibration
     from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
-    from coplay.hardware.timing import LabTiming
 
     ur, motive = twin
     config = session_config(tmp_path, ur, motive)

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from coplay.config import TrayLimits
-from coplay.limits import safe_rate
+from coplay.core.config import TrayLimits
+from coplay.physics.limits import safe_rate
 
 LIMITS = TrayLimits()
 

@@ -2,11 +2,11 @@
 
 import pytest
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError, OutputExistsError
 from coplay.env import MazeEnv
-from coplay.errors import ConfigError, OutputExistsError
 from coplay.live import PLAN_FILE, LivePlan, LiveSession
-from coplay.recording import load
+from coplay.play.recording import load
 from partners import make_partner
 
 pytestmark = pytest.mark.timeout(240)

@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from coplay.clock.timing import LabTiming
 from coplay.hardware.mocap import (
     MAX_DISTANCE,
     AxisMap,
@@ -24,7 +25,6 @@ from coplay.hardware.mocap import (
     decode_packet,
     quaternion_matrix,
 )
-from coplay.hardware.timing import LabTiming
 from tests.standins.motive import (
     CLOCK_HZ,
     EXPOSURE_TO_TRANSMIT,

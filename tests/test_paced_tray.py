@@ -5,12 +5,12 @@ import time
 import numpy as np
 import pytest
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import MazeEnv
 from coplay.physics.mujoco_tray import MujocoTray
+from coplay.physics.paced_tray import PacedTray, Stopped
 from coplay.play import run_trials
-from coplay.recording import Recorder, load
-from coplay.web.paced_tray import PacedTray, Stopped
+from coplay.play.recording import Recorder, load
 from partners import make_partner
 
 pytestmark = pytest.mark.timeout(120)

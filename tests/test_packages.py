@@ -10,6 +10,7 @@ import pytest
 # Importing the package must not load these: each member that needs one imports it on first use.
 LAZY = {
     "coplay.hardware": {"natnet", "rtde_control", "rtde_receive", "torch", "pandas", "matplotlib"},
+    "coplay.lab": {"natnet", "rtde_control", "rtde_receive", "torch", "pandas", "matplotlib"},
     "coplay.analysis": {"torch", "pandas", "matplotlib", "trainers"},
     "partners": {"torch", "torchrl", "natnet", "trainers"},
     "coplay.web": {"starlette", "uvicorn", "websockets", "cryptography", "segno", "torch", "pyarrow"},
@@ -30,7 +31,7 @@ def test_importing_a_package_loads_none_of_its_members_heavy_dependencies(packag
     assert loaded_by(f"import {package}").isdisjoint(LAZY[package]), sorted(loaded_by(f"import {package}"))
 
 
-@pytest.mark.parametrize("package", ["coplay.hardware", "coplay.analysis", "partners", "trainers"])
+@pytest.mark.parametrize("package", ["coplay.hardware", "coplay.lab", "coplay.analysis", "partners", "trainers"])
 def test_every_name_a_package_exports_is_there_and_documented(package):
     module = importlib.import_module(package)
     assert module.__doc__ and len(module.__doc__.splitlines()) > 2, "its docstring says what it holds"

@@ -92,7 +92,7 @@ def test_a_seeded_run_played_in_pieces_is_the_run_played_at_once():
 
 def test_a_partner_needs_only_name_reset_and_act(tmp_path):
     """The optional hooks (observe, step_info, describe) have defaults, recording included."""
-    from coplay.recording import Recorder, load
+    from coplay.play.recording import Recorder, load
 
     class Minimal:
         name = "minimal"
@@ -116,7 +116,7 @@ def test_a_partner_needs_only_name_reset_and_act(tmp_path):
     [
         "coplay",
         "coplay.env",
-        "coplay.recording",
+        "coplay.play.recording",
         "coplay.play",
         "coplay.cli",
         "partners",

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import coplay
-from coplay.config import MazeConfig
-from coplay.limits import safe_rate
+from coplay.core.config import MazeConfig
 from coplay.physics import MujocoTray
+from coplay.physics.limits import safe_rate
 from coplay.physics.mjcf import ball_inertia
 from tests.conftest import rest_state
 

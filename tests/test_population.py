@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 from partners.learned import LearnedPartner
 from tests.test_trainers import random_batch
 from trainers.checkpoint import load_trainer, save_checkpoint

@@ -10,13 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from coplay.config import MazeConfig, preset
+from coplay.core.config import MazeConfig, preset
 from coplay.env import MazeEnv
 from coplay.hardware.calibration import Calibration, CalibrationError, tray_angles
 from coplay.hardware.real_tray import RealTray, TrayFault
 from coplay.physics.tray import PHI, tray_rotation
 from coplay.play import run_trials
-from coplay.recording import Recorder, load
+from coplay.play.recording import Recorder, load
 from partners import make_partner
 from partners.optitrack import OptiTrackHuman
 from tests.standins.sim_lab import BALL, FakeMocap, FakeRobot, SimLab, VirtualTime, identity_calibration
@@ -170,7 +170,7 @@ def test_a_tray_measured_past_its_limits_is_stopped_and_the_trial_ends():
 
 
 def test_protocol_steps_that_replay_seeds_record_side_by_side_and_a_resume_replays_a_cut_trial(tmp_path):
-    from coplay.recording import RecordingError
+    from coplay.play.recording import RecordingError
     from trainers.protocol import parse_protocol
     from trainers.runner import ProtocolRun
     from trainers.sac import SACTrainer

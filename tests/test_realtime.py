@@ -133,12 +133,12 @@ def test_the_errors_a_request_can_raise_come_back_whole_through_the_pipe():
 def test_every_hardware_error_is_a_coplay_error_and_the_builtin_it_was_and_comes_back_whole():
     import pickle
 
-    from coplay.errors import ConfigError, CoplayError
+    from coplay.core.errors import ConfigError, CoplayError
     from coplay.hardware.calibration import CalibrationError
     from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
     from coplay.hardware.realtime import RealtimeFailed
     from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
-    from coplay.hardware.session import SessionConfigError
+    from coplay.lab.session import SessionConfigError
 
     errors = {CalibrationError("damaged"): ValueError, RobotStopped("emergency_stop"): RuntimeError,
               RobotLost("lost"): ConnectionError, BadCommand("refused"): ValueError, TrayFault("stuck"): RuntimeError,
@@ -166,9 +166,9 @@ def test_a_tray_lost_during_the_hold_is_stopped_at_once(loop):
 def test_an_answer_to_an_interrupted_request_is_dropped():
     from types import SimpleNamespace
 
-    from coplay.config import MazeConfig
+    from coplay.clock.timing import LabTiming
+    from coplay.core.config import MazeConfig
     from coplay.hardware.realtime import RealtimeTray
-    from coplay.hardware.timing import LabTiming
 
     tray = RealtimeTray(SimpleNamespace(maze=MazeConfig(), tray_options={}, timing=LabTiming()))
     tray._conn, child = multiprocessing.Pipe()

@@ -15,7 +15,7 @@ import pytest
 import coplay
 from coplay.physics.tray import STATE_NAMES
 from coplay.play import run_trials
-from coplay.recording import FORMAT_VERSION, MANIFEST, SCHEMA, Recorder, RecordingError, load
+from coplay.play.recording import FORMAT_VERSION, MANIFEST, SCHEMA, Recorder, RecordingError, load
 from partners import ScriptedHuman, Zero
 
 
@@ -197,7 +197,7 @@ CHILD = """
 import sys, time
 import coplay
 from coplay.play import iter_trials
-from coplay.recording import Recorder
+from coplay.play.recording import Recorder
 from partners import ScriptedHuman
 
 class Slow(ScriptedHuman):

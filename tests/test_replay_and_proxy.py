@@ -7,7 +7,7 @@ import torch
 import coplay
 from coplay.physics.tray import STATE_NAMES
 from coplay.play import Summary, run_trials
-from coplay.recording import Recorder, load
+from coplay.play.recording import Recorder, load
 from partners import ProxyPartner, Random, ReplayPartner, ScriptedHuman, Zero
 from partners.proxy import FORMAT_VERSION, ProxyFileError
 

@@ -15,7 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from coplay.errors import CoplayError
+from coplay.clock.timing import LabTiming
+from coplay.core.errors import CoplayError
 from coplay.hardware.calibrate import rotation_vector_matrix
 from coplay.hardware.robot import (
     BadCommand,
@@ -26,7 +27,6 @@ from coplay.hardware.robot import (
     TrayMount,
     URRobot,
 )
-from coplay.hardware.timing import LabTiming
 from tests.standins.ur_controller import (
     E_SERIES,
     IntegratingPlant,

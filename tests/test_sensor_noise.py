@@ -8,7 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from coplay import MazeConfig, MazeEnv
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 from coplay.physics.tray import THETA
 from tests.test_vector_env import play_both
 

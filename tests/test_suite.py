@@ -10,8 +10,8 @@ import pytest
 
 from coplay.benchmark.ladder import LADDER_TASK, expert_results, rank
 from coplay.benchmark.suite import load_suite, suite_names
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS
-from coplay.errors import ConfigError
 from coplay.tasks import get_task
 from partners import PERSONAS
 from partners.adaptive import load_adaptive_personas

@@ -8,8 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
-from coplay.errors import ConfigError
 from coplay.play import run_trials
 from partners import make_partner
 from trainers.config import SACConfig

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
 from coplay import MazeConfig, MazeEnv, SingleSeatEnv, preset
+from coplay.play.seat_vector import PartnerPerWorld, SeatVectorEnv
 from coplay.vector import VectorMazeEnv, vector_env
-from coplay.vector.seat import PartnerPerWorld, SeatVectorEnv
 from partners.batched import LearnedForAll, batched_partner
 from partners.registry import make_partner
 from trainers.checkpoint import save_checkpoint

@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coplay.web.link import RateLimit, SeatLink
 from coplay.web.messages import (
     DEVICES,
     MAX_INTENT,
@@ -19,6 +18,8 @@ from coplay.web.messages import (
     ReadyMessage,
     parse,
 )
+from coplay.web.rate_limit import RateLimit
+from partners.link import SeatLink
 
 NOW_MS = 1.766e12
 

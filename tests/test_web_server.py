@@ -11,7 +11,7 @@ import pytest
 from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.web.server import CLOSE_POLICY, CLOSE_TOKEN, CLOSE_UNKNOWN, MAX_REFUSED, make_app
 from coplay.web.sessions import ServeOptions, SessionHub
 

@@ -249,7 +249,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def curves(root: Path, learners: Sequence[str], seeds: Sequence[int], baselines: Sequence[str], path: Path) -> None:
-    from coplay.plotting import pyplot, save
+    from coplay.core.plotting import pyplot, save
     from trainers.curves import curve_points
 
     plt = pyplot()

@@ -32,7 +32,7 @@ from coplay.benchmark.ladder import LADDER_TASK, expert_results, rank
 from coplay.benchmark.suite import load_suite
 from coplay.env import SEATS, other_seat
 from coplay.play import run_trials
-from coplay.recording import Recorder
+from coplay.play.recording import Recorder
 from coplay.tasks import get_task
 from partners.proxy import ProxyPartner
 from partners.scripted import ScriptedHuman

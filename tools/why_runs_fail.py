@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from coplay.plotting import pyplot, save
+from coplay.core.plotting import pyplot, save
 
 PASS = 0.8
 

@@ -13,12 +13,12 @@ reading it checks) is ``partners.agent_file``, below the trainers.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
-from coplay._version import __version__
-from coplay.recording import config_to_dict
+from coplay.core.files import write_atomic
+from coplay.core.version import __version__
+from coplay.play.recording import config_to_dict
 from partners.agent_file import (
     FORMAT,
     FORMAT_VERSION,
@@ -37,13 +37,14 @@ __all__ = [
     "CheckpointError",
     "check_checkpoint",
     "check_format",
+    "check_full",
     "checkpoint_dict",
     "load_checkpoint",
     "load_trainer",
     "read_torch_file",
     "save_checkpoint",
     "trainer_from_dict",
-    "write_atomic",
+    "write_torch_file",
 ]
 
 
@@ -68,19 +69,16 @@ def checkpoint_dict(trainer: Any, *, extra: dict[str, Any] | None = None, full: 
 
 def save_checkpoint(path: str | Path, trainer: Any, *, extra: dict[str, Any] | None = None, full: bool = True) -> Path:
     """Write ``trainer``'s checkpoint to ``path`` atomically."""
-    return write_atomic(path, checkpoint_dict(trainer, extra=extra, full=full))
+    return write_torch_file(path, checkpoint_dict(trainer, extra=extra, full=full))
 
 
-def write_atomic(path: str | Path, data: dict[str, Any]) -> Path:
-    """``torch.save`` to a temporary name, then rename: the file is whole or absent."""
+def write_torch_file(path: str | Path, data: dict[str, Any]) -> Path:
+    """``torch.save`` atomically (``coplay.core.files.write_atomic``): the file is whole or absent."""
     import torch
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, lambda file: torch.save(data, file))
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -104,14 +102,19 @@ def load_trainer(path: str | Path) -> tuple[Any, dict[str, Any]]:
     return trainer_from_dict(load_checkpoint(path), path)
 
 
+def check_full(data: dict[str, Any], path: str | Path) -> None:
+    """CheckpointError unless checked checkpoint contents ``data`` hold the trainer (its optimisers and buffer)."""
+    if data.get("trainer") is None:
+        raise CheckpointError(f"{path}: a policy-only checkpoint; training cannot go on from it")
+
+
 def trainer_from_dict(data: dict[str, Any], path: str | Path) -> tuple[Any, dict[str, Any]]:
     """The trainer in checked checkpoint contents ``data`` (from ``path``, for messages)."""
     import numpy as np
 
     from trainers.sac import SACTrainer
 
-    if data.get("trainer") is None:
-        raise CheckpointError(f"{path}: a policy-only checkpoint; training cannot go on from it")
+    check_full(data, path)
     trainer = SACTrainer(data["sac_config"], seat=data["seat"], maze=data["maze_config"], name=data.get("name", "sac"))
     trainer.scales = np.asarray(data["observation_scales"], dtype=np.float32)
     try:

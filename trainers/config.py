@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 
 VERSIONS = ("v1", "v2")
 
@@ -87,7 +87,7 @@ class SACConfig:
     compile: bool = False
     """run each update as one ``torch.compile`` graph (``trainers.fast_update``): 15 to 45 s of warm-up once per
     process and config, then about 6 times the eager updates per second. Off by default: the warm-up stalls a
-    session's first rest (``coplay.hardware.session``)."""
+    session's first rest (``coplay.lab.session``)."""
 
     def __post_init__(self) -> None:
         if self.learner not in LEARNERS:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from coplay.plotting import pyplot, save
+from coplay.core.plotting import pyplot, save
 
 
 def curve_points(history: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
@@ -44,7 +44,7 @@ def plot_learning_curve(history: Sequence[dict[str, Any]], path: str | Path, *, 
     A run without tests (co-learning) gets the blocks alone. None, and nothing
     written, when the run had neither tests nor training trials.
     """
-    from coplay.plotting import FIGURE_LOCK
+    from coplay.core.plotting import FIGURE_LOCK
 
     with FIGURE_LOCK:
         return _plot_learning_curve(history, path, title=title)
@@ -130,7 +130,7 @@ def plot_diagnostics(rows: Sequence[dict[str, Any]], path: str | Path, *, title:
     Four panels: value estimates within the possible returns (shaded), TD error and gradient norms, alpha and
     the policy's entropy, the actor's saturation and the buffer's goal share. None without rows.
     """
-    from coplay.plotting import FIGURE_LOCK
+    from coplay.core.plotting import FIGURE_LOCK
 
     if not rows:
         return None

@@ -18,10 +18,11 @@ from typing import Any
 
 import torch
 
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS, MazeEnv
-from coplay.errors import ConfigError
 from partners.registry import make_partner
-from trainers.checkpoint import load_trainer
+from trainers.checkpoint import check_full, load_checkpoint, load_trainer
 from trainers.config import named_config
 from trainers.protocol import Protocol
 from trainers.runner import RUN_FILE, ProtocolRun
@@ -50,30 +51,15 @@ def new_run(
     "checkpoint"`` needs one). A new learner is the named ``learner``
     (default: the protocol's) with the protocol's [sac] and then ``sac`` over it.
     """
-    if seat not in SEAT_CHOICES:
-        raise ConfigError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
     env = MazeEnv(preset=preset)
+    check_start(protocol, seat=seat, start=start, learner=learner, partner=partner, maze=env.config,
+                maze_name=f"--preset {preset}")  # fmt: skip
     learner_seats = list(SEATS) if seat == "both" else [seat]
-    if protocol.start == "checkpoint" and not start:
-        raise ConfigError(
-            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
-            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
-        )
-    if start and len(learner_seats) != 1:
-        raise ConfigError("--from starts one learner; it cannot be used with --seat both")
-    if seat == "both" and partner:
-        raise ConfigError("with --seat both both seats learn: there is no --partner")
-    if start and learner:
-        raise ConfigError("--from continues an agent as the learner it is: drop --learner")
     torch.manual_seed(seed)  # the networks' initial weights
     seats: dict[str, Any] = {}
     for learner_seat in learner_seats:
         if start:
             trainer, _ = load_trainer(start)
-            if trainer.seat != learner_seat:
-                raise ConfigError(f"{start} is an agent for {trainer.seat}, not {learner_seat}")
-            if trainer.maze != env.config:
-                raise ConfigError(f"{start} was trained on another maze config than --preset {preset}")
             trainer.set_compile(compile)
             # A new run's random numbers follow its own seed, not the stream its start left off at.
             trainer.learner.generator = None
@@ -92,6 +78,60 @@ def new_run(
             specs[other] = partner or protocol.partner or "scripted:expert"
             seats[other] = make_partner(specs[other], env.config, seat=other)
     return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress)
+
+
+def check_start(
+    protocol: Protocol,
+    *,
+    seat: str,
+    start: str | Path | None = None,
+    learner: str | None = None,
+    partner: str | None = None,
+    maze: MazeConfig | None = None,
+    maze_name: str = "this session's maze",
+    given_as: str = "--from",
+) -> None:
+    """Refuse, before anything starts, a run that ``protocol`` cannot play with this learner and this start.
+
+    What ``coplay train``, ``coplay serve``, a lab session and ``new_run`` all check, in one place: a protocol that
+    starts from a trained agent has one; an agent to start from is a full checkpoint (optimisers and buffer), for
+    this seat and, given ``maze``, trained on it; one learner only, as it is (no ``learner``); no partner when both
+    seats learn. Reads the agent's file, builds no trainer.
+
+    Args:
+        protocol: the protocol to run.
+        seat: the learner's seat, or ``"both"``.
+        start: the agent file to start from, if any.
+        learner: the learner asked for by name (``coplay train --learner``), if any.
+        partner: the other seat's partner spec, if any.
+        maze: the maze the run plays, checked against the agent's.
+        maze_name: how the messages name ``maze`` (``"--preset paper"``).
+        given_as: how the messages name ``start`` (``"--from"``, or ``"agent ="``, a session file's key).
+
+    Raises:
+        ConfigError: what is wrong, named as the user gave it.
+        CheckpointError: ``start`` is not a readable, full agent checkpoint.
+    """
+    if seat not in SEAT_CHOICES:
+        raise ConfigError(f"seat must be one of {SEAT_CHOICES}, got {seat!r}")
+    if protocol.start == "checkpoint" and not start:
+        raise ConfigError(
+            f"protocol {protocol.name!r} starts from an agent already trained: give {given_as} CHECKPOINT "
+            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
+        )
+    if start and seat == "both":
+        raise ConfigError(f"{given_as} starts one learner; it cannot be used with --seat both")
+    if seat == "both" and partner:
+        raise ConfigError("with --seat both both seats learn: there is no --partner")
+    if start and learner:
+        raise ConfigError(f"{given_as} {start} continues an agent as the learner it is: drop --learner")
+    if start:
+        agent = load_checkpoint(start)
+        if agent["seat"] != seat:
+            raise ConfigError(f"{given_as} {start} is an agent for {agent['seat']}, not {seat}")
+        if maze is not None and agent["maze_config"] != maze:
+            raise ConfigError(f"{given_as} {start} was trained on another maze config than {maze_name}")
+        check_full(agent, start)
 
 
 def new_population(protocol: Protocol, outs: Sequence[str | Path], *, seed: int = 0, **setup: Any) -> list[ProtocolRun]:

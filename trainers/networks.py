@@ -13,8 +13,8 @@ import numpy as np
 from torch import nn
 from torchrl.modules import MLP, ValueOperator
 
-from coplay.config import MazeConfig
-from coplay.partner import OBSERVATION_SIZE
+from coplay.core.config import MazeConfig
+from coplay.play.partner import OBSERVATION_SIZE
 from partners.actor import ACTION_SIZE, GaussianHead, action_spec, make_actor
 from partners.actor import mlp as _mlp
 from trainers.config import SACConfig

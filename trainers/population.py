@@ -41,7 +41,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.fast_update import LOSS_KEYS

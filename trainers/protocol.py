@@ -24,8 +24,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from coplay.errors import ConfigError
-from coplay.files import read_text
+from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 
 STARTS = ("untrained", "checkpoint")
 STEP_KEYS = {

@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 import torch
 
-import coplay
-from coplay._version import stack_versions
+from coplay.core.errors import OutputExistsError
+from coplay.core.files import write_atomic
+from coplay.core.seeding import derive_seed
+from coplay.core.version import __version__, stack_versions
 from coplay.env import SEATS, MazeEnv
-from coplay.errors import OutputExistsError
 from coplay.play import Summary, TrialResult, iter_trials
-from coplay.recording import Recorder, config_from_dict, config_to_dict
-from coplay.seeding import derive_seed
+from coplay.play.recording import Recorder, config_from_dict, config_to_dict
 from partners.base import Partner
 from trainers.checkpoint import (
     CheckpointError,
@@ -42,7 +42,7 @@ from trainers.checkpoint import (
     read_torch_file,
     save_checkpoint,
     trainer_from_dict,
-    write_atomic,
+    write_torch_file,
 )
 from trainers.diagnostics import CollapseWatch, bounds_for, probe
 from trainers.protocol import Protocol, Step, parse_protocol, parse_toml
@@ -307,15 +307,13 @@ class ProtocolRun:
         for seat, state in learnt.items():  # a person as the run left them: adaptive:NAME:from=partner-SEAT.json
             person = {"name": getattr(self.seats[seat], "name", seat), "spec": self.partner_specs.get(seat),
                       "learnt": state}  # fmt: skip
-            tmp = self.out / f"partner-{seat}.json.tmp"
-            tmp.write_text(json.dumps(person, indent=1))
-            tmp.replace(self.out / f"partner-{seat}.json")
-        write_atomic(
+            write_atomic(self.out / f"partner-{seat}.json", json.dumps(person, indent=1))
+        write_torch_file(
             self.out / RUN_FILE,
             {
                 "format": RUN_FORMAT,
                 "version": RUN_VERSION,
-                "coplay_version": coplay.__version__,
+                "coplay_version": __version__,
                 "protocol_text": self.protocol.text,
                 "protocol_source": self.protocol.source,
                 "seed": self.seed,
@@ -336,13 +334,9 @@ class ProtocolRun:
         )
         import pandas as pd
 
-        tmp = self.out / "trials.csv.tmp"
-        pd.DataFrame(self.history).to_csv(tmp, index=False)
-        tmp.replace(self.out / "trials.csv")
+        write_atomic(self.out / "trials.csv", pd.DataFrame(self.history).to_csv(index=False))
         if self.diagnostics:
-            tmp = self.out / "learner.csv.tmp"
-            pd.DataFrame(self.diagnostics).to_csv(tmp, index=False)
-            tmp.replace(self.out / "learner.csv")
+            write_atomic(self.out / "learner.csv", pd.DataFrame(self.diagnostics).to_csv(index=False))
         # What was run, readable without torch (the report's captions).
         about = {
             "protocol": self.protocol.name,
@@ -353,12 +347,10 @@ class ProtocolRun:
             "steps_done": self.position,
             "steps": len(self.protocol.schedule()),
             "warnings": {seat: watch.warnings for seat, watch in self.watches.items() if watch.warnings},
-            "coplay_version": coplay.__version__,
+            "coplay_version": __version__,
             "versions": stack_versions(),
         }
-        tmp = self.out / "run.json.tmp"
-        tmp.write_text(json.dumps(about, indent=1))
-        tmp.replace(self.out / "run.json")
+        write_atomic(self.out / "run.json", json.dumps(about, indent=1))
 
     # -- resuming -------------------------------------------------------------------------------
     @classmethod

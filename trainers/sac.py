@@ -16,9 +16,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import check_seat
-from coplay.partner import PartnerBase, PartnerDescription, Transition, check_observation
+from coplay.play.partner import PartnerBase, PartnerDescription, Transition, check_observation
 from trainers import torch_internals
 from trainers.config import SACConfig
 from trainers.learner import SACLearner

@@ -19,7 +19,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import SEATS
 from coplay.vector.maze import VectorMazeEnv
 

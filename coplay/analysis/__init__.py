@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from coplay._lazy import lazy_exports
+from coplay.core.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from coplay.analysis.crossplay import schedule

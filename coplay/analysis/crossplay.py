@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
+from coplay.core.seeding import derive_seed
 from coplay.env import SEATS, MazeEnv
-from coplay.errors import ConfigError
-from coplay.partner import Partner, PartnerBase
 from coplay.play import Summary, TrialResult, partner_seed, run_trials
-from coplay.seeding import derive_seed
+from coplay.play.partner import Partner, PartnerBase
 
 ORDERS = ("random", "given")
 MAX_WORLDS = 256  # worlds of one vector env in crossplay_vector; more blocks wait for a world to come free

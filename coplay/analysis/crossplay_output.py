@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from coplay.analysis.crossplay import Block, check_trials, crossplay_vector, schedule
+from coplay.core.plotting import pyplot, save
 from coplay.play import Summary
-from coplay.plotting import pyplot, save
 
 ROLE_LABELS = {"own-first": "own, first", "own-last": "own, last"}
 

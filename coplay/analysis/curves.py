@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from coplay.errors import ConfigError, FileError
-from coplay.files import read_file
-from coplay.plotting import pyplot, save
+from coplay.core.errors import ConfigError, FileError
+from coplay.core.files import read_file
+from coplay.core.plotting import pyplot, save
 from trainers.curves import block_success
 
 # The columns of a training run's trials.csv that the curves read (test rows: also TEST_COLUMNS).
@@ -32,7 +32,7 @@ TEST_COLUMNS = ("step", "agent", "agent_frames")
 
 def history_of(folder: str | Path) -> list[dict[str, Any]]:
     """The trial history in ``folder``: a training run's ``trials.csv``, or a recording's complete trials."""
-    from coplay import recording
+    from coplay.play import recording
 
     folder = Path(folder)
     if not folder.exists():

@@ -23,8 +23,8 @@ import pandas as pd
 
 from coplay.analysis.curves import agent_vs_expert, colearning_curve, fit, read_trials, relation
 from coplay.analysis.study_config import TRAINING_PARTS
-from coplay.errors import ConfigError, FileError
-from coplay.files import read_text
+from coplay.core.errors import ConfigError, FileError
+from coplay.core.files import read_text
 
 PASS = 0.8  # a test passes at 8 of 10 (SPEC)
 RISE = 0.2  # co-learning success, last block minus first

@@ -4,10 +4,11 @@
 
 1. the drive, from the commanded rates against the measured tray motion: the lag time constant
    (``TrayLimits.response_time``) and the actuation delay. ``MujocoTray`` turns each axis by a velocity servo that
-   follows the rate command as a first-order lag, after the delay, with the governor (``coplay.limits.safe_rate``)
-   cutting each command where its segment starts. ``replay_drive`` is that drive in closed form per segment of
-   constant command: MuJoCo's implicit step of the servo, exactly (the hinges' armature makes the ball's load
-   negligible), so the fit costs no simulation. It matches each frame's turn of the tray and the rates at its end;
+   follows the rate command as a first-order lag, after the delay, with the governor
+   (``coplay.physics.limits.safe_rate``) cutting each command where its segment starts. ``replay_drive`` is that
+   drive in closed form per segment of constant command: MuJoCo's implicit step of the servo, exactly (the hinges'
+   armature makes the ball's load negligible), so the fit costs no simulation. It matches each frame's turn of the
+   tray and the rates at its end;
 2. the ball: the sliding and rolling friction (``MazeConfig.friction[0]`` and ``[2]``) and the inertia factor
    I / (m r^2), by replaying the trials in MuJoCo, batched through ``mujoco.rollout``. The tray follows the fitted
    drive and is put at its measured angles at every frame (the measured tray motion, replayed); the ball is
@@ -48,15 +49,15 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from coplay.config import MazeConfig, TrayLimits
-from coplay.errors import CoplayError
-from coplay.limits import safe_rate
+from coplay.core.config import MazeConfig, TrayLimits
+from coplay.core.errors import CoplayError
+from coplay.physics.limits import safe_rate
 from coplay.physics.tray import PHI, PHI_DOT, STATE_NAMES, THETA, THETA_DOT, X, Y
 
 if TYPE_CHECKING:
     import mujoco
 
-    from coplay.recording import Recording
+    from coplay.play.recording import Recording
 
 __all__ = [
     "BallFit",
@@ -221,7 +222,7 @@ class FitResult:
         return (d.response_time, d.delay, d.latency, d.loop_delay, *ball)
 
     def to_dict(self) -> dict[str, Any]:
-        from coplay.recording import config_to_dict
+        from coplay.play.recording import config_to_dict
 
         def plain(row: dict[str, Any]) -> dict[str, Any]:  # strict JSON has no NaN: an unfitted ball's is None
             return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in row.items()}
@@ -1006,7 +1007,7 @@ def _toml_value(value: Any) -> str:
 def config_toml(config: MazeConfig, header: Iterable[str] = ()) -> str:
     """``config`` as TOML: every field (None ones left out, as their default), ``limits`` as a table.
 
-    ``load_config`` (or ``coplay.recording.config_from_dict(tomllib.load(...))``) reads it back.
+    ``load_config`` (or ``coplay.play.recording.config_from_dict(tomllib.load(...))``) reads it back.
     """
     lines = [f"# {line}" if line else "#" for line in header]
     values = dataclasses.asdict(config)
@@ -1022,8 +1023,8 @@ def config_toml(config: MazeConfig, header: Iterable[str] = ()) -> str:
 
 def load_config(path: str | Path) -> MazeConfig:
     """The MazeConfig of a TOML file written by ``write_config`` (or by hand, with any of its fields)."""
-    from coplay.files import read_text
-    from coplay.recording import config_from_dict
+    from coplay.core.files import read_text
+    from coplay.play.recording import config_from_dict
 
     data = read_text(Path(path), "maze config", tomllib.loads, corrupt=(tomllib.TOMLDecodeError,),
                      problem="not valid TOML", error=FitError)  # fmt: skip
@@ -1089,7 +1090,7 @@ def fit_sim(
     0 for a simulated one). ``drive_input``: what drove the tray (``DriveInput``). ``ball=False`` fits the drive
     only.
     """
-    from coplay.hardware.timing import DEFAULT_TIMING
+    from coplay.clock.timing import DEFAULT_TIMING
 
     if not recordings:
         raise FitError("no recordings to fit")

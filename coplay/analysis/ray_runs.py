@@ -17,7 +17,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 
 INSTALL = 'pip install -e ".[ray]"'
 LOCAL = "local"  # ``--ray`` alone: start a Ray of our own for the study (Ray's own name for that address)

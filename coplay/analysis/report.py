@@ -23,7 +23,6 @@ from typing import Any
 
 import pandas as pd
 
-import coplay
 from coplay.analysis.curves import (
     agent_vs_expert,
     colearning_curve,
@@ -34,8 +33,9 @@ from coplay.analysis.curves import (
     read_trials,
     relation,
 )
-from coplay.errors import ConfigError, FileError
-from coplay.files import read_file, read_text
+from coplay.core.errors import ConfigError, FileError
+from coplay.core.files import read_file, read_text
+from coplay.core.version import __version__
 
 # What the report reads from each JSON file coplay writes.
 RUN_KEYS = ("protocol", "protocol_source", "seed", "seats", "steps_done", "steps", "coplay_version")
@@ -330,7 +330,7 @@ def build_report(root: str | Path) -> str:
     import mujoco
     import torch
 
-    versions = f"coplay {coplay.__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+    versions = f"coplay {__version__}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
     versions += f"Python {platform.python_version()}"
     body = [f"<h1>coplay report: {html.escape(root.name)}</h1>", _caption(f"{root.resolve()}; {versions}")]
     if (root / "study.json").exists():

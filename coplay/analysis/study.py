@@ -28,9 +28,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from coplay.analysis.study_config import Run, StudyConfig
+from coplay.core.errors import FileError, OutputExistsError
+from coplay.core.files import read_text, write_atomic
 from coplay.env import other_seat
-from coplay.errors import FileError, OutputExistsError
-from coplay.files import read_text
 
 STUDY_FILE = "study.json"
 
@@ -126,19 +126,16 @@ def _practised(config: StudyConfig, out: Path) -> dict[str, str]:
 
 
 def _write_state(out: Path, config: StudyConfig, state: dict[str, Any]) -> None:
-    import coplay
-    from coplay._version import stack_versions
+    from coplay.core.version import __version__, stack_versions
 
     facts = {
-        "config_source": config.source, "config_text": config.text, "coplay_version": coplay.__version__,
+        "config_source": config.source, "config_text": config.text, "coplay_version": __version__,
         "versions": stack_versions(),
         "agents": {r.agent: {"folder": r.folder, "protocol": r.protocol, "partner": r.partner, "seed": r.seed,
                              "start_from": r.start_from} for r in config.runs},
         **state,
     }  # fmt: skip
-    tmp = out / f"{STUDY_FILE}.tmp"
-    tmp.write_text(json.dumps(facts, indent=1))
-    tmp.replace(out / STUDY_FILE)
+    write_atomic(out / STUDY_FILE, json.dumps(facts, indent=1))
 
 
 class Runs(Protocol):

@@ -16,11 +16,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from coplay.config import PRESETS
+from coplay.core.config import PRESETS
+from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
+from coplay.core.seeding import derive_seed
 from coplay.env import SEATS
-from coplay.errors import ConfigError
-from coplay.files import read_text
-from coplay.seeding import derive_seed
 
 # Each training part: its config table, the agent name (None: the participant's name), the folder.
 TRAINING_PARTS = {

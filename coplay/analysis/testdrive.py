@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 from coplay.physics.tray import STATE_NAMES
 
 

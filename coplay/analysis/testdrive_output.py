@@ -11,9 +11,9 @@ import numpy as np
 import pandas as pd
 
 from coplay.analysis.testdrive import GRID, GRID_SIZE, cell_correlation, correlation_matrix, grid_definition
-from coplay.config import MazeConfig
-from coplay.errors import ConfigError
-from coplay.plotting import pyplot, save
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
+from coplay.core.plotting import pyplot, save
 
 
 def run_testdrive(

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import check_seat, other_seat
-from coplay.errors import ConfigError
-from coplay.partner import Partner, PartnerBase, PartnerDescription
+from coplay.play.partner import Partner, PartnerBase, PartnerDescription
 
 __all__ = ["Evaluation", "MemberResult", "PolicyPartner", "evaluate", "load_agent"]
 

@@ -11,19 +11,18 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coplay._version import __version__, stack_versions
 from coplay.benchmark import stats
 from coplay.benchmark.evaluate import Evaluation, MemberResult
-from coplay.errors import ConfigError, FileError
-from coplay.files import read_text
-from coplay.plotting import FIGURE_LOCK, pyplot
+from coplay.core.errors import ConfigError, FileError
+from coplay.core.files import read_text, write_atomic
+from coplay.core.plotting import FIGURE_LOCK, pyplot
+from coplay.core.version import __version__, stack_versions
 
 __all__ = [
     "FORMAT",
@@ -246,13 +245,6 @@ def format_table(record: Mapping[str, Any]) -> str:
     return "\n".join([title, line(header), rule, *body[:-1], rule, body[-1]])
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
-    """Write to a temporary name in the same folder, then rename: a reader sees the old file or the new one."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _csv_bytes(record: Mapping[str, Any]) -> bytes:
     buffer = io.StringIO()
     columns = CSV_COLUMNS + (POI_COLUMNS if record.get("against") else ())
@@ -313,8 +305,8 @@ def write_evaluation(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = {"csv": out / CSV_NAME, "figure": out / FIGURE_NAME, "json": out / JSON_NAME}
-    _write_atomically(written["csv"], _csv_bytes(record))
-    _write_atomically(written["figure"], _figure_bytes(record, baseline))
+    write_atomic(written["csv"], _csv_bytes(record))
+    write_atomic(written["figure"], _figure_bytes(record, baseline))
     text = json.dumps(record, indent=1, allow_nan=False)
-    _write_atomically(written["json"], (text + "\n").encode())
+    write_atomic(written["json"], (text + "\n").encode())
     return record, written

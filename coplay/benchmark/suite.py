@@ -22,10 +22,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS, check_seat
-from coplay.errors import ConfigError
-from coplay.partner import Partner
+from coplay.play.partner import Partner
 from partners.registry import make_partner
 from partners.scripted import Persona, ScriptedHuman, persona_from_table
 

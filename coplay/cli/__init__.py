@@ -30,7 +30,7 @@ from coplay.cli import (
     train,
 )
 from coplay.cli.arguments import Parser
-from coplay.errors import CoplayError
+from coplay.core.errors import CoplayError
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 

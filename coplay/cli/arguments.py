@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 
 SEED_LIMIT = 2**32  # seeds are 0 .. 2**32 - 1: numpy, torch and gymnasium all take those
 

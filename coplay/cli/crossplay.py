@@ -7,9 +7,9 @@ from typing import Any
 
 from coplay.analysis.crossplay import ORDERS
 from coplay.cli.arguments import add_seed, check_output_folder, count, named_specs, partner_help
-from coplay.config import PRESETS
+from coplay.core.config import PRESETS
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS
-from coplay.errors import ConfigError
 
 
 def _description() -> str:

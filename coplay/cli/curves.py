@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.cli.arguments import check_output_folder, count
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 
 
 def add_parser(commands: Any) -> None:

@@ -22,7 +22,7 @@ def add_parser(commands: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from coplay import recording
+    from coplay.play import recording
     from partners.proxy import ProxyPartner
 
     check_output_file(args.output, "-o")

@@ -48,8 +48,8 @@ def add_parser(commands: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from coplay import recording
     from coplay.analysis.fit_sim import fit_sim, write_config, write_report
+    from coplay.play import recording
 
     output = check_output_file(args.output, "-o")
     report = None if args.report is None else check_output_folder(args.report, "--report")

@@ -1,4 +1,4 @@
-"""``coplay lab``: ``calibrate`` the lab from mocap, and ``run`` a live session (see ``coplay.hardware.session``)."""
+"""``coplay lab``: ``calibrate`` the lab from mocap, and ``run`` a live session (see ``coplay.lab.session``)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import tomllib
 from typing import Any
 
 from coplay.cli.arguments import check_output_file, check_output_folder, integer, number, port
+from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 from coplay.env import SEATS
-from coplay.errors import ConfigError
-from coplay.files import read_text
 
 BODY = integer(0, 2**31 - 1)  # a rigid body's streaming id in Motive
 AXES = ("y-up", "z-up")
@@ -20,7 +20,7 @@ def add_parser(commands: Any) -> None:
     lab = commands.add_parser("lab", help="the real lab: calibrate it, run a live session with the UR10 and OptiTrack")
     steps = lab.add_subparsers(dest="lab_command", required=True, metavar="STEP")
 
-    run = steps.add_parser("run", help="a live session from a session config (see coplay.hardware.session)")
+    run = steps.add_parser("run", help="a live session from a session config (see coplay.lab.session)")
     run.add_argument("--session", required=True, metavar="FILE", help="the session config (TOML)")
     run.add_argument("--out", metavar="DIR", help="the session's folder (default sessions/PARTICIPANT)")
     run.add_argument("--resume", action="store_true", help="continue the session in --out at its next trial")
@@ -47,7 +47,7 @@ def add_parser(commands: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from coplay.hardware.session import LabSession, SessionConfig
+    from coplay.lab.session import LabSession, SessionConfig
 
     # A file that is not TOML is refused here with its name; what it must say, SessionConfig checks.
     read_text(args.session, "session config", tomllib.loads, corrupt=(tomllib.TOMLDecodeError,),

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.cli.arguments import add_seed, check_output_folder, count, integer, partner_help
-from coplay.config import PRESETS
+from coplay.core.config import PRESETS
 from coplay.env import SEATS
 
 
@@ -39,10 +39,10 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
+    from coplay.core.rendering import save_frames
     from coplay.env import MazeEnv
     from coplay.play import Summary, iter_trials
-    from coplay.recording import Recorder
-    from coplay.rendering import save_frames
+    from coplay.play.recording import Recorder
     from partners import make_partner
 
     if not args.no_render:

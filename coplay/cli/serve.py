@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from coplay.cli.arguments import add_seed, check_output_file, check_output_folder, count, integer, number
-from coplay.config import PRESETS
+from coplay.core.config import PRESETS
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS
-from coplay.errors import ConfigError
 
 PARTICIPANT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 SWITCH_INTERVAL = 5e-4  # s: how long a thread may hold the interpreter while another waits (Python's default 5 ms)
@@ -72,7 +72,7 @@ def add_parser(commands: Any) -> None:
 
 
 def _options(args: argparse.Namespace) -> Any:
-    from coplay.config import preset
+    from coplay.core.config import preset
     from coplay.web.sessions import ServeOptions
 
     humans = tuple(SEATS) if args.seat == "both" else (args.seat,)
@@ -111,22 +111,17 @@ def _check_plan(options: Any) -> None:
 
         make_partner(plan.partner, options.config, seat=plan.other_seat or "")
     if plan.protocol:
+        from trainers.launch import check_start
         from trainers.protocol import load_protocol
 
-        protocol = load_protocol(plan.protocol)
-        if protocol.start == "checkpoint" and plan.agent is None:
-            raise ConfigError(f"--protocol {protocol.name} starts from an agent: give it with --from")
-        if plan.agent:
-            from trainers.checkpoint import load_trainer
-
-            agent, _ = load_trainer(plan.agent)
-            if agent.seat != plan.other_seat:
-                raise ConfigError(f"--from {plan.agent} is an agent for {agent.seat}, not {plan.other_seat}")
+        # The agent may have learnt on trials of another length (--max-frames): its maze is not checked.
+        check_start(load_protocol(plan.protocol), seat=plan.other_seat or "", start=plan.agent)
 
 
 def run(args: argparse.Namespace) -> int:
+    from coplay.live.warm_up import warm_up
     from coplay.web.server import bind, is_loopback, make_app, serve
-    from coplay.web.sessions import SessionHub, warm_up
+    from coplay.web.sessions import SessionHub
 
     options = _options(args)
     _check_plan(options)
@@ -144,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
         sock = bind(args.host, args.port)
     except OSError as error:
         raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
-    warm_up(options)
+    plan = options.plan("000000")
+    warm_up(options.config, agent_seat=plan.other_seat if plan.protocol else None)
     hub = SessionHub(options, resume=args.resume)
     # Partners and torch are loaded: collect once and freeze, so that no full collection over them stalls a frame.
     gc.collect()

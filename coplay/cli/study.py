@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from coplay.cli.arguments import check_output_folder, integer
-from coplay.errors import ConfigError
+from coplay.core.errors import ConfigError
 
 
 def add_parser(commands: Any) -> None:

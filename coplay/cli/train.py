@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from coplay.cli.arguments import add_seed, check_folder, check_output_folder, integer, number, partner_help
-from coplay.config import PRESETS
+from coplay.core.config import PRESETS
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS
-from coplay.errors import ConfigError
 
 SEAT_CHOICES = (*SEATS, "both")  # as trainers.launch takes them
 SAC_VERSIONS = ("v1", "v2")  # trainers.config.VERSIONS, without importing the trainers (and torch) for --help
@@ -77,27 +77,12 @@ def add_parser(commands: Any) -> None:
 
 
 def _check_start(args: argparse.Namespace, protocol: Any) -> None:
-    """What ``trainers.launch.new_run`` would refuse, said in the arguments' names before anything starts."""
-    if protocol.start == "checkpoint" and not args.start:
-        raise ConfigError(
-            f"protocol {protocol.name!r} starts from a trained agent: give --from CHECKPOINT "
-            "(an agent-SEAT.pt, e.g. from `coplay train --protocol pretrain`)"
-        )
-    if args.seat == "both" and args.start:
-        raise ConfigError("--from starts one learner; it cannot be used with --seat both")
-    if args.start and args.learner:
-        raise ConfigError(f"--from {args.start} continues an agent as the learner it is: drop --learner")
-    if args.seat == "both" and args.partner:
-        raise ConfigError("with --seat both both seats learn: there is no --partner")
-    if args.start:
-        from coplay.config import preset
-        from partners.agent_file import read_agent_file
+    """What the run would refuse (``trainers.launch.check_start``), before any folder is made."""
+    from coplay.core.config import preset
+    from trainers.launch import check_start
 
-        agent = read_agent_file(args.start)
-        if agent.seat != args.seat:
-            raise ConfigError(f"--from {args.start} is an agent for {agent.seat}, not --seat {args.seat}")
-        if agent.maze_config != preset(args.preset):
-            raise ConfigError(f"--from {args.start} was trained on another maze config than --preset {args.preset}")
+    check_start(protocol, seat=args.seat, start=args.start, learner=args.learner, partner=args.partner,
+                maze=preset(args.preset), maze_name=f"--preset {args.preset}")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

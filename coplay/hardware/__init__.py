@@ -1,4 +1,4 @@
-"""The lab's hardware: the UR10 that holds the tray, OptiTrack Motive that watches it, and a live session with both.
+"""The lab's drivers: the UR10 that holds the tray, OptiTrack Motive that watches it, and the real tray on both.
 
 - ``mocap``: ``OptiTrackMocap``, Motive's rigid bodies through NatNet in coplay's axes (``AxisMap``), and the
   refusals ``TrackingLost``, ``BadMeasurement``, ``MocapFailed``, ``MocapUnreachable``, ``MocapTimeout``;
@@ -11,19 +11,20 @@
 - ``realtime``: ``RealtimeTray``, that tray run by a process of its own (``LabSpec``), and ``RealtimeFailed``;
 - ``calibration``: the lab's geometry (``Calibration``); ``calibrate``: the steps of ``coplay lab calibrate``
   (``calibrate.calibrate``);
-- ``safety``: the safety events, ``lab.log`` and the control frame's clock (``FrameClock``);
-- ``timing``: ``LabTiming``, every wait, deadline and watchdog period of the above in one dataclass;
-- ``cues``: the session's beeps; ``session``: ``coplay lab run`` (``SessionConfig``, ``LabSession``).
+- ``cues``: the beeps a session plays.
+
+The clock they keep and their timing are ``coplay.clock``'s; the lab session (``coplay lab run``) is
+``coplay.lab``'s.
 
 Each name is imported from its module on first use: ``import coplay.hardware`` loads neither natnet nor ur_rtde
-nor torch (``OptiTrackMocap`` needs natnet, ``URRobot.connect`` ur_rtde, a session torch).
+(``OptiTrackMocap`` needs natnet, ``URRobot.connect`` ur_rtde).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from coplay._lazy import lazy_exports
+from coplay.core.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from coplay.hardware.calibration import Calibration, CalibrationError
@@ -51,9 +52,6 @@ if TYPE_CHECKING:
         TrayMount,
         URRobot,
     )
-    from coplay.hardware.safety import FrameClock, lab_log, safety_event
-    from coplay.hardware.session import LabSession, SessionConfig, SessionConfigError
-    from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 
 # Which module holds each public name (``calibrate`` is left out: it names the module).
 _MODULES = {
@@ -74,13 +72,9 @@ _MODULES = {
     "real_tray": ("RealTray", "StateEstimator", "TrayFault"),
     "realtime": ("LabSpec", "RealtimeFailed", "RealtimeTray"),
     "robot": ("BadCommand", "RobotLost", "RobotStatus", "RobotStopped", "RobotUnreachable", "TrayMount", "URRobot"),
-    "safety": ("FrameClock", "lab_log", "safety_event"),
-    "session": ("LabSession", "SessionConfig", "SessionConfigError"),
-    "timing": ("DEFAULT_TIMING", "LabTiming"),
 }
 
 __all__ = [
-    "DEFAULT_TIMING",
     "AxisMap",
     "BadCommand",
     "BadMeasurement",
@@ -90,11 +84,8 @@ __all__ = [
     "CalibrationError",
     "DriveBand",
     "Frame",
-    "FrameClock",
     "Governor",
-    "LabSession",
     "LabSpec",
-    "LabTiming",
     "MocapFailed",
     "MocapTimeout",
     "MocapUnreachable",
@@ -106,8 +97,6 @@ __all__ = [
     "RobotStatus",
     "RobotStopped",
     "RobotUnreachable",
-    "SessionConfig",
-    "SessionConfigError",
     "Silent",
     "StateEstimator",
     "TrackingLost",
@@ -115,9 +104,7 @@ __all__ = [
     "TrayMount",
     "URRobot",
     "WavCue",
-    "lab_log",
     "make_cue",
-    "safety_event",
 ]
 
 

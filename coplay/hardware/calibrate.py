@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.core.config import MazeConfig
 from coplay.hardware.calibration import Calibration, rotation_z
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 
 SKIPPED = 5  # frames dropped after Enter: they may have left Motive before the operator pressed it
 

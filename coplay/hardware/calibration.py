@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from coplay.errors import CoplayError
+from coplay.core.errors import CoplayError
+from coplay.core.files import write_atomic
 
 CALIBRATION_FORMAT = "coplay-lab-calibration"
 CALIBRATION_VERSION = 1
@@ -139,10 +140,7 @@ class Calibration:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1))
-        tmp.replace(path)
-        return path
+        return write_atomic(path, json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:

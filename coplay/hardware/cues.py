@@ -21,7 +21,7 @@ import wave
 from collections.abc import Callable
 from pathlib import Path
 
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
 
 PLAYERS = ("aplay", "paplay", "afplay")
 

@@ -1,6 +1,6 @@
 """The lab's rate governor: the rates the real tray may send, for any drive between a lag and a ramp.
 
-The simulated tray's servo is a first-order lag, for which ``coplay.limits.safe_rate`` is exact. The UR10 is
+The simulated tray's servo is a first-order lag, for which ``coplay.physics.limits.safe_rate`` is exact. The UR10 is
 driven by ``speedL``, whose rate ramps to the command at a fixed acceleration, and a real controller may be
 anything between. ``DriveBand`` is that class of drives: the rate moves towards the command, never past it,
 no slower than the lag of ``response_time`` and no faster than the ramp of ``max_accel`` (a speed of approach
@@ -18,7 +18,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from coplay.config import TrayLimits
+from coplay.core.config import TrayLimits
 
 __all__ = ["DriveBand", "Governor"]
 

@@ -46,8 +46,8 @@ from natnet import DataDescriptions, DataFrame, NatNetClient, Version
 from natnet.exceptions import NatNetNetworkError
 from natnet.packet_buffer import PacketBuffer
 
-from coplay.errors import CoplayError
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.core.errors import CoplayError
 
 NAT_FRAMEOFDATA = 7
 # m from Motive's origin. A capture volume spans a few metres, so a body reported farther than this is a

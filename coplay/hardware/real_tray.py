@@ -43,14 +43,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.errors import CoplayError
+from coplay.clock.frame_clock import FrameClock
+from coplay.clock.safety import safety_event
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.core.config import MazeConfig
+from coplay.core.errors import CoplayError
 from coplay.hardware.calibration import Calibration, tray_angles
 from coplay.hardware.governor import Governor
 from coplay.hardware.mocap import BadMeasurement, MocapFailed, TrackingLost
 from coplay.hardware.robot import BadCommand, RobotLost, RobotStopped
-from coplay.hardware.safety import FrameClock, safety_event
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X_DOT, Y_DOT, FrameResult, X, Y, captured
 
 # Faster than this, a measured ball or tray did not move: the measurement is wrong (a swapped marker, a glitch). A

@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.errors import CoplayError
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.core.config import MazeConfig
+from coplay.core.errors import CoplayError
 from coplay.hardware.calibration import Calibration
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
 from coplay.physics.tray import FrameResult
 
 
@@ -227,7 +227,7 @@ def serve(conn: Any, spec: LabSpec) -> None:
     """The real-time process: build the lab, say ready, answer requests, keep the watchdog and the hold."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the session's; it tells this process through the pipe
     signal.signal(signal.SIGTERM, _exit_now)  # a close() that finds it busy, or the OS: stop the robot on the way out
-    from coplay.hardware.safety import lab_log, log
+    from coplay.clock.safety import lab_log, log
 
     if spec.log_file is not None:
         lab_log(spec.log_file)
@@ -330,8 +330,8 @@ class _Loop:
     def _idle(self) -> None:
         """Kick the watchdog; watch a tray that still moves, and stop it if it is lost, past its limits, or its
         next command is later than the governor allowed for."""
+        from coplay.clock.safety import log, safety_event
         from coplay.hardware.robot import RobotLost
-        from coplay.hardware.safety import log, safety_event
 
         self._idled = time.monotonic()
         try:

@@ -24,9 +24,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from coplay.config import TrayLimits
-from coplay.errors import CoplayError
-from coplay.hardware.timing import DEFAULT_TIMING, LabTiming
+from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.core.config import TrayLimits
+from coplay.core.errors import CoplayError
 
 DASHBOARD_PORT, SCRIPT_PORT, RTDE_PORT = 29999, 30003, 30004  # fixed on the controller; ur_rtde takes no port
 DASHBOARD_GREETING = b"Connected: Universal Robots Dashboard Server"

@@ -8,8 +8,8 @@ from collections import deque
 import mujoco
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.limits import safe_rate
+from coplay.core.config import MazeConfig
+from coplay.physics.limits import safe_rate
 from coplay.physics.mjcf import build_mjcf
 from coplay.physics.tray import (
     PHI,

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 
 if TYPE_CHECKING:
     import mujoco

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
-from coplay.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,8 @@ from typing import Any, cast
 import numpy as np
 from gymnasium import spaces
 
-from coplay.config import MazeConfig
-from coplay.config import preset as named_preset
+from coplay.core.config import MazeConfig
+from coplay.core.config import preset as named_preset
 from coplay.env import SEATS, MazeEnv, check_seat, trial_score
 from coplay.vector.worlds import FrameArrays, Worlds, check_actions
 

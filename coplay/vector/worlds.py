@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import SEATS, MazeEnv
 from coplay.physics.mujoco_tray import MujocoTray
 

@@ -36,8 +36,8 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Receive, Scope, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from coplay.web.link import RateLimit
 from coplay.web.messages import IntentMessage, MessageError, PongMessage, ReadyMessage, parse
+from coplay.web.rate_limit import RateLimit
 from coplay.web.sessions import SessionHub, WebSession
 
 log = logging.getLogger("coplay.web")

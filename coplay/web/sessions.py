@@ -12,7 +12,6 @@ progress short (recorded so); ``coplay serve --resume`` plays it again, and ever
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 import secrets
@@ -23,16 +22,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from coplay.config import MazeConfig
+from coplay.clock.timing import DEFAULT_TIMING
+from coplay.core.config import MazeConfig
+from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
-from coplay.errors import ConfigError
-from coplay.hardware.timing import DEFAULT_TIMING
 from coplay.live import PLAN_FILE, LivePlan, LiveSession
-from coplay.partner import InputInfo
-from coplay.recording import config_to_dict
-from coplay.web.link import SeatLink
+from coplay.live.summary import TrialSummary
+from coplay.physics.paced_tray import PacedTray, Stopped
+from coplay.play.partner import InputInfo
+from coplay.play.recording import config_to_dict
 from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
-from coplay.web.paced_tray import PacedTray, Stopped
+from partners.link import SeatLink
 
 log = logging.getLogger("coplay.web")
 SESSION_ID = re.compile(r"^[0-9a-f]{12}$")  # 48 random bits: a session's URL is not guessed from another's
@@ -197,23 +197,17 @@ class WebSession:
         self._broadcast({"type": "cue", "kind": "end"})
         for link in self.links.values():
             link.ready.clear()
-        history = self.live.history
-        wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
-        done = sum(r["kind"] in ("train", "play") for r in history)
         late = [ms for ms in self.tray.trial_lateness if ms > LATE_FRAME_MS]
-        latency = sum(self._latencies) / len(self._latencies) if self._latencies else float("nan")
-        line = (f"trial {row['trial'] + 1}: score {row['score']}, success {wins}/{done}, input latency "
-                f"{latency:.1f} ms, late frames {len(late)}")  # fmt: skip
-        self.status = {"type": "status", "trial": row["trial"], "score": row["score"], "success": bool(row["success"]),
-                       "successes": wins, "trials_done": done,
-                       "input_latency_ms": None if latency != latency else round(latency, 3),
-                       "late_frames": len(late), "line": line}  # fmt: skip
+        summary = TrialSummary.after(row, self.live.history, latencies_ms=self._latencies, late_frames=len(late),
+                                     tray=self.tray.stats())  # fmt: skip
+        line = summary.line("input latency")
+        self.status = {"type": "status", "trial": summary.trial, "score": summary.score, "success": summary.success,
+                       "successes": summary.successes, "trials_done": summary.trials_done,
+                       "input_latency_ms": None if summary.latency_ms is None else round(summary.latency_ms, 3),
+                       "late_frames": summary.late_frames, "line": line}  # fmt: skip
         self._broadcast(self.status)
         print(f"coplay serve: session {self.id}: {line}", file=sys.stderr, flush=True)
-        summary = {**{k: v for k, v in self.status.items() if k not in ("type", "line")}, **self.tray.stats()}
-        tmp = self.out / "session.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False))
-        tmp.replace(self.out / "session.json")
+        summary.write(self.out)
 
     def _rest(self, step: int) -> None:
         self._wait_for_people("rest", "A rest. Press Space (or tap Start) when you are ready to go on")
@@ -262,33 +256,6 @@ class WebSession:
         self._wake.set()
         if self.thread.is_alive():
             self.thread.join(timeout)
-
-
-def warm_up(options: ServeOptions) -> None:
-    """Do once, before any session plays, what a session does first: a recorded trial (pyarrow's first Parquet write
-    takes some 0.4 s and holds the interpreter for up to 20 ms of it: a late frame in every other session), and
-    with a protocol an agent's checkpoint."""
-    import tempfile
-
-    from coplay.play import run_trials
-    from coplay.recording import Recorder
-    from partners.base import Zero
-
-    with tempfile.TemporaryDirectory(prefix="coplay-warm-up-") as scratch:
-        env = MazeEnv(options.config.replace(max_frames=3))
-        players = {"tilt_x": Zero(), "tilt_y": Zero()}
-        run_trials(env, players, 1, seed=0, recorder=Recorder(f"{scratch}/r", config=env.config, partners=players,
-                                                             durable=True))  # fmt: skip
-        if options.protocol:
-            from coplay.plotting import pyplot
-            from trainers.checkpoint import save_checkpoint
-
-            pyplot()  # matplotlib's first import takes 0.8 s: the learning curve a protocol run draws at its end
-            from trainers.config import SACConfig
-            from trainers.sac import SACTrainer
-
-            agent = SACTrainer(SACConfig.from_dict({"compile": False}), seat="tilt_x", maze=env.config)
-            save_checkpoint(f"{scratch}/agent.pt", agent)
 
 
 class SessionHub:

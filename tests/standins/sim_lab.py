@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.hardware.calibration import Calibration
 from coplay.hardware.mocap import TrackingLost
 from coplay.physics.mujoco_tray import MujocoTray

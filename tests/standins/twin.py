@@ -21,7 +21,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-from coplay.config import MazeConfig, TrayLimits
+from coplay.core.config import MazeConfig, TrayLimits
 from coplay.hardware.mocap import AxisMap
 from coplay.physics.tray import tray_rotation
 from tests.standins.motive import Body

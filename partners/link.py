@@ -31,23 +31,6 @@ class Intent:
     offset: float  # s: the page's clock less ours, as measured when it arrived (event_time is corrected by it)
 
 
-class RateLimit:
-    """A token bucket: ``rate`` messages a second on average, bursts of ``burst``."""
-
-    def __init__(self, rate: float, burst: float, clock: Callable[[], float] = time.monotonic) -> None:
-        self.rate, self.burst, self.clock = rate, burst, clock
-        self._tokens, self._last = burst, clock()
-
-    def allow(self) -> bool:
-        now = self.clock()
-        self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
-        self._last = now
-        if self._tokens < 1:
-            return False
-        self._tokens -= 1
-        return True
-
-
 class SeatLink:
     """One seat's link. Thread-safe: the server's loop writes, the game thread reads."""
 

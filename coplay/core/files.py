@@ -1,4 +1,8 @@
-"""Reading a file a user named: one helper for the load-and-name-the-error pattern.
+"""Reading a file a user named, and writing one so that a reader never sees half of it.
+
+``write_atomic(path, data, durable=...)`` writes to a temporary name beside ``path`` and renames it over
+``path``: a reader (or a resumed run after a crash) sees the old file or the new one, never a torn one. With
+``durable`` the file and its folder are fsync'd first, so what was acknowledged survives a power cut.
 
 ``read_file(path, what, parse)`` reads the whole file and hands its bytes to
 ``parse``; ``read_text`` hands it the text. Whatever goes wrong comes back as
@@ -16,12 +20,13 @@ global"): a file that holds code or objects is refused, not negotiated with.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import BinaryIO, TypeVar
 
-from coplay.errors import CoplayError, FileError
+from coplay.core.errors import CoplayError, FileError
 
 T = TypeVar("T")
 
@@ -108,3 +113,40 @@ def read_text(
         return parse(text)
 
     return read_file(path, what, decoded, corrupt=corrupt, problem=problem, error=error)
+
+
+def write_atomic(
+    path: str | Path, data: bytes | memoryview | str | Callable[[BinaryIO], object], *, durable: bool = False
+) -> Path:
+    """Write ``data`` to ``path`` so that readers see all of it or none: to ``path.tmp``, then renamed over it.
+
+    ``data`` is bytes, text (written as UTF-8), or a function that writes the file into the open binary file it is
+    given (``torch.save``'s form: nothing is held twice in memory). With ``durable`` the file and then its folder are
+    fsync'd, so the rename itself survives a power cut. Returns ``path``.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    if callable(data):
+        with open(tmp, "wb") as file:
+            data(file)
+            file.flush()
+            if durable:
+                os.fsync(file.fileno())
+    else:
+        view = memoryview(data.encode() if isinstance(data, str) else data)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            while view:  # os.write may write less than asked
+                view = view[os.write(fd, view) :]
+            if durable:
+                os.fsync(fd)
+        finally:
+            os.close(fd)
+    os.replace(tmp, path)
+    if durable:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    return path

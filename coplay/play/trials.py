@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from coplay.core.seeding import derive_seed
 from coplay.env import SEATS, MazeEnv
-from coplay.partner import Partner, PartnerBase, SeatInfo, StepInfo, Transition, step_info
-from coplay.seeding import derive_seed
+from coplay.play.partner import Partner, PartnerBase, SeatInfo, StepInfo, Transition, step_info
 
 if TYPE_CHECKING:
-    from coplay.recording import Recorder
+    from coplay.play.recording import Recorder
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from coplay.config import TrayLimits
+from coplay.core.config import TrayLimits
 
 
 def _clip(value: float, low: float, high: float) -> float:

@@ -21,7 +21,7 @@ clock_frequency, assumed_latency``,
 ``[human] k_p`` (the person's P-gain; the maze's ``human_gain`` by default), ``[cue] kind``
 (bell, wav, none) and ``[maze]`` (MazeConfig fields to change, such as ``max_frames``).
 ``watchdog_hz``, ``connect_timeout``, ``max_age`` and ``assumed_latency`` are ``LabTiming``
-fields (``coplay.hardware.timing``); the rest of the lab's timing keeps its defaults.
+fields (``coplay.clock.timing``); the rest of the lab's timing keeps its defaults.
 Paths are relative to the config. The session plays the protocol's blocks
 with rests between them (the operator presses Enter to go on), three beeps
 before each trial and one at its end, a status line after each trial, every
@@ -38,7 +38,6 @@ starve the watchdog or delay a frame's commands.
 from __future__ import annotations
 
 import gc
-import json
 import logging
 import sys
 import tomllib
@@ -47,9 +46,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from coplay.clock.timing import LabTiming
+from coplay.core.errors import ConfigError
 from coplay.env import SEATS
-from coplay.errors import ConfigError
-from coplay.hardware.timing import LabTiming
+from coplay.live.summary import TrialSummary
+from coplay.live.warm_up import warm_up
 
 TOP_KEYS = {"participant", "human_seat", "protocol", "agent", "calibration", "seed", "notes", "compile", "robot",
             "mocap", "human", "cue", "maze"}  # fmt: skip
@@ -161,9 +162,9 @@ class LabSession:
 
     def run(self, *, resume: bool = False) -> list[dict[str, Any]]:
         """Play the session; its trial history. The robot is stopped on the way out, whatever happened."""
+        from coplay.clock.safety import lab_log
         from coplay.hardware.calibration import Calibration
         from coplay.hardware.realtime import LabSpec, RealtimeTray
-        from coplay.hardware.safety import lab_log
 
         cfg = self.config
         calibration = Calibration.load(cfg.calibration)
@@ -189,7 +190,7 @@ class LabSession:
             )
         mocap_options = dict(cfg.mocap)
         self.timing = self._timing(options, mocap_options)  # takes its keys out of both
-        self._warm_up()
+        warm_up(self.maze, agent_seat=cfg.agent_seat, compile=cfg.compile)  # before the watchdog is armed
         # A full garbage collection over torch's half a million objects holds the interpreter for 0.3 to 0.7 s: in
         # a trial that is a late command, and the tray stopped. Frozen objects are not collected again.
         gc.collect()
@@ -224,37 +225,6 @@ class LabSession:
         except ValueError as error:
             raise SessionConfigError(f"{self.config.source}: {error}") from None
 
-    def _warm_up(self) -> None:
-        """Do once, in simulation, everything a session does, before the robot's watchdog is armed.
-
-        A first use (an import, torch's first forward pass and update, pyarrow's first write) can hold the
-        interpreter for hundreds of ms, long enough to starve the thread that feeds the watchdog.
-        """
-        import dataclasses
-        import tempfile
-
-        import torchrl.record.loggers.tensorboard  # noqa: F401
-
-        from coplay.env import MazeEnv
-        from coplay.partner import Partner
-        from coplay.play import run_trials
-        from coplay.plotting import pyplot
-        from coplay.recording import Recorder
-        from partners import Zero
-        from trainers.checkpoint import save_checkpoint
-        from trainers.config import SACConfig
-        from trainers.sac import SACTrainer
-
-        pyplot()  # matplotlib, for the learning curve the run draws at its end
-        cfg, maze = self.config, self.maze
-        agent = SACTrainer(SACConfig.from_dict({"compile": cfg.compile}), seat=cfg.agent_seat, maze=maze)
-        agent.updates_per_trial = 2
-        players: dict[str, Partner] = {cfg.agent_seat: agent, cfg.human_seat: Zero()}
-        with tempfile.TemporaryDirectory() as scratch:
-            env = MazeEnv(config=dataclasses.replace(maze, max_frames=20))
-            run_trials(env, players, 1, recorder=Recorder(f"{scratch}/warm-up", config=env.config, partners=players))
-            save_checkpoint(f"{scratch}/agent.pt", agent)
-
     def _play(self, tray: Any, calibration: Any, resume: bool) -> list[dict[str, Any]]:
         from coplay.env import MazeEnv
         from coplay.live import LivePlan, LiveSession
@@ -284,7 +254,7 @@ class LabSession:
     def _maze(self) -> Any:
         import dataclasses
 
-        from coplay.config import MazeConfig
+        from coplay.core.config import MazeConfig
 
         known = {f.name for f in dataclasses.fields(MazeConfig)}
         unknown = sorted(set(self.config.maze) - known)
@@ -298,20 +268,11 @@ class LabSession:
 
     def _trial_end(self, row: dict[str, Any]) -> None:
         self.cue.end()
-        history = [r for r in self._session.history if r["kind"] == "train"]
-        wins = sum(bool(r["success"]) for r in history)
         clock = self.tray.stats()
-        latencies = clock.pop("latencies") or [0.0]
+        latencies = clock.pop("latencies")
         clock["realtime_nice"] = self.tray.niceness
-        self.summary = {
-            "trials": len(history), "successes": wins, "last_score": row["score"],
-            "latency_mean_ms": 1e3 * sum(latencies) / len(latencies), "latency_max_ms": 1e3 * max(latencies),
-            **clock,
-        }  # fmt: skip
-        (self.out / "session.json").write_text(json.dumps(self.summary, indent=1))
-        print(
-            f"trial {row['trial'] + 1}: score {row['score']}, success {wins}/{len(history)}, latency "
-            f"{self.summary['latency_mean_ms']:.1f} ms (max {self.summary['latency_max_ms']:.1f}), "
-            f"overruns {clock['overruns']}",
-            file=sys.stderr,
-        )
+        summary = TrialSummary.after(row, self._session.history, latencies_ms=[1e3 * s for s in latencies],
+                                     late_frames=clock["overruns"], tray=clock)  # fmt: skip
+        summary.write(self.out)
+        self.summary = summary.to_dict()
+        print(summary.line("latency"), file=sys.stderr, flush=True)

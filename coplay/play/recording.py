@@ -25,7 +25,6 @@ import dataclasses
 import datetime
 import json
 import math
-import os
 import re
 import time
 import warnings
@@ -38,10 +37,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from coplay.config import MazeConfig, TrayLimits
+from coplay.core.config import MazeConfig, TrayLimits
+from coplay.core.errors import FileError
+from coplay.core.files import error_detail, read_file, read_text, write_atomic
 from coplay.env import SEATS
-from coplay.errors import FileError
-from coplay.files import error_detail, read_file, read_text
 from coplay.physics.tray import STATE_NAMES
 
 FORMAT = "coplay-recording"
@@ -74,7 +73,7 @@ COLUMNS = SCHEMA.names
 
 
 # The rows of a trial summary's "frame_timing" (a real-time frame) and "frame_inputs" (per seat, a live person's
-# input: coplay.partner.InputInfo; times in s since the epoch, None where the page had sent nothing yet).
+# input: coplay.play.partner.InputInfo; times in s since the epoch, None where the page had sent nothing yet).
 TIMING_COLUMNS = ("frame", "latency_ms", "late_ms")
 INPUT_COLUMNS = ("frame", "device", "event_time", "arrival", "applied", "held", "seq", "clock_offset")
 
@@ -126,27 +125,6 @@ def config_from_dict(data: Mapping[str, Any]) -> MazeConfig:
 # -- writing ---------------------------------------------------------------------------
 
 
-def _write_atomically(path: Path, data: bytes | memoryview, durable: bool) -> None:
-    """Write ``data`` to a temporary name, then rename it over ``path``: readers see all or nothing."""
-    tmp = f"{path}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        view = memoryview(data)
-        while view:  # os.write may write less than asked
-            view = view[os.write(fd, view) :]
-        if durable:
-            os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
-    if durable:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 class Recorder:
     """Writes a session: the manifest at once, then one Parquet file per trial as each ends.
 
@@ -169,7 +147,7 @@ class Recorder:
         append: bool = False,
         durable: bool = False,
     ) -> None:
-        from coplay._version import __version__
+        from coplay.core.version import __version__
 
         self.directory = Path(directory)
         self.durable = durable
@@ -215,7 +193,7 @@ class Recorder:
 
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest, indent=2, allow_nan=False)
-        _write_atomically(self.directory / MANIFEST, text.encode(), self.durable)
+        write_atomic(self.directory / MANIFEST, text, durable=self.durable)
 
     @staticmethod
     def seats(partners: Mapping[str, Any]) -> dict[str, Any]:
@@ -287,7 +265,7 @@ class Recorder:
         """Buffer one frame (one row, in the column order of ``SCHEMA``).
 
         ``timing`` (a real-time frame's ``latency_ms`` and ``late_ms``) and ``inputs`` (per seat, how a live
-        person's intent arrived: ``coplay.partner.InputInfo``) go into the trial's summary, as ``frame_timing``
+        person's intent arrived: ``coplay.play.partner.InputInfo``) go into the trial's summary, as ``frame_timing``
         and ``frame_inputs``: rows of ``TIMING_COLUMNS`` and ``INPUT_COLUMNS``.
         """
         if self._values is None:
@@ -360,7 +338,7 @@ class Recorder:
         pq.write_table(table, sink, compression="none", write_statistics=False, use_dictionary=False)
         data = sink.getvalue()
         path = self.directory / trial_file(entry["index"])
-        _write_atomically(path, data, self.durable)
+        write_atomic(path, data, durable=self.durable)
         return path
 
 

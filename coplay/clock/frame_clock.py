@@ -1,40 +1,18 @@
-"""The lab's safety events, its log, and its real-time frame clock.
+"""The control frame's clock: frames of one period on a monotonic deadline.
 
-Every event (a limit cut, tracking lost, a protective stop, an overrun) is
-logged with its wall time and goes into the trial's recording through the
-env's ``safety_events`` info. The frame clock keeps control frames on a
-monotonic deadline, so a late frame does not push every later one back, and
-counts how late each frame's work ran.
+A late frame does not push every later one back; the clock counts how late each frame's work ran. The lab's
+real tray and ``coplay serve``'s paced tray both keep time with it.
 """
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
-from coplay.config import MazeConfig
-from coplay.hardware.timing import DEFAULT_TIMING
-
-log = logging.getLogger("coplay.lab")
-
-
-def lab_log(path: str | Path) -> logging.Handler:
-    """Append the lab's log (``coplay.lab``: safety events, overruns, how a session ended) to ``path``."""
-    handler = logging.FileHandler(path)
-    handler.setFormatter(logging.Formatter("%(asctime)s %(process)d %(levelname)s %(message)s"))
-    logging.getLogger("coplay.lab").addHandler(handler)
-    return handler
-
-
-def safety_event(kind: str, detail: str, **facts: object) -> dict[str, Any]:
-    """A safety event as recordings keep it: wall time, monotonic time, kind, detail and any facts."""
-    event = {"time": time.time(), "monotonic": time.monotonic(), "kind": kind, "detail": detail, **facts}
-    log.warning("%s: %s", kind, detail)
-    return event
+from coplay.clock.safety import log
+from coplay.clock.timing import DEFAULT_TIMING
+from coplay.core.config import MazeConfig
 
 
 @dataclass

@@ -22,7 +22,7 @@ class ConfigError(CoplayError, ValueError):
 class FileError(CoplayError, ValueError):
     """A file that cannot be used: missing, a folder, unreadable, empty, truncated, corrupt or foreign.
 
-    ``coplay.files.read_file`` raises it (or the subclass its caller names).
+    ``coplay.core.files.read_file`` raises it (or the subclass its caller names).
     """
 
 

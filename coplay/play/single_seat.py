@@ -14,8 +14,8 @@ import gymnasium as gym
 import numpy as np
 
 from coplay.env import SEATS, MazeEnv, check_seat
-from coplay.partner import step_info
 from coplay.play import transition
+from coplay.play.partner import step_info
 
 
 class SingleSeatEnv(gym.Env):

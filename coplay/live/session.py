@@ -17,15 +17,17 @@ What a session plays is its ``LivePlan``, kept in ``out/live.json`` so that a re
 from __future__ import annotations
 
 import csv
+import io
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from coplay.core.errors import ConfigError, FileError, OutputExistsError
+from coplay.core.files import write_atomic
 from coplay.env import SEATS, MazeEnv
-from coplay.errors import ConfigError, FileError, OutputExistsError
-from coplay.partner import Partner
+from coplay.play.partner import Partner
 
 PLAN_FILE = "live.json"
 PLAN_FORMAT = "coplay-live-session"
@@ -66,9 +68,7 @@ class LivePlan:
 
     def save(self, out: Path) -> None:
         data = {"format": PLAN_FORMAT, "version": PLAN_VERSION, "plan": asdict(self)}
-        tmp = out / f"{PLAN_FILE}.tmp"
-        tmp.write_text(json.dumps(data, indent=1))
-        tmp.replace(out / PLAN_FILE)
+        write_atomic(out / PLAN_FILE, json.dumps(data, indent=1))
 
     @classmethod
     def load(cls, out: Path) -> LivePlan:
@@ -163,16 +163,14 @@ class LiveSession:
     def _agent(self, protocol: Any) -> dict[str, Partner]:
         from trainers.checkpoint import load_trainer
         from trainers.config import named_config
+        from trainers.launch import check_start
         from trainers.sac import SACTrainer
 
         plan, seat = self.plan, self.plan.other_seat
         assert seat is not None  # a plan with a protocol has one person
-        if protocol.start == "checkpoint" and plan.agent is None:
-            raise ConfigError(f"protocol {protocol.name!r} starts from an agent: give the agent to start from")
+        check_start(protocol, seat=seat, start=plan.agent, given_as="agent =")
         if plan.agent is not None:
             agent, _ = load_trainer(plan.agent)
-            if agent.seat != seat:
-                raise ConfigError(f"{plan.agent} is an agent for {agent.seat}, not {seat}")
             agent.set_compile(plan.compile)
         else:
             run_settings = {"buffer_size": protocol.buffer_size, "compile": plan.compile}
@@ -193,7 +191,7 @@ class LiveSession:
             self.plan.save(self.out)  # once the partner has loaded: a bad one leaves no folder like a session
         recorder = self._recorder(resume)
         if resume:  # the trials recorded complete stand; the first one missing is played next
-            from coplay.recording import load
+            from coplay.play.recording import load
 
             done = [t.entry for t in load(self.record).trials if t.complete and t.entry["seed"] == plan.seed]
             self.history = [_row(e["run_trial"], e["score"], e["success"], e["frames"], e["start_corner"])
@@ -209,15 +207,14 @@ class LiveSession:
         return self.history
 
     def _write_trials(self) -> None:
-        tmp = self.out / "trials.csv.tmp"
-        with tmp.open("w", newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=list(self.history[0]))
-            writer.writeheader()
-            writer.writerows(self.history)
-        tmp.replace(self.out / "trials.csv")
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=list(self.history[0]))
+        writer.writeheader()
+        writer.writerows(self.history)
+        write_atomic(self.out / "trials.csv", text.getvalue())
 
     def _recorder(self, resume: bool) -> Any:
-        from coplay.recording import Recorder
+        from coplay.play.recording import Recorder
 
         return Recorder(self.record, config=self.env.config, partners=self.seats, participant=self.plan.participant,
                         notes=self.plan.notes, append=resume, durable=True)  # fmt: skip

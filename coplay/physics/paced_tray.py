@@ -1,7 +1,7 @@
 """``PacedTray``: the simulated tray played in real time, for a person watching in a browser.
 
 The physics is ``MujocoTray``'s, step for step (the same governor, the same frames). What it adds is the lab's
-deadline frame clock (``coplay.hardware.safety.FrameClock``): each ``apply`` takes one control frame of wall-clock
+deadline frame clock (``coplay.clock.frame_clock.FrameClock``): each ``apply`` takes one control frame of wall-clock
 time, and the states inside the frame (every ``steps_per_frame / samples_per_frame`` physics steps) are handed to
 ``publish`` at the moments they stand for, so a page can draw the tray as it moves. A frame's physics is computed
 at its start (well under a millisecond) and revealed as time passes: what the page shows is never ahead of the
@@ -20,10 +20,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coplay.config import MazeConfig
-from coplay.errors import CoplayError
-from coplay.hardware.safety import FrameClock, safety_event
-from coplay.hardware.timing import DEFAULT_TIMING
+from coplay.clock.frame_clock import FrameClock
+from coplay.clock.safety import safety_event
+from coplay.clock.timing import DEFAULT_TIMING
+from coplay.core.config import MazeConfig
+from coplay.core.errors import CoplayError
 from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import FrameResult
 

@@ -22,9 +22,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from coplay.config import MazeConfig
+from coplay.core.config import MazeConfig
 from coplay.env import SEATS, check_seat
-from coplay.partner import Partner
+from coplay.play.partner import Partner
 from coplay.vector.maze import VectorMazeEnv
 
 

@@ -17,10 +17,10 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-import coplay._gl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from coplay.config import MazeConfig
-from coplay.config import preset as named_preset
-from coplay.errors import ConfigError
+import coplay.core.gl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from coplay.core.config import MazeConfig
+from coplay.core.config import preset as named_preset
+from coplay.core.errors import ConfigError
 from coplay.physics.mjcf import angle_bound
 from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import STATE_NAMES, FrameResult, Tray
@@ -70,7 +70,7 @@ def other_seat(seat: str) -> str:
 
 
 class MazeEnv(ParallelEnv):
-    """The paper's two-player maze. See ``coplay.config.MazeConfig`` for every number."""
+    """The paper's two-player maze. See ``coplay.core.config.MazeConfig`` for every number."""
 
     metadata: dict[str, Any] = {
         "name": "coplay_maze_v0",
@@ -286,7 +286,7 @@ class MazeEnv(ParallelEnv):
         if scene is None:
             raise RuntimeError(f"{type(self.tray).__name__} has no MuJoCo model to render")
         model, data = scene
-        from coplay.rendering import TopDownRenderer, Viewer
+        from coplay.core.rendering import TopDownRenderer, Viewer
 
         if self._renderer is None:
             if self.render_mode == "rgb_array":
