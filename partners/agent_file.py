@@ -9,6 +9,8 @@ go on.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import io
 import math
 import pickle
@@ -16,6 +18,7 @@ import re
 import struct
 import warnings
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,20 +52,22 @@ class CheckpointError(FileError):
 
 @dataclass(frozen=True)
 class ActorShape:
-    """The policy network's shape, as an agent file's SAC hyperparameters give it (``partners.actor``)."""
+    """The policy network's shape, as an agent file's SAC hyperparameters give it (``partners.actor``).
 
-    hidden: int
-    layers: int
-    log_std_min: float
-    log_std_max: float
+    The defaults are the paper's network, and ``trainers.config.SACConfig``'s: it takes them from here.
+    """
+
+    hidden: int = 32  # units in each hidden layer (paper, III-B, and the authors' code)
+    layers: int = 2  # hidden layers, tanh
+    log_std_min: float = -20.0  # the actor's log standard deviation is clamped to [log_std_min, log_std_max]
+    log_std_max: float = 2.0
 
     @classmethod
     def of(cls, sac_config: Any) -> ActorShape:
         """The shape in a saved SAC config (a dict); ValueError naming the field that is not usable."""
         if not isinstance(sac_config, dict):
             raise ValueError(f"the SAC config is a {type(sac_config).__name__}, not a table")
-        defaults = {"hidden": 32, "layers": 2, "log_std_min": -20.0, "log_std_max": 2.0}
-        values = {name: sac_config.get(name, default) for name, default in defaults.items()}
+        values = {f.name: sac_config.get(f.name, f.default) for f in dataclasses.fields(cls)}
         for name in ("hidden", "layers"):
             if isinstance(values[name], bool) or not isinstance(values[name], int) or values[name] <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {values[name]!r}")
@@ -85,6 +90,7 @@ class AgentFile:
     actor: dict[str, Any]  # the actor's state dict
     maze_config: MazeConfig
     contents: dict[str, Any]  # everything the file holds, for the trainers
+    sha256: str = ""  # of the file's bytes, when it was read from a file (``read_agent_file``)
 
 
 def read_torch_file(
@@ -93,17 +99,20 @@ def read_torch_file(
     *,
     error: type[CoplayError] = CheckpointError,
     problem: str | None = None,
+    on_bytes: Callable[[bytes], object] | None = None,
 ) -> Any:
     """``torch.load`` with ``weights_only``: ``error`` for a missing, empty, truncated, corrupt or foreign file.
 
     A file of anything but tensors and plain containers is refused, and the message never passes on torch's
-    advice to load it with less safety.
+    advice to load it with less safety. ``on_bytes`` is given the file's bytes as they were read.
     """
     import torch
 
     problem = problem or f"not a readable {what} (truncated, corrupt, or not a coplay file)"
 
     def load(data: bytes) -> Any:
+        if on_bytes is not None:
+            on_bytes(data)
         if not data.startswith(TORCH_MAGIC):
             try:
                 data.decode("utf-8")
@@ -166,5 +175,10 @@ def check_agent_file(data: Any, path: str | Path) -> AgentFile:
 
 
 def read_agent_file(path: str | Path) -> AgentFile:
-    """The agent file at ``path``, checked; CheckpointError naming the file and the problem otherwise."""
-    return check_agent_file(read_torch_file(path), path)
+    """The agent file at ``path``, checked; CheckpointError naming the file and the problem otherwise.
+
+    The file is read once: its SHA-256 (``AgentFile.sha256``) is of the bytes its contents were loaded from.
+    """
+    seen: list[bytes] = []
+    data = read_torch_file(path, on_bytes=seen.append)
+    return dataclasses.replace(check_agent_file(data, path), sha256=hashlib.sha256(seen[0]).hexdigest())

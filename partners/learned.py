@@ -15,7 +15,6 @@ which need no bit equality.
 from __future__ import annotations
 
 import copy
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +33,7 @@ class LearnedPartner(PartnerBase):
         agent = read_agent_file(self.path)
         self.seat = agent.seat
         self.shape = agent.shape
-        self.scales = np.asarray(agent.observation_scales, dtype=np.float32)
-        if self.scales.shape != (8,) or not np.isfinite(self.scales).all() or not (self.scales > 0).all():
-            raise CheckpointError(f"{self.path}: the observation scales are not 8 positive numbers: {self.scales}")
+        self.scales = np.asarray(agent.observation_scales, dtype=np.float32)  # checked by read_agent_file
         self.actor = make_actor(self.shape)
         try:
             self.actor.load_state_dict(agent.actor)
@@ -44,7 +41,7 @@ class LearnedPartner(PartnerBase):
             raise CheckpointError(f"{self.path}: the actor's weights do not fit its networks: {error}") from None
         self.name = f"learned:{self.path.name}"
         self._head = self.actor.module[0].module  # the GaussianHead: tanh(loc) is the mean action
-        self._sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        self._sha256 = agent.sha256
         # The play path's network and scales, in float64 (cast once, here).
         self._play_head = copy.deepcopy(self._head).double()
         self._play_scales = self.scales.astype(np.float64)

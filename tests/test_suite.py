@@ -11,7 +11,7 @@ import pytest
 from coplay.benchmark.ladder import LADDER_TASK, expert_results, rank
 from coplay.benchmark.suite import load_suite, suite_names
 from coplay.core.errors import ConfigError
-from coplay.env import SEATS
+from coplay.env import SEATS, other_seat
 from coplay.tasks import get_task
 from partners import PERSONAS
 from partners.adaptive import load_adaptive_personas
@@ -100,7 +100,7 @@ def test_every_member_builds_in_its_seat_from_the_shipped_files():
             action = partner.act(np.zeros(8, dtype=np.float32))
             assert action.shape == (1,) and np.isfinite(action).all()
             with pytest.raises(ConfigError, match=f"fills {seat}"):
-                member.make(config, SEATS[1 - SEATS.index(seat)])
+                member.make(config, other_seat(seat))
 
 
 def test_the_ladder_spans_from_easy_to_hard_in_each_seat():

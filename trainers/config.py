@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from coplay.core.errors import ConfigError
+from partners.agent_file import ActorShape
 
 VERSIONS = ("v1", "v2")
 
@@ -37,9 +38,9 @@ class SACConfig:
     """SAC's variant, "v1" or "v2". "v1" (the paper's, III-B): a separate state-value network V, whose target uses
     the current Q networks, and a Q target from a Polyak target of V. "v2" drops V and bootstraps from target Q
     networks."""
-    hidden: int = 32
+    hidden: int = ActorShape.hidden
     """units in each hidden layer of every network (actor, Q, V), > 0; 32 (paper, III-B, and the authors' code)."""
-    layers: int = 2
+    layers: int = ActorShape.layers
     """hidden layers of every network, tanh, > 0; 2 (paper, III-B, and the authors' code)."""
     lr: float = 1e-3
     """Adam's learning rate for the actor, the critics, V and the entropy weight alpha, > 0; 1e-3 (authors' code)."""
@@ -62,9 +63,9 @@ class SACConfig:
     point, and an agent whose mean is off centre stops finding the goal (docs/training.md#why-runs-fail). Above
     the floor the entropy bonus still outweighs slopes that carry no information. Applied as TorchRL's
     ``SACLoss(min_alpha=...)`` is: log alpha is clamped before every update uses it."""
-    log_std_min: float = -20.0
+    log_std_min: float = ActorShape.log_std_min
     """the actor's log standard deviation is clamped from below to this; -20 (authors' code)."""
-    log_std_max: float = 2.0
+    log_std_max: float = ActorShape.log_std_max
     """... and from above to this, > log_std_min; 2 (authors' code)."""
     reward_scale: float = 1.0
     """multiplies every reward the learner stores; 1 (the paper says nothing of it). 0.1 made SAC robust next to a noisy

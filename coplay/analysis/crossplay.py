@@ -34,7 +34,7 @@ import numpy as np
 from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
 from coplay.core.seeding import derive_seed
-from coplay.env import SEATS, MazeEnv
+from coplay.env import SEATS, MazeEnv, other_seat
 from coplay.play import Summary, TrialResult, partner_seed, run_trials
 from coplay.play.partner import Partner, PartnerBase
 
@@ -86,7 +86,7 @@ def schedule(
     shared = [a for a in agents if a not in own.values()]
     if not shared:
         raise ConfigError("every agent is somebody's own: there are no others to test with")
-    seats = [seat, SEATS[1 - SEATS.index(seat)]] if swap else [seat]
+    seats = [seat, other_seat(seat)] if swap else [seat]
     blocks = []
     for p, partner in enumerate(partners):
         mine = shared if partner in own else list(agents)
@@ -124,7 +124,7 @@ def crossplay(
     env = env or MazeEnv()
     rows = []
     for block in schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap, own=own):
-        other = SEATS[1 - SEATS.index(block.seat)]
+        other = other_seat(block.seat)
         players = {block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)}
         results = run_trials(env, players, trials, seed=block.seed)
         rows.extend(_rows(block, results))
@@ -191,7 +191,7 @@ def crossplay_vector(
     blocks = schedule(list(agents), list(partners), seat=seat, seed=seed, order=order, swap=swap, own=own)
     players = []
     for block in blocks:  # every player built before any trial, as a fresh one for each block
-        other = SEATS[1 - SEATS.index(block.seat)]
+        other = other_seat(block.seat)
         players.append({block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)})
     results: list[list[TrialResult]] = [[] for _ in blocks]
     alone = [b for b, pair in enumerate(players) if any(_learns(p) for p in pair.values())]

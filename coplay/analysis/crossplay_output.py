@@ -48,12 +48,12 @@ def run_crossplay(
     """
     from tqdm import tqdm
 
-    from coplay.env import SEATS, MazeEnv
+    from coplay.env import MazeEnv, other_seat
     from partners import make_partner
 
     check_trials(trials)
     env = MazeEnv(preset=preset)
-    other = SEATS[1 - SEATS.index(seat)]
+    other = other_seat(seat)
     for specs, own_seat in ((agents, seat), (partners, other)):
         for spec in specs.values():
             for where in (own_seat, seat if own_seat == other else other) if swap else (own_seat,):

@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from coplay.analysis.shipped import shipped
 from coplay.core.config import PRESETS
 from coplay.core.errors import ConfigError
 from coplay.core.files import read_text
@@ -81,11 +82,6 @@ class StudyConfig:
 
     def run(self, agent: str) -> Run:
         return next(run for run in self.runs if run.agent == agent)
-
-
-def shipped() -> list[str]:
-    folder = resources.files("coplay.analysis") / "studies"
-    return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 def config_path(name_or_path: str | Path) -> Path:

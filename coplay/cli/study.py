@@ -10,14 +10,17 @@ from coplay.core.errors import ConfigError
 
 
 def add_parser(commands: Any) -> None:
+    from coplay.analysis.shipped import shipped
+
+    names = ", ".join(shipped())
     study = commands.add_parser(
         "study",
         help="the paper's whole study in simulation: training runs, cross-play, test-drive and the report",
-        description="Runs a study config: `paper` (the paper's study; 13.4 minutes on 2 cores here), `small` "
-        "(every part, a few trials each) or a TOML file of your own (start from --show-config paper). Running it "
-        "again into the same --out continues an interrupted study.",
+        description=f"Runs a study config: a shipped one ({names}; `paper` is the paper's study, `small` every part "
+        "with a few trials each) or a TOML file of your own (start from --show-config paper). Running it again "
+        "into the same --out continues an interrupted study. How long each takes: docs/study.md.",
     )
-    study.add_argument("--config", metavar="NAME|FILE", help="a shipped study (paper, small) or a TOML file")
+    study.add_argument("--config", metavar="NAME|FILE", help=f"a shipped study ({names}) or a TOML file")
     study.add_argument("--out", metavar="DIR", help="output folder (default runs/study-NAME)")
     study.add_argument("--jobs", type=integer(1, 1024), help="processes for the training runs (default: the config's)")
     study.add_argument(

@@ -48,7 +48,7 @@ from typing import Any
 
 from coplay.clock.timing import LabTiming
 from coplay.core.errors import ConfigError
-from coplay.env import SEATS
+from coplay.env import SEATS, other_seat
 from coplay.live.summary import TrialSummary
 from coplay.live.warm_up import warm_up
 
@@ -97,7 +97,7 @@ class SessionConfig:
 
     @property
     def agent_seat(self) -> str:
-        return SEATS[1 - SEATS.index(self.human_seat)]
+        return other_seat(self.human_seat)
 
     @classmethod
     def load(cls, path: str | Path) -> SessionConfig:

@@ -23,7 +23,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from coplay.core.config import MazeConfig
-from coplay.env import SEATS, check_seat
+from coplay.env import check_seat, other_seat
 from coplay.play.partner import Partner
 from coplay.vector.maze import VectorMazeEnv
 
@@ -79,7 +79,7 @@ class SeatVectorEnv(gym.vector.VectorEnv):
         threads: int | None = None,
     ) -> None:
         self.seat = check_seat(seat)
-        self.partner_seat = SEATS[1 - SEATS.index(seat)]
+        self.partner_seat = other_seat(seat)
         for needed in ("reset", "act"):
             if not callable(getattr(partner, needed, None)):
                 raise TypeError(f"the partner must be a BatchedPartner with {needed}(); got {type(partner).__name__}")

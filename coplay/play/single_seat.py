@@ -13,7 +13,7 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
-from coplay.env import SEATS, MazeEnv, check_seat
+from coplay.env import MazeEnv, check_seat, other_seat
 from coplay.play import transition
 from coplay.play.partner import step_info
 
@@ -27,7 +27,7 @@ class SingleSeatEnv(gym.Env):
 
     def __init__(self, partner: Any, seat: str = "tilt_x", **env_kwargs: Any) -> None:
         self.seat = check_seat(seat)
-        self.partner_seat = SEATS[1 - SEATS.index(seat)]
+        self.partner_seat = other_seat(seat)
         for needed in ("reset", "act"):
             if not callable(getattr(partner, needed, None)):
                 raise TypeError(f"the partner must have {needed}(); got {type(partner).__name__}")
