@@ -150,8 +150,28 @@ KINDS: dict[str, Callable[[str, str, MazeConfig, str], Partner]] = {
 def make_partner(spec: str, config: MazeConfig | None = None, *, seat: str = "tilt_y") -> Partner:
     """A partner from a spec such as ``scripted:expert``, ``replay:runs/s1:open-loop`` or ``waypoint:noise=0.1``.
 
-    ``seat`` is the seat it will fill; a replay replays that seat of its recording. A spec that names no
-    partner raises ``ConfigError``, a file that cannot be used a ``FileError`` (``coplay.core.errors``).
+    Args:
+        spec: ``KIND:ARGUMENTS``; the kinds are ``KINDS``' keys (docs/partners.md lists each one's arguments).
+        config: the maze the partner plays (default ``MazeConfig()``): a scripted person's gains and noise, a
+            replay's checks, read it.
+        seat: the seat it will fill; a replay replays that seat of its recording.
+
+    Returns:
+        A ``Partner`` (``reset``, ``act``, ``observe``, ``describe``).
+
+    Raises:
+        ConfigError: a spec that names no partner (the message lists the kinds) or bad arguments.
+        FileError: a file it names that cannot be used (missing, corrupt, of another format).
+
+    Examples:
+        >>> import numpy as np
+        >>> from partners import make_partner
+        >>> expert = make_partner("scripted:expert", seat="tilt_y")
+        >>> expert.name
+        'expert'
+        >>> expert.reset("tilt_y", seed=0)
+        >>> expert.act(np.zeros(8, np.float32)).shape  # one rate command for its axis, in [-1, 1]
+        (1,)
     """
     kind, _, rest = spec.partition(":")
     try:

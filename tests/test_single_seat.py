@@ -66,3 +66,23 @@ def test_bad_use_is_reported():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="tilt_x.*finite"):
         env.step(np.array([np.nan], np.float32))
+
+
+def test_every_task_is_a_gymnasium_env_with_a_spec_and_a_vector_entry_point():
+    import warnings
+
+    import gymnasium
+
+    for task_id in coplay.TASKS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # Gymnasium's checker warns about an env without a spec
+            env = gymnasium.make(f"coplay/{task_id}", partner="zero", seat="tilt_y")
+            check_env(env.unwrapped, skip_render_check=True)  # its render modes are checked above, without a spec
+        assert env.spec.id == f"coplay/{task_id}" and env.unwrapped.seat == "tilt_y"
+        assert env.unwrapped.maze.config == coplay.TASKS[task_id].config, "the task's own maze"
+        assert isinstance(env.unwrapped.partner, Zero)
+        env.close()
+    envs = gymnasium.make_vec("coplay/maze-paper-v1", num_envs=3, vectorization_mode="vector_entry_point")
+    observations, _ = envs.reset(seed=0)
+    assert observations.shape == (3, 8) and envs.num_envs == 3
+    envs.close()

@@ -65,6 +65,41 @@ class ProtocolRun:
     ``out`` receives checkpoints, logs and the learning curve; without it
     nothing is written. ``on_rest(step_index)`` is called after a step with
     ``rest = true``. ``loggers`` are TorchRL loggers (``log_scalar``).
+
+    ``trainers.launch.new_run`` builds one from specs, as ``coplay train`` does.
+
+    Args:
+        protocol: the protocol (``trainers.load_protocol``).
+        seats: each seat's player; a ``SACTrainer`` in a seat learns there.
+        env: the env the trials are played on.
+        seed: the run's seed (its trials' seeds and the networks' initial weights).
+        out: the run's folder, or None.
+        partner_specs: each non-learning seat's spec, for ``resume``.
+        progress: a progress bar on stderr.
+        on_rest: called with the step's index after a step with ``rest = true``.
+        loggers: TorchRL loggers.
+        recorder: records every trial (``coplay.play.recording.Recorder``).
+        on_trial_start: called with the trial's number before its first frame.
+        on_trial_end: called with the trial's history row after it.
+        checkpoint_every_trial: checkpoint after every trial, not only after every step.
+        diagnose: keep the learner's diagnostics (``learner.csv``).
+
+    Raises:
+        OutputExistsError: ``out`` holds a run already (continue it with ``ProtocolRun.resume``).
+
+    Examples:
+        >>> import coplay
+        >>> from partners import make_partner
+        >>> from trainers import ProtocolRun, SACConfig, SACTrainer
+        >>> from trainers.protocol import parse_protocol
+        >>> protocol = parse_protocol({"name": "tiny", "steps": [{"kind": "train", "trials": 1,
+        ...                            "updates_per_trial": 2}, {"kind": "test", "trials": 1}]})
+        >>> env = coplay.parallel_env(config=coplay.MazeConfig(max_frames=10))
+        >>> seats = {"tilt_x": SACTrainer(SACConfig(), seat="tilt_x", maze=env.config),
+        ...          "tilt_y": make_partner("scripted:expert", env.config, seat="tilt_y")}
+        >>> history = ProtocolRun(protocol, seats, env=env, seed=0, progress=False).run()
+        >>> [row["kind"] for row in history]
+        ['train', 'test']
     """
 
     def __init__(

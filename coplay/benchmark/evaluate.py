@@ -305,6 +305,31 @@ def evaluate(
     with a fresh agent and a fresh partner; ``members`` (names) plays only those. Everything is built and checked
     before the first trial, so a bad spec, task, suite or member fails at once with a ConfigError naming the
     choices.
+
+    Args:
+        agent_spec: the agent, as ``partners.make_partner`` reads it (``learned:agent-tilt_x.pt``).
+        seat: the agent's seat; the members fill the other.
+        suite: a shipped suite's name or a suite TOML file.
+        task: the task played (``coplay.TASKS``).
+        trials: trials with each member (default: the suite's).
+        members: only these members, by name.
+        progress: a progress bar on stderr.
+
+    Returns:
+        An ``Evaluation``: every trial's score and success with every member
+        (``coplay.benchmark.evaluation_output`` summarises and writes it).
+
+    Raises:
+        ConfigError: an unknown agent kind, seat, task, suite or member.
+        FileError: an agent file that cannot be used.
+
+    Examples:
+        >>> from coplay.benchmark.evaluate import evaluate
+        >>> result = evaluate("scripted:expert", "tilt_x", trials=2, members=["cautious"], progress=False)
+        >>> [(m.name, m.n) for m in result.members]
+        [('cautious', 2)]
+        >>> all(0 <= score <= 200 for score in result.members[0].scores)
+        True
     """
     from tqdm import tqdm
 

@@ -337,5 +337,24 @@ def _action(actions: dict[str, Any], seat: str) -> tuple[float, bool]:
 
 
 def parallel_env(**kwargs: Any) -> MazeEnv:
-    """PettingZoo-style constructor: ``coplay.parallel_env(preset="latency", render_mode="rgb_array")``."""
+    """PettingZoo-style constructor: ``coplay.parallel_env(preset="latency", render_mode="rgb_array")``.
+
+    Args:
+        **kwargs: ``MazeEnv``'s: ``config`` (a ``MazeConfig``) or ``preset`` (a name of ``coplay.PRESETS``),
+            ``render_mode`` (``"rgb_array"`` or ``"human"``), ``render_size``, ``backend`` (a ``Tray``).
+
+    Returns:
+        A ``MazeEnv``.
+
+    Raises:
+        ValueError: both a config and a preset, a backend with either, or an unknown render mode.
+
+    Examples:
+        >>> import coplay
+        >>> env = coplay.parallel_env(preset="latency")
+        >>> env.possible_agents
+        ['tilt_x', 'tilt_y']
+        >>> env.config.actuation_delay  # s: the paper's worst-case human-to-tray latency
+        0.3
+    """
     return MazeEnv(**kwargs)

@@ -66,7 +66,37 @@ class PartnerPerWorld:
 
 
 class SeatVectorEnv(gym.vector.VectorEnv):
-    """``seat`` of N mazes for the agent under training; ``partner`` (a ``BatchedPartner``) plays the other."""
+    """``seat`` of N mazes for the agent under training; ``partner`` (a ``BatchedPartner``) plays the other.
+
+    A Gymnasium ``VectorEnv`` with same-step autoreset. ``gymnasium.make_vec("coplay/maze-paper-v1", num_envs=N,
+    vectorization_mode="vector_entry_point", partner=SPEC)`` makes one from strings.
+
+    Args:
+        num_envs: how many worlds.
+        partner: the other seat of every world: one ``act`` call for all N observations
+            (``partners.batched.batched_partner(spec, N)`` turns any partner spec into one).
+        seat: the agent's seat.
+        config: one ``MazeConfig`` for every world, or one per world.
+        preset: a name of ``coplay.PRESETS`` instead of ``config``.
+        threads: worker threads stepping the worlds.
+
+    Raises:
+        ConfigError: an unknown seat.
+        TypeError: a partner without ``reset`` or ``act``.
+
+    Examples:
+        >>> import numpy as np
+        >>> from coplay.play.seat_vector import SeatVectorEnv
+        >>> from partners.batched import batched_partner
+        >>> envs = SeatVectorEnv(3, batched_partner("scripted:expert", 3, seat="tilt_y"), seat="tilt_x")
+        >>> observations, infos = envs.reset(seed=0)
+        >>> observations.shape
+        (3, 8)
+        >>> observations, rewards, terminations, truncations, infos = envs.step(np.zeros((3, 1), np.float32))
+        >>> rewards.tolist()
+        [-1.0, -1.0, -1.0]
+        >>> envs.close()
+    """
 
     def __init__(
         self,

@@ -19,10 +19,29 @@ from coplay.play.partner import step_info
 
 
 class SingleSeatEnv(gym.Env):
-    """``seat`` is the agent's (``"tilt_x"``: theta, the robot's in the paper); ``partner`` plays the other.
+    """One seat of the maze for the agent under training; ``partner`` plays the other seat every frame.
 
-    Any further keyword (``config``, ``preset``, ``render_mode``, ``backend``)
-    goes to ``MazeEnv``.
+    ``gymnasium.make("coplay/maze-paper-v1", partner=SPEC)`` makes one from strings (``partners.gymnasium_envs``).
+
+    Args:
+        partner: the other seat's player: any ``Partner`` (``reset`` and ``act``; ``observe`` if it learns).
+        seat: the agent's seat: ``"tilt_x"`` (theta, the robot's in the paper) or ``"tilt_y"``.
+        **env_kwargs: ``MazeEnv``'s (``config``, ``preset``, ``render_mode``, ``render_size``, ``backend``).
+
+    Raises:
+        ConfigError: an unknown seat.
+        TypeError: a partner without ``reset`` or ``act``.
+
+    Examples:
+        >>> import numpy as np, coplay
+        >>> from partners import ScriptedHuman
+        >>> env = coplay.SingleSeatEnv(ScriptedHuman("expert"), seat="tilt_x")
+        >>> observation, info = env.reset(seed=0)
+        >>> observation.shape, env.action_space
+        ((8,), Box(-1.0, 1.0, (1,), float32))
+        >>> observation, reward, terminated, truncated, info = env.step(np.zeros(1, np.float32))
+        >>> reward, terminated, truncated
+        (-1.0, False, False)
     """
 
     def __init__(self, partner: Any, seat: str = "tilt_x", **env_kwargs: Any) -> None:

@@ -106,5 +106,27 @@ def get_task(task_id: str) -> Task:
 
 
 def make_env(task_id: str, **kwargs: Any) -> MazeEnv:
-    """The env of a registered task, as ``coplay.make_env("maze-paper-v1", render_mode="rgb_array")``."""
+    """The two-seat env of a registered task: ``coplay.make_env("maze-paper-v1", render_mode="rgb_array")``.
+
+    Args:
+        task_id: a task of ``coplay.TASKS``, with its version (``"maze-paper-v1"``).
+        **kwargs: ``MazeEnv``'s keywords but its maze (``render_mode``, ``render_size``): the task is the maze.
+
+    Returns:
+        A ``MazeEnv``, a PettingZoo ``ParallelEnv`` with the seats ``"tilt_x"`` and ``"tilt_y"``.
+
+    Raises:
+        ConfigError: an unknown task (the message lists the known ones), or a keyword that would change its maze.
+
+    Examples:
+        >>> import numpy as np, coplay
+        >>> env = coplay.make_env("maze-paper-v1")
+        >>> observations, infos = env.reset(seed=0)
+        >>> sorted(observations), observations["tilt_x"].shape
+        (['tilt_x', 'tilt_y'], (8,))
+        >>> actions = {seat: np.zeros(1, np.float32) for seat in env.agents}
+        >>> observations, rewards, terminations, truncations, infos = env.step(actions)
+        >>> rewards
+        {'tilt_x': -1.0, 'tilt_y': -1.0}
+    """
     return get_task(task_id).make_env(**kwargs)

@@ -268,5 +268,31 @@ def vector_env(
     threads: int | None = None,
     autoreset: bool = True,
 ) -> VectorMazeEnv:
-    """N batched mazes: ``coplay.vector_env(64, preset="latency")``. See ``VectorMazeEnv``."""
+    """N mazes stepped together in one call: ``coplay.vector_env(64, preset="latency")``.
+
+    Args:
+        num_envs: how many worlds.
+        config: one ``MazeConfig`` for every world, or one per world.
+        preset: a name of ``coplay.PRESETS`` instead of ``config``.
+        threads: worker threads stepping the worlds (None: one per core, at most ``num_envs``).
+        autoreset: start a world's next trial in the step that ends one (Gymnasium's same-step autoreset).
+
+    Returns:
+        A ``VectorMazeEnv``: observations, actions and rewards are arrays with the worlds first, per seat.
+
+    Raises:
+        ValueError: ``num_envs`` not a positive int, both a config and a preset, or a config list of another length.
+
+    Examples:
+        >>> import numpy as np, coplay
+        >>> envs = coplay.vector_env(4)
+        >>> observations, infos = envs.reset(seed=0)
+        >>> observations["tilt_x"].shape
+        (4, 8)
+        >>> actions = {seat: np.zeros((4, 1), np.float32) for seat in ("tilt_x", "tilt_y")}
+        >>> observations, rewards, terminations, truncations, infos = envs.step(actions)
+        >>> rewards["tilt_y"].tolist()
+        [-1.0, -1.0, -1.0, -1.0]
+        >>> envs.close()
+    """
     return VectorMazeEnv(num_envs, config, preset=preset, threads=threads, autoreset=autoreset)
