@@ -1,5 +1,27 @@
 """The game's rules: ``MazeEnv`` (the collaborative maze as a PettingZoo parallel env) and its seats."""
 
-from coplay.env.maze import SEATS, SPEED_BOUND, MazeEnv, SeatInfo, check_seat, other_seat, parallel_env, trial_score
+from coplay.env.maze import (
+    SEATS,
+    SPEED_BOUND,
+    Advance,
+    MazeEnv,
+    SeatInfo,
+    check_seat,
+    other_seat,
+    parallel_env,
+    seat_info,
+    trial_score,
+)
 
-__all__ = ["SEATS", "SPEED_BOUND", "MazeEnv", "SeatInfo", "check_seat", "other_seat", "parallel_env", "trial_score"]
+__all__ = [
+    "SEATS",
+    "SPEED_BOUND",
+    "Advance",
+    "MazeEnv",
+    "SeatInfo",
+    "check_seat",
+    "other_seat",
+    "parallel_env",
+    "seat_info",
+    "trial_score",
+]

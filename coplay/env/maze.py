@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any, NotRequired, TypedDict
+from typing import Any, NamedTuple, NotRequired, TypedDict
 
 import numpy as np
 from gymnasium import spaces
@@ -184,9 +184,8 @@ class MazeEnv(ParallelEnv):
             unknown = sorted(set(actions) - set(SEATS), key=str)
             raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
 
-        result, success, truncated = self._advance(theta_cmd, phi_cmd)
+        result, success, truncated, obs, _ = self.advance(theta_cmd, phi_cmd)
         reward = self.config.goal_reward if success else self.config.step_reward
-        obs = self._obs
         fault = result.fault is not None  # a fault always truncates: success needs no fault
         info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied, fault)
         if truncated:
@@ -208,17 +207,21 @@ class MazeEnv(ParallelEnv):
             {"tilt_x": info, "tilt_y": info.copy()},
         )
 
-    def _advance(self, theta_cmd: float, phi_cmd: float) -> tuple[FrameResult, bool, bool]:
-        """The rules of one control frame, for commands already checked and clipped to [-1, 1]:
-        the tray's result, success, truncated. ``coplay.vector`` steps its worlds through this too."""
+    def advance(self, theta_cmd: float, phi_cmd: float) -> Advance:
+        """The rules of one control frame, for commands already checked and clipped to [-1, 1].
+
+        ``step`` is this with the actions checked, the reward, the infos and the end of the trial around it;
+        ``coplay.vector`` steps each of its worlds through this alone, and builds the rest for all worlds at once.
+        The observation returned is the env's own: copy it before changing it.
+        """
         cfg = self.config
         top = cfg.limits.max_rate
         result = self.tray.apply(theta_cmd * top, phi_cmd * top)
         self._frame += 1
         success = result.in_goal and result.fault is None
         truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
-        self._obs = self._sensed(result.state)  # kept private: seats get copies
-        return result, success, truncated
+        self._obs = self._sensed(result.state)
+        return Advance(result, success, truncated, self._obs, self._frame)
 
     def _sensed(self, state: Any) -> np.ndarray:
         """What the seats observe of ``state``: itself, or with the config's sensor noise and dropped frames.
@@ -247,20 +250,8 @@ class MazeEnv(ParallelEnv):
         applied: tuple[float, float],
         fault: bool = False,
     ) -> SeatInfo:
-        frames = self._frame
-        return {
-            "frame": frames,
-            "score": trial_score(self.config.max_frames, frames, success),
-            "success": success,
-            "start_corner": self._start_corner,
-            "fault": fault,
-            "action_clipped_tilt_x": clipped[0],
-            "action_clipped_tilt_y": clipped[1],
-            "rate_limited_tilt_x": limited[0],
-            "rate_limited_tilt_y": limited[1],
-            "applied_rate_tilt_x": applied[0],
-            "applied_rate_tilt_y": applied[1],
-        }
+        return seat_info(self._frame, self.config.max_frames, success, self._start_corner, fault, clipped, limited,
+                         applied)  # fmt: skip
 
     @property
     def truncation_reason(self) -> str | None:
@@ -303,6 +294,47 @@ class MazeEnv(ParallelEnv):
             self._renderer.close()
             self._renderer = None
         self.tray.close()
+
+
+class Advance(NamedTuple):
+    """What one control frame did to a world (``MazeEnv.advance``)."""
+
+    result: FrameResult  # the tray's
+    success: bool  # the ball is in the goal: the trial ends
+    truncated: bool  # the trial ends without it: its frames are up, or a real tray's fault
+    observation: np.ndarray  # what both seats observe (the env's own array: copy it to keep it)
+    frame: int  # frames played in the trial so far
+
+
+def seat_info(
+    frame: Any,
+    max_frames: Any,
+    success: Any,
+    start_corner: Any,
+    fault: Any,
+    clipped: tuple[Any, Any],
+    limited: tuple[Any, Any],
+    applied: tuple[Any, Any],
+) -> SeatInfo:
+    """A seat's info (``SeatInfo``), of one world (numbers) or of many (arrays over the worlds, which it keeps).
+
+    ``clipped``, ``limited`` and ``applied`` are theta's and phi's: the action clipped into [-1, 1], the rate
+    changed by the limits, the rate (rad/s) the tray carried out. ``MazeEnv`` and ``coplay.vector`` both build
+    their infos here, so the keys are written once.
+    """
+    return {
+        "frame": frame,
+        "score": trial_score(max_frames, frame, success),
+        "success": success,
+        "start_corner": start_corner,
+        "fault": fault,
+        "action_clipped_tilt_x": clipped[0],
+        "action_clipped_tilt_y": clipped[1],
+        "rate_limited_tilt_x": limited[0],
+        "rate_limited_tilt_y": limited[1],
+        "applied_rate_tilt_x": applied[0],
+        "applied_rate_tilt_y": applied[1],
+    }
 
 
 def trial_score(max_frames: Any, frames: Any, success: Any) -> Any:

@@ -24,7 +24,7 @@ class TrialSummary:
         score: its score.
         success: whether the ball reached the goal.
         successes: successes among the counted trials so far (``COUNTED``: tests are left out).
-        trials_done: counted trials so far.
+        trials: counted trials so far.
         latency_ms: the mean of the trial's latencies (the robot's command latency in the lab, a page's input
             latency in ``coplay serve``); None without any.
         latency_max_ms: their largest; None without any.
@@ -36,7 +36,7 @@ class TrialSummary:
     score: int
     success: bool
     successes: int
-    trials_done: int
+    trials: int
     latency_ms: float | None
     latency_max_ms: float | None
     late_frames: int
@@ -65,7 +65,7 @@ class TrialSummary:
         finite = [ms for ms in latencies_ms if math.isfinite(ms)]
         return cls(
             trial=int(row["trial"]), score=int(row["score"]), success=bool(row["success"]),
-            successes=sum(bool(r["success"]) for r in counted), trials_done=len(counted),
+            successes=sum(bool(r["success"]) for r in counted), trials=len(counted),
             latency_ms=sum(finite) / len(finite) if finite else None,
             latency_max_ms=max(finite) if finite else None,
             late_frames=int(late_frames), tray=dict(tray or {}),
@@ -77,7 +77,7 @@ class TrialSummary:
             measured = "none measured"
         else:
             measured = f"{self.latency_ms:.1f} ms (max {self.latency_max_ms:.1f})"
-        return (f"trial {self.trial + 1}: score {self.score}, success {self.successes}/{self.trials_done}, "
+        return (f"trial {self.trial + 1}: score {self.score}, success {self.successes}/{self.trials}, "
                 f"{latency} {measured}, late frames {self.late_frames}")  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:

@@ -21,7 +21,7 @@ from gymnasium import spaces
 
 from coplay.core.config import MazeConfig
 from coplay.core.config import preset as named_preset
-from coplay.env import SEATS, MazeEnv, check_seat, trial_score
+from coplay.env import SEATS, MazeEnv, check_seat, seat_info
 from coplay.vector.worlds import FrameArrays, Worlds, check_actions
 
 Infos = dict[str, Any]
@@ -202,21 +202,12 @@ class VectorMazeEnv:
     ) -> Infos:
         n = self.num_envs
         every = np.ones(n, dtype=bool) if present is None else present.copy()
-        # MazeEnv's keys (coplay.env.SeatInfo); a simulated world has no fault to end its trial.
-        info: Infos = {
-            "frame": out.frame.copy(),
-            "score": trial_score(self._max_frames, out.frame, out.success & every),
-            "success": out.success & every,
-            "start_corner": out.start_corner.copy(),
-            "fault": np.zeros(n, dtype=bool),
-            "action_clipped_tilt_x": theta_clipped.copy(),
-            "action_clipped_tilt_y": phi_clipped.copy(),
-            "rate_limited_tilt_x": out.limited[:, 0].copy(),
-            "rate_limited_tilt_y": out.limited[:, 1].copy(),
-            "applied_rate_tilt_x": out.applied[:, 0].copy(),
-            "applied_rate_tilt_y": out.applied[:, 1].copy(),
-        }
-        return _with_masks(info, every)
+        # MazeEnv's infos for all worlds (copies: out is refilled every frame); a simulated world has no fault.
+        info = seat_info(out.frame.copy(), self._max_frames, out.success & every, out.start_corner.copy(),
+                         np.zeros(n, dtype=bool), (theta_clipped.copy(), phi_clipped.copy()),
+                         (out.limited[:, 0].copy(), out.limited[:, 1].copy()),
+                         (out.applied[:, 0].copy(), out.applied[:, 1].copy()))  # fmt: skip
+        return _with_masks(dict(info), every)
 
     def _per_seat(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {seat: obs.copy() for seat in SEATS}

@@ -1,7 +1,7 @@
 """Worlds: N simulated mazes stepped together, each a ``MazeEnv`` of its own, on a reused thread pool.
 
 Each world is a ``MazeEnv`` on a ``MujocoTray``, stepped through the env's own
-rules (``MazeEnv._advance``), so a world seeded like a ``MazeEnv`` plays the same
+rules (``MazeEnv.advance``), so a world seeded like a ``MazeEnv`` plays the same
 trial bit for bit. MuJoCo's ``mj_step`` releases the GIL, so T threads, each
 owning a fixed slice of the worlds, step T slices at once.
 
@@ -119,10 +119,10 @@ class Worlds:
         envs = self.envs
         for i in worlds:
             env = envs[i]
-            result, success, truncated = env._advance(theta[i], phi[i])
+            result, success, truncated, observation, frame = env.advance(theta[i], phi[i])
             applied, limited = result.applied, result.limited
-            states.append(env._obs)  # what the seats observe: the state, or its sensor reading
-            numbers.append((env._frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
+            states.append(observation)  # what the seats observe: the state, or its sensor reading
+            numbers.append((frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
         if not states:
             return
         out = self.out

@@ -202,7 +202,7 @@ class WebSession:
                                      tray=self.tray.stats())  # fmt: skip
         line = summary.line("input latency")
         self.status = {"type": "status", "trial": summary.trial, "score": summary.score, "success": summary.success,
-                       "successes": summary.successes, "trials_done": summary.trials_done,
+                       "successes": summary.successes, "trials_done": summary.trials,
                        "input_latency_ms": None if summary.latency_ms is None else round(summary.latency_ms, 3),
                        "late_frames": summary.late_frames, "line": line}  # fmt: skip
         self._broadcast(self.status)
