@@ -25,12 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from coplay.core.config import MazeConfig
+from coplay.core.config import MazeConfig, config_from_dict
 from coplay.core.errors import CoplayError, FileError
 from coplay.core.files import read_file
 from coplay.core.version import __version__
 from coplay.env import check_seat
-from coplay.play.recording import config_from_dict
 
 FORMAT = "coplay-sac"
 FORMAT_VERSION = 1

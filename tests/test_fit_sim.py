@@ -23,12 +23,12 @@ import pytest
 
 from coplay.analysis.fit_sim import FitError, fit_sim, inertia_factor, load_config, trials_of
 from coplay.cli import main
-from coplay.core.config import MazeConfig, TrayLimits
+from coplay.core.config import MazeConfig, TrayLimits, config_from_dict
 from coplay.env import MazeEnv
 from coplay.physics.mujoco_tray import MujocoTray
 from coplay.physics.tray import FrameResult
 from coplay.play import run_trials
-from coplay.play.recording import Recorder, config_from_dict, load
+from coplay.play.recording import Recorder, load
 from partners import make_partner
 
 PRIOR = MazeConfig()  # what the lab's manifest says

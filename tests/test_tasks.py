@@ -10,9 +10,9 @@ import pytest
 
 import coplay
 import coplay.tasks
+from coplay.core.config import config_to_dict
 from coplay.core.errors import ConfigError
 from coplay.play import run_trials
-from coplay.play.recording import config_to_dict
 from coplay.tasks import TASKS, get_task
 from partners import Zero
 from partners.scripted import ScriptedHuman

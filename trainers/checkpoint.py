@@ -16,9 +16,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from coplay.core.config import config_to_dict
 from coplay.core.files import write_atomic
 from coplay.core.version import __version__
-from coplay.play.recording import config_to_dict
 from partners.agent_file import (
     FORMAT,
     FORMAT_VERSION,

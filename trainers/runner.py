@@ -26,13 +26,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from coplay.core.config import config_from_dict, config_to_dict
 from coplay.core.errors import OutputExistsError
 from coplay.core.files import write_atomic
 from coplay.core.seeding import derive_seed
 from coplay.core.version import __version__, stack_versions
 from coplay.env import SEATS, MazeEnv
 from coplay.play import Summary, TrialResult, iter_trials
-from coplay.play.recording import Recorder, config_from_dict, config_to_dict
+from coplay.play.recording import Recorder
 from partners.base import Partner
 from trainers.checkpoint import (
     CheckpointError,

@@ -42,7 +42,7 @@ import datetime
 import json
 import math
 import tomllib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -50,7 +50,9 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from coplay.core.config import MazeConfig, TrayLimits
-from coplay.core.errors import CoplayError
+from coplay.core.config import config_to_toml as config_toml  # fit-sim's output format
+from coplay.core.errors import ConfigError, CoplayError
+from coplay.core.files import write_atomic
 from coplay.physics.limits import safe_rate
 from coplay.physics.tray import PHI, PHI_DOT, STATE_NAMES, THETA, THETA_DOT, X, Y
 
@@ -222,7 +224,7 @@ class FitResult:
         return (d.response_time, d.delay, d.latency, d.loop_delay, *ball)
 
     def to_dict(self) -> dict[str, Any]:
-        from coplay.play.recording import config_to_dict
+        from coplay.core.config import config_to_dict
 
         def plain(row: dict[str, Any]) -> dict[str, Any]:  # strict JSON has no NaN: an unfitted ball's is None
             return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in row.items()}
@@ -986,56 +988,17 @@ def fitted_config(prior: MazeConfig, drive: DriveFit, ball: BallFit | None) -> t
     return prior.replace(**changes), notes
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
-def config_toml(config: MazeConfig, header: Iterable[str] = ()) -> str:
-    """``config`` as TOML: every field (None ones left out, as their default), ``limits`` as a table.
-
-    ``load_config`` (or ``coplay.play.recording.config_from_dict(tomllib.load(...))``) reads it back.
-    """
-    lines = [f"# {line}" if line else "#" for line in header]
-    values = dataclasses.asdict(config)
-    limits = values.pop("limits")
-    for name, value in values.items():
-        if value is not None:
-            lines.append(f"{name} = {_toml_value(value)}")
-    lines.append("")
-    lines.append("[limits]")
-    lines += [f"{name} = {_toml_value(value)}" for name, value in limits.items()]
-    return "\n".join(lines) + "\n"
-
-
 def load_config(path: str | Path) -> MazeConfig:
     """The MazeConfig of a TOML file written by ``write_config`` (or by hand, with any of its fields)."""
+    from coplay.core.config import config_from_dict
     from coplay.core.files import read_text
-    from coplay.play.recording import config_from_dict
 
     data = read_text(Path(path), "maze config", tomllib.loads, corrupt=(tomllib.TOMLDecodeError,),
                      problem="not valid TOML", error=FitError)  # fmt: skip
-    known = {f.name for f in dataclasses.fields(MazeConfig)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise FitError(f"{path}: unknown MazeConfig field(s) {unknown}")
     try:
-        return config_from_dict(data)
-    except (TypeError, ValueError) as error:
-        raise FitError(f"{path}: not a valid MazeConfig ({error})") from None
+        return config_from_dict(data, str(path))
+    except ConfigError as error:
+        raise FitError(str(error)) from None
 
 
 def write_config(path: str | Path, result: FitResult) -> Path:
@@ -1046,8 +1009,7 @@ def write_config(path: str | Path, result: FitResult) -> Path:
               *(f"  {e.describe()}" for e in result.estimates), *(f"note: {n}" for n in result.notes), ""]  # fmt: skip
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(config_toml(result.config, header))
-    return path
+    return write_atomic(path, config_toml(result.config, header))
 
 
 def write_report(folder: str | Path, result: FitResult) -> list[Path]:

@@ -8,7 +8,9 @@ Defaults are the paper's values (see docs/spec.md); ``PRESETS`` names variants.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -222,3 +224,87 @@ def preset(name: str, **overrides: Any) -> MazeConfig:
     except KeyError:
         raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None
     return MazeConfig().replace(**{**fields, **overrides})
+
+
+# -- MazeConfig as data: the one reader and writer (recordings, checkpoints, session files, fit-sim's TOML) ---------
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` (a config's fields, a summary) as strict JSON can hold it: infinities and NaN as strings."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)  # "inf": strict JSON has no infinity
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    return value
+
+
+def config_to_dict(config: MazeConfig) -> dict[str, Any]:
+    """``config`` as plain data (JSON-ready): every field, ``limits`` as a nested dict."""
+    return jsonable(dataclasses.asdict(config))
+
+
+def config_from_dict(data: Mapping[str, Any], where: str = "") -> MazeConfig:
+    """The ``MazeConfig`` of ``data`` (``config_to_dict``'s, or any of its fields: the rest are the defaults).
+
+    Lists become tuples and "inf"/"nan" strings numbers again. ``where`` starts the message of the
+    ``ConfigError`` raised for a field MazeConfig (or TrayLimits, under ``limits``) does not have, or a value
+    it refuses.
+    """
+
+    def restore(value: Any) -> Any:
+        if isinstance(value, str) and value in ("inf", "-inf", "nan"):
+            return float(value)
+        if isinstance(value, list):
+            return tuple(restore(v) for v in value)
+        return value
+
+    prefix = f"{where}: " if where else ""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{prefix}a maze config is a table of MazeConfig fields, not {type(data).__name__}")
+    limits = data.get("limits", {})
+    if not isinstance(limits, Mapping):
+        raise ConfigError(f"{prefix}limits is a table of TrayLimits fields, not {type(limits).__name__}")
+    unknown = sorted(set(data) - {f.name for f in dataclasses.fields(MazeConfig)})
+    unknown += [f"limits.{k}" for k in sorted(set(limits) - {f.name for f in dataclasses.fields(TrayLimits)})]
+    if unknown:
+        raise ConfigError(f"{prefix}unknown MazeConfig field(s) {unknown}")
+    values = {k: restore(v) for k, v in data.items() if k != "limits"}
+    try:
+        return MazeConfig(limits=TrayLimits(**{k: restore(v) for k, v in limits.items()}), **values)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"{prefix}not a valid MazeConfig ({error})") from None
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def config_to_toml(config: MazeConfig, header: Iterable[str] = ()) -> str:
+    """``config`` as TOML, headed by ``header`` as comments: every field (None ones left out: their default),
+    ``limits`` as a table. ``config_from_dict(tomllib.loads(text))`` reads it back."""
+    lines = [f"# {line}" if line else "#" for line in header]
+    values = dataclasses.asdict(config)
+    limits = values.pop("limits")
+    for name, value in values.items():
+        if value is not None:
+            lines.append(f"{name} = {_toml_value(value)}")
+    lines.append("")
+    lines.append("[limits]")
+    lines += [f"{name} = {_toml_value(value)}" for name, value in limits.items()]
+    return "\n".join(lines) + "\n"

@@ -252,15 +252,12 @@ class LabSession:
         return session.run(resume=resume)
 
     def _maze(self) -> Any:
-        import dataclasses
+        from coplay.core.config import config_from_dict
 
-        from coplay.core.config import MazeConfig
-
-        known = {f.name for f in dataclasses.fields(MazeConfig)}
-        unknown = sorted(set(self.config.maze) - known)
-        if unknown:
-            raise SessionConfigError(f"{self.config.source} [maze]: unknown MazeConfig field(s) {unknown}")
-        return MazeConfig(**self.config.maze)
+        try:
+            return config_from_dict(self.config.maze, f"{self.config.source} [maze]")
+        except ConfigError as error:
+            raise SessionConfigError(str(error)) from None
 
     # -- hooks ----------------------------------------------------------------------------------
     def _trial_start(self, trial: int) -> None:

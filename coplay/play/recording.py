@@ -21,7 +21,6 @@ the file and the problem.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import json
 import math
@@ -37,7 +36,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from coplay.core.config import MazeConfig, TrayLimits
+from coplay.core.config import MazeConfig, config_from_dict, config_to_dict, jsonable
 from coplay.core.errors import FileError
 from coplay.core.files import error_detail, read_file, read_text, write_atomic
 from coplay.env import SEATS
@@ -91,35 +90,6 @@ class RecordingError(FileError):
 
 def trial_file(index: int) -> str:
     return f"trial_{index:05d}.parquet"
-
-
-# -- config to and from JSON ---------------------------------------------------------
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)  # "inf": strict JSON has no infinity
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    return value
-
-
-def config_to_dict(config: MazeConfig) -> dict[str, Any]:
-    return _jsonable(dataclasses.asdict(config))
-
-
-def config_from_dict(data: Mapping[str, Any]) -> MazeConfig:
-    def restore(value: Any) -> Any:
-        if isinstance(value, str) and value in ("inf", "-inf", "nan"):
-            return float(value)
-        if isinstance(value, list):
-            return tuple(restore(v) for v in value)
-        return value
-
-    values = {k: restore(v) for k, v in data.items() if k != "limits"}
-    return MazeConfig(limits=TrayLimits(**data.get("limits", {})), **values)
 
 
 # -- writing ---------------------------------------------------------------------------
@@ -198,7 +168,7 @@ class Recorder:
     @staticmethod
     def seats(partners: Mapping[str, Any]) -> dict[str, Any]:
         """Who sits where, as the manifest and every trial file record it."""
-        return {seat: _jsonable(_describe(partners[seat])) for seat in SEATS if seat in partners}
+        return {seat: jsonable(_describe(partners[seat])) for seat in SEATS if seat in partners}
 
     @property
     def next_index(self) -> int:
@@ -324,12 +294,12 @@ class Recorder:
                 "score": summary.get("score"),
                 "success": summary.get("success"),
                 # A lab trial's safety events (limits cut, tracking lost, stops), with their times.
-                "safety_events": _jsonable(summary.get("safety_events", [])),
+                "safety_events": jsonable(summary.get("safety_events", [])),
                 "final_state": None if final is None else final.tolist(),
             }
         )
         # The seats go in as the JSON made once, spliced in before the closing brace.
-        summary_json = json.dumps(_jsonable(entry))[:-1] + f', "seats": {self._seats_json}}}'
+        summary_json = json.dumps(jsonable(entry))[:-1] + f', "seats": {self._seats_json}}}'
         metadata = {**FORMAT_TAGS, "coplay.trial": summary_json}
         table = pa.Table.from_arrays(columns, schema=SCHEMA.with_metadata(metadata))
         # Serialised in memory, then written with one call: pyarrow's own file

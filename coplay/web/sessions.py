@@ -23,14 +23,13 @@ from pathlib import Path
 from typing import Any
 
 from coplay.clock.timing import DEFAULT_TIMING
-from coplay.core.config import MazeConfig
+from coplay.core.config import MazeConfig, config_to_dict
 from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
 from coplay.live import PLAN_FILE, LivePlan, LiveSession
 from coplay.live.summary import TrialSummary
 from coplay.physics.paced_tray import PacedTray, Stopped
 from coplay.play.partner import InputInfo
-from coplay.play.recording import config_to_dict
 from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
 from partners.link import SeatLink
 
