@@ -7,6 +7,13 @@ import coplay
 torch.set_num_threads(1)  # tiny networks: more threads only contend on these 2-core machines
 
 
+def pytest_collection_modifyitems(config, items):
+    """The files that hold a slow test first: pytest-xdist hands each worker whole files (``--dist loadfile``,
+    so a module's fixtures run once) in this order, and a long file handed out last keeps one core busy alone."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)  # stable: within a file, the order as written
+
+
 @pytest.fixture
 def env():
     e = coplay.parallel_env()

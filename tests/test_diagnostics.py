@@ -114,6 +114,7 @@ def test_a_test_that_falls_after_a_pass_is_a_collapse_and_an_early_failure_is_no
     assert restored.warnings == watch.warnings and restored.on_test(0.0, 500) == []
 
 
+@pytest.mark.slow
 def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path):
     from trainers.launch import loggers, new_run
 

@@ -51,6 +51,7 @@ class Interrupted(Exception):
     pass
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compile", [False, True], ids=["eager", "compiled"])
 def test_resume_gives_the_uninterrupted_run(tmp_path, compile):
     whole = tiny_run(tmp_path / "whole", compile=compile)
@@ -142,6 +143,7 @@ def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
     assert tomllib.loads(capsys.readouterr().out)["name"] == "pilot"
 
 
+@pytest.mark.slow
 def test_coplay_train_learner_picks_the_named_learner_and_says_so(tmp_path, capsys):
     proto = tmp_path / "tiny.toml"
     proto.write_text(TINY)
