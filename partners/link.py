@@ -15,8 +15,9 @@ from typing import Any
 
 from coplay.env import check_seat
 
-# How the server reaches a page from any thread; None tells the page another page has taken its seat.
-Sender = Callable[[dict[str, Any] | None], None]
+# How the server reaches a page from any thread: one of the web app's typed messages (coplay.web.messages,
+# above this layer, so it is Any here), or None to tell the page another page has taken its seat.
+Sender = Callable[[Any], None]
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ class SeatLink:
                 self._taken = intent.seq
             return intent, fresh
 
-    def send(self, message: dict[str, Any]) -> bool:
+    def send(self, message: Any) -> bool:
         """Send ``message`` to the page if one is connected; whether one was."""
         sender = self._sender
         if sender is None:

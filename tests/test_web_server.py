@@ -251,3 +251,31 @@ def test_a_resumed_session_records_where_it_recorded_before(tmp_path):
     plain = ServeOptions(humans=("tilt_y",), config=MazeConfig(max_frames=5), out=tmp_path / "out", partner="zero")
     again = WebSession("0123456789ab", plan, plain, resume=True)
     assert again.live.record == tmp_path / "recordings" / "0123456789ab"
+
+
+def test_every_frame_a_page_gets_in_a_whole_trial_is_a_declared_server_message(hub):
+    import dataclasses
+    import typing
+
+    from coplay.web import messages
+
+    declared = {}
+    for kind in typing.get_args(messages.ServerMessage):
+        declared[kind.type] = {"type"} | {f.name for f in dataclasses.fields(kind)}
+    seen = set()
+    with TestClient(make_app(hub)) as client:
+        sid, _ = new_session(client)
+        with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            welcome = ws.receive_json()
+            assert welcome["input"]["max_intent"] == messages.PAGE_MAX_INTENT, "the page's numbers come from here"
+            assert welcome["countdown"]["beeps"] == 3 and welcome["countdown"]["gap"] > 0
+            frames = [welcome]
+            ws.send_text('{"type": "ready"}')
+            ws.send_text('{"type": "nonsense"}')  # an error frame
+            while not (frames[-1]["type"] == "status"):  # the trial's end (5 frames)
+                frames.append(ws.receive_json())
+            for frame in frames:
+                assert frame["type"] in declared, frame
+                assert set(frame) == declared[frame["type"]], frame
+                seen.add(frame["type"])
+    assert {"welcome", "phase", "cue", "state", "status", "error"} <= seen, seen

@@ -133,4 +133,5 @@ class LabTiming:
         return dataclasses.replace(self, **changes)
 
 
+COUNTDOWN_BEEPS = 3  # before every trial, ``cue_gap`` apart: the lab's cue and a browser page's alike
 DEFAULT_TIMING = LabTiming()  # what every part of the lab uses unless it is given another LabTiming

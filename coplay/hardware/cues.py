@@ -21,7 +21,7 @@ import wave
 from collections.abc import Callable
 from pathlib import Path
 
-from coplay.clock.timing import DEFAULT_TIMING, LabTiming
+from coplay.clock.timing import COUNTDOWN_BEEPS, DEFAULT_TIMING, LabTiming
 
 PLAYERS = ("aplay", "paplay", "afplay")
 
@@ -48,7 +48,7 @@ class Bell:
         sys.stderr.flush()
 
     def countdown(self) -> None:
-        for _ in range(3):
+        for _ in range(COUNTDOWN_BEEPS):
             self._ring()
             self.sleep(self.gap)
 

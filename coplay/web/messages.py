@@ -1,4 +1,7 @@
-"""What a page may say to ``coplay serve``, checked before anything reads it.
+"""The page protocol of ``coplay serve``, both ways: what a page may say, checked, and what the server says.
+
+The server sends a page only the ``ServerMessage`` types below (``to_json()`` is the frame). Numbers the page
+needs (its input limits, the countdown's beeps) travel in the ``Welcome``, so the page holds no copies of them.
 
 Every message from a browser is untrusted: it is parsed here into one of a few frozen types or refused with a
 ``MessageError`` that names what was wrong. A refused message changes nothing (the game, the link, the
@@ -15,8 +18,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Literal
 
 MAX_MESSAGE_BYTES = 1024
 # rad: the most a handheld angle may be. A hand tilts a tray well under 90 degrees; the page itself clamps the
@@ -116,3 +119,117 @@ def parse(text: str | bytes) -> ClientMessage:
     if device not in DEVICES:
         raise MessageError("bad_value", f"device must be one of {list(DEVICES)}, got {device!r}"[:200])
     return IntentMessage(_number(data, "angle", -MAX_INTENT, MAX_INTENT), page_time, device)
+
+
+# -- what the server says to a page ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _ServerMessage:
+    type: ClassVar[str]
+
+    def to_json(self) -> dict[str, Any]:
+        """The frame the page receives: ``{"type": ..., field: value, ...}``."""
+        return {"type": self.type, **asdict(self)}
+
+
+@dataclass(frozen=True)
+class InputLimits:
+    """How the page turns keys, drags, sticks and tilts into intents, and how often it may send them."""
+
+    max_intent: float = PAGE_MAX_INTENT  # rad: where the page's input tops out
+    hand_rate: float = HAND_RATE  # rad/s: how fast a held key tilts the handheld angle
+    max_messages_per_s: float = 100.0  # the page's own budget; the server drops intents beyond twice this
+    heartbeat_s: float = 0.1  # s: an unchanged intent is sent again this often
+
+
+@dataclass(frozen=True)
+class Countdown:
+    """The beeps before a trial, as the lab plays them (``LabTiming``): ``beeps`` of ``beep_s``, ``gap`` apart."""
+
+    beeps: int
+    gap: float  # s
+    beep_s: float  # s
+
+
+@dataclass(frozen=True)
+class Welcome(_ServerMessage):
+    """The first frame on a connection: the session, the seat, the maze to draw, and the page's numbers."""
+
+    type: ClassVar[str] = "welcome"
+    session: str
+    seat: str
+    human_seats: list[str]
+    partner: str  # who plays the other seat, in words
+    protocol: str | None
+    trials: int | None  # without a protocol, the session's trials
+    server_time: float  # s since the epoch
+    maze: dict[str, Any]  # the geometry the page draws (MazeConfig's fields of it)
+    input: InputLimits = field(default_factory=InputLimits)
+    countdown: Countdown | None = None
+
+
+@dataclass(frozen=True)
+class Phase(_ServerMessage):
+    """What the seat's person is to do now: wait, count down, play, rest, or nothing more (done)."""
+
+    type: ClassVar[str] = "phase"
+    phase: Literal["waiting", "waiting_partner", "countdown", "playing", "rest", "done"]
+    trial: int
+    trials: int | None
+    message: str
+
+
+@dataclass(frozen=True)
+class State(_ServerMessage):
+    """The tray's state at a frame: ``t`` (s since the epoch), ``s`` (the 8 numbers of ``STATE_NAMES``)."""
+
+    type: ClassVar[str] = "state"
+    t: float
+    s: list[float]
+    frame: int
+    trial: int
+
+
+@dataclass(frozen=True)
+class Cue(_ServerMessage):
+    """A sound: the countdown before a trial (its beeps as the welcome's ``countdown``), or the trial's end."""
+
+    type: ClassVar[str] = "cue"
+    kind: Literal["countdown", "end"]
+
+
+@dataclass(frozen=True)
+class Status(_ServerMessage):
+    """How the session stands after a trial (``coplay.live.summary.TrialSummary``), and its line to show."""
+
+    type: ClassVar[str] = "status"
+    trial: int
+    score: int
+    success: bool
+    successes: int
+    trials_done: int
+    input_latency_ms: float | None
+    late_frames: int
+    line: str
+
+
+@dataclass(frozen=True)
+class Ping(_ServerMessage):
+    """A clock probe: the page answers with a ``pong`` carrying ``id`` and its own clock."""
+
+    type: ClassVar[str] = "ping"
+    id: int
+    server_time: float
+
+
+@dataclass(frozen=True)
+class ErrorFrame(_ServerMessage):
+    """A message of the page's was refused (``error`` is ``MessageError.code``) or dropped (``too_frequent``)."""
+
+    type: ClassVar[str] = "error"
+    error: str
+    detail: str
+
+
+ServerMessage = Welcome | Phase | State | Cue | Status | Ping | ErrorFrame

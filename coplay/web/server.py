@@ -36,7 +36,16 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Receive, Scope, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from coplay.web.messages import IntentMessage, MessageError, PongMessage, ReadyMessage, parse
+from coplay.web.messages import (
+    ErrorFrame,
+    IntentMessage,
+    MessageError,
+    Ping,
+    PongMessage,
+    ReadyMessage,
+    ServerMessage,
+    parse,
+)
 from coplay.web.rate_limit import RateLimit
 from coplay.web.sessions import SessionHub, WebSession
 
@@ -158,10 +167,10 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
     goes to it. A page that connects to a seat another page holds takes it over; the other is closed (4409)."""
     link = session.links[seat]
     loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue(QUEUE_SIZE)
+    queue: asyncio.Queue[ServerMessage | None] = asyncio.Queue(QUEUE_SIZE)
     pings: dict[int, float] = {}
 
-    def put(message: dict[str, Any] | None) -> None:
+    def put(message: ServerMessage | None) -> None:
         if message is None:  # replaced: nothing queued for this page matters any more, and the close must get in
             while not queue.empty():
                 queue.get_nowait()
@@ -169,7 +178,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
             return  # a page that cannot keep up misses states; the game does not wait for it
         queue.put_nowait(message)
 
-    def sender(message: dict[str, Any] | None) -> None:  # any thread
+    def sender(message: ServerMessage | None) -> None:  # any thread
         with contextlib.suppress(RuntimeError):  # the loop has closed: the server is stopping
             loop.call_soon_threadsafe(put, message)
 
@@ -182,13 +191,13 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
 
     async def write() -> None:
         for greeting in session.greet(seat):
-            await websocket.send_text(json.dumps(greeting))
+            await websocket.send_text(json.dumps(greeting.to_json()))
         while True:
             message = await queue.get()
             if message is None:
                 await websocket.close(CLOSE_REPLACED, "another page took this seat")
                 return
-            await websocket.send_text(json.dumps(message))
+            await websocket.send_text(json.dumps(message.to_json()))
 
     async def ping() -> None:
         number = 0
@@ -196,7 +205,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
             number += 1
             pings[number] = time.time()
             pings.pop(number - 10, None)
-            put({"type": "ping", "id": number, "server_time": pings[number]})
+            put(Ping(id=number, server_time=pings[number]))
             await asyncio.sleep(PING_INTERVAL)
 
     writer, pinger = asyncio.create_task(write()), asyncio.create_task(ping())
@@ -219,7 +228,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                     break
                 if time.monotonic() - last_error > 0.2:  # an error frame per refusal, but never a flood of them
                     last_error = time.monotonic()
-                    put({"type": "error", "error": error.code, "detail": error.detail})
+                    put(ErrorFrame(error=error.code, detail=error.detail))
                 continue
             if isinstance(message, IntentMessage):
                 if not limit.allow():
@@ -228,7 +237,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                     if time.monotonic() - last_error > 1.0:
                         last_error = time.monotonic()
                         detail = f"at most {MESSAGES_PER_S:g} intents a second"
-                        put({"type": "error", "error": "too_frequent", "detail": detail})
+                        put(ErrorFrame(error="too_frequent", detail=detail))
                     continue
                 link.put_intent(message.angle, message.device, message.page_time)
             elif isinstance(message, ReadyMessage):

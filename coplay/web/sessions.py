@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from coplay.clock.timing import DEFAULT_TIMING
+from coplay.clock.timing import COUNTDOWN_BEEPS, DEFAULT_TIMING
 from coplay.core.config import MazeConfig, config_to_dict
 from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
@@ -30,7 +30,7 @@ from coplay.live import PLAN_FILE, LivePlan, LiveSession
 from coplay.live.summary import TrialSummary
 from coplay.physics.paced_tray import PacedTray, Stopped
 from coplay.play.partner import InputInfo
-from coplay.web.messages import HAND_RATE, PAGE_MAX_INTENT
+from coplay.web.messages import Countdown, Cue, Phase, ServerMessage, State, Status, Welcome
 from partners.link import SeatLink
 
 log = logging.getLogger("coplay.web")
@@ -85,10 +85,10 @@ class WebSession:
         self.live = LiveSession(plan, self.env, self.humans, self.out, record=record, on_rest=self._rest,
                                 on_trial_start=self._trial_start, on_trial_end=self._trial_end)  # fmt: skip
         self.trial = 0
-        starting = self._phase("waiting", "Getting the session ready")
-        self.phases: dict[str, dict[str, Any]] = {seat: dict(starting) for seat in self.links}
-        self.status: dict[str, Any] | None = None
-        self.last_state: dict[str, Any] | None = None
+        self._phases: dict[str, Phase] = {seat: self._phase("waiting", "Getting the session ready")
+                                          for seat in self.links}  # fmt: skip
+        self.status: Status | None = None
+        self.last_state: State | None = None
         self.done = False
         self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
         self._wake = threading.Event()
@@ -97,7 +97,7 @@ class WebSession:
         self.thread = threading.Thread(target=self._run, name=f"coplay-session-{sid}", daemon=True)
 
     # -- what a page is told ----------------------------------------------------------------------------------------
-    def welcome(self, seat: str) -> dict[str, Any]:
+    def welcome(self, seat: str) -> Welcome:
         cfg = self.options.config
         maze = {
             "half_size": cfg.half_size, "wall_height": cfg.wall_height, "border_thickness": cfg.border_thickness,
@@ -107,37 +107,39 @@ class WebSession:
         }  # fmt: skip
         plan = self.plan
         other = plan.partner or (f"an agent learning ({plan.protocol})" if plan.protocol else "a person")
-        return {
-            "type": "welcome", "session": self.id, "seat": seat, "human_seats": list(plan.humans),
-            "partner": other, "protocol": plan.protocol, "trials": None if plan.protocol else plan.trials,
-            "server_time": time.time(), "maze": maze,
-            "input": {"max_intent": PAGE_MAX_INTENT, "hand_rate": HAND_RATE, "max_messages_per_s": 100,
-                      "heartbeat_s": 0.1},
-        }  # fmt: skip
+        timing = DEFAULT_TIMING  # the countdown is the lab's (coplay.hardware.cues)
+        countdown = Countdown(beeps=COUNTDOWN_BEEPS, gap=timing.cue_gap, beep_s=timing.beep_duration)
+        return Welcome(session=self.id, seat=seat, human_seats=list(plan.humans), partner=other,
+                       protocol=plan.protocol, trials=None if plan.protocol else plan.trials,
+                       server_time=time.time(), maze=maze, countdown=countdown)  # fmt: skip
 
-    def greet(self, seat: str) -> list[dict[str, Any]]:
+    def greet(self, seat: str) -> list[ServerMessage]:
         """What a page (re)connecting to ``seat`` is sent first: the welcome, the phase, the last state and status."""
-        messages = [self.welcome(seat), self.phases[seat]]
+        messages: list[ServerMessage] = [self.welcome(seat), self._phases[seat]]
         messages += [m for m in (self.last_state, self.status) if m is not None]
         return messages
 
-    def _phase(self, phase: str, message: str) -> dict[str, Any]:
-        trials = None if self.plan.protocol else self.plan.trials
-        return {"type": "phase", "phase": phase, "trial": self.trial, "trials": trials, "message": message}
+    @property
+    def phases(self) -> dict[str, dict[str, Any]]:
+        """Each seat's phase, as its page was last told it."""
+        return {seat: phase.to_json() for seat, phase in self._phases.items()}
+
+    def _phase(self, phase: Any, message: str) -> Phase:
+        return Phase(phase=phase, trial=self.trial, trials=None if self.plan.protocol else self.plan.trials,
+                     message=message)  # fmt: skip
 
     def _set_phase(self, seat: str, phase: str, message: str) -> None:
-        if self.phases[seat]["phase"] != phase or self.phases[seat]["message"] != message:
-            self.phases[seat] = self._phase(phase, message)
-            self.links[seat].send(self.phases[seat])
+        if self._phases[seat].phase != phase or self._phases[seat].message != message:
+            self._phases[seat] = self._phase(phase, message)
+            self.links[seat].send(self._phases[seat])
 
-    def _broadcast(self, message: dict[str, Any]) -> None:
+    def _broadcast(self, message: ServerMessage) -> None:
         for link in self.links.values():
             link.send(message)
 
     # -- the game thread's hooks ------------------------------------------------------------------------------------
     def _publish(self, wall_time: float, state: list[float], frame: int) -> None:
-        self.last_state = {"type": "state", "t": wall_time, "s": [round(v, 7) for v in state], "frame": frame,
-                           "trial": self.trial}  # fmt: skip
+        self.last_state = State(t=wall_time, s=[round(v, 7) for v in state], frame=frame, trial=self.trial)
         self._broadcast(self.last_state)
 
     def _fault(self) -> str | None:
@@ -179,8 +181,8 @@ class WebSession:
             self._connections = {seat: link.connection for seat, link in self.links.items()}
             for seat in self.links:
                 self._set_phase(seat, "countdown", f"Trial {shown}: get ready")
-            self._broadcast({"type": "cue", "kind": "countdown", "beeps": 3, "gap": gap})
-            if self.stop.wait(3 * gap):  # three beeps a gap apart, then the trial: as the lab's cue
+            self._broadcast(Cue(kind="countdown"))
+            if self.stop.wait(COUNTDOWN_BEEPS * gap):  # three beeps a gap apart, then the trial: as the lab's cue
                 raise Stopped("the server is stopping")
             if self._fault() is None:
                 break  # a page that went during the countdown is waited for again: no trial is played without it
@@ -193,17 +195,17 @@ class WebSession:
             self._latencies.append(1e3 * (info["arrival"] - info["event_time"]))
 
     def _trial_end(self, row: dict[str, Any]) -> None:
-        self._broadcast({"type": "cue", "kind": "end"})
+        self._broadcast(Cue(kind="end"))
         for link in self.links.values():
             link.ready.clear()
         late = [ms for ms in self.tray.trial_lateness if ms > LATE_FRAME_MS]
         summary = TrialSummary.after(row, self.live.history, latencies_ms=self._latencies, late_frames=len(late),
                                      tray=self.tray.stats())  # fmt: skip
         line = summary.line("input latency")
-        self.status = {"type": "status", "trial": summary.trial, "score": summary.score, "success": summary.success,
-                       "successes": summary.successes, "trials_done": summary.trials,
-                       "input_latency_ms": None if summary.latency_ms is None else round(summary.latency_ms, 3),
-                       "late_frames": summary.late_frames, "line": line}  # fmt: skip
+        self.status = Status(trial=summary.trial, score=summary.score, success=summary.success,
+                             successes=summary.successes, trials_done=summary.trials,
+                             input_latency_ms=None if summary.latency_ms is None else round(summary.latency_ms, 3),
+                             late_frames=summary.late_frames, line=line)  # fmt: skip
         self._broadcast(self.status)
         print(f"coplay serve: session {self.id}: {line}", file=sys.stderr, flush=True)
         summary.write(self.out)

@@ -30,7 +30,6 @@ const TILT_TAKEOVER_RAD = 0.01; // a tilt this far from where it was when anothe
 const CAMERA_PITCH = 55 * Math.PI / 180;
 const LIGHT = normalize([-0.35, -0.45, 0.82]); // from the front left, above (world frame)
 const DEG = 180 / Math.PI;
-const DEFAULT_INPUT = { max_intent: 0.6, hand_rate: 1.5, max_messages_per_s: 100, heartbeat_s: 0.1 };
 
 // Close codes after which reconnecting cannot help, with what to say when the server gives no reason.
 const FINAL_CLOSES = new Map([
@@ -82,7 +81,9 @@ const ctx = el.view.getContext("2d");
 const app = {
   seat: seatPart ? decodeURIComponent(seatPart) : "tilt_y",
   maze: null,
-  input: { ...DEFAULT_INPUT },
+  // The welcome's: how intents are made and how often they may be sent. Until it comes the page holds level.
+  input: { max_intent: 0, hand_rate: 0, max_messages_per_s: 1, heartbeat_s: 1 },
+  countdown: null,  // the welcome's: the beeps before a trial
   trials: null,
   phaseTrial: null,
   readySent: false,
@@ -196,7 +197,8 @@ function onWelcome(msg) {
   app.retries = 0;
   app.seat = msg.seat ?? app.seat;
   app.maze = msg.maze;
-  app.input = { ...DEFAULT_INPUT, ...msg.input };
+  app.input = msg.input;
+  app.countdown = msg.countdown;
   app.trials = msg.trials;
   states.length = 0;  // a new connection may be a new server: its clock and states start afresh
   offsets.length = 0;
@@ -226,7 +228,7 @@ function onPhase(msg) {
 }
 
 function onCue(msg) {
-  if (msg.kind === "countdown") playCountdown(msg.beeps ?? 3, msg.gap ?? 0.6);
+  if (msg.kind === "countdown" && app.countdown) playCountdown(app.countdown);
   else if (msg.kind === "end") beep(660, 0.3, 0);
 }
 
@@ -337,10 +339,10 @@ function beep(freq, duration, delay) {
 }
 
 // The beeps, with the count shown as well for whoever cannot hear them.
-function playCountdown(beeps, gap) {
+function playCountdown({ beeps, gap, beep_s: length }) {
   clearCount();
   for (let i = 0; i < beeps; i += 1) {
-    beep(880, 0.15, i * gap);
+    beep(880, length, i * gap);
     countTimers.push(setTimeout(() => setText(el.count, String(beeps - i)), i * gap * 1000));
   }
   countTimers.push(setTimeout(clearCount, beeps * gap * 1000));
