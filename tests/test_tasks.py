@@ -87,3 +87,16 @@ def test_two_experts_solve_each_task_and_one_alone_does_not(task_id):
     for solo, other in (coplay.SEATS, coplay.SEATS[::-1]):
         alone = rate(env, {solo: ScriptedHuman("expert", config=config), other: Zero()})
         assert alone == 0.0, f"{solo} alone reached the goal of {task_id}"
+
+
+def test_a_preset_is_a_task_by_its_short_name_and_either_names_the_maze():
+    """--preset and --task are one table (coplay.core.config.MAZES): no preset repeats a task's fields."""
+    from coplay.core.config import PRESETS, preset
+    from coplay.tasks import TASKS
+
+    assert {"paper", "authors", "latency", "solid-ball"} <= set(PRESETS)
+    for task_id, task in TASKS.items():
+        assert preset(task_id) == task.config
+        assert preset(task.name.removeprefix("maze-")) == task.config  # one version each today: the latest
+    with pytest.raises(ConfigError, match="maze-latency-v1"):
+        preset("no-such-maze")

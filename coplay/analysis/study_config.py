@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from coplay.analysis.shipped import shipped
-from coplay.core.config import PRESETS
+from coplay.core.config import MAZE_NAMES
 from coplay.core.errors import ConfigError
 from coplay.core.files import read_text
 from coplay.core.seeding import derive_seed
@@ -180,8 +180,8 @@ def parse_study_config(
         raise StudyConfigError(f"{source}: seat must be one of {SEATS}, got {seat!r}")
     jobs = _whole(data.get("jobs", 0), f"{source}: jobs (0: one per core)", 0, 1024)
     preset = data.get("preset", "paper")
-    if preset not in PRESETS:
-        raise StudyConfigError(f"{source}: preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    if preset not in MAZE_NAMES:
+        raise StudyConfigError(f"{source}: preset must be one of {list(MAZE_NAMES)}, got {preset!r}")
     if not isinstance(data.get("compile", True), bool):
         raise StudyConfigError(f"{source}: compile must be true or false, got {data['compile']!r}")
     if not isinstance(data.get("population", False), bool):

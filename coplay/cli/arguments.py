@@ -165,3 +165,15 @@ def partner_help() -> str:
     from partners import registry
 
     return (registry.__doc__ or "").split("\n\n", 1)[1]
+
+
+def add_preset_argument(parser: argparse.ArgumentParser) -> None:
+    """``--preset``, the maze: a preset (``latency``) or a task id (``maze-latency-v1``), as ``coplay tasks``
+    lists them; one thing (``coplay.core.config.MAZES``)."""
+    from coplay.core.config import MAZE_NAMES
+
+    parser.add_argument(
+        "--preset", default="paper", choices=MAZE_NAMES, metavar="PRESET",
+        help="the maze: a preset (paper, latency, ...) or a task id (maze-latency-v1), as coplay tasks lists them "
+        "(default %(default)s)",
+    )  # fmt: skip

@@ -6,8 +6,7 @@ import argparse
 from typing import Any
 
 from coplay.analysis.crossplay import ORDERS
-from coplay.cli.arguments import add_seed, check_output_folder, count, named_specs, partner_help
-from coplay.core.config import PRESETS
+from coplay.cli.arguments import add_preset_argument, add_seed, check_output_folder, count, named_specs, partner_help
 from coplay.core.errors import ConfigError
 from coplay.env import SEATS
 
@@ -37,7 +36,7 @@ def add_parser(commands: Any) -> None:
         help="the paper's test: the partner plays their own agent first and last, and the agents nobody owns "
         "in between (names as in --partners and --agents)",
     )
-    cross.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default paper)")
+    add_preset_argument(cross)
     cross.add_argument("--out", required=True, metavar="DIR", help="output folder")
     cross.set_defaults(run=run)
 

@@ -6,8 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from coplay.cli.arguments import add_seed, check_output_folder, count, integer, partner_help
-from coplay.core.config import PRESETS
+from coplay.cli.arguments import add_preset_argument, add_seed, check_output_folder, count, integer, partner_help
 from coplay.env import SEATS
 
 
@@ -22,7 +21,7 @@ def add_parser(commands: Any) -> None:
         flag = f"--{seat.replace('_', '-')}"
         play.add_argument(flag, default="scripted:expert", help=f"partner for {seat} (default %(default)s)")
     play.add_argument("--trials", type=count, default=6, help="number of trials (default %(default)s)")
-    play.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    add_preset_argument(play)
     add_seed(play, help="seed of the session")
     play.add_argument("--out", default="coplay-out", help="folder for the rendered trial (default %(default)s)")
     play.add_argument("--size", type=integer(16, 4096), default=320,

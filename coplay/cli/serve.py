@@ -10,8 +10,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from coplay.cli.arguments import add_seed, check_output_file, check_output_folder, count, integer, number
-from coplay.core.config import PRESETS
+from coplay.cli.arguments import (
+    add_preset_argument,
+    add_seed,
+    check_output_file,
+    check_output_folder,
+    count,
+    integer,
+    number,
+)
 from coplay.core.errors import ConfigError
 from coplay.env import SEATS
 
@@ -48,7 +55,7 @@ def add_parser(commands: Any) -> None:
     serve.add_argument("--from", dest="agent", metavar="AGENT", help="the agent file the protocol starts from")
     serve.add_argument("--trials", type=count, default=10, help="trials a session plays (default %(default)s; "
                        "a protocol decides its own)")  # fmt: skip
-    serve.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    add_preset_argument(serve)
     serve.add_argument("--max-frames", type=integer(1, 100_000), metavar="N",
                        help="frames a trial may last (default the maze's 200: 40 s)")  # fmt: skip
     serve.add_argument(

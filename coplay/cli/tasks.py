@@ -17,8 +17,11 @@ def run(args: argparse.Namespace) -> int:
     from coplay.tasks import TASKS
 
     width = max(len(task_id) for task_id in TASKS)
+    preset_of = {task.name.removeprefix("maze-"): task.id for task in TASKS.values()}  # the latest version wins
     for task_id, task in TASKS.items():
         changes = ", ".join(f"{key} = {value!r}" for key, value in task.changes.items()) or "nothing (the paper's)"
         print(f"{task_id:<{width}}  {task.description}")
         print(f"{'':<{width}}  changes: {changes}")
+        if preset_of.get(task.name.removeprefix("maze-")) == task_id:
+            print(f"{'':<{width}}  --preset {task.name.removeprefix('maze-')} (its latest version)")
     return 0

@@ -8,8 +8,15 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from coplay.cli.arguments import add_seed, check_folder, check_output_folder, integer, number, partner_help
-from coplay.core.config import PRESETS
+from coplay.cli.arguments import (
+    add_preset_argument,
+    add_seed,
+    check_folder,
+    check_output_folder,
+    integer,
+    number,
+    partner_help,
+)
 from coplay.core.errors import ConfigError
 from coplay.env import SEATS
 
@@ -54,7 +61,7 @@ def add_parser(commands: Any) -> None:
     add_seed(train, help="seed of the whole run")
     train.add_argument("--out", help="output folder (default runs/PROTOCOL-SEAT-sSEED)")
     train.add_argument("--resume", metavar="DIR", help="continue the run saved in DIR")
-    train.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="maze variant (default %(default)s)")
+    add_preset_argument(train)
     train.add_argument(
         "--learner", choices=LEARNER_CHOICES,
         help="the named learner: paper (the paper's SAC v1, the reproduction's) or robust (SAC v2, 2 x 64 "

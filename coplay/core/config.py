@@ -203,26 +203,58 @@ class MazeConfig:
         return dataclasses.replace(self, **changes)
 
 
-# Field values by name: any of MazeConfig's fields (each checked by MazeConfig itself).
-PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's game, with the choices the paper leaves open made in this file.
-    "paper": {},
-    # The authors' code where it differs: the ball counts when its centre is within
-    # 1 cm of the goal centre, at any speed, and the human P-gain is 5.
-    "authors": {"capture_radius": 0.01, "capture_speed": math.inf, "human_gain": 5.0},
-    # The paper's worst-case human-to-tray latency.
-    "latency": {"actuation_delay": 0.3},
-    # A solid acrylic ball rolls about 16% faster than the hollow one.
-    "solid-ball": {"ball": "solid"},
-}
+# The named mazes, one table for the benchmark's tasks (``coplay.tasks``: ``maze-latency-v1``) and the presets
+# (``latency``): each its name, version, description, and the MazeConfig fields that differ from the paper's game.
+# Changing a task's numbers makes a new version, never a new meaning for an old name (tests/data/tasks_v1.json).
+MAZES: tuple[tuple[str, int, str, dict[str, Any]], ...] = (
+    ("maze-paper", 1, "the paper's game: 9 cm opening, goal near the lower right corner, exact sensing", {}),
+    (
+        "maze-authors",
+        1,
+        "the authors' code where it differs: the ball counts within 1 cm of the goal centre at any speed; "
+        "the human P-gain is 5",
+        {"capture_radius": 0.01, "capture_speed": math.inf, "human_gain": 5.0},
+    ),
+    (
+        "maze-latency",
+        1,
+        "the paper's worst human-to-tray latency: every command acts 0.3 s late",
+        {"actuation_delay": 0.3},
+    ),  # fmt: skip
+    (
+        "maze-solid-ball",
+        1,
+        "a solid acrylic ball instead of the hollow one: it rolls about 16% faster",
+        {"ball": "solid"},
+    ),
+    (
+        "maze-sensor-noise",
+        1,
+        "the ball as motion capture reports it: 3 mm and 2 cm/s of white noise on its position and velocity, "
+        "and 1 frame in 20 lost (the seats see the last reading again)",
+        {"sensor_position_noise": 0.003, "sensor_velocity_noise": 0.02, "sensor_dropout": 0.05},
+    ),
+    ("maze-narrow", 1, "a 7.5 cm opening for the 6 cm ball, instead of 9 cm", {"inner_opening": 0.075}),
+    (
+        "maze-goal-corner",
+        1,
+        "the goal moved to the lower left corner of the goal side, beside the wall's far end",
+        {"goal_position": (-0.06, -0.19)},
+    ),
+)
+
+# A preset is a named maze by its short name (``latency`` for ``maze-latency``), at its latest version; a task id
+# (``maze-latency-v1``) names a version. ``preset`` takes either.
+PRESETS: dict[str, dict[str, Any]] = {name.removeprefix("maze-"): changes for name, _, _, changes in MAZES}
+TASK_IDS: dict[str, dict[str, Any]] = {f"{name}-v{version}": changes for name, version, _, changes in MAZES}
+MAZE_NAMES = (*PRESETS, *TASK_IDS)  # what --preset (or --task) takes
 
 
 def preset(name: str, **overrides: Any) -> MazeConfig:
-    """The named variant, with any field overridden."""
-    try:
-        fields = PRESETS[name]
-    except KeyError:
-        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}") from None
+    """The named maze (a preset, ``latency``, or a task id, ``maze-latency-v1``), with any field overridden."""
+    fields = PRESETS.get(name, TASK_IDS.get(name))
+    if fields is None:
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(MAZE_NAMES)}")
     return MazeConfig().replace(**{**fields, **overrides})
 
 

@@ -8,13 +8,12 @@ tests pin every version's whole config (tests/data/tasks_v1.json).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from coplay.core.config import MazeConfig
+from coplay.core.config import MAZES, MazeConfig
 from coplay.core.errors import ConfigError
 from coplay.env import MazeEnv
 
@@ -53,42 +52,7 @@ class Task:
         return MazeEnv(config=self.config, **kwargs)
 
 
-_TASKS = (
-    Task("maze-paper", 1, "the paper's game: 9 cm opening, goal near the lower right corner, exact sensing"),
-    Task(
-        "maze-authors",
-        1,
-        "the authors' code where it differs: the ball counts within 1 cm of the goal centre at any speed; "
-        "the human P-gain is 5",
-        {"capture_radius": 0.01, "capture_speed": math.inf, "human_gain": 5.0},
-    ),
-    Task(
-        "maze-latency",
-        1,
-        "the paper's worst human-to-tray latency: every command acts 0.3 s late",
-        {"actuation_delay": 0.3},
-    ),  # fmt: skip
-    Task(
-        "maze-solid-ball",
-        1,
-        "a solid acrylic ball instead of the hollow one: it rolls about 16% faster",
-        {"ball": "solid"},
-    ),
-    Task(
-        "maze-sensor-noise",
-        1,
-        "the ball as motion capture reports it: 3 mm and 2 cm/s of white noise on its position and velocity, "
-        "and 1 frame in 20 lost (the seats see the last reading again)",
-        {"sensor_position_noise": 0.003, "sensor_velocity_noise": 0.02, "sensor_dropout": 0.05},
-    ),
-    Task("maze-narrow", 1, "a 7.5 cm opening for the 6 cm ball, instead of 9 cm", {"inner_opening": 0.075}),
-    Task(
-        "maze-goal-corner",
-        1,
-        "the goal moved to the lower left corner of the goal side, beside the wall's far end",
-        {"goal_position": (-0.06, -0.19)},
-    ),
-)
+_TASKS = tuple(Task(name, version, description, changes) for name, version, description, changes in MAZES)
 
 TASKS: Mapping[str, Task] = MappingProxyType({task.id: task for task in _TASKS})
 
