@@ -30,14 +30,14 @@ from coplay.live import PLAN_FILE, LivePlan, LiveSession
 from coplay.live.summary import TrialSummary
 from coplay.physics.paced_tray import PacedTray, Stopped
 from coplay.play.partner import InputInfo
-from coplay.web.messages import Countdown, Cue, Phase, ServerMessage, State, Status, Welcome
+from coplay.web.messages import Countdown, ServerMessage, State, Status, Welcome
+from coplay.web.seat_phases import SeatPhases
 from partners.link import SeatLink
 
 log = logging.getLogger("coplay.web")
 SESSION_ID = re.compile(r"^[0-9a-f]{12}$")  # 48 random bits: a session's URL is not guessed from another's
 IDLE_S = 600.0  # s: a session with no page for this long is put away (its folder stays, resumable)
 LATE_FRAME_MS = 5.0  # a frame that ends this much after its deadline counts as late
-READY_POLL = 0.05  # s: how often a waiting session looks at its pages
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,8 @@ class WebSession:
         self.out = options.out / sid
         self.links = {seat: SeatLink(seat) for seat in plan.humans}
         self.stop = threading.Event()
-        self.tray = PacedTray(options.config, publish=self._publish, fault=self._fault, stop=self.stop)
+        self.seats = SeatPhases(self.links, None if plan.protocol else plan.trials, self.stop)
+        self.tray = PacedTray(options.config, publish=self._publish, fault=self.seats.fault, stop=self.stop)
         self.env = MazeEnv(backend=self.tray)
         self.humans = {seat: BrowserHuman(link, k_p=options.k_p, config=options.config, name=plan.participant,
                                           on_input=self._frame_input) for seat, link in self.links.items()}  # fmt: skip
@@ -84,16 +85,11 @@ class WebSession:
         record = plan.extra.get("record")
         self.live = LiveSession(plan, self.env, self.humans, self.out, record=record, on_rest=self._rest,
                                 on_trial_start=self._trial_start, on_trial_end=self._trial_end)  # fmt: skip
-        self.trial = 0
-        self._phases: dict[str, Phase] = {seat: self._phase("waiting", "Getting the session ready")
-                                          for seat in self.links}  # fmt: skip
         self.status: Status | None = None
         self.last_state: State | None = None
         self.done = False
         self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
-        self._wake = threading.Event()
         self._seen = time.monotonic()
-        self._connections: dict[str, int] = {}  # each seat's page connection when the trial in progress started
         self.thread = threading.Thread(target=self._run, name=f"coplay-session-{sid}", daemon=True)
 
     # -- what a page is told ----------------------------------------------------------------------------------------
@@ -115,89 +111,30 @@ class WebSession:
 
     def greet(self, seat: str) -> list[ServerMessage]:
         """What a page (re)connecting to ``seat`` is sent first: the welcome, the phase, the last state and status."""
-        messages: list[ServerMessage] = [self.welcome(seat), self._phases[seat]]
+        messages: list[ServerMessage] = [self.welcome(seat), self.seats.of(seat)]
         messages += [m for m in (self.last_state, self.status) if m is not None]
         return messages
 
     @property
     def phases(self) -> dict[str, dict[str, Any]]:
         """Each seat's phase, as its page was last told it."""
-        return {seat: phase.to_json() for seat, phase in self._phases.items()}
-
-    def _phase(self, phase: Any, message: str) -> Phase:
-        return Phase(phase=phase, trial=self.trial, trials=None if self.plan.protocol else self.plan.trials,
-                     message=message)  # fmt: skip
-
-    def _set_phase(self, seat: str, phase: str, message: str) -> None:
-        if self._phases[seat].phase != phase or self._phases[seat].message != message:
-            self._phases[seat] = self._phase(phase, message)
-            self.links[seat].send(self._phases[seat])
-
-    def _broadcast(self, message: ServerMessage) -> None:
-        for link in self.links.values():
-            link.send(message)
+        return self.seats.as_json()
 
     # -- the game thread's hooks ------------------------------------------------------------------------------------
     def _publish(self, wall_time: float, state: list[float], frame: int) -> None:
-        self.last_state = State(t=wall_time, s=[round(v, 7) for v in state], frame=frame, trial=self.trial)
-        self._broadcast(self.last_state)
-
-    def _fault(self) -> str | None:
-        # A page that went away, or came back (a reload can reconnect before the old socket is seen to close).
-        for seat, link in self.links.items():
-            if not link.connected or link.connection != self._connections.get(seat):
-                return "disconnected"
-        return None
-
-    def _wait_for_people(self, phase: str, message: str) -> None:
-        """Wait until every seat's page is connected and has asked to go on (raises ``Stopped`` if stopped).
-
-        The asks are used up here and at each trial's end, so a Space pressed during a trial does not start the next.
-        """
-        while True:
-            if self.stop.is_set():
-                raise Stopped("the server is stopping")
-            ready = {seat: link.connected and link.ready.is_set() for seat, link in self.links.items()}
-            if all(ready.values()):
-                for link in self.links.values():
-                    link.ready.clear()
-                return
-            for seat in self.links:
-                if ready[seat]:
-                    self._set_phase(seat, "waiting_partner", "Waiting for the other player")
-                else:
-                    self._set_phase(seat, phase, message)
-            self._wake.wait(READY_POLL)
-            self._wake.clear()
+        self.last_state = State(t=wall_time, s=[round(v, 7) for v in state], frame=frame, trial=self.seats.trial)
+        self.seats.broadcast(self.last_state)
 
     def _trial_start(self, trial: int) -> None:
-        self.trial = trial
-        shown = trial + 1
-        gap = DEFAULT_TIMING.cue_gap
-        while True:
-            self._wait_for_people("waiting", f"Press Space (or tap Start) for trial {shown}")
-            # The pages that asked for the trial are the ones that play it: one that goes or comes back from
-            # here on ends it as disconnected.
-            self._connections = {seat: link.connection for seat, link in self.links.items()}
-            for seat in self.links:
-                self._set_phase(seat, "countdown", f"Trial {shown}: get ready")
-            self._broadcast(Cue(kind="countdown"))
-            if self.stop.wait(COUNTDOWN_BEEPS * gap):  # three beeps a gap apart, then the trial: as the lab's cue
-                raise Stopped("the server is stopping")
-            if self._fault() is None:
-                break  # a page that went during the countdown is waited for again: no trial is played without it
+        self.seats.start_trial(trial)
         self._latencies.clear()
-        for seat in self.links:
-            self._set_phase(seat, "playing", f"Trial {shown}")
 
     def _frame_input(self, info: InputInfo) -> None:
         if not info.get("held") and info.get("event_time") is not None:
             self._latencies.append(1e3 * (info["arrival"] - info["event_time"]))
 
     def _trial_end(self, row: dict[str, Any]) -> None:
-        self._broadcast(Cue(kind="end"))
-        for link in self.links.values():
-            link.ready.clear()
+        self.seats.end_trial()
         late = [ms for ms in self.tray.trial_lateness if ms > LATE_FRAME_MS]
         summary = TrialSummary.after(row, self.live.history, latencies_ms=self._latencies, late_frames=len(late),
                                      tray=self.tray.stats())  # fmt: skip
@@ -206,12 +143,12 @@ class WebSession:
                              successes=summary.successes, trials_done=summary.trials,
                              input_latency_ms=None if summary.latency_ms is None else round(summary.latency_ms, 3),
                              late_frames=summary.late_frames, line=line)  # fmt: skip
-        self._broadcast(self.status)
+        self.seats.broadcast(self.status)
         print(f"coplay serve: session {self.id}: {line}", file=sys.stderr, flush=True)
         summary.write(self.out)
 
     def _rest(self, step: int) -> None:
-        self._wait_for_people("rest", "A rest. Press Space (or tap Start) when you are ready to go on")
+        self.seats.rest()
 
     # -- running ----------------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -232,8 +169,7 @@ class WebSession:
             message = f"Session complete: {wins} successes. Thank you!"
             print(f"coplay serve: session {self.id} complete: {wins} successes", file=sys.stderr, flush=True)
         self.done = True
-        for seat in self.links:
-            self._set_phase(seat, "done", message)
+        self.seats.set_all("done", message)
 
     @property
     def idle(self) -> float:
@@ -250,11 +186,11 @@ class WebSession:
 
     def poke(self) -> None:
         """A page connected or asked to go on: look now rather than at the next poll."""
-        self._wake.set()
+        self.seats.poke()
 
     def close(self, timeout: float = 5.0) -> None:
         self.stop.set()
-        self._wake.set()
+        self.seats.poke()
         if self.thread.is_alive():
             self.thread.join(timeout)
 
