@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 import time
+from importlib import resources
 
 import pytest
 from starlette.testclient import TestClient
@@ -112,6 +113,54 @@ def test_with_a_token_every_url_and_channel_needs_it(hub):
         assert closed.value.code == CLOSE_TOKEN
         with client.websocket_connect(f"/ws/{sid}/tilt_y?token=s3cret") as ws:
             assert ws.receive_json()["type"] == "welcome"
+
+
+STATIC = resources.files("coplay.web") / "static"
+IMPORT = re.compile(  # import ... from "x", export ... from "x", import "x", import("x")
+    r"""^\s*(?:import|export)\b[^;'"]*?\bfrom\s*["']([^"']+)["']"""
+    r"""|^\s*import\s*["']([^"']+)["']|\bimport\(\s*["']([^"']+)["']""",
+    re.M,
+)
+
+
+def imported_modules(entry="play.js"):
+    """The page's modules that ``entry`` imports, directly or not, by name (each a relative import of static/)."""
+    found, todo = set(), [entry]
+    while todo:
+        for match in IMPORT.finditer((STATIC / todo.pop()).read_text()):
+            specifier = next(group for group in match.groups() if group)
+            assert specifier.startswith("./") and "/" not in specifier[2:], specifier  # a file of static/ itself
+            name = specifier[2:]
+            if name not in found:
+                found.add(name)
+                todo.append(name)
+    return found
+
+
+def test_the_import_map_carries_the_token_to_every_module_the_page_imports(hub):
+    modules = imported_modules()
+    assert {"net.js", "input.js", "scene.js", "page.js"} <= modules
+    with TestClient(make_app(hub, token="s3cret")) as client:
+        _, where = new_session(client, "?token=s3cret")
+        page = client.get(where).text
+        maps = re.findall(r'<script type="importmap">(.*?)</script>', page, re.S)
+        assert len(maps) == 1 and page.index('type="importmap"') < page.index('<script type="module"')
+        imports = json.loads(maps[0])["imports"]
+        for name in modules:
+            assert imports.get(f"/static/{name}") == f"/static/{name}?token=s3cret", name
+            response = client.get(imports[f"/static/{name}"])
+            assert response.status_code == 200 and response.text == (STATIC / name).read_text(), name
+            assert client.get(f"/static/{name}").status_code == 403  # what the import without the map would get
+        assert "__QUERY__" not in page
+
+
+def test_the_page_modules_declare_no_top_level_let_or_var():
+    scripts = [item for item in STATIC.iterdir() if item.name.endswith(".js")]
+    assert {item.name for item in scripts} >= {"play.js", *imported_modules()}
+    for script in scripts:
+        text = script.read_text()
+        # Top-level statements start at column 0; a function's or a factory's own lets are indented.
+        assert re.findall(r"^(?:export\s+)?(?:let|var)\b.*", text, re.M) == [], script.name
 
 
 BAD = [

@@ -26,7 +26,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 from importlib import resources
 from typing import Any
-from urllib.parse import parse_qs
+from urllib.parse import parse_qs, quote
 
 from starlette.applications import Starlette
 from starlette.requests import Request
@@ -92,8 +92,9 @@ class TokenGate:
 
 
 def _query(request: Request | WebSocket) -> str:
+    """The token as a query (percent-encoded: it goes into URLs, HTML attributes and play.html's import map)."""
     token = request.query_params.get("token")
-    return f"?token={token}" if token else ""
+    return f"?token={quote(token, safe='')}" if token else ""
 
 
 def _page(name: str) -> str:
@@ -134,6 +135,7 @@ def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
         session = find(request)
         if session is None or request.path_params["seat"] not in session.links:
             return PlainTextResponse("no such session or seat (a resumed server needs --resume)", status_code=404)
+        # Every __QUERY__: the stylesheet's, the entry module's and each module's in the import map.
         return HTMLResponse(_page("play.html").replace("__QUERY__", html.escape(_query(request))))
 
     async def channel(websocket: WebSocket) -> None:
