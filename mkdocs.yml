@@ -94,5 +94,5 @@ nav:
       - trainers: api/trainers.md
       - coplay.benchmark: api/benchmark.md
       - coplay.analysis: api/analysis.md
-      - coplay.hardware: api/hardware.md
+      - coplay.hardware and coplay.lab: api/hardware.md
       - coplay.web and coplay.live: api/web.md

@@ -113,6 +113,7 @@ def task_process(title: str, under: int) -> int | None:
 
 @needs_ray
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # the only limit on the waits below: with both cores busy the study takes minutes
 def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference):
     config, processes = reference
     out = processes.parent / "killed"
@@ -120,8 +121,10 @@ def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference):
     log = (processes.parent / "killed.log").open("w")
     study = subprocess.Popen(study_command(config, out, "--ray", "--no-progress"), stderr=log, stdout=log)
     try:
-        deadline, victim = time.monotonic() + 150, None
-        while victim is None and study.poll() is None and time.monotonic() < deadline:
+        # P1 starts after the pre-trained agent: how long that takes depends on the machine's load, so the wait is
+        # for the event (P1's first checkpoint while the study runs), not for a guessed number of seconds.
+        victim = None
+        while victim is None and study.poll() is None:
             time.sleep(0.05)
             if (run / "run.json").exists():  # written after run.pt, in each checkpoint
                 facts = json.loads((run / "run.json").read_text())
@@ -129,7 +132,7 @@ def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference):
                 victim = task_process("train P1", under=study.pid)
         assert victim is not None, "P1's worker was never seen with its checkpoint written"
         os.kill(victim, signal.SIGKILL)  # mid-run: its first step is checkpointed, its second is under way
-        assert study.wait(150) == 0, (processes.parent / "killed.log").read_text()[-3000:]
+        assert study.wait() == 0, (processes.parent / "killed.log").read_text()[-3000:]
     finally:
         stop(study)
         log.close()

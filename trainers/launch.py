@@ -44,8 +44,11 @@ def new_run(
     learner: str | None = None,
     compile: bool = True,
     progress: bool = True,
+    log: bool = False,
 ) -> ProtocolRun:
     """A ``ProtocolRun`` of ``protocol`` with a learner in ``seat`` (or ``both``) and ``partner`` in the other.
+
+    With ``log`` (and an ``out``) the run writes TorchRL's CSV and TensorBoard logs into ``out/logs``.
 
     ``start`` is an agent checkpoint to start from (a protocol with ``start =
     "checkpoint"`` needs one). A new learner is the named ``learner``
@@ -77,7 +80,8 @@ def new_run(
         if other not in seats:
             specs[other] = partner or protocol.partner or "scripted:expert"
             seats[other] = make_partner(specs[other], env.config, seat=other)
-    return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress)
+    return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress,
+                       loggers=loggers(Path(out)) if log and out is not None else None)  # fmt: skip
 
 
 def check_start(
@@ -172,12 +176,11 @@ def prepare(
     if finished(out):
         return None, "done"
     if (out / RUN_FILE).exists():
-        run, how = ProtocolRun.resume(out, progress=setup.get("progress", True)), "resumed"
+        run, how = ProtocolRun.resume(out, progress=setup.get("progress", True), loggers=loggers(out)), "resumed"
         for learner in run.learners.values():
             learner.set_compile(compile)
     else:
-        run, how = new_run(protocol, out, compile=compile, **setup), "new"
-    run.loggers = loggers(out)
+        run, how = new_run(protocol, out, compile=compile, log=True, **setup), "new"
     return run, how
 
 

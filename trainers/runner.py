@@ -16,6 +16,7 @@ an update may amplify: a run beside others is not the run alone to the bit).
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import threading
@@ -152,6 +153,13 @@ class ProtocolRun:
         self.sync: Callable[[], None] | None = None
         if self.out is not None and (self.out / RUN_FILE).exists():
             raise OutputExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
+
+    def in_lockstep(self, sync: Callable[[], None] | None) -> None:
+        """Queue the learners' updates for ``sync`` (``run_lockstep``'s meeting) to run, or with None run them
+        here again."""
+        self.sync = sync
+        for trainer in self.learners.values():
+            trainer.deferred = sync is not None
 
     # -- running --------------------------------------------------------------------------------
     def run(self) -> list[dict[str, Any]]:
@@ -511,23 +519,20 @@ class _Lockstep:
         # Every unfinished run waits here, so nothing else draws from the members' generators or acts.
         try:
             population = self.population
-            for m, (_, trainer) in enumerate(self.members):
-                for batch in trainer.pending_batches:
+            queued = [trainer.take_deferred() for _, trainer in self.members]
+            for m, taken in enumerate(queued):
+                for batch in taken.batches:
                     population.add(m, batch)
-                trainer.pending_batches = []
-            for m, (_, trainer) in enumerate(self.members):
-                if trainer.pending_reset:
+            for m, taken in enumerate(queued):
+                if taken.reset:
                     population.reset(m)
-                    trainer.pending_reset = False
-            counts = [trainer.pending_updates for _, trainer in self.members]
+            counts = [taken.updates for taken in queued]
             losses = population.update(counts)
             for m, (_, trainer) in enumerate(self.members):
                 if counts[m]:
                     # The trainer's learner was given the same transitions: only weights, Adam and counts move.
                     population.write_member(m, trainer.learner, buffer=False)
-                    if losses[m]:
-                        trainer.last_losses = losses[m]
-                trainer.pending_updates = 0
+                    trainer.deferred_done(losses[m])
         except BaseException as error:
             self.failed = error
             raise
@@ -560,9 +565,7 @@ def run_lockstep(runs: Sequence[ProtocolRun]) -> list[list[dict[str, Any]]]:
         raise ValueError("run_lockstep needs at least one run")
     lockstep = _Lockstep(runs)
     for r, run in enumerate(runs):
-        for trainer in run.learners.values():
-            trainer.deferred = True
-        run.sync = lambda r=r: lockstep.sync(r)
+        run.in_lockstep(functools.partial(lockstep.sync, r))
     histories: list[list[dict[str, Any]]] = [[] for _ in runs]
     errors: list[BaseException] = []
 
@@ -591,9 +594,7 @@ def run_lockstep(runs: Sequence[ProtocolRun]) -> list[list[dict[str, Any]]]:
         raise
     finally:
         for run in runs:
-            run.sync = None
-            for trainer in run.learners.values():
-                trainer.deferred = False
+            run.in_lockstep(None)
     if errors:
         first = next((e for e in errors if not isinstance(e, RuntimeError) or e.__cause__ is None), errors[0])
         raise first

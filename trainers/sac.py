@@ -10,6 +10,7 @@ scripted persona, or in a lab session next to a person.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Literal, TypedDict, cast
 
 import numpy as np
@@ -34,6 +35,15 @@ class Sample(TypedDict):
     next_observation: np.ndarray
     terminated: bool
     truncated: bool
+
+
+@dataclass(frozen=True)
+class Deferred:
+    """What a deferred ``SACTrainer`` queued between two meetings of ``run_lockstep``."""
+
+    batches: list[TensorDict]  # each trial's transitions, in order (already in the trainer's own buffer too)
+    reset: bool  # an offline step asked for fresh networks
+    updates: int  # updates asked for
 
 
 class SACTrainer(PartnerBase):
@@ -137,6 +147,18 @@ class SACTrainer(PartnerBase):
         if losses:
             self.last_losses = losses
         return losses
+
+    def take_deferred(self) -> Deferred:
+        """What was queued while ``deferred`` (the trials' transitions, a network reset, the update count), taken:
+        the queue is empty afterwards. ``trainers.runner.run_lockstep`` runs it in a population learner."""
+        taken = Deferred(self.pending_batches, self.pending_reset, self.pending_updates)
+        self.pending_batches, self.pending_reset, self.pending_updates = [], False, 0
+        return taken
+
+    def deferred_done(self, losses: dict[str, float]) -> None:
+        """The queued updates ran elsewhere (the population learner wrote the weights back): their losses."""
+        if losses:
+            self.last_losses = losses
 
     def reset_networks(self) -> None:
         """Start the networks afresh (``SACLearner.reset``), keeping the buffer; queued while ``deferred``."""

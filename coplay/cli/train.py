@@ -120,16 +120,15 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)  # networks this small run fastest on one thread
     if args.resume:
-        protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None)
+        protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None, loggers=loggers(out))
         for learner in protocol_run.learners.values():
             learner.set_compile(not args.eager)
     else:
         protocol_run = new_run(
             protocol, out, seat=args.seat, partner=args.partner, start=args.start, seed=args.seed,
             preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager,
-            progress=not args.no_progress,
+            progress=not args.no_progress, log=True,
         )  # fmt: skip
-    protocol_run.loggers = loggers(out)
     print(f"coplay train: {protocol_run.protocol.name} -> {out}", file=sys.stderr)
     history = protocol_run.run()
     _report(history, out)
@@ -158,16 +157,16 @@ def _run_population(args: argparse.Namespace) -> int:
     ]
     import torch
 
-    from trainers.launch import loggers, new_population
+    from trainers.launch import new_population
     from trainers.runner import run_lockstep
 
     torch.set_num_threads(1)
     runs = new_population(
         protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
         preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager, progress=False,
+        log=True,
     )  # fmt: skip
-    for position, (run, out) in enumerate(zip(runs, outs, strict=True)):
-        run.loggers = loggers(out)
+    for position, run in enumerate(runs):
         run.progress, run.bar_position = not args.no_progress, position  # one bar per run, one line each
     print(f"coplay train: {protocol.name} x {args.population} (seeds {seeds[0]}..{seeds[-1]}) -> "
           f"{', '.join(map(str, outs))}", file=sys.stderr)  # fmt: skip

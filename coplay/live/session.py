@@ -138,14 +138,14 @@ class LiveSession:
                                  "on_trial_end": self.on_trial_end, "checkpoint_every_trial": True}  # fmt: skip
         if resume:
             run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=self.env,
-                                     seats=self.humans, **hooks)  # fmt: skip
+                                     seats=self.humans, loggers=loggers(self.out), **hooks)  # fmt: skip
         else:
             from trainers.protocol import load_protocol
 
             protocol = load_protocol(self.plan.protocol or "")
             run = ProtocolRun(protocol, {**self.humans, **self._agent(protocol)}, env=self.env, seed=self.plan.seed,
                               out=self.out, partner_specs=self.plan.humans, progress=self.progress,
-                              on_rest=self.on_rest, **hooks)  # fmt: skip
+                              on_rest=self.on_rest, loggers=loggers(self.out), **hooks)  # fmt: skip
             # Written once everything has loaded, and checkpointed before the first trial: a session stopped from
             # here on is resumed, and a bad agent or protocol leaves no folder that looks like a session.
             self.plan.save(self.out)
@@ -156,7 +156,6 @@ class LiveSession:
             done, trials = run.position, run.trials_played
             run.recorder.allow_replay(lambda seed, trial, step: step is not None and step >= done and
                                       not (seed == run.seed and trial < trials))  # fmt: skip
-        run.loggers = loggers(self.out)
         self.history = run.history
         return run.run()
 
