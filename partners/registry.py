@@ -22,6 +22,7 @@ from pathlib import Path
 
 from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 from partners.base import Partner, Random, Zero
 from partners.waypoint import WaypointController
 
@@ -90,10 +91,8 @@ def _adaptive(arg: str, seat: str, config: MazeConfig, spec: str) -> Partner:
         key, _, path = rest.partition("=")
         if key != "from" or not path:
             raise ConfigError(f"partner {spec!r}: give adaptive:NAME or adaptive:NAME:from=FILE")
-        try:
-            saved = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as error:
-            raise ConfigError(f"partner {spec!r}: cannot read {path}: {error}") from None
+        saved = read_text(Path(path), "learnt person's file (partner-SEAT.json)", json.loads,
+                          corrupt=(json.JSONDecodeError,), error=ConfigError)  # fmt: skip
         if not isinstance(saved, dict) or saved.get("name") != name or "learnt" not in saved:
             raise ConfigError(f"partner {spec!r}: {path} is not what adaptive persona {name} learnt")
         person.load_learnt_state(saved["learnt"])

@@ -22,6 +22,7 @@ import numpy as np
 
 from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 from coplay.env import check_seat
 from coplay.play.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
@@ -62,11 +63,10 @@ class Persona:
 
 def read_persona_table(path: str | Path | None, shipped: str, what: str = "persona table") -> dict[str, Any]:
     """The TOML table at ``path``, or the one shipped in ``partners/`` as ``shipped``; ConfigError if not TOML."""
-    text = Path(path).read_text() if path else resources.files("partners").joinpath(shipped).read_text()
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{what} {path or shipped}: {error}") from None
+    if path:
+        return read_text(Path(path), what, tomllib.loads, corrupt=(tomllib.TOMLDecodeError,), problem="not valid TOML",
+                         error=ConfigError)  # fmt: skip
+    return tomllib.loads(resources.files("partners").joinpath(shipped).read_text())
 
 
 def load_personas(path: str | Path | None = None) -> dict[str, Persona]:

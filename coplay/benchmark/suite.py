@@ -24,6 +24,7 @@ from typing import Any
 
 from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 from coplay.env import SEATS, check_seat
 from coplay.play.partner import Partner
 from partners.registry import make_partner
@@ -96,10 +97,8 @@ def load_suite(name: str | Path) -> Suite:
         if name not in suite_names():
             raise ConfigError(f"unknown suite {name!r}; known: {', '.join(suite_names())}")
         path = Path(str(resources.files("coplay.benchmark").joinpath("suites", f"{name}.toml")))
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"suite {path}: {error}") from None
+    data = read_text(path, "suite", tomllib.loads, corrupt=(tomllib.TOMLDecodeError,), problem="not valid TOML",
+                     error=ConfigError)  # fmt: skip
     return _suite(data, path)
 
 

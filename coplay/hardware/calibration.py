@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from coplay.core.errors import CoplayError
-from coplay.core.files import write_atomic
+from coplay.core.files import read_text, write_atomic
 
 CALIBRATION_FORMAT = "coplay-lab-calibration"
 CALIBRATION_VERSION = 1
@@ -145,10 +145,6 @@ class Calibration:
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise CalibrationError(f"{path}: no such calibration file") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise CalibrationError(f"{path}: not a calibration file ({error})") from None
+        data = read_text(path, "calibration file", json.loads, corrupt=(json.JSONDecodeError,),
+                         problem="not a calibration file", error=CalibrationError)  # fmt: skip
         return cls.from_dict(data, str(path))

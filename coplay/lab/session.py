@@ -48,6 +48,7 @@ from typing import Any
 
 from coplay.clock.timing import LabTiming
 from coplay.core.errors import ConfigError
+from coplay.core.files import read_text
 from coplay.env import SEATS, other_seat
 from coplay.live.summary import TrialSummary
 from coplay.live.warm_up import warm_up
@@ -102,12 +103,8 @@ class SessionConfig:
     @classmethod
     def load(cls, path: str | Path) -> SessionConfig:
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise SessionConfigError(f"{path}: no such session config") from None
-        except tomllib.TOMLDecodeError as error:
-            raise SessionConfigError(f"{path}: not valid TOML: {error}") from None
+        data = read_text(path, "session config", tomllib.loads, corrupt=(tomllib.TOMLDecodeError,),
+                         problem="not valid TOML", error=SessionConfigError)  # fmt: skip
         return cls.parse(data, str(path), base=path.parent)
 
     @classmethod
