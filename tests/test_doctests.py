@@ -7,6 +7,7 @@ import pytest
 
 # The modules whose docstrings show an entry point at work.
 MODULES = [
+    "coplay.core.config",  # coplay.preset
     "coplay.tasks.registry",  # coplay.make_env
     "coplay.env.maze",  # coplay.parallel_env
     "coplay.vector.maze",  # coplay.vector_env

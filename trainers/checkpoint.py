@@ -68,7 +68,18 @@ def checkpoint_dict(trainer: Any, *, extra: dict[str, Any] | None = None, full: 
 
 
 def save_checkpoint(path: str | Path, trainer: Any, *, extra: dict[str, Any] | None = None, full: bool = True) -> Path:
-    """Write ``trainer``'s checkpoint to ``path`` atomically."""
+    """Write ``trainer``'s checkpoint to ``path`` atomically (the file is whole or absent).
+
+    Args:
+        path: the file to write (its folder is made).
+        trainer: the ``SACTrainer``.
+        extra: anything else to keep with it (plain data), returned by ``load_trainer``.
+        full: keep the optimisers and the replay buffer, so that training can go on; False keeps the policy only
+            (an agent file that ``partners.LearnedPartner`` plays).
+
+    Returns:
+        ``path``.
+    """
     return write_torch_file(path, checkpoint_dict(trainer, extra=extra, full=full))
 
 
@@ -82,7 +93,17 @@ def write_torch_file(path: str | Path, data: dict[str, Any]) -> Path:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The checkpoint's contents, checked; CheckpointError naming the file and the problem otherwise."""
+    """The checkpoint's contents, checked, its configs parsed (``sac_config``, ``maze_config``).
+
+    Args:
+        path: a checkpoint written by ``save_checkpoint`` (``coplay train``'s ``agent-SEAT.pt``).
+
+    Returns:
+        The contents: a dict of tensors and plain data (no object or code is ever loaded from a file).
+
+    Raises:
+        CheckpointError: a missing, empty, truncated, corrupt or foreign file, or one of another format version.
+    """
     return check_checkpoint(read_torch_file(path), path)
 
 
@@ -98,7 +119,18 @@ def check_checkpoint(data: Any, path: str | Path) -> dict[str, Any]:
 
 
 def load_trainer(path: str | Path) -> tuple[Any, dict[str, Any]]:
-    """A ``SACTrainer`` restored from a full checkpoint, with the checkpoint's ``extra``."""
+    """A ``SACTrainer`` restored from a full checkpoint, with the checkpoint's ``extra``.
+
+    Args:
+        path: a full checkpoint (``save_checkpoint(..., full=True)``).
+
+    Returns:
+        ``(trainer, extra)``: the trainer as it was saved (networks, optimisers, buffer, counts), and ``extra``.
+
+    Raises:
+        CheckpointError: what ``load_checkpoint`` refuses, a policy-only checkpoint, or a trainer state that does
+            not fit its networks.
+    """
     return trainer_from_dict(load_checkpoint(path), path)
 
 

@@ -132,6 +132,16 @@ def named_config(learner: str, *settings: Mapping[str, Any]) -> SACConfig:
 
     What a run's learner is: the named learner, then the protocol's [sac] table, then the command line's
     options. A ``learner`` key in ``settings`` is refused (name the learner here).
+
+    Args:
+        learner: a name of ``LEARNERS`` (``"paper"``, ``"robust"``).
+        *settings: ``SACConfig`` fields to set over it, each a mapping; a later one wins.
+
+    Returns:
+        The ``SACConfig``.
+
+    Raises:
+        ConfigError: an unknown learner, a ``learner`` key in ``settings``, or a field ``SACConfig`` refuses.
     """
     if learner not in LEARNERS:
         raise ConfigError(f"unknown learner {learner!r}; the learners are {sorted(LEARNERS)}")

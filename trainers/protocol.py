@@ -90,6 +90,17 @@ def protocol_text(name_or_path: str | Path) -> tuple[str, str]:
 
 
 def load_protocol(name_or_path: str | Path) -> Protocol:
+    """A protocol: a shipped one by name (``names()``: ``pilot``, ``co-learning``, ``benchmark``, ...) or a TOML file.
+
+    Args:
+        name_or_path: the shipped protocol's name, or the path of a protocol TOML file.
+
+    Returns:
+        The checked ``Protocol``, with the TOML it was read from (a run saves it, to resume).
+
+    Raises:
+        ProtocolError: no such protocol or file, a file that is not valid TOML, or a protocol that does not check.
+    """
     text, source = protocol_text(name_or_path)
     return parse_protocol(parse_toml(text, source), source, text)
 

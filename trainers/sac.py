@@ -47,7 +47,20 @@ class Deferred:
 
 
 class SACTrainer(PartnerBase):
-    """SAC for ``seat`` (hyperparameters in ``config``); ``training`` False freezes it and acts with the mean."""
+    """SAC for ``seat`` (hyperparameters in ``config``); ``training`` False freezes it and acts with the mean.
+
+    A trainer is a partner: put it in a seat of ``coplay.play.run_trials`` (or a ``ProtocolRun``) and it learns from
+    the trials it plays, its updates run between trials (``updates_per_trial``, ``updates_per_frame``).
+
+    Args:
+        config: the learner's hyperparameters (default ``SACConfig()``, the paper's learner).
+        seat: the seat it learns, ``"tilt_x"`` or ``"tilt_y"``.
+        maze: the maze it plays (its observation scales follow the maze's bounds); default ``MazeConfig()``.
+        name: how recordings and messages name it.
+
+    Raises:
+        ConfigError: an unknown seat.
+    """
 
     def __init__(
         self,

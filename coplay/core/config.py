@@ -251,7 +251,23 @@ MAZE_NAMES = (*PRESETS, *TASK_IDS)  # what --preset (or --task) takes
 
 
 def preset(name: str, **overrides: Any) -> MazeConfig:
-    """The named maze (a preset, ``latency``, or a task id, ``maze-latency-v1``), with any field overridden."""
+    """The named maze (a preset, ``latency``, or a task id, ``maze-latency-v1``), with any field overridden.
+
+    Args:
+        name: a name of ``MAZE_NAMES``.
+        **overrides: ``MazeConfig`` fields to set over it (``limits`` as a dict of ``TrayLimits`` fields, too).
+
+    Returns:
+        The ``MazeConfig``.
+
+    Raises:
+        ConfigError: an unknown name (the message lists them), or a field ``MazeConfig`` refuses.
+
+    Examples:
+        >>> from coplay.core.config import preset
+        >>> preset("latency").actuation_delay, preset("maze-latency-v1", max_frames=100).max_frames
+        (0.3, 100)
+    """
     fields = PRESETS.get(name, TASK_IDS.get(name))
     if fields is None:
         raise ConfigError(f"unknown preset {name!r}; known: {', '.join(MAZE_NAMES)}")

@@ -70,7 +70,21 @@ def other_seat(seat: str) -> str:
 
 
 class MazeEnv(ParallelEnv):
-    """The paper's two-player maze. See ``coplay.core.config.MazeConfig`` for every number."""
+    """The paper's two-player maze, as a PettingZoo ``ParallelEnv``. See ``coplay.core.config.MazeConfig`` for
+    every number.
+
+    Args:
+        config: the maze (default ``MazeConfig()``, the paper's).
+        render_mode: ``"rgb_array"`` (a top-down picture, headless) or ``"human"`` (MuJoCo's viewer), or None.
+        preset: a named maze instead of ``config``: a preset (``"latency"``) or a task id (``"maze-latency-v1"``).
+        backend: the ``Tray`` that carries out the commands (default: a ``MujocoTray`` of the config; the lab's
+            ``RealTray`` brings its own config).
+        render_size: the picture's side, pixels.
+
+    Raises:
+        ValueError: both a config and a preset, a backend with either, or an unknown render mode.
+        ConfigError: an unknown preset.
+    """
 
     metadata: dict[str, Any] = {
         "name": "coplay_maze_v0",

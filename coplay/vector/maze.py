@@ -28,7 +28,19 @@ Infos = dict[str, Any]
 
 
 class VectorMazeEnv:
-    """N copies of the maze stepped together. ``config``: one ``MazeConfig`` for all worlds, or one per world."""
+    """N copies of the maze stepped together, with batched PettingZoo-style ``reset``/``step`` (``vector_env``).
+
+    Args:
+        num_envs: how many worlds.
+        config: one ``MazeConfig`` for every world, or one per world.
+        preset: a named maze instead of ``config``.
+        threads: worker threads stepping the worlds (None: one per core, at most ``num_envs``).
+        autoreset: start a world's next trial in the step that ends one (Gymnasium's same-step autoreset);
+            False leaves a finished world until ``reset_worlds``.
+
+    Raises:
+        ValueError: ``num_envs`` not a positive int, both a config and a preset, or a config list of another length.
+    """
 
     metadata: dict[str, Any] = {"name": "coplay_maze_vector_v0", "autoreset_mode": "SameStep", "render_modes": []}
 
