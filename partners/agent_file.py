@@ -80,7 +80,21 @@ class ActorShape:
 
 @dataclass(frozen=True)
 class AgentFile:
-    """What the learned partner needs from an agent file, checked."""
+    """What the learned partner needs from an agent file, checked.
+
+    ``read_agent_file`` builds it; ``check_agent_file`` builds it from contents already loaded.
+
+    Args:
+        path: the agent file it was read from.
+        seat: the seat the agent was trained for, ``"tilt_x"`` or ``"tilt_y"``.
+        shape: the policy network's shape, from the file's SAC hyperparameters.
+        observation_scales: the 8 positive divisors the raw observation is scaled by before the network sees it
+            (a tensor, as saved).
+        actor: the actor's state dict (its weights).
+        maze_config: the maze the agent was trained in.
+        contents: everything the file holds, for the trainers (the learner's state where a checkpoint has it).
+        sha256: the SHA-256 of the file's bytes (hex) when it was read from a file; empty otherwise.
+    """
 
     path: Path
     seat: str
@@ -177,6 +191,18 @@ def read_agent_file(path: str | Path) -> AgentFile:
     """The agent file at ``path``, checked; CheckpointError naming the file and the problem otherwise.
 
     The file is read once: its SHA-256 (``AgentFile.sha256``) is of the bytes its contents were loaded from.
+    It is loaded with ``torch.load(weights_only=True)``: tensors and plain containers, never code.
+
+    Args:
+        path: the agent file, as ``coplay train`` writes it (``agent-SEAT.pt``) or a trainer's checkpoint.
+
+    Returns:
+        The file's contents, checked, with the SHA-256 of its bytes.
+
+    Raises:
+        CheckpointError: a file that cannot be used: missing, a folder, unreadable, empty, not a torch file,
+            truncated or corrupt, holding Python objects, of another format or format version, lacking a field,
+            or with an invalid seat, SAC or maze configuration, observation scales or actor.
     """
     seen: list[bytes] = []
     data = read_torch_file(path, on_bytes=seen.append)

@@ -25,7 +25,11 @@ class Zero(PartnerBase):
 
 
 class Random(PartnerBase):
-    """Uniform random actions in [-1, 1], reproducible from the seed given at reset."""
+    """Uniform random actions in [-1, 1], reproducible from the seed given at reset.
+
+    Args:
+        seed: seeds its random numbers until a ``reset`` gives another seed; None draws fresh entropy.
+    """
 
     name = "random"
 

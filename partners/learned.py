@@ -26,7 +26,16 @@ from partners.agent_file import CheckpointError, read_agent_file
 
 
 class LearnedPartner(PartnerBase):
-    """The agent saved at ``path`` (by ``coplay train``), for the seat it learned; it does not learn on."""
+    """The agent saved at ``path`` (by ``coplay train``), for the seat it learned; it does not learn on.
+
+    Args:
+        path: the agent file (``agent-SEAT.pt``, from ``coplay train``) or a trainer's checkpoint of the same
+            format; the partner fills the seat it was trained for.
+
+    Raises:
+        CheckpointError: a file that cannot be used (see ``read_agent_file``), or an actor whose weights do not
+            fit the network its SAC hyperparameters describe.
+    """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)

@@ -28,7 +28,20 @@ ANGLE_INDEX = {"tilt_x": THETA, "tilt_y": PHI}  # each seat's angle in the state
 
 
 class OptiTrackHuman(PartnerBase):
-    """The person in a seat; ``k_p`` is their P-gain, the maze's ``human_gain`` (``config``'s) unless given."""
+    """The person in a seat; ``k_p`` is their P-gain, the maze's ``human_gain`` (``config``'s) unless given.
+
+    Args:
+        mocap: the motion capture (an ``OptiTrackMocap``, or anything with its ``require(body_id)``, which returns
+            the body's pose or raises ``TrackingLost``).
+        calibration: the lab's calibration: which rigid body is each seat's handheld tray, and its zero.
+        k_p: > 0: the P-law's gain, tray rate command per rad of intent less tray angle (default: ``config``'s
+            ``human_gain``).
+        config: the maze, for its ``human_gain`` when ``k_p`` is not given (default ``MazeConfig()``).
+        name: the partner's name, as recordings show it.
+
+    Raises:
+        ValueError: a ``k_p`` that is not > 0.
+    """
 
     def __init__(
         self,

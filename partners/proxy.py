@@ -85,7 +85,21 @@ def _columns(recordings: Sequence[Recording], seat: str, history: int) -> tuple[
 
 
 class ProxyPartner(PartnerBase):
-    """A cloned seat. Build one with ``ProxyPartner.fit`` or ``ProxyPartner.load``."""
+    """A cloned seat. Build one with ``ProxyPartner.fit`` or ``ProxyPartner.load``.
+
+    Args:
+        network: the MLP from a window of ``history`` standardised states (8 each, newest first) to the
+            standardised target; it is put in eval mode.
+        settings: what ``fit`` records and ``save`` writes with the weights: the ``seat`` it was cloned from,
+            ``history`` (frames), ``target`` (``"intent"`` or ``"action"``), the P-law's ``gain``, the
+            standardisation statistics (``state_mean``, ``state_spread``, ``target_mean``, ``target_spread``),
+            and optionally its ``name`` and ``residual_spread``, the spread of its training residual.
+        stochastic: add noise with the spread of the training residual to each predicted target, as people are
+            noisy; False acts with the prediction alone.
+
+    Raises:
+        ConfigError: settings whose ``seat`` is not one of the two seats.
+    """
 
     def __init__(self, network: nn.Module, settings: dict[str, Any], *, stochastic: bool = True) -> None:
         self.network = network.eval()

@@ -30,6 +30,20 @@ class ReplayPartner(PartnerBase):
     ``step_info()["replay_round"]`` counts how often it has. When the live
     trial outlasts the recorded one, it holds still (action 0) and says so in
     ``step_info()["replay_exhausted"]``. It plays only the seat it replays.
+
+    Args:
+        recording: the recording: its session folder (or any file in it), or a ``Recording`` already loaded.
+        seat: the recorded seat to replay, ``"tilt_x"`` or ``"tilt_y"``; it can fill only that seat.
+        mode: ``"closed-loop"`` replays the recorded intent (rad, the handheld tray's angle) through the P-law
+            against the live tray angle; ``"open-loop"`` replays the recorded actions, frame by frame.
+        trials: the recorded trials' indices to replay, in order (default: all of them, in order).
+        gain: the P-law's gain k_p for closed-loop replay (default: each trial's recorded gain for that seat,
+            else the recording's ``MazeConfig.human_gain``).
+
+    Raises:
+        ConfigError: an unknown seat or mode, trials the recording does not hold (or none), or, closed-loop, a
+            trial with no recorded intent for the seat.
+        FileError: a recording that cannot be read (``RecordingError``: missing, corrupt, inconsistent).
     """
 
     def __init__(

@@ -33,7 +33,27 @@ AIM_DRIFT_TIME = 2.0  # s, time scale of the drift in where a person aims
 
 @dataclass(frozen=True)
 class Persona:
-    """Human traits, in SI units; see partners/personas.toml for what each means."""
+    """Human traits, in SI units; see partners/personas.toml for what each means.
+
+    Args:
+        name: the persona's name, as ``PERSONAS`` and the ``scripted:NAME`` partner spec know it.
+        reaction_delay: s from seeing the ball to moving the hand, in [0, 2] (people: 0.15 to 0.4).
+        motor_noise: rad, >= 0: hand tremor, the spread of white noise on the handheld angle, each frame.
+        target_noise: m, >= 0: imprecision of where they aim, the spread of an offset that drifts on a 2 s time
+            scale.
+        steer: >= 0, scales the tilt they choose: > 1 oversteers, < 1 understeers.
+        anticipation: >= 0, how much of the ball's own velocity they heed (1: the full strategy; < 1 brakes
+            late).
+        gain: > 0, k_p of the P-law; None takes the maze's ``MazeConfig.human_gain``.
+        strategy: how they play, a key of ``partners.waypoint.STRATEGIES`` (``steady``, ``cautious``, ``hasty``,
+            ``wide``, ``stop-first``, ``carry``).
+        waits_for: m/s, in [0, 1): they hold the tray level until the ball moves faster than this, waiting for
+            the partner to start (0: they start at once).
+        description: a line about the persona, for people.
+
+    Raises:
+        ConfigError: a trait out of its range, or an unknown strategy.
+    """
 
     name: str
     reaction_delay: float = 0.25
@@ -70,7 +90,19 @@ def read_persona_table(path: str | Path | None, shipped: str, what: str = "perso
 
 
 def load_personas(path: str | Path | None = None) -> dict[str, Persona]:
-    """The persona table: the one shipped with coplay, or a TOML file of the same shape."""
+    """The persona table: the one shipped with coplay, or a TOML file of the same shape.
+
+    Args:
+        path: a TOML file of the shape of ``partners/personas.toml`` (a table per persona, its traits as keys);
+            None (or empty) reads the shipped one.
+
+    Returns:
+        Each persona by its name, in the file's order.
+
+    Raises:
+        ConfigError: a file that cannot be read (missing, a folder, not text, empty) or is not valid TOML, or a
+            persona with a trait that is not one of ``Persona``'s or out of its range.
+    """
     table = read_persona_table(path, "personas.toml")
     return {name: persona_from_table(name, values) for name, values in table.items()}
 
@@ -87,7 +119,18 @@ PERSONAS = load_personas()
 
 
 class ScriptedHuman(PartnerBase):
-    """A persona in either seat. ``persona``: a name from ``PERSONAS`` or a ``Persona``."""
+    """A persona in either seat. ``persona``: a name from ``PERSONAS`` or a ``Persona``.
+
+    Args:
+        persona: a name from ``PERSONAS`` (``expert``, ``intermediate``, ``novice``, ``S1``..``S10``,
+            ``P1``..``P7``) or a ``Persona``.
+        seed: seeds its noise (tremor and aim) until a ``reset`` gives another seed; None draws fresh entropy.
+        config: the maze it plays (default ``MazeConfig()``): its frame duration, trial length and, unless the
+            persona has its own gain, the P-law's ``human_gain``.
+
+    Raises:
+        ConfigError: a persona name that is not in ``PERSONAS`` (the message lists the known ones).
+    """
 
     def __init__(
         self, persona: str | Persona = "expert", *, seed: int | None = None, config: MazeConfig | None = None

@@ -45,6 +45,20 @@ G_ROLL = 0.6 * 9.81  # m/s^2 of ball acceleration per rad of tilt, near enough f
 
 @dataclass(frozen=True)
 class WaypointGains:
+    """The waypoint strategy's gains: how fast it wants the ball to go, where it lines it up, how hard it corrects.
+
+    The defaults are the ``steady`` way, the scripted expert's; ``STRATEGIES`` holds the other ways to play.
+
+    Args:
+        approach: 1/s: the speed it wants per m of distance to the point it aims at.
+        max_speed: m/s: the fastest it wants the ball to move.
+        pass_speed: m/s: the speed it wants through the opening, once the ball is lined up.
+        lined_up: m off the opening's axis that still counts as lined up.
+        entry: m before the opening, on its axis, where it lines the ball up.
+        response: s: how fast it wants the ball's velocity corrected (a shorter time tilts harder).
+        max_tilt: rad: the largest target tilt it asks for.
+    """
+
     approach: float = 0.8  # 1/s: wanted speed per m of distance to the point aimed at
     max_speed: float = 0.25  # m/s: the fastest it wants the ball to move
     pass_speed: float = 0.3  # m/s: through the opening, once lined up
@@ -127,7 +141,16 @@ def p_law(target: float, angle: float, gain: float) -> float:
 
 
 class WaypointController(PartnerBase):
-    """The strategy with no human traits but white noise on the action: a competent baseline seat."""
+    """The strategy with no human traits but white noise on the action: a competent baseline seat.
+
+    Args:
+        config: the maze it plays (default ``MazeConfig()``): the goal it steers to, and the P-law's gain,
+            ``human_gain``.
+        gains: the strategy's gains (default ``WaypointGains()``, the ``steady`` way); ``STRATEGIES`` holds others.
+        noise: >= 0: the spread (standard deviation) of the Gaussian noise added to each action, in action units
+            (the action is then clipped to [-1, 1]); 0 plays the strategy as it is.
+        seed: seeds the noise until a ``reset`` gives another seed; None draws fresh entropy.
+    """
 
     def __init__(
         self,
