@@ -58,7 +58,7 @@ class SeatInfo(TypedDict):
 
 
 def check_seat(seat: str) -> str:
-    """``seat`` if it is one of the two seats; ValueError naming it otherwise."""
+    """``seat`` if it is one of the two seats; ``ConfigError`` (a ``ValueError``) naming it otherwise."""
     if seat not in SEATS:
         raise ConfigError(f"unknown seat {seat!r}; the seats are {list(SEATS)}")
     return seat
