@@ -22,7 +22,7 @@ from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
 from coplay.env import SEATS, MazeEnv
 from partners.registry import make_partner
-from trainers.checkpoint import check_full, load_checkpoint, load_trainer
+from trainers.checkpoint import check_full, load_checkpoint, trainer_from_dict
 from trainers.config import named_config
 from trainers.protocol import Protocol
 from trainers.runner import RUN_FILE, ProtocolRun
@@ -55,14 +55,14 @@ def new_run(
     (default: the protocol's) with the protocol's [sac] and then ``sac`` over it.
     """
     env = MazeEnv(preset=preset)
-    check_start(protocol, seat=seat, start=start, learner=learner, partner=partner, maze=env.config,
-                maze_name=f"--preset {preset}")  # fmt: skip
+    checkpoint = check_start(protocol, seat=seat, start=start, learner=learner, partner=partner, maze=env.config,
+                             maze_name=f"--preset {preset}")  # fmt: skip
     learner_seats = list(SEATS) if seat == "both" else [seat]
     torch.manual_seed(seed)  # the networks' initial weights
     seats: dict[str, Any] = {}
     for learner_seat in learner_seats:
-        if start:
-            trainer, _ = load_trainer(start)
+        if checkpoint is not None and start is not None:
+            trainer, _ = trainer_from_dict(checkpoint, start)  # the file check_start read
             trainer.set_compile(compile)
             # A new run's random numbers follow its own seed, not the stream its start left off at.
             trainer.learner.generator = None
@@ -94,13 +94,13 @@ def check_start(
     maze: MazeConfig | None = None,
     maze_name: str = "this session's maze",
     given_as: str = "--from",
-) -> None:
+) -> dict[str, Any] | None:
     """Refuse, before anything starts, a run that ``protocol`` cannot play with this learner and this start.
 
     What ``coplay train``, ``coplay serve``, a lab session and ``new_run`` all check, in one place: a protocol that
     starts from a trained agent has one; an agent to start from is a full checkpoint (optimisers and buffer), for
     this seat and, given ``maze``, trained on it; one learner only, as it is (no ``learner``); no partner when both
-    seats learn. Reads the agent's file, builds no trainer.
+    seats learn. Reads the agent's file once, builds no trainer.
 
     Args:
         protocol: the protocol to run.
@@ -111,6 +111,10 @@ def check_start(
         maze: the maze the run plays, checked against the agent's.
         maze_name: how the messages name ``maze`` (``"--preset paper"``).
         given_as: how the messages name ``start`` (``"--from"``, or ``"agent ="``, a session file's key).
+
+    Returns:
+        The checked contents of ``start``'s checkpoint (``trainers.checkpoint.trainer_from_dict`` builds the
+        trainer from them, without reading the file again), or None without a ``start``.
 
     Raises:
         ConfigError: what is wrong, named as the user gave it.
@@ -129,13 +133,15 @@ def check_start(
         raise ConfigError("with --seat both both seats learn: there is no --partner")
     if start and learner:
         raise ConfigError(f"{given_as} {start} continues an agent as the learner it is: drop --learner")
-    if start:
-        agent = load_checkpoint(start)
-        if agent["seat"] != seat:
-            raise ConfigError(f"{given_as} {start} is an agent for {agent['seat']}, not {seat}")
-        if maze is not None and agent["maze_config"] != maze:
-            raise ConfigError(f"{given_as} {start} was trained on another maze config than {maze_name}")
-        check_full(agent, start)
+    if not start:
+        return None
+    agent = load_checkpoint(start)
+    if agent["seat"] != seat:
+        raise ConfigError(f"{given_as} {start} is an agent for {agent['seat']}, not {seat}")
+    if maze is not None and agent["maze_config"] != maze:
+        raise ConfigError(f"{given_as} {start} was trained on another maze config than {maze_name}")
+    check_full(agent, start)
+    return agent
 
 
 def new_population(protocol: Protocol, outs: Sequence[str | Path], *, seed: int = 0, **setup: Any) -> list[ProtocolRun]:

@@ -160,16 +160,16 @@ class LiveSession:
         return run.run()
 
     def _agent(self, protocol: Any) -> dict[str, Partner]:
-        from trainers.checkpoint import load_trainer
+        from trainers.checkpoint import trainer_from_dict
         from trainers.config import named_config
         from trainers.launch import check_start
         from trainers.sac import SACTrainer
 
         plan, seat = self.plan, self.plan.other_seat
         assert seat is not None  # a plan with a protocol has one person
-        check_start(protocol, seat=seat, start=plan.agent, given_as="agent =")
-        if plan.agent is not None:
-            agent, _ = load_trainer(plan.agent)
+        checkpoint = check_start(protocol, seat=seat, start=plan.agent, given_as="agent =")
+        if checkpoint is not None and plan.agent is not None:
+            agent, _ = trainer_from_dict(checkpoint, plan.agent)  # the file check_start read
             agent.set_compile(plan.compile)
         else:
             run_settings = {"buffer_size": protocol.buffer_size, "compile": plan.compile}
