@@ -131,6 +131,15 @@ class PartnerBase:
         return {"kind": type(self).__name__.lower(), "name": self.name}
 
 
+def check_acts(partner: Any, kind: str) -> Any:
+    """``partner`` if it has the ``reset()`` and ``act()`` a seat calls; TypeError naming what it must be
+    (``kind``: ``"Partner"``, ``"BatchedPartner"``) otherwise."""
+    for needed in ("reset", "act"):
+        if not callable(getattr(partner, needed, None)):
+            raise TypeError(f"the partner must have {needed}() (a {kind}); got {type(partner).__name__}")
+    return partner
+
+
 def step_info(partner: Any) -> StepInfo:
     """The partner's ``step_info()``, or nothing for a partner without the hook."""
     hook = getattr(partner, "step_info", None)

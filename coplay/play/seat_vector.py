@@ -24,7 +24,7 @@ from gymnasium.vector.utils import batch_space
 
 from coplay.core.config import MazeConfig
 from coplay.env import check_seat, other_seat
-from coplay.play.partner import Partner
+from coplay.play.partner import Partner, check_acts
 from coplay.vector.maze import VectorMazeEnv
 
 
@@ -110,10 +110,7 @@ class SeatVectorEnv(gym.vector.VectorEnv):
     ) -> None:
         self.seat = check_seat(seat)
         self.partner_seat = other_seat(seat)
-        for needed in ("reset", "act"):
-            if not callable(getattr(partner, needed, None)):
-                raise TypeError(f"the partner must be a BatchedPartner with {needed}(); got {type(partner).__name__}")
-        self.partner = partner
+        self.partner = check_acts(partner, "BatchedPartner")
         self.maze = VectorMazeEnv(num_envs, config, preset=preset, threads=threads)
         self.num_envs = num_envs
         self.single_observation_space = self.maze.single_observation_space

@@ -15,7 +15,7 @@ import numpy as np
 
 from coplay.env import MazeEnv, check_seat, other_seat
 from coplay.play import transition
-from coplay.play.partner import step_info
+from coplay.play.partner import check_acts, step_info
 
 
 class SingleSeatEnv(gym.Env):
@@ -47,10 +47,7 @@ class SingleSeatEnv(gym.Env):
     def __init__(self, partner: Any, seat: str = "tilt_x", **env_kwargs: Any) -> None:
         self.seat = check_seat(seat)
         self.partner_seat = other_seat(seat)
-        for needed in ("reset", "act"):
-            if not callable(getattr(partner, needed, None)):
-                raise TypeError(f"the partner must have {needed}(); got {type(partner).__name__}")
-        self.partner = partner
+        self.partner = check_acts(partner, "Partner")
         self.maze = MazeEnv(**env_kwargs)
         self.observation_space = self.maze.observation_space(seat)
         self.action_space = self.maze.action_space(seat)

@@ -219,7 +219,7 @@ class VectorMazeEnv:
                          np.zeros(n, dtype=bool), (theta_clipped.copy(), phi_clipped.copy()),
                          (out.limited[:, 0].copy(), out.limited[:, 1].copy()),
                          (out.applied[:, 0].copy(), out.applied[:, 1].copy()))  # fmt: skip
-        return _with_masks(dict(info), every)
+        return _with_masks(cast(Infos, info), every)
 
     def _per_seat(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {seat: obs.copy() for seat in SEATS}
