@@ -295,17 +295,10 @@ def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_
 ):
     import signal
 
-    from coplay.clock.timing import LabTiming
-    from coplay.hardware.calibration import Calibration
-    from coplay.hardware.realtime import LabSpec, RealtimeFailed, RealtimeTray
+    from coplay.hardware.realtime import RealtimeFailed, RealtimeTray
 
     ur, motive = twin
-    config = session_config(tmp_path, ur, motive)
-    mocap = {key: value for key, value in config.mocap.items() if key != "max_age"}
-    spec = LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=25), ur.host,
-                   robot_options={"acceleration": 20.0}, mocap_options=mocap, tray_options={"human_seats": ["tilt_y"]},
-                   timing=LabTiming(watchdog_hz=5.0, command_gap=0.2, max_age=config.mocap["max_age"]))  # fmt: skip
-    with RealtimeTray(spec) as tray:
+    with RealtimeTray(lab_spec(tmp_path, ur, motive)) as tray:
         assert tray.niceness is not None
         tray.reset(np.array([*MazeConfig().starts[0], 0, 0, 0, 0, 0, 0]))
         assert tray.apply(0.3, 0.0).fault is None
@@ -320,3 +313,31 @@ def test_a_real_time_process_that_dies_is_reported_and_the_controllers_watchdog_
     trips = [e for e in ur.log() if e["event"] == "watchdog"]
     assert trips and trips[0]["silent_s"] < 0.25, "the controller stopped the robot within its watchdog's period"
     assert ur.state()["speed"] == [0.0] * 6 and time.monotonic() - killed < 5
+
+
+def lab_spec(tmp_path, ur, motive):
+    """The real-time process's spec for the twin: what a session builds from ``session_config``."""
+    from coplay.clock.timing import LabTiming
+    from coplay.hardware.calibration import Calibration
+    from coplay.hardware.realtime import LabSpec
+
+    config = session_config(tmp_path, ur, motive)
+    mocap = {key: value for key, value in config.mocap.items() if key != "max_age"}
+    return LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=25), ur.host,
+                   robot_options={"acceleration": 20.0}, mocap_options=mocap, tray_options={"human_seats": ["tilt_y"]},
+                   timing=LabTiming(watchdog_hz=5.0, command_gap=0.2, max_age=config.mocap["max_age"]))  # fmt: skip
+
+
+@pytest.mark.timeout(120)
+def test_a_real_time_process_asked_to_close_stops_the_robot_and_ends_by_itself(tmp_path, twin):
+    """Not killed: it closes the robot (about 1.5 s of ur_rtde's disconnects) and the mocap within ``close_wait``.
+    It was SIGKILLed after 11 s at every session's end while ``close_wait`` was 1 s, its mocap never shut down."""
+    from coplay.hardware.realtime import RealtimeTray
+
+    ur, motive = twin
+    tray = RealtimeTray(lab_spec(tmp_path, ur, motive)).start()
+    tray.reset(np.array([*MazeConfig().starts[0], 0, 0, 0, 0, 0, 0]))
+    process, before = tray._process, len(ur.commands())
+    tray.close()
+    assert process.exitcode == 0, f"the real-time process was ended from outside (exit code {process.exitcode})"
+    assert ur.commands()[before:] == ["speedStop", "stopScript"], "it stopped the robot on its way out"

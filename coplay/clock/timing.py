@@ -101,8 +101,9 @@ class LabTiming:
     answer_margin: float = 5.0
     # s: what the session's OptiTrackHuman allows the child's mocap to answer ``require`` in (plus answer_margin).
     remote_require_timeout: float = 1.0
-    # s: how long ``close()`` waits for the child to end after asking it to.
-    close_wait: float = 1.0
+    # s: how long ``close()`` waits for the child to end after asking it to: its own orderly shutdown, URRobot.close
+    # (about 1.5 s: ur_rtde's disconnects and destructors sleep 0.5 s each) and the mocap's, with room to spare.
+    close_wait: float = 5.0
     # s: how long ``close()`` waits after SIGTERM for a child busy with a request: URRobot.close takes about 2 s.
     terminate_wait: float = 10.0
     # s: how long ``close()`` waits for a child it had to kill.

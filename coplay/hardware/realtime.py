@@ -256,11 +256,17 @@ def serve(conn: Any, spec: LabSpec) -> None:
         _send(conn, 0, "ok", {"config": tray.config, "nice": os.nice(0)})
         _Loop(conn, tray, robot, mocap, spec.timing.idle_interval).run()
     finally:
-        if robot is not None:
-            robot.close()
-        if mocap is not None:
-            mocap.close()
-        conn.close()
+        # Each in its own finally: a SIGTERM during URRobot.close (its SystemExit is raised once every step ran)
+        # must not skip the mocap's shutdown, whose natnet threads would otherwise keep this process alive.
+        try:
+            if robot is not None:
+                robot.close()
+        finally:
+            try:
+                if mocap is not None:
+                    mocap.close()
+            finally:
+                conn.close()
 
 
 def _exit_now(signum: int, frame: Any) -> None:
