@@ -13,11 +13,13 @@ from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from coplay.core.config import MazeConfig
-from coplay.web.server import CLOSE_POLICY, CLOSE_TOKEN, CLOSE_UNKNOWN, MAX_REFUSED, make_app
+from coplay.web.messages import CloseCode
+from coplay.web.server import GENERATED, MAX_REFUSED, make_app
 from coplay.web.sessions import ServeOptions, SessionHub
 
 pytestmark = pytest.mark.timeout(120)
 NOW_MS = 1.766e12
+CLOSE_POLICY, CLOSE_TOKEN, CLOSE_UNKNOWN = CloseCode.POLICY, CloseCode.TOKEN, CloseCode.UNKNOWN
 
 
 @pytest.fixture
@@ -123,18 +125,21 @@ IMPORT = re.compile(  # import ... from "x", export ... from "x", import "x", im
 )
 
 
-def imported_modules(entry="play.js"):
-    """The page's modules that ``entry`` imports, directly or not, by name (each a relative import of static/)."""
-    found, todo = set(), [entry]
+def imported_modules(entry="play.js", generated=False):
+    """The page's modules that ``entry`` imports, directly or not, by name (each a relative import of static/): its
+    files, or with ``generated`` the modules the server builds (``GENERATED``) that they import."""
+    found, built, todo = set(), set(), [entry]
     while todo:
         for match in IMPORT.finditer((STATIC / todo.pop()).read_text()):
             specifier = next(group for group in match.groups() if group)
             assert specifier.startswith("./") and "/" not in specifier[2:], specifier  # a file of static/ itself
             name = specifier[2:]
-            if name not in found:
+            if name in GENERATED:
+                built.add(name)
+            elif name not in found:
                 found.add(name)
                 todo.append(name)
-    return found
+    return built if generated else found
 
 
 def test_the_import_map_carries_the_token_to_every_module_the_page_imports(hub):
@@ -152,6 +157,38 @@ def test_the_import_map_carries_the_token_to_every_module_the_page_imports(hub):
             assert response.status_code == 200 and response.text == (STATIC / name).read_text(), name
             assert client.get(f"/static/{name}").status_code == 403  # what the import without the map would get
         assert "__QUERY__" not in page
+
+
+def close_codes(module_text):
+    """What the served close-code module's ``FINAL_CLOSES`` holds: {code: reason}."""
+    (literal,) = re.findall(r"^export const FINAL_CLOSES = new Map\((.*)\);$", module_text, re.M)
+    return {code: reason for code, reason in json.loads(literal)}
+
+
+def test_the_close_codes_module_is_built_from_the_enum_and_imported_through_the_map_with_the_token(hub):
+    assert imported_modules(generated=True) == {"codes.js"} == set(GENERATED)  # net.js imports it
+    assert not (STATIC / "codes.js").is_file()  # no copy of it lies among the files
+    with TestClient(make_app(hub, token="s3cret")) as client:
+        _, where = new_session(client, "?token=s3cret")
+        (imports,) = re.findall(r'<script type="importmap">(.*?)</script>', client.get(where).text, re.S)
+        url = json.loads(imports)["imports"]["/static/codes.js"]
+        assert url == "/static/codes.js?token=s3cret"
+        assert client.get("/static/codes.js").status_code == 403
+        response = client.get(url)
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/javascript")
+    assert close_codes(response.text) == {int(code): code.reason for code in CloseCode}
+    assert list(close_codes(response.text)) == [4004, 4401, 4409, 1008, 1009]  # the numbers pages already know
+    assert re.findall(r"^(?:export\s+)?(?:let|var)\b.*", response.text, re.M) == []
+
+
+def test_no_page_file_holds_a_close_code_of_its_own():
+    # A close code the page names comes from the server's module: the enum's, and any other a page might name
+    # (1001 to 1015 are the protocol's own, 4001 to 4999 are an application's).
+    codes = {int(code) for code in CloseCode} | set(range(1001, 1016)) | set(range(4001, 5000))
+    for item in STATIC.iterdir():
+        if item.suffix in (".js", ".html"):
+            literals = {int(n) for n in re.findall(r"(?<![\w.])\d{4}(?![\w.])", item.read_text())}
+            assert literals & codes == set(), item.name
 
 
 def test_the_page_modules_declare_no_top_level_let_or_var():

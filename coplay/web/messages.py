@@ -2,6 +2,8 @@
 
 The server sends a page only the ``ServerMessage`` types below (``to_json()`` is the frame). Numbers the page
 needs (its input limits, the countdown's beeps) travel in the ``Welcome``, so the page holds no copies of them.
+The channel's close codes (``CloseCode``) are needed before any welcome comes: the page imports them from a module
+the server builds from that enum (``close_codes_module``).
 
 Every message from a browser is untrusted: it is parsed here into one of a few frozen types or refused with a
 ``MessageError`` that names what was wrong. A refused message changes nothing (the game, the link, the
@@ -19,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from enum import IntEnum
 from typing import Any, ClassVar, Literal
 
 MAX_MESSAGE_BYTES = 1024
@@ -233,3 +236,42 @@ class ErrorFrame(_ServerMessage):
 
 
 ServerMessage = Welcome | Phase | State | Cue | Status | Ping | ErrorFrame
+
+
+# -- how the server closes a page's channel ----------------------------------------------------------------------
+
+
+class CloseCode(IntEnum):
+    """Why the server closed a page's channel: the WebSocket close code, and its ``reason`` in words.
+
+    Each one ends the page's connection for good, since reconnecting cannot help; the page reconnects after any
+    other close. The server closes with ``reason`` as the close frame's reason, and the page shows it.
+    """
+
+    reason: str
+
+    UNKNOWN = 4004, "no such session or seat"
+    TOKEN = 4401, "a valid token is required"
+    REPLACED = 4409, "another page took this seat"
+    POLICY = 1008, "too many messages refused"
+    TOO_BIG = 1009, "a message was too big"
+
+    def __new__(cls, code: int, reason: str = "") -> CloseCode:
+        member = int.__new__(cls, code)
+        member._value_ = code
+        member.reason = reason
+        return member
+
+
+def close_codes_module() -> str:
+    """The ES module the page takes its close codes from (``/static/codes.js``), built from ``CloseCode``.
+
+    It exports ``FINAL_CLOSES``, a ``Map`` from each code to its reason, written as a JSON literal: the page holds no
+    copy of a number, and a test can read the module back.
+    """
+    reasons = [[int(code), code.reason] for code in CloseCode]
+    return (
+        "// coplay serve's close codes, generated from coplay.web.messages.CloseCode: edit that, not this.\n"
+        "// Each ends the connection for good, with what to say when the close frame gives no reason.\n"
+        f"export const FINAL_CLOSES = new Map({json.dumps(reasons)});\n"
+    )

@@ -6,10 +6,11 @@ Routes:
   one link (and QR code) per seat;
 - ``/s/{session}`` (the pair's page) and ``/s/{session}/{seat}`` (the game);
 - ``/ws/{session}/{seat}``: the seat's live channel (``coplay.web.messages`` says what a page may send);
+- ``/static/codes.js``: the channel's close codes, an ES module built from ``coplay.web.messages.CloseCode``;
 - ``/static/...``: the page's files, from the package only.
 
 Bound to anything but loopback, every URL and WebSocket must carry ``?token=`` (generated, printed and shown as a
-QR code); without it a request is refused (403) and a WebSocket closed with 4401.
+QR code); without it a request is refused (403) and a WebSocket closed with ``CloseCode.TOKEN``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import logging
 import secrets
 import socket
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from importlib import resources
 from typing import Any
 from urllib.parse import parse_qs, quote
@@ -37,6 +38,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from coplay.web.messages import (
+    CloseCode,
     ErrorFrame,
     IntentMessage,
     MessageError,
@@ -44,6 +46,7 @@ from coplay.web.messages import (
     PongMessage,
     ReadyMessage,
     ServerMessage,
+    close_codes_module,
     parse,
 )
 from coplay.web.rate_limit import RateLimit
@@ -53,10 +56,11 @@ log = logging.getLogger("coplay.web")
 # Intents: a page sends at most 100 a second; a burst of 200 is what a 2 s stall of the network or of this
 # server's loop delivers at once.
 MESSAGES_PER_S, BURST = 200.0, 200.0
-MAX_REFUSED = 50  # refused messages before a connection is closed (1008)
+MAX_REFUSED = 50  # refused messages before a connection is closed (CloseCode.POLICY)
 PING_INTERVAL = 1.0  # s: clock-offset pings
 QUEUE_SIZE = 256  # messages waiting for a slow page; beyond it states are dropped, not queued
-CLOSE_REPLACED, CLOSE_UNKNOWN, CLOSE_TOKEN, CLOSE_POLICY = 4409, 4004, 4401, 1008
+# The page's modules the server builds (from Python, the one source of what they hold) rather than reads from static/.
+GENERATED = {"codes.js": close_codes_module}
 
 
 def is_loopback(host: str) -> bool:
@@ -85,10 +89,15 @@ class TokenGate:
         log.warning("refused %s %s: no valid token", scope["type"], scope.get("path"))
         if scope["type"] == "websocket":
             await receive()  # the connect event
-            await send({"type": "websocket.close", "code": CLOSE_TOKEN, "reason": "a valid token is required"})
+            await send({"type": "websocket.close", "code": int(CloseCode.TOKEN), "reason": CloseCode.TOKEN.reason})
             return
         response = PlainTextResponse("a valid ?token= is required (the one coplay serve printed)", status_code=403)
         await response(scope, receive, send)
+
+
+async def close(websocket: WebSocket, code: CloseCode) -> None:
+    """Close ``websocket`` with ``code`` and its reason (the page shows the reason)."""
+    await websocket.close(int(code), code.reason)
 
 
 def _query(request: Request | WebSocket) -> str:
@@ -143,7 +152,7 @@ def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
         seat = websocket.path_params["seat"]
         await websocket.accept()
         if session is None or seat not in session.links:
-            await websocket.close(CLOSE_UNKNOWN, "no such session or seat")
+            await close(websocket, CloseCode.UNKNOWN)
             return
         await serve_seat(websocket, session, seat)
 
@@ -152,12 +161,19 @@ def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
         yield
         await asyncio.get_running_loop().run_in_executor(None, hub.close)  # sessions cut short, recorded so
 
+    def generated(text: str) -> Callable[[Request], Awaitable[Response]]:
+        async def module(request: Request) -> Response:
+            return Response(text, media_type="text/javascript")
+
+        return module
+
     static = StaticFiles(packages=[("coplay.web", "static")])
     routes = [
         Route("/", new_session),
         Route("/s/{session}", pair_page),
         Route("/s/{session}/{seat}", play_page),
         WebSocketRoute("/ws/{session}/{seat}", channel),
+        *(Route(f"/static/{name}", generated(build())) for name, build in GENERATED.items()),  # before static/'s files
         Mount("/static", app=static, name="static"),
     ]
     app = Starlette(routes=routes, lifespan=lifespan)
@@ -166,7 +182,8 @@ def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
 
 async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> None:
     """One page's connection to one seat: what it says goes (checked) to the seat's link, what the session says
-    goes to it. A page that connects to a seat another page holds takes it over; the other is closed (4409)."""
+    goes to it. A page that connects to a seat another page holds takes it over; the other is closed
+    (``CloseCode.REPLACED``)."""
     link = session.links[seat]
     loop = asyncio.get_running_loop()
     queue: asyncio.Queue[ServerMessage | None] = asyncio.Queue(QUEUE_SIZE)
@@ -197,7 +214,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
         while True:
             message = await queue.get()
             if message is None:
-                await websocket.close(CLOSE_REPLACED, "another page took this seat")
+                await close(websocket, CloseCode.REPLACED)
                 return
             await websocket.send_text(json.dumps(message.to_json()))
 
@@ -226,7 +243,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                 refused += 1
                 log.warning("session %s %s: refused a message: %s", session.id, seat, error)
                 if refused >= MAX_REFUSED:
-                    await websocket.close(CLOSE_POLICY, f"{refused} messages refused")
+                    await close(websocket, CloseCode.POLICY)
                     break
                 if time.monotonic() - last_error > 0.2:  # an error frame per refusal, but never a flood of them
                     last_error = time.monotonic()

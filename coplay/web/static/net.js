@@ -8,20 +8,15 @@
 //
 // Nothing here touches the page's DOM: what the page shows goes through the callbacks it is given.
 
+// The close codes after which reconnecting cannot help, each with what to say when the server gives no reason:
+// a module the server builds from coplay.web.messages.CloseCode (the page holds no copy of them).
+import { FINAL_CLOSES } from "./codes.js";
+
 const OFFSET_WINDOW = 150;      // the clock offset is the minimum over the last 3 s of states
 const BACKOFF_MS = Object.freeze({ first: 500, max: 5000 });
 const EVENT_SEND_GAP_MS = 10;   // an input event is sent at once if the last message is older than this
 const RATE_HEADROOM = 0.8;      // intents use 80% of max_messages_per_s, leaving room for pongs and readies
 const HEARTBEAT_CHECK_MS = 20;
-
-// Close codes after which reconnecting cannot help, with what to say when the server gives no reason.
-const FINAL_CLOSES = new Map([
-  [4004, "Unknown session"],
-  [4401, "Bad or missing token"],
-  [4409, "This seat was opened in another window"],
-  [1008, "The server refused this page"],
-  [1009, "A message was too big"],
-]);
 
 // The page's time (ms since the epoch) of a performance.now() reading.
 export function pageMs(perfMs = performance.now()) {
