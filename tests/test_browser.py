@@ -4,6 +4,7 @@ Trials are cut to 25 frames (5 s) with --max-frames to keep the tests short; the
 """
 
 import math
+import re
 import signal
 import time
 
@@ -270,3 +271,29 @@ def test_tls_serves_https_and_the_page_is_a_secure_context_for_the_phone_tilt(ch
         assert page.evaluate("window.isSecureContext") and page.url.startswith("https://")
         context.close()
     assert (tmp_path / "tls" / "cert.pem").exists() and (tmp_path / "tls" / "key.pem").stat().st_mode & 0o077 == 0
+
+
+def test_a_page_closed_for_good_shows_its_codes_reason_and_does_not_reconnect(chromium, tmp_path):
+    from coplay.web.messages import CloseCode
+
+    with Server(tmp_path, "--partner", "zero", "--trials", "1", *SHORT) as server:
+        # The real page at an unknown session's URL (the server serves no page there, so the request goes to a
+        # session's): its channel is closed with CloseCode.UNKNOWN and the server's reason.
+        known = chromium.new_page().request.get(server.url).url
+        unknown = server.url.split("?")[0].rstrip("/") + "/s/000000000000/tilt_y"
+        page = chromium.new_page()
+        page.errors, sockets = [], []
+        page.on("pageerror", lambda error: page.errors.append(str(error)))
+        page.on("websocket", lambda ws: sockets.append(ws.url))
+        page.route(unknown, lambda route: route.continue_(url=known))
+        # A close with no reason: the page says what the server's module gives for the code.
+        quiet = chromium.new_page()
+        quiet.route_web_socket(re.compile(r"/ws/"), lambda ws: ws.close(code=int(CloseCode.REPLACED)))
+        for each, url in ((page, unknown), (quiet, server.url)):
+            each.goto(url)
+            each.wait_for_function("document.getElementById('conn').classList.contains('fatal')", timeout=10_000)
+        page.wait_for_timeout(1500)  # three times the first reconnect's backoff
+        assert page.inner_text("#message") == CloseCode.UNKNOWN.reason and page.inner_text("#conn") == "disconnected"
+        assert quiet.inner_text("#message") == CloseCode.REPLACED.reason
+        assert sockets == [unknown.replace("http", "ws", 1).replace("/s/", "/ws/")]  # one try, no reconnect
+        assert page.evaluate("window.coplay.phase") is None and page.errors == []
