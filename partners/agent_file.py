@@ -54,16 +54,34 @@ class ActorShape:
     """The policy network's shape, as an agent file's SAC hyperparameters give it (``partners.actor``).
 
     The defaults are the paper's network, and ``trainers.config.SACConfig``'s: it takes them from here.
+
+    Attributes:
+        hidden: units in each hidden layer, > 0; 32 (paper, III-B, and the authors' code).
+        layers: hidden layers, tanh, > 0; 2.
+        log_std_min: the actor's log standard deviation is clamped to [log_std_min, log_std_max]; -20.
+        log_std_max: the clamp's upper end, > log_std_min; 2.
     """
 
-    hidden: int = 32  # units in each hidden layer (paper, III-B, and the authors' code)
-    layers: int = 2  # hidden layers, tanh
-    log_std_min: float = -20.0  # the actor's log standard deviation is clamped to [log_std_min, log_std_max]
+    hidden: int = 32
+    layers: int = 2
+    log_std_min: float = -20.0
     log_std_max: float = 2.0
 
     @classmethod
     def of(cls, sac_config: Any) -> ActorShape:
-        """The shape in a saved SAC config (a dict); ValueError naming the field that is not usable."""
+        """The shape in a saved SAC config (a dict); ValueError naming the field that is not usable.
+
+        Args:
+            sac_config: an agent file's ``sac_config`` table (``SACConfig.to_dict()``); a field it lacks takes
+                the default, and fields other than the shape's are ignored.
+
+        Returns:
+            The network's shape.
+
+        Raises:
+            ValueError: not a dict, ``hidden`` or ``layers`` not a positive integer, a ``log_std`` bound that is
+                not a finite number, or ``log_std_min`` not below ``log_std_max``.
+        """
         if not isinstance(sac_config, dict):
             raise ValueError(f"the SAC config is a {type(sac_config).__name__}, not a table")
         values = {f.name: sac_config.get(f.name, f.default) for f in dataclasses.fields(cls)}
@@ -118,6 +136,21 @@ def read_torch_file(
 
     A file of anything but tensors and plain containers is refused, and the message never passes on torch's
     advice to load it with less safety. ``on_bytes`` is given the file's bytes as they were read.
+
+    Args:
+        path: the file.
+        what: what the file is, for the messages ("checkpoint", "proxy file").
+        error: the ``CoplayError`` to raise.
+        problem: what a truncated or corrupt file is called in the message (default: "not a readable WHAT
+            (truncated, corrupt, or not a coplay file)").
+        on_bytes: called with the file's bytes before they are loaded (to hash them, as they were read).
+
+    Returns:
+        What ``torch.load`` gives, on the CPU.
+
+    Raises:
+        CoplayError: ``error``, for a file that is missing, a folder, unreadable, empty, text, not a torch file,
+            truncated or corrupt, or holding a Python object.
     """
     import torch
 
@@ -165,7 +198,19 @@ def check_format(data: Any, path: str | Path, fmt: str, version: int, *, kind: s
 
 
 def check_agent_file(data: Any, path: str | Path) -> AgentFile:
-    """``data`` as an agent file of this format version; CheckpointError naming the file and the problem otherwise."""
+    """``data`` as an agent file of this format version; CheckpointError naming the file and the problem otherwise.
+
+    Args:
+        data: an agent file's contents, as loaded.
+        path: the file they came from, for the messages and ``AgentFile.path``.
+
+    Returns:
+        The contents, checked (``sha256`` empty: no bytes were read here).
+
+    Raises:
+        CheckpointError: another format or format version, a field missing, or an invalid seat, SAC or maze
+            configuration, observation scales (not 8 finite positive numbers) or actor (not a state dict).
+    """
     check_format(data, path, FORMAT, FORMAT_VERSION, kind="SAC checkpoint", what="checkpoint")
     missing = [key for key in REQUIRED if key not in data]
     if missing:

@@ -18,16 +18,30 @@ from partners.registry import make_partner
 
 
 class LearnedForAll:
-    """One frozen learned agent in every world: its mean actions for all N observations in one forward."""
+    """One frozen learned agent in every world: its mean actions for all N observations in one forward.
+
+    Args:
+        agent: the learned agent; every world plays it on its play path (``LearnedPartner.play_actions``).
+    """
 
     def __init__(self, agent: LearnedPartner) -> None:
         self.agent = agent
         self.name = agent.name
 
     def reset(self, seat: str, worlds: Sequence[int], seeds: Sequence[int | None]) -> None:
+        """Check ``seat`` (the agent has no per-trial state: ``worlds`` and ``seeds`` are not used).
+
+        Raises:
+            ValueError: a seat other than the one the agent was trained for.
+        """
         self.agent.reset(seat)  # checks the seat; the agent has no per-trial state
 
     def act(self, observations: np.ndarray) -> np.ndarray:
+        """The agent's mean actions [N, 1] (float32, in [-1, 1]) for raw observations [N, 8], one per world.
+
+        Raises:
+            ValueError: observations not of shape (N, 8), or not finite.
+        """
         obs = np.asarray(observations, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != 8 or not np.isfinite(obs).all():
             raise ValueError(f"{self.name}: observations must be finite, of shape (N, 8), got {obs.shape}")
@@ -37,7 +51,22 @@ class LearnedForAll:
 def batched_partner(
     spec: str, num_envs: int, *, seat: str = "tilt_y", config: MazeConfig | None = None
 ) -> BatchedPartner:
-    """The partner ``spec`` (as ``make_partner`` reads it) in ``seat`` of ``num_envs`` worlds."""
+    """The partner ``spec`` (as ``make_partner`` reads it) in ``seat`` of ``num_envs`` worlds.
+
+    Args:
+        spec: a partner spec, as ``make_partner`` reads it (``scripted:expert``, ``learned:agent.pt``, ...).
+        num_envs: the number of worlds, N.
+        seat: the seat it fills in every world.
+        config: the maze it plays (default ``MazeConfig()``).
+
+    Returns:
+        A ``BatchedPartner``: ``LearnedForAll`` for a learned agent (one forward for all N worlds), else a
+            ``PartnerPerWorld`` of N partners built from ``spec``, one per world.
+
+    Raises:
+        ConfigError: a spec that names no partner, or bad arguments.
+        FileError: a file the spec names that cannot be used.
+    """
     first = make_partner(spec, config, seat=seat)
     if isinstance(first, LearnedPartner):
         return LearnedForAll(first)

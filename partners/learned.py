@@ -56,12 +56,25 @@ class LearnedPartner(PartnerBase):
         self._play_scales = self.scales.astype(np.float64)
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Start a trial in ``seat`` (the agent is deterministic: ``seed`` is not used).
+
+        Raises:
+            ValueError: a seat other than the one the agent was trained for.
+        """
         if seat != self.seat:
             raise ValueError(f"{self.path} is an agent for the {self.seat} seat; it cannot fill {seat!r}")
 
     @torch.no_grad()
     def actions(self, observations: np.ndarray) -> np.ndarray:
-        """Mean actions [n, 1] for raw observations [n, 8] in float32: the test-drive's (fast) path."""
+        """Mean actions [n, 1] for raw observations [n, 8] in float32: the test-drive's (fast) path.
+
+        Args:
+            observations: [n, 8] raw observations, as the env gives them (the agent's scales are applied here).
+
+        Returns:
+            [n, 1] float32 mean actions tanh(loc), in [-1, 1]; row i may differ from ``act`` on row i in the
+                last bit (see the module's docstring).
+        """
         obs = torch.as_tensor(np.asarray(observations, dtype=np.float32) / self.scales)
         loc, _ = self._head(obs)
         return torch.tanh(loc).numpy()
@@ -69,12 +82,24 @@ class LearnedPartner(PartnerBase):
     @torch.no_grad()
     def play_actions(self, observations: np.ndarray) -> np.ndarray:
         """Mean actions [n, 1] (float32) for raw observations [n, 8], computed in float64: the play path, whose
-        row i is the same whatever the batch around it (see the module's docstring)."""
+        row i is the same whatever the batch around it (see the module's docstring).
+
+        Args:
+            observations: [n, 8] raw observations, as the env gives them.
+
+        Returns:
+            [n, 1] float32 mean actions tanh(loc), in [-1, 1]; row i is ``act`` of observation i.
+        """
         obs = np.asarray(observations, dtype=np.float32).astype(np.float64) / self._play_scales
         loc, _ = self._play_head(torch.from_numpy(obs))
         return torch.tanh(loc).to(torch.float32).numpy()
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The mean action [1] (float32, in [-1, 1]) for one raw observation [8], on the play path.
+
+        Raises:
+            ValueError: an observation that is not 8 finite numbers.
+        """
         return self.play_actions(check_observation(observation, self.name)[None])[0]
 
     def describe(self) -> PartnerDescription:

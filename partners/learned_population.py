@@ -37,7 +37,17 @@ CACHE_FLOATS = 1 << 18
 
 
 class LearnedPopulation:
-    """K agents (agent files or ``LearnedPartner``s) of one seat and network shape, stacked for one forward."""
+    """K agents (agent files or ``LearnedPartner``s) of one seat and network shape, stacked for one forward.
+
+    Args:
+        agents: the K agents, in order (agent k is row k of every result): agent files, ``LearnedPartner``s, or
+            both; all for one seat, with networks of one shape (layers x hidden).
+
+    Raises:
+        TypeError: one agent file or ``LearnedPartner`` rather than a sequence of them.
+        ValueError: no agents, agents for different seats, or networks of different shapes.
+        CheckpointError: an agent file that cannot be used (see ``read_agent_file``).
+    """
 
     def __init__(self, agents: Sequence[str | Path | LearnedPartner]) -> None:
         if isinstance(agents, (str, Path, LearnedPartner)):
@@ -76,6 +86,7 @@ class LearnedPopulation:
 
     @property
     def names(self) -> list[str]:
+        """The agents' names (``learned:FILE``), in order."""
         return [m.name for m in self.members]
 
     def _mlp_layers(self, params: dict[str, torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor] | None] | None:
@@ -111,13 +122,34 @@ class LearnedPopulation:
     @torch.no_grad()
     def actions(self, observations: np.ndarray | torch.Tensor) -> np.ndarray:
         """Mean actions [K, M] for raw observations [K, M, 8] (agent k's own) or [M, 8] (the same for all), in
-        float32: the test-drive's path."""
+        float32: the test-drive's path.
+
+        Args:
+            observations: raw observations, [K, M, 8] (row k agent k's own) or [M, 8] (the same for every agent).
+
+        Returns:
+            [K, M] float32 mean actions tanh(loc), in [-1, 1]: row k is agent k's ``LearnedPartner.actions`` up
+                to float rounding.
+
+        Raises:
+            ValueError: observations of another shape.
+        """
         return self._forward(self._rows(observations), play=False)
 
     @torch.no_grad()
     def play_actions(self, observations: np.ndarray | torch.Tensor) -> np.ndarray:
         """``actions`` computed in float64 (rounded to float32 at the end): the play path, each action agent k's
-        own ``LearnedPartner.act`` whatever the batch."""
+        own ``LearnedPartner.act`` whatever the batch.
+
+        Args:
+            observations: raw observations, [K, M, 8] (row k agent k's own) or [M, 8] (the same for every agent).
+
+        Returns:
+            [K, M] float32 mean actions, in [-1, 1].
+
+        Raises:
+            ValueError: observations of another shape.
+        """
         return self._forward(self._rows(observations), play=True)
 
     def _forward(self, obs: torch.Tensor, *, play: bool) -> np.ndarray:
@@ -143,7 +175,18 @@ class LearnedPopulation:
 
     def actions_of(self, observations: np.ndarray, members: np.ndarray | Sequence[int]) -> np.ndarray:
         """Mean actions [W] for W observations [W, 8], row w by agent ``members[w]``: one forward for all, on the
-        play path (``play_actions``): row w is agent ``members[w]``'s own ``act``, whatever the other rows."""
+        play path (``play_actions``): row w is agent ``members[w]``'s own ``act``, whatever the other rows.
+
+        Args:
+            observations: [W, 8] raw observations, one per world.
+            members: W agent indices in [0, K): which agent acts on each row.
+
+        Returns:
+            [W] float32 mean actions, in [-1, 1] (empty for W = 0).
+
+        Raises:
+            ValueError: observations not [W, 8], a count of indices other than W, or an index outside [0, K).
+        """
         obs = np.asarray(observations, dtype=np.float32)
         which = np.asarray(members, dtype=np.int64).reshape(-1)
         if obs.ndim != 2 or obs.shape[1] != OBSERVATION_SIZE or len(which) != len(obs):

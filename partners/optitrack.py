@@ -61,6 +61,12 @@ class OptiTrackHuman(PartnerBase):
         self._info: StepInfo = {}
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Take ``seat``, checking now (not mid-trial) that its handheld tray is calibrated; ``seed`` is not used.
+
+        Raises:
+            ValueError: no handheld tray calibrated for ``seat``.
+            CalibrationError: no level hold (zero) calibrated for its handheld tray.
+        """
         if seat not in self.calibration.handheld_bodies:
             raise ValueError(
                 f"no handheld tray is calibrated for {seat} (calibrated: {sorted(self.calibration.handheld_bodies)})"
@@ -69,6 +75,18 @@ class OptiTrackHuman(PartnerBase):
         self.seat = seat
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The P-law from the handheld tray's angle (the person's intent, rad) to the seat's rate command.
+
+        Args:
+            observation: the observation [8]; the seat's tray angle (rad) is read from it.
+
+        Returns:
+            The action [1] (float32, in [-1, 1]); 0 while the handheld tray is not tracked (``step_info()`` then
+                says why, under ``tracking_lost``).
+
+        Raises:
+            RuntimeError: ``act`` before ``reset``.
+        """
         if self.seat is None:
             raise RuntimeError("OptiTrackHuman.act before reset(seat)")
         try:

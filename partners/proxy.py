@@ -136,8 +136,33 @@ class ProxyPartner(PartnerBase):
     ) -> ProxyPartner:
         """Clone ``seat``: least-squares regression of its intent (or action) on its recent observations.
 
-        ``target`` is "intent" or "action"; by default the intent where every
-        recorded frame has one.
+        An MLP (two tanh layers of ``hidden`` units) is fitted by Adam to the mean squared error of the
+        standardised target, over every frame of every trial in ``recordings``.
+
+        Args:
+            recordings: the recordings to learn from: session folders (or any file in one), or ``Recording``s
+                already loaded.
+            seat: the recorded seat to clone, ``"tilt_x"`` or ``"tilt_y"``; the proxy can fill only that seat.
+            history: >= 1: frames of observation the network sees, the current one and the ``history - 1`` before
+                it (the first frame repeated before a trial's start).
+            hidden: units in each of the network's two hidden layers.
+            epochs: passes over all the frames.
+            batch_size: frames in each Adam step.
+            learning_rate: Adam's learning rate.
+            target: ``"intent"`` (rad, the handheld tray's angle, acted through the P-law) or ``"action"``;
+                default: the intent where every recorded frame has one, else the action.
+            seed: seeds torch's global RNG (the initial weights) and the order of the batches.
+            name: the proxy's name (default ``proxy(NAME)``, NAME the first recording's partner name for the
+                seat, else the seat).
+
+        Returns:
+            The fitted proxy, stochastic, with the spread of its training residual in
+                ``settings["residual_spread"]``; it is not saved (``save``).
+
+        Raises:
+            ConfigError: an unknown seat, ``history`` < 1, no recordings or no frames in them, an unknown
+                ``target``, or ``"intent"`` asked of recordings that lack the seat's intent on some frame.
+            FileError: a recording that cannot be read (``RecordingError``: missing, corrupt, inconsistent).
         """
         check_seat(seat)
         if history < 1:
@@ -202,7 +227,20 @@ class ProxyPartner(PartnerBase):
         return out * self.settings["target_spread"] + self.settings["target_mean"]
 
     def predicted_actions(self, recordings: Sequence[str | Path | Recording]) -> tuple[np.ndarray, np.ndarray]:
-        """The proxy's noise-free actions on the recorded states, and the recorded actions."""
+        """The proxy's noise-free actions on the recorded states, and the recorded actions.
+
+        Args:
+            recordings: the recordings of the seat it was cloned from (session folders or ``Recording``s).
+
+        Returns:
+            ``(predicted, recorded)``: two float64 arrays with one value per recorded frame, trial after trial.
+                An intent proxy's predictions go through the P-law against the recorded tray angle and are clipped
+                to [-1, 1]; the recorded actions are clipped to [-1, 1].
+
+        Raises:
+            ConfigError: no recordings, or no frames in them.
+            FileError: a recording that cannot be read (``RecordingError``).
+        """
         windows, series = _columns(_loaded(recordings), self.trained_seat, self.history)
         predicted = self._predict(windows)
         if self.target == "intent":
@@ -210,13 +248,29 @@ class ProxyPartner(PartnerBase):
         return predicted, series["action"]
 
     def action_error(self, recordings: Sequence[str | Path | Recording]) -> float:
-        """Mean squared error of the proxy's noise-free actions against the recorded ones, on the recorded states."""
+        """Mean squared error of the proxy's noise-free actions against the recorded ones, on the recorded states.
+
+        Args:
+            recordings: the recordings of the seat it was cloned from (session folders or ``Recording``s).
+
+        Returns:
+            The mean over every recorded frame of (predicted - recorded action) squared, in action units squared.
+
+        Raises:
+            ConfigError: no recordings, or no frames in them.
+            FileError: a recording that cannot be read (``RecordingError``).
+        """
         predicted, recorded = self.predicted_actions(recordings)
         return float(np.mean((predicted - recorded) ** 2))
 
     # -- the Partner protocol -------------------------------------------------------
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Start a trial in ``seat``; ``seed`` (when given) reseeds its noise.
+
+        Raises:
+            ValueError: a seat it was not cloned from (``ConfigError`` for one that is not a seat at all).
+        """
         if check_seat(seat) != self.trained_seat:
             raise ValueError(f"this proxy was cloned from {self.trained_seat}; it cannot play {seat}")
         self.seat = seat
@@ -255,7 +309,14 @@ class ProxyPartner(PartnerBase):
     # -- files ------------------------------------------------------------------------
 
     def save(self, path: str | Path) -> Path:
-        """Write the proxy (weights and settings) to ``path``, atomically."""
+        """Write the proxy (weights and settings) to ``path``, atomically.
+
+        Args:
+            path: the file to write (``.pt`` by convention); missing parent folders are made.
+
+        Returns:
+            ``path``, as a ``Path``; the proxy's ``file`` and ``sha256`` now name it and its bytes.
+        """
         from coplay.core.version import __version__
 
         path = Path(path)
@@ -273,6 +334,23 @@ class ProxyPartner(PartnerBase):
 
     @classmethod
     def load(cls, path: str | Path, *, stochastic: bool = True) -> ProxyPartner:
+        """The proxy saved at ``path`` (by ``save`` or ``coplay fit-proxy``).
+
+        It is loaded with ``torch.load(weights_only=True)``: tensors and plain containers, never code.
+
+        Args:
+            path: the proxy file.
+            stochastic: add noise with the spread of the training residual to each prediction; False acts with
+                the prediction alone.
+
+        Returns:
+            The proxy, its ``file`` and ``sha256`` naming the file and its bytes.
+
+        Raises:
+            ProxyFileError: a file that cannot be used (a ``FileError``): missing, a folder, unreadable, empty,
+                not a torch file, corrupt, holding Python objects, not a proxy file, of another format version, or
+                with settings or weights that are incomplete or do not fit each other.
+        """
         path = Path(path)
         payload = read_torch_file(path, "proxy file", error=ProxyFileError, problem="corrupt or not a proxy file")
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:

@@ -97,6 +97,11 @@ class ReplayPartner(PartnerBase):
         return self._trials[self._current].index
 
     def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Start the next of its trials (after the last, the first again) in ``seat``; ``seed`` is not used.
+
+        Raises:
+            ValueError: a seat other than the recorded one (``ConfigError`` for one that is not a seat at all).
+        """
         if check_seat(seat) != self.recorded_seat:
             raise ValueError(f"this replays {self.recorded_seat} of {self.recording.path}; it cannot play {seat}")
         self.seat = seat
@@ -109,6 +114,17 @@ class ReplayPartner(PartnerBase):
         self._info = {}
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The recorded trial's next frame: its action (open loop), or its intent through the P-law (closed loop).
+
+        Args:
+            observation: the live observation [8]; closed loop reads the seat's tray angle (rad) from it.
+
+        Returns:
+            The action [1] (float32); 0 once the recorded trial has run out.
+
+        Raises:
+            RuntimeError: ``act`` before the first ``reset``.
+        """
         if self._current < 0:
             raise RuntimeError("ReplayPartner.act before reset: reset it at the start of each trial")
         series, k = self._series[self._current], self._frame

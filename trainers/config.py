@@ -29,6 +29,9 @@ class SACConfig:
     (``docs/spec.md#the-learner``), with the code's bugs fixed (``docs/spec.md#choice-learner``).
 
     Each field's line below says what it is, its unit or range, and where its default comes from.
+
+    Raises:
+        ConfigError: an unknown learner or version, or a field out of its range.
     """
 
     learner: str = "paper"
@@ -113,13 +116,26 @@ class SACConfig:
             raise ConfigError("SACConfig: log_std_min must be below log_std_max")
 
     def replace(self, **changes: Any) -> SACConfig:
+        """A copy with the fields in ``changes`` set; ConfigError for a value out of its range."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field by its name, as plain data (what an agent file saves as ``sac_config``)."""
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> SACConfig:
+        """The config of ``values`` (any of the fields; the rest take their defaults).
+
+        Args:
+            values: fields by name, as ``to_dict`` gives them.
+
+        Returns:
+            The ``SACConfig``.
+
+        Raises:
+            ConfigError: a name that is not a field (the message lists them), or a value out of its range.
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:

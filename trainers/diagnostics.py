@@ -51,6 +51,10 @@ class ReturnBounds:
     ``(1 - gamma^T) * step / (1 - gamma) + gamma^T * goal``, a mix of
     ``step / (1 - gamma)`` (never ending, as a bootstrapped truncation counts
     it) and ``goal`` (at once). A value estimate outside them is divergence.
+
+    Attributes:
+        low: the lowest return, in scaled reward units.
+        high: the highest return, in scaled reward units (infinite for gamma 1 and positive step rewards).
     """
 
     low: float
@@ -58,6 +62,18 @@ class ReturnBounds:
 
     @classmethod
     def of(cls, *, step_reward: float, goal_reward: float, reward_scale: float, gamma: float) -> ReturnBounds:
+        """The bounds for a task's rewards (``MazeConfig.step_reward``, ``goal_reward``) and a learner's settings.
+
+        Args:
+            step_reward: the reward of every frame short of the goal.
+            goal_reward: the reward of the frame that reaches the goal.
+            reward_scale: what the learner multiplies every reward by (``SACConfig.reward_scale``).
+            gamma: the discount per frame, in [0, 1].
+
+        Returns:
+            The bounds: between ``goal_reward x reward_scale`` and ``step / (1 - gamma)``, the scaled step reward
+                forever (for gamma 1: infinite, of the step reward's sign, or 0).
+        """
         goal = goal_reward * reward_scale
         step = step_reward * reward_scale
         # gamma 1: a trial that never ends sums its step rewards without bound (of their sign), or to 0.
@@ -76,6 +92,7 @@ class ReturnBounds:
 
     @property
     def span(self) -> float:
+        """``high - low``."""
         return self.high - self.low
 
     def excess(self, values: torch.Tensor) -> torch.Tensor:
@@ -84,6 +101,7 @@ class ReturnBounds:
 
 
 def bounds_for(learner: SACLearner, *, step_reward: float, goal_reward: float) -> ReturnBounds:
+    """``ReturnBounds.of`` the task's rewards and the learner's ``reward_scale`` and ``gamma``."""
     cfg = learner.config
     return ReturnBounds.of(
         step_reward=step_reward, goal_reward=goal_reward, reward_scale=cfg.reward_scale, gamma=cfg.gamma
@@ -112,7 +130,22 @@ def _rows(learner: SACLearner) -> dict[str, torch.Tensor] | None:
 
 
 def probe(learner: SACLearner, bounds: ReturnBounds) -> dict[str, float]:
-    """The learner's numbers on fixed rows of its buffer (``{}`` while it is empty); see the module's doc."""
+    """The learner's numbers on fixed rows of its buffer (``{}`` while it is empty); see the module's doc.
+
+    Args:
+        learner: the learner to read; its weights, buffer, generators and compiled update are left as they were.
+        bounds: the returns the task can give (``bounds_for``).
+
+    Returns:
+        Floats by name: the critics' estimates (``q_mean``, ``q_max``, ``q_min``, ``v_mean``, ``v_target_mean``,
+            ``q_policy_mean``), the soft returns' bounds (``return_low``, ``return_high``), the share of estimates
+            outside them (``out_of_bounds``) and the largest excess as a share of ``bounds``' span (``excess``), the
+            RMS temporal-difference error (``td_error``), ``alpha``, ``entropy`` (nats), the mean ``log_std``, the
+            share of saturated mean actions (``saturation``) and the mean |mean action| (``mean_action_abs``), the
+            gradient norms (``grad_norm_q``, ``grad_norm_actor``), and the buffer's ``buffer_size``,
+            ``buffer_goal_share`` (the share of stored frames that reached the goal) and
+            ``updates_per_transition``; ``{}`` for an empty buffer.
+    """
     rows = _rows(learner)
     if rows is None:
         return {}
@@ -190,12 +223,17 @@ def probe(learner: SACLearner, bounds: ReturnBounds) -> dict[str, float]:
 class CollapseWatch:
     """Says, once per kind, when a run shows the signature of collapse; ``warnings`` keeps what it said.
 
-    ``excess``: value estimates beyond the possible returns by this share of their span (divergence).
-    ``saturation``: the share of probed states whose mean action is at the end of the range.
-    ``blind``: frames stored without one at the goal after which the buffer has nothing to learn the goal from.
-    ``swing``: alpha's coefficient of variation over an offline phase's probes from the ``settle``-th on
-    (oscillation), judged once ``settle + 5`` probes are in.
-    A test is a pass at ``pass_rate`` or above; one at or below ``fail_rate`` after a pass is a collapse.
+    Attributes:
+        excess: value estimates beyond the possible returns by more than this share of their span are divergence.
+        saturation: a share of probed states above this whose mean action is at the end of the range is
+            saturation.
+        pass_rate: a test's success rate at or above this is a pass.
+        fail_rate: a test at or below this success rate after a pass is a collapse.
+        blind: frames stored, none at the goal, after which the buffer has nothing to learn the goal from.
+        swing: alpha's coefficient of variation over an offline phase's probes from the ``settle``-th on above
+            this is oscillation, judged once ``settle + 5`` probes are in.
+        settle: how many of an offline phase's first probes are left out of the swing.
+        warnings: what it said, in order: each a dict of ``kind``, ``updates`` and ``text``.
     """
 
     excess: float = 0.25
@@ -217,7 +255,17 @@ class CollapseWatch:
         return text
 
     def on_probe(self, numbers: dict[str, float], updates: int, phase: Any = None) -> list[str]:
-        """Judge one probe; ``phase`` names the offline phase it was taken in (None: not in one)."""
+        """Judge one probe; ``phase`` names the offline phase it was taken in (None: not in one).
+
+        Args:
+            numbers: what ``probe`` gave.
+            updates: the learner's update count when it was probed.
+            phase: any value naming the offline phase (a new value starts a new phase); None outside one.
+
+        Returns:
+            The texts of the warnings said now, each kind once per watch (the kinds: ``no_goal``,
+                ``oscillation``, ``divergence``, ``saturation``).
+        """
         said = []
         if numbers.get("buffer_size", 0.0) >= self.blind and numbers.get("buffer_goal_share", 1.0) == 0.0:
             said.append(
@@ -266,6 +314,15 @@ class CollapseWatch:
         return [s for s in said if s]
 
     def on_test(self, success_rate: float, updates: int) -> list[str]:
+        """Judge one test: a fall to ``fail_rate`` or below after a pass is ``test_collapse``.
+
+        Args:
+            success_rate: the test's share of trials that reached the goal, in [0, 1].
+            updates: the learner's update count at the test.
+
+        Returns:
+            The texts of the warnings said now (at most one, and once per watch).
+        """
         said = []
         if self._best_test >= self.pass_rate and success_rate <= self.fail_rate:
             said.append(
@@ -280,10 +337,12 @@ class CollapseWatch:
         return [s for s in said if s]
 
     def state(self) -> dict[str, Any]:
+        """What it has seen and said, as plain data, for a checkpoint (``load`` takes it)."""
         return {"warnings": list(self.warnings), "best_test": self._best_test, "phase": self._phase,
                 "alphas": list(self._alphas)}  # fmt: skip
 
     def load(self, state: dict[str, Any]) -> None:
+        """Go on from ``state``, a ``state()``."""
         self.warnings = list(state.get("warnings", []))
         self._best_test = float(state.get("best_test", -1.0))
         self._phase, self._alphas = state.get("phase"), list(state.get("alphas", []))

@@ -114,7 +114,7 @@ def check_start(
 
     Returns:
         The checked contents of ``start``'s checkpoint (``trainers.checkpoint.trainer_from_dict`` builds the
-        trainer from them, without reading the file again), or None without a ``start``.
+            trainer from them, without reading the file again), or None without a ``start``.
 
     Raises:
         ConfigError: what is wrong, named as the user gave it.

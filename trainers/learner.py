@@ -90,6 +90,10 @@ class SACLearner:
     until ``use_own_generator``. With ``seed`` the learner is the one
     ``torch.manual_seed(seed); SACLearner(config).use_own_generator()`` gives,
     and the global RNG's state is left as it was.
+
+    Args:
+        config: the hyperparameters (default ``SACConfig()``, the paper's learner).
+        seed: seeds the initial weights and the learner's own generator; None draws from torch's global RNG.
     """
 
     def __init__(self, config: SACConfig | None = None, *, seed: int | None = None) -> None:
@@ -104,7 +108,11 @@ class SACLearner:
                 self.use_own_generator()
 
     def use_own_generator(self) -> torch.Generator:
-        """Draw from now on from a generator of this learner's own, seeded from torch's global RNG (once)."""
+        """Draw from now on from a generator of this learner's own, seeded from torch's global RNG (once).
+
+        Returns:
+            The learner's generator (the one it already had, if any).
+        """
         if self.generator is None:
             self.generator = torch.Generator().manual_seed(int(torch.randint(0, SEED_BOUND, ()).item()))
         return self.generator
@@ -149,7 +157,13 @@ class SACLearner:
 
     # -- data -----------------------------------------------------------------------------------
     def add(self, batch: TensorDict) -> None:
-        """Store scaled transitions: observation, action, and next observation, reward, done, terminated."""
+        """Store scaled transitions: observation, action, and next observation, reward, done, terminated.
+
+        Args:
+            batch: a ``TensorDict`` of N transitions: ``observation`` [N, 8] (scaled), ``action`` [N, 1], and
+                under ``next``: ``observation`` [N, 8], ``reward`` [N, 1] (scaled), ``terminated`` and ``done``
+                [N, 1]. When the buffer is full, the oldest are overwritten.
+        """
         self.buffer.extend(batch)
 
     def __len__(self) -> int:
@@ -157,7 +171,15 @@ class SACLearner:
 
     # -- learning -------------------------------------------------------------------------------
     def update(self, n: int = 1) -> dict[str, float]:
-        """Run ``n`` gradient updates; the last one's losses (empty if the buffer is still empty)."""
+        """Run ``n`` gradient updates; the last one's losses (empty if the buffer is still empty).
+
+        Args:
+            n: the number of updates, each on a batch of ``batch_size`` transitions drawn uniformly from the buffer.
+
+        Returns:
+            The last update's ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``loss_value`` (v1 only),
+                ``alpha`` and ``entropy``; ``{}`` for n <= 0 or an empty buffer.
+        """
         if n <= 0 or len(self.buffer) == 0:
             return {}
         # SACLoss v1 gives each Q network one half of the batch: a doubled batch gives each all of it.
@@ -221,7 +243,16 @@ class SACLearner:
     # -- acting ---------------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, observation: torch.Tensor, *, deterministic: bool) -> torch.Tensor:
-        """Actions for scaled observations [..., 8]: sampled in training, tanh(loc) in tests."""
+        """Actions for scaled observations [..., 8]: sampled in training, tanh(loc) in tests.
+
+        Args:
+            observation: scaled observations [..., 8].
+            deterministic: True for the mean action tanh(loc); False samples from the tanh-squashed Gaussian
+                (from the learner's generator when it has one).
+
+        Returns:
+            Actions [..., 1] in [-1, 1].
+        """
         if deterministic or self.generator is None:
             td = TensorDict({"observation": observation}, batch_size=observation.shape[:-1])
             mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
@@ -233,6 +264,8 @@ class SACLearner:
 
     # -- state ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """Everything it needs to continue exactly: the loss's networks and alpha, Adam's state, the update count,
+        the buffer's rows with its writer's cursor, and its own generator's state when it has one."""
         n = len(self.buffer)
         return {
             "loss": self.loss.state_dict(),
@@ -247,7 +280,12 @@ class SACLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any], *, buffer: bool = True) -> None:
-        """Continue from ``state`` (a ``state_dict()``); ``buffer=False`` keeps the buffer as it is."""
+        """Continue from ``state`` (a ``state_dict()``); ``buffer=False`` keeps the buffer as it is.
+
+        Args:
+            state: a ``state_dict()`` of a learner whose networks have the same shapes.
+            buffer: restore the buffer's rows and cursor from ``state``; False keeps this learner's buffer.
+        """
         self.loss.load_state_dict(state["loss"])
         # Adam's load keeps the given moment tensors: copy them so two learners never share state.
         self.optimizer.load_state_dict(copy.deepcopy(state["optimizer"]))

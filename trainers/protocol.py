@@ -42,6 +42,19 @@ class ProtocolError(ConfigError):
 
 @dataclass(frozen=True)
 class Step:
+    """One step of a protocol, as its ``[[steps]]`` table gives it (the module's docstring says what each does).
+
+    Attributes:
+        kind: ``"train"``, ``"offline"`` or ``"test"``.
+        trials: a train step's trials (or 0, when it counts frames), or a test step's trials (> 0).
+        frames: a train step plays whole trials until at least this many frames (or 0, when it counts trials).
+        updates: an offline step's gradient updates on the buffer (> 0).
+        updates_per_frame: a train step's updates after each trial, per frame the trial had.
+        updates_per_trial: a train step's updates after each trial, besides those per frame.
+        rest: a train step pauses after it (a lab session waits for the operator).
+        agent: a test step's partner spec for the agent's seat instead of the agent (None: the agent).
+    """
+
     kind: str
     trials: int = 0
     frames: int = 0
@@ -54,6 +67,23 @@ class Step:
 
 @dataclass(frozen=True)
 class Protocol:
+    """A training protocol, as ``load_protocol`` reads it from TOML.
+
+    Attributes:
+        name: the protocol's name.
+        steps: its steps, in order.
+        description: a paragraph about it, for people.
+        start: where the agent starts: ``"untrained"``, or ``"checkpoint"`` (a trained agent given with --from).
+        partner: the other seat's partner spec when the command gives none (None: ``coplay train`` falls back to
+            ``scripted:expert``).
+        buffer_size: the replay buffer's capacity in transitions, >= 0; 0 keeps every one.
+        repeat: how many times the steps run, >= 1.
+        sac: ``SACConfig`` fields set over the named learner (the ``[sac]`` table).
+        learner: the named learner (``trainers.config.LEARNERS``) a new learner starts as; ``sac`` goes over it.
+        source: where it was read from: ``coplay:NAME`` for a shipped one, else the file's path.
+        text: the TOML it was read from: saved with a run so that it can be resumed.
+    """
+
     name: str
     steps: tuple[Step, ...]
     description: str = ""
@@ -62,9 +92,9 @@ class Protocol:
     buffer_size: int = 0
     repeat: int = 1
     sac: dict[str, Any] = field(default_factory=dict)
-    learner: str = "paper"  # the named learner (trainers.config.LEARNERS) a new learner starts as; [sac] over it
+    learner: str = "paper"
     source: str = ""
-    text: str = ""  # the TOML it was read from: saved with a run so that it can be resumed
+    text: str = ""
 
     def schedule(self) -> list[Step]:
         """Every step in the order it runs (the steps, ``repeat`` times)."""

@@ -92,16 +92,29 @@ class SACTrainer(PartnerBase):
 
     # -- the Partner protocol -------------------------------------------------------------------
     def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Start a trial in ``seat``, dropping any transitions of an unfinished one; ``seed`` is not used.
+
+        Raises:
+            ValueError: a seat other than the one it learns.
+        """
         if seat != self.seat:
             raise ValueError(f"{self.name} learned the {self.seat} seat; it cannot fill {seat!r}")
         self._pending = []
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The action [1] (float32, in [-1, 1]) for a raw observation [8]: sampled while ``training``, else the
+        mean, tanh(loc). The policy changes only between trials (``end_trial``).
+
+        Raises:
+            ValueError: an observation that is not 8 finite numbers.
+        """
         obs = check_observation(observation, self.name) / self.scales
         action = self.learner.act(torch.from_numpy(obs), deterministic=not self.training)
         return action.numpy().astype(np.float32)
 
     def observe(self, transition: Transition) -> None:
+        """Keep ``transition`` for the trial's end (nothing while not ``training``); a terminated or truncated
+        one ends the trial (``end_trial``)."""
         self._take(transition)
 
     def _take(self, sample: Sample) -> None:
@@ -138,7 +151,13 @@ class SACTrainer(PartnerBase):
             self.update(n)
 
     def add_rollout(self, rollout: TensorDictBase) -> None:
-        """Learn from a TorchRL rollout of ``trainers.torchrl_env`` as from ``observe``: this seat's group only."""
+        """Learn from a TorchRL rollout of ``trainers.torchrl_env`` as from ``observe``: this seat's group only.
+
+        Args:
+            rollout: a rollout of ``trainers.torchrl_env`` (any batch shape); the seat's ``observation`` and
+                ``action``, and under ``next`` its ``reward``, ``observation``, ``terminated`` and ``truncated``,
+                are read, step by step in order, and each step that ends a trial runs ``end_trial``.
+        """
         s = self.seat
         flat = {
             "observation": rollout.get((s, "observation")).reshape(-1, OBSERVATION_SIZE),
@@ -152,7 +171,16 @@ class SACTrainer(PartnerBase):
             self._take(cast(Sample, {key: value[t].numpy() for key, value in flat.items()}))
 
     def update(self, n: int) -> dict[str, float]:
-        """``n`` updates on the whole buffer (queued, and ``{}`` returned, while ``deferred``)."""
+        """``n`` updates on the whole buffer (queued, and ``{}`` returned, while ``deferred``).
+
+        Args:
+            n: the number of gradient updates; none for n <= 0.
+
+        Returns:
+            The last update's losses and numbers (``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``loss_value``
+                for SAC v1, ``alpha``, ``entropy``), also kept in ``last_losses``; ``{}`` when none ran (n <= 0, an
+                empty buffer, or ``deferred``).
+        """
         if self.deferred:
             self.pending_updates += max(0, n)
             return {}
@@ -169,7 +197,11 @@ class SACTrainer(PartnerBase):
         return taken
 
     def deferred_done(self, losses: dict[str, float]) -> None:
-        """The queued updates ran elsewhere (the population learner wrote the weights back): their losses."""
+        """The queued updates ran elsewhere (the population learner wrote the weights back): their losses.
+
+        Args:
+            losses: the last of those updates' losses, kept in ``last_losses`` unless empty.
+        """
         if losses:
             self.last_losses = losses
 
@@ -204,12 +236,21 @@ class SACTrainer(PartnerBase):
         )
 
     def set_compile(self, compile: bool) -> None:
-        """Switch between the compiled and the eager update (an execution choice: the state carries over)."""
+        """Switch between the compiled and the eager update (an execution choice: the state carries over).
+
+        Args:
+            compile: True for the compiled update (``SACConfig.compile``; on an untested torch or TorchRL it
+                warns once and runs eagerly), False for the eager one.
+        """
         if compile != self.config.compile:
             self._rebuild(self.config.replace(compile=compile), self.learner.state_dict())
 
     def set_buffer_size(self, size: int) -> None:
-        """Change the buffer's capacity (0: keep every transition), keeping its most recent transitions."""
+        """Change the buffer's capacity (0: keep every transition), keeping its most recent transitions.
+
+        Args:
+            size: the capacity in transitions, >= 0 (``SACConfig.buffer_size``); 0 keeps every one.
+        """
         if size == self.config.buffer_size:
             return
         state = self.learner.state_dict()
@@ -231,6 +272,8 @@ class SACTrainer(PartnerBase):
 
     # -- state ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """What it needs to go on exactly: the learner's state (``SACLearner.state_dict``) and the frame and trial
+        counts."""
         return {
             "learner": self.learner.state_dict(),
             "frames_seen": self.frames_seen,
@@ -238,6 +281,7 @@ class SACTrainer(PartnerBase):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from ``state``, a ``state_dict()`` of a trainer whose networks have the same shapes."""
         self.learner.load_state_dict(state["learner"])
         self.frames_seen = int(state["frames_seen"])
         self.trials_seen = int(state["trials_seen"])

@@ -5,8 +5,7 @@ policy, the same loop as a lab session), but a TorchRL user can collect with
 this env instead: ``torchrl_env()`` wraps ``MazeEnv`` with one group per seat
 (``("tilt_x", "observation")`` is [1, 8], the action [1, 1]),
 ``PartnerModule`` puts any ``partners.Partner`` in a seat as a TensorDict
-module, ``SACTrainer.policy_module()`` is a learner's actor on its group, and
-``SACTrainer.add_rollout(td)`` stores that group's transitions. A trainer is
+module, and ``SACTrainer.add_rollout(td)`` stores that group's transitions. A trainer is
 a partner, so ``PartnerModule(trainer, seat)`` is its policy. The wrapper
 resets the env once when it is built (a turn of the start corners): seed a
 trial with ``td = env.reset(seed=S)`` and ``env.rollout(..., auto_reset=False,
@@ -31,7 +30,16 @@ from coplay.play import partner_seed
 
 
 def torchrl_env(env: MazeEnv | None = None, **env_kwargs: Any) -> TransformedEnv:
-    """``env`` (or ``MazeEnv(**env_kwargs)``) as a TorchRL env with a group per seat and an ``is_init`` flag."""
+    """``env`` (or ``MazeEnv(**env_kwargs)``) as a TorchRL env with a group per seat and an ``is_init`` flag.
+
+    Args:
+        env: the maze to wrap; None builds ``MazeEnv(**env_kwargs)``.
+        **env_kwargs: ``MazeEnv``'s arguments, when ``env`` is None.
+
+    Returns:
+        TorchRL's ``PettingZooWrapper`` (one group per seat, continuous actions, done when any seat is done)
+            under an ``InitTracker``; it has reset the env once.
+    """
     wrapped = PettingZooWrapper(
         env if env is not None else MazeEnv(**env_kwargs),
         group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT,
@@ -48,6 +56,15 @@ class PartnerModule(TensorDictModuleBase):
 
     The partner is reset at every trial's first frame (``is_init``), with the
     seed ``coplay.play`` would give that trial when ``seed`` is set.
+
+    Args:
+        partner: any ``partners.Partner`` (a ``SACTrainer`` too).
+        seat: the seat it fills, ``"tilt_x"`` or ``"tilt_y"``.
+        seed: the session's seed, from which each trial's partner seed is drawn as ``coplay.play`` draws it;
+            None resets the partner without a seed.
+
+    Raises:
+        ConfigError: an unknown seat.
     """
 
     def __init__(self, partner: Any, seat: str, *, seed: int | None = None) -> None:
