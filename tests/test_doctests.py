@@ -17,6 +17,8 @@ MODULES = [
     "partners.gymnasium_envs",  # gymnasium.make("coplay/...")
     "trainers.runner",  # trainers.ProtocolRun
     "coplay.benchmark.evaluate",  # coplay evaluate
+    "coplay.benchmark.suite",  # load_suite
+    "coplay.benchmark.stats",  # iqm
     "coplay.live.summary",
 ]
 

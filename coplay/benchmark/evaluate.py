@@ -45,6 +45,10 @@ class PolicyPartner(PartnerBase):
     module(torch.as_tensor(obs)).detach().numpy()`` for a torch module) gets the seat's observation, 8 floats
     (``coplay.physics.STATE_NAMES``), and must return an array of shape (1,): a NaN or a wrong shape stops the
     evaluation with a ``ConfigError`` (a ValueError) naming the agent, never reaching the tray as a silent zero.
+
+    Args:
+        policy: observation (8 float32s) -> action, an array of shape (1,) (or anything numpy makes one of).
+        name: the agent's name, for messages and recordings.
     """
 
     def __init__(self, policy: Callable[[np.ndarray], Any], name: str) -> None:
@@ -55,6 +59,11 @@ class PolicyPartner(PartnerBase):
         self.seat = seat
 
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """The policy's action for ``observation`` (given a copy, as float32), checked.
+
+        Raises:
+            ConfigError: a returned value that is not numbers, not of shape (1,), or not finite.
+        """
         returned = self.policy(np.array(observation, dtype=np.float32))
         try:
             action = np.asarray(returned, dtype=np.float32)
@@ -209,6 +218,24 @@ def load_agent(spec: str, seat: str, config: MazeConfig | None = None) -> Partne
     required parameters are ``seat`` and ``config``, is a factory, called with those of ``seat=`` and
     ``config=`` it takes; a callable of one argument is a policy, observation -> action, wrapped in a
     ``PolicyPartner`` that refuses actions that are not finite or not of shape (1,).
+
+    Args:
+        spec: a partner spec (``learned:agent-tilt_x.pt``) or ``module:callable`` (``mypkg.policies:act``,
+            ``policies.py:make_agent``).
+        seat: the seat it will play, ``"tilt_x"`` or ``"tilt_y"``.
+        config: the maze it plays (default ``MazeConfig()``), handed to a partner spec and to a factory that
+            takes ``config=``.
+
+    Returns:
+        A ``Partner``: built from the partner spec, the object named, what the factory returned, or the policy
+            wrapped in a ``PolicyPartner``.
+
+    Raises:
+        ConfigError: an unknown seat; a spec that is neither a partner spec nor ``module:callable``; a module or
+            file that cannot be imported, or that lacks the callable; something named that is not callable, a
+            factory that needs other arguments or returns no ``Partner``, or a callable of two or more required
+            arguments; or a partner spec ``make_partner`` refuses.
+        FileError: a file a partner spec names that cannot be used.
     """
     from partners.registry import KINDS, make_partner
 
@@ -228,7 +255,14 @@ def load_agent(spec: str, seat: str, config: MazeConfig | None = None) -> Partne
 
 
 def describe_agent(agent: Any) -> dict[str, Any] | None:
-    """The agent's ``describe()``, where it has one that works (it goes into the evaluation's file)."""
+    """The agent's ``describe()``, where it has one that works (it goes into the evaluation's file).
+
+    Args:
+        agent: any partner; a third-party one may lack ``describe`` or have one that fails.
+
+    Returns:
+        A copy of what ``describe()`` returned, or None where it has none, it raised, or it returned no dict.
+    """
     hook = getattr(agent, "describe", None)
     if not callable(hook):
         return None
@@ -241,7 +275,17 @@ def describe_agent(agent: Any) -> dict[str, Any] | None:
 
 @dataclass(frozen=True)
 class MemberResult:
-    """How the agent did with one member of the suite: every trial's score and success, in trial order."""
+    """How the agent did with one member of the suite: every trial's score and success, in trial order.
+
+    Attributes:
+        name: the member's name.
+        kind: the member's kind (``Member.kind``).
+        rung: the member's rung on the ladder for its seat (0: the easiest).
+        description: the member's description.
+        scores: each trial's score: the task's ``max_frames`` (200) minus the frames used on success, else 0.
+        successes: whether each trial reached the goal.
+        frames: each trial's frames played.
+    """
 
     name: str
     kind: str
@@ -253,12 +297,28 @@ class MemberResult:
 
     @property
     def n(self) -> int:
+        """The number of trials."""
         return len(self.scores)
 
 
 @dataclass(frozen=True)
 class Evaluation:
-    """One agent in one seat against a suite on a task: who, where, and every trial with every member."""
+    """One agent in one seat against a suite on a task: who, where, and every trial with every member.
+
+    Attributes:
+        agent: the agent's spec, as given.
+        seat: the agent's seat.
+        task_id: the task played (``maze-paper-v1``).
+        task_version: the task's version.
+        task_description: the task's line about itself.
+        suite: the suite's name.
+        suite_version: the suite's version.
+        suite_description: the suite's description.
+        seed: the session seed every member's trials were played with (the suite's).
+        trials: the trials played with each member.
+        members: the results with each member, in the order they played (by rung).
+        agent_description: what the agent's ``describe()`` said (``describe_agent``), or None.
+    """
 
     agent: str
     seat: str
@@ -307,7 +367,8 @@ def evaluate(
     choices.
 
     Args:
-        agent_spec: the agent, as ``partners.make_partner`` reads it (``learned:agent-tilt_x.pt``).
+        agent_spec: the agent, as ``load_agent`` reads it: a partner spec (``learned:agent-tilt_x.pt``) or
+            ``module:callable``.
         seat: the agent's seat; the members fill the other.
         suite: a shipped suite's name or a suite TOML file.
         task: the task played (``coplay.TASKS``).
@@ -317,7 +378,7 @@ def evaluate(
 
     Returns:
         An ``Evaluation``: every trial's score and success with every member
-        (``coplay.benchmark.evaluation_output`` summarises and writes it).
+            (``coplay.benchmark.evaluation_output`` summarises and writes it).
 
     Raises:
         ConfigError: an unknown agent kind, seat, task, suite or member.

@@ -84,6 +84,17 @@ def evaluation_record(evaluation: Evaluation) -> dict[str, Any]:
     """The contents of ``evaluation.json`` for ``evaluation``: who played where, and every statistic.
 
     Partners are listed by rung (easiest first), then by name.
+
+    Args:
+        evaluation: what ``evaluate`` returned.
+
+    Returns:
+        The record (docs/evaluation.md describes every field): the versions, agent, seat, task, suite, trials and
+            bootstrap settings, each partner's success, mean score, IQM, 95% interval and trials, and the
+            ``overall`` summary (every partner weighing the same).
+
+    Raises:
+        ConfigError: an evaluation that played no partner.
     """
     if not evaluation.members:
         raise ConfigError(f"the evaluation of {evaluation.agent} played no partner: nothing to summarise")
@@ -114,7 +125,18 @@ def _parse(text: str) -> Any:
 
 def load_evaluation(path: str | Path) -> dict[str, Any]:
     """An ``evaluation.json`` (or the folder holding one); FileError naming the file if it is missing, not JSON,
-    or not a coplay evaluation."""
+    or not a coplay evaluation.
+
+    Args:
+        path: the file, or the folder ``coplay evaluate`` wrote it to.
+
+    Returns:
+        The record, as ``evaluation_record`` made it (with ``against`` where it was compared).
+
+    Raises:
+        FileError: a file that is missing or unreadable, not JSON, lacks a required field, is of another format
+            or format version, or has a partner without a name or with scores that are not finite numbers.
+    """
     path = Path(path)
     if path.is_dir():
         path = path / JSON_NAME
@@ -150,7 +172,20 @@ def check_baseline(
     partners: Sequence[str] | None = None,
 ) -> None:
     """ConfigError naming the difference unless ``baseline`` evaluated the same task (id, version), suite (name,
-    version) and seat, with every partner in ``partners``: only then do its trials compare with ours."""
+    version) and seat, with every partner in ``partners``: only then do its trials compare with ours.
+
+    Args:
+        baseline: a record, as ``load_evaluation`` reads it.
+        path: where the baseline was read from, for the messages.
+        task: this evaluation's task, ``(id, version)``.
+        suite: this evaluation's suite, ``(name, version)``.
+        seat: this evaluation's seat.
+        partners: the partners this evaluation played (None: not checked).
+
+    Raises:
+        ConfigError: another task or suite (or version of one), another seat, or a partner the baseline did not
+            play.
+    """
     theirs = {
         "task": (baseline["task"].get("id"), baseline["task"].get("version")),
         "suite": (baseline["suite"].get("name"), baseline["suite"].get("version")),
@@ -174,7 +209,20 @@ def check_baseline(
 
 def compare(record: Mapping[str, Any], baseline: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
     """The ``against`` block: the probability that this agent scores more than the baseline's, overall (the mean
-    over this evaluation's partners) and per partner, each with its stratified-bootstrap 95% interval."""
+    over this evaluation's partners) and per partner, each with its stratified-bootstrap 95% interval.
+
+    Args:
+        record: this evaluation's record (``evaluation_record``).
+        baseline: the baseline's record (``load_evaluation``).
+        path: where the baseline was read from, for the block and the messages.
+
+    Returns:
+        ``{"file", "agent", "probability_of_improvement", "ci95", "partners"}``: the baseline's file and agent
+            spec, the overall probability of improvement and its interval, and each partner's under its name.
+
+    Raises:
+        ConfigError: a baseline that does not compare (``check_baseline``).
+    """
     names = [p["name"] for p in record["partners"]]
     check_baseline(
         baseline, path, partners=names, seat=record["seat"],
@@ -198,7 +246,14 @@ def compare(record: Mapping[str, Any], baseline: Mapping[str, Any], path: str | 
 
 
 def table_rows(record: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """One row per partner and an ``overall`` row: the columns of ``evaluation.csv``."""
+    """One row per partner and an ``overall`` row: the columns of ``evaluation.csv``.
+
+    Args:
+        record: an evaluation's record (``evaluation_record``, or ``load_evaluation``'s).
+
+    Returns:
+        The rows, each a dict keyed by ``CSV_COLUMNS`` (and ``POI_COLUMNS`` where the record has ``against``).
+    """
     against = record.get("against")
     rows = []
     for entry in [*record["partners"], {"name": "overall", "kind": "", "rung": "", **record["overall"]}]:
@@ -215,7 +270,15 @@ def table_rows(record: Mapping[str, Any]) -> list[dict[str, Any]]:
 
 
 def format_table(record: Mapping[str, Any]) -> str:
-    """The table ``coplay evaluate`` prints: a line per partner, by rung, then the overall line."""
+    """The table ``coplay evaluate`` prints: a line per partner, by rung, then the overall line.
+
+    Args:
+        record: an evaluation's record (``evaluation_record``, or ``load_evaluation``'s).
+
+    Returns:
+        The table as text: a title line, the header, and a line per partner and overall (with the probability
+            of improvement where the record has ``against``), without a final newline.
+    """
     against = record.get("against")
     header = ["partner", "kind", "rung", "success", "mean score [95% CI]", "IQM", "n"]
     if against:
@@ -296,7 +359,23 @@ def write_evaluation(
     evaluation: Evaluation, out: str | Path, *, against: str | Path | None = None
 ) -> tuple[dict[str, Any], dict[str, Path]]:
     """Write ``evaluation`` to ``out``: its record (with the comparison ``against`` a baseline's
-    ``evaluation.json``, where given), the CSV table and the figure; return the record and the paths."""
+    ``evaluation.json``, where given), the CSV table and the figure; return the record and the paths.
+
+    Each file is written atomically, ``evaluation.json`` last.
+
+    Args:
+        evaluation: what ``evaluate`` returned.
+        out: the folder to write to (made if missing); files already there of the same names are replaced.
+        against: a baseline's ``evaluation.json`` (or its folder) to compare with (None: no comparison).
+
+    Returns:
+        ``(record, paths)``: the record written to ``evaluation.json``, and the paths written under ``"csv"``,
+            ``"figure"`` and ``"json"``.
+
+    Raises:
+        ConfigError: an evaluation that played no partner, or a baseline that does not compare.
+        FileError: a baseline that cannot be read (``load_evaluation``).
+    """
     record = evaluation_record(evaluation)
     baseline = None
     if against is not None:

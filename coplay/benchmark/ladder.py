@@ -20,7 +20,16 @@ LADDER_TASK = "maze-paper-v1"
 
 
 def expert_results(suite: Suite, member: Member, trials: int | None = None) -> tuple[float, float]:
-    """``member``'s success rate and mean score next to scripted:expert, on the suite's seed."""
+    """``member``'s success rate and mean score next to scripted:expert, on the suite's seed.
+
+    Args:
+        suite: the suite, for its seed and default trials.
+        member: the member, in its seat of ``LADDER_TASK`` (``maze-paper-v1``), the expert in the other.
+        trials: the trials to play (default, or 0: the suite's ``default_trials``).
+
+    Returns:
+        ``(success_rate, mean_score)``: the share of trials that reached the goal, in [0, 1], and the mean score.
+    """
     env = get_task(LADDER_TASK).make_env()
     partners = {
         member.seat: member.make(env.config),
@@ -31,6 +40,13 @@ def expert_results(suite: Suite, member: Member, trials: int | None = None) -> t
 
 
 def rank(measured: Iterable[tuple[str, float, float]]) -> dict[str, int]:
-    """Rungs by name: the most successful next to the expert first, ties broken by the higher score, then name."""
+    """Rungs by name: the most successful next to the expert first, ties broken by the higher score, then name.
+
+    Args:
+        measured: ``(name, success_rate, mean_score)`` for each member, as ``expert_results`` measures them.
+
+    Returns:
+        Each name's rung, 0 (the easiest) to n - 1.
+    """
     order = sorted(measured, key=lambda item: (-item[1], -item[2], item[0]))
     return {name: rung for rung, (name, _, _) in enumerate(order)}

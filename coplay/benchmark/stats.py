@@ -44,7 +44,18 @@ Rng = np.random.Generator | int | None
 
 
 def scores_array(scores: Any, what: str = "scores") -> np.ndarray:
-    """``scores`` as a 1-D float64 array; ValueError naming ``what`` if it is empty, not 1-D or not finite."""
+    """``scores`` as a 1-D float64 array; ValueError naming ``what`` if it is empty, not 1-D or not finite.
+
+    Args:
+        scores: a flat sequence of numbers.
+        what: what they are, for the message.
+
+    Returns:
+        The scores as a 1-D float64 array.
+
+    Raises:
+        ValueError: scores that are not numbers, not flat, empty, or not finite (NaN, inf).
+    """
     try:
         array = np.asarray(scores, dtype=np.float64)
     except (TypeError, ValueError):
@@ -79,7 +90,15 @@ def _check_options(confidence: float, resamples: int) -> None:
 
 
 def mean(scores: Any, axis: int | None = None) -> Any:
-    """The mean score (along ``axis``, for the bootstrap's resamples)."""
+    """The mean score (along ``axis``, for the bootstrap's resamples).
+
+    Args:
+        scores: the scores (unchecked: ``np.mean`` as it is).
+        axis: the axis to reduce along; None reduces all.
+
+    Returns:
+        The mean (an array of means along ``axis``).
+    """
     return np.mean(scores, axis=axis)
 
 
@@ -89,6 +108,21 @@ def iqm(scores: Any, axis: int | None = None) -> Any:
     The convention of ``scipy.stats.trim_mean(scores, 0.25)``, which rliable uses: it always lies between the
     lowest and highest score, and is the mean for n < 4 or a constant sample. With ``axis`` it reduces along that
     axis (the bootstrap's resamples); without, the scores are first checked (ValueError for empty or NaN).
+
+    Args:
+        scores: the scores; without ``axis``, a flat sequence of finite numbers.
+        axis: the axis to reduce along (the scores unchecked); None: the flat scores, checked.
+
+    Returns:
+        The interquartile mean (an array of them along ``axis``).
+
+    Raises:
+        ValueError: without ``axis``, scores that are empty, not flat, or not finite.
+
+    Examples:
+        >>> from coplay.benchmark.stats import iqm
+        >>> float(iqm([0, 10, 20, 30, 200]))  # floor(5 / 4) = 1 score dropped from each end: the mean of 10, 20, 30
+        20.0
     """
     if axis is None:
         array = scores_array(scores)
@@ -125,6 +159,20 @@ def bootstrap_ci(
     ``resamples`` samples of the scores' size are drawn with replacement; the interval holds the middle
     ``confidence`` of their statistics. ``statistic`` reduces along an ``axis`` keyword (``mean``, ``iqm``,
     ``np.median``). ``rng``: a Generator or a seed; by default ``DEFAULT_SEED``, so the interval is reproducible.
+
+    Args:
+        scores: one sample's scores, a flat sequence of finite numbers.
+        statistic: reduces along its ``axis`` keyword (default ``mean``).
+        confidence: the interval's coverage, strictly between 0 and 1 (default 0.95).
+        resamples: bootstrap resamples, >= 1 (default 2,000).
+        rng: a ``numpy.random.Generator`` or a seed (default ``DEFAULT_SEED``: the same interval every run).
+
+    Returns:
+        ``(low, high)``.
+
+    Raises:
+        ValueError: scores that are empty, not flat or not finite, a ``confidence`` outside (0, 1), or
+            ``resamples`` < 1.
     """
     _check_options(confidence, resamples)
     resampled = _resampled(scores_array(scores), resamples, _rng(rng))
@@ -143,6 +191,20 @@ def stratified_bootstrap_ci(
     Each resample draws every partner's trials with replacement from that partner's own trials (the strata), so
     each partner keeps its number of trials and all partners weigh the same in the mean. The point estimate it
     brackets is ``mean([statistic(s) for s in scores_by_partner])``.
+
+    Args:
+        scores_by_partner: each partner's trial scores, each a flat sequence of finite numbers.
+        statistic: reduces along its ``axis`` keyword (default ``mean``).
+        confidence: the interval's coverage, strictly between 0 and 1 (default 0.95).
+        resamples: bootstrap resamples, >= 1 (default 2,000).
+        rng: a ``numpy.random.Generator`` or a seed (default ``DEFAULT_SEED``: the same interval every run).
+
+    Returns:
+        ``(low, high)``.
+
+    Raises:
+        ValueError: no partners, a partner's scores empty, not flat or not finite, a ``confidence`` outside
+            (0, 1), or ``resamples`` < 1.
     """
     _check_options(confidence, resamples)
     groups = _groups(scores_by_partner, "scores_by_partner")
@@ -165,6 +227,20 @@ def pooled_bootstrap_ci(
     Each resample draws every stratum's trials (a seed and a partner, say) with replacement from its own, then
     pools them; a stratum weighs by its number of trials. The point estimate it brackets is
     ``statistic(concatenate(scores_by_stratum))``.
+
+    Args:
+        scores_by_stratum: each stratum's trial scores, each a flat sequence of finite numbers.
+        statistic: reduces along its ``axis`` keyword (default ``mean``).
+        confidence: the interval's coverage, strictly between 0 and 1 (default 0.95).
+        resamples: bootstrap resamples, >= 1 (default 2,000).
+        rng: a ``numpy.random.Generator`` or a seed (default ``DEFAULT_SEED``: the same interval every run).
+
+    Returns:
+        ``(low, high)``.
+
+    Raises:
+        ValueError: no strata, a stratum's scores empty, not flat or not finite, a ``confidence`` outside
+            (0, 1), or ``resamples`` < 1.
     """
     _check_options(confidence, resamples)
     groups = _groups(scores_by_stratum, "scores_by_stratum")
@@ -191,6 +267,20 @@ def probability_of_improvement(
     ``x_by_partner[i]`` and ``y_by_partner[i]`` are two agents' trial scores with partner i (their numbers of
     trials may differ). 0.5 means neither is better, 1 that X beats Y in every pair. The bootstrap resamples X's
     and Y's trials within each partner independently, as rliable does.
+
+    Args:
+        x_by_partner: agent X's trial scores with each partner.
+        y_by_partner: agent Y's trial scores with the same partners, in the same order.
+        confidence: the interval's coverage, strictly between 0 and 1 (default 0.95).
+        resamples: bootstrap resamples, >= 1 (default 2,000).
+        rng: a ``numpy.random.Generator`` or a seed (default ``DEFAULT_SEED``: the same interval every run).
+
+    Returns:
+        ``(point, (low, high))``: P(X > Y), in [0, 1], and its interval.
+
+    Raises:
+        ValueError: no partners, a partner's scores empty, not flat or not finite, X and Y with different
+            numbers of partners, a ``confidence`` outside (0, 1), or ``resamples`` < 1.
     """
     _check_options(confidence, resamples)
     xs, ys = _groups(x_by_partner, "x_by_partner"), _groups(y_by_partner, "y_by_partner")

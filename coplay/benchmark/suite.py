@@ -36,21 +36,48 @@ SCRIPTED = ("persona", "strategy", "convention")  # built from a persona of the 
 
 @dataclass(frozen=True)
 class Member:
-    """One partner of a suite, for one seat."""
+    """One partner of a suite, for one seat.
+
+    Attributes:
+        name: the partner's name in the suite (a partner that fills both seats is a member of each).
+        kind: one of ``KINDS``: ``persona``, ``strategy``, ``convention`` (scripted, from the suite's own
+            personas), ``waypoint``, ``proxy`` or ``learned``.
+        seat: the seat it fills.
+        description: a line about it, for people.
+        rung: its place on the ladder for this seat: 0 is the easiest to play with (-1: not yet measured).
+        expert_success: its success rate next to ``scripted:expert``, in [0, 1], as the suite measured it (NaN
+            before).
+        expert_score: its mean score next to ``scripted:expert``, as the suite measured it (NaN before).
+        persona: a scripted member's persona (None for the other kinds).
+        spec: a waypoint's partner spec (None for the other kinds).
+        file: a proxy's or learned agent's file, shipped with the suite (None for the other kinds).
+    """
 
     name: str
     kind: str
-    seat: str  # the seat it fills
+    seat: str
     description: str
-    rung: int  # its place on the ladder for this seat: 0 is the easiest to play with
-    expert_success: float  # its success next to scripted:expert, as the suite measured it
+    rung: int
+    expert_success: float
     expert_score: float
     persona: Persona | None = None
-    spec: str | None = None  # a waypoint's partner spec
-    file: Path | None = None  # a proxy's or learned agent's file, shipped with the suite
+    spec: str | None = None
+    file: Path | None = None
 
     def make(self, config: MazeConfig, seat: str | None = None) -> Partner:
-        """A fresh partner object for this member, on the maze ``config``."""
+        """A fresh partner object for this member, on the maze ``config``.
+
+        Args:
+            config: the maze it plays.
+            seat: the seat it is wanted for, checked against the one it fills (None: not checked).
+
+        Returns:
+            A new ``Partner``, not yet reset.
+
+        Raises:
+            ConfigError: a ``seat`` it does not fill, or a spec ``make_partner`` refuses.
+            FileError: a proxy's or agent's file that cannot be used.
+        """
         if seat is not None and check_seat(seat) != self.seat:
             raise ConfigError(f"suite member {self.name!r} fills {self.seat}, not {seat}")
         if self.persona is not None:
@@ -63,32 +90,80 @@ class Member:
 
 @dataclass(frozen=True)
 class Suite:
-    """A versioned partner population: ``members(seat)`` are the partners that fill ``seat``."""
+    """A versioned partner population: ``members(seat)`` are the partners that fill ``seat``.
+
+    Attributes:
+        name: the suite's name (``eval-v1``).
+        version: its version; any change to the suite makes a new one (eval-v2), never a new eval-v1.
+        description: a paragraph about it, for people.
+        seed: every evaluation's session seed: the same trials for every agent.
+        default_trials: the trials an evaluation plays with each member unless told otherwise.
+        by_seat: each seat's members, easiest first (by rung).
+    """
 
     name: str
     version: int
     description: str
-    seed: int  # every evaluation's session seed: the same trials for every agent
+    seed: int
     default_trials: int
     by_seat: Mapping[str, tuple[Member, ...]] = field(default_factory=dict)
 
     def members(self, seat: str) -> tuple[Member, ...]:
-        """The partners that fill ``seat``, easiest first (by rung)."""
+        """The partners that fill ``seat``, easiest first (by rung).
+
+        Args:
+            seat: ``"tilt_x"`` or ``"tilt_y"``.
+
+        Returns:
+            The members, by rung.
+
+        Raises:
+            ConfigError: an unknown seat.
+        """
         return self.by_seat[check_seat(seat)]
 
     def personas(self) -> dict[str, Persona]:
-        """Every persona the suite builds its scripted members from."""
+        """Every persona the suite builds its scripted members from.
+
+        Returns:
+            Each persona by its name.
+        """
         return {m.persona.name: m.persona for ms in self.by_seat.values() for m in ms if m.persona is not None}
 
 
 def suite_names() -> list[str]:
-    """The suites shipped with coplay."""
+    """The suites shipped with coplay.
+
+    Returns:
+        Their names (``coplay/benchmark/suites/NAME.toml``), sorted.
+    """
     folder = resources.files("coplay.benchmark").joinpath("suites")
     return sorted(p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
 def load_suite(name: str | Path) -> Suite:
-    """A shipped suite by name (``eval-v1``), or a suite TOML file of the same shape."""
+    """A shipped suite by name (``eval-v1``), or a suite TOML file of the same shape.
+
+    Args:
+        name: a name of ``suite_names()``, or the path of a suite file (ending in ``.toml``).
+
+    Returns:
+        The ``Suite``, each seat's members by rung. Members' files are not read until a member is made.
+
+    Raises:
+        ConfigError: an unknown suite or no such file, a file that cannot be read or is not TOML, a missing
+            ``name``, ``version``, ``seed`` or ``trials``, an invalid persona, or a ``[[partners]]`` entry without a
+            name, of an unknown kind, with a ladder entry that is not [rung, success, score] for a seat, or lacking
+            what its kind needs (a persona, a waypoint's spec, a file for each seat).
+
+    Examples:
+        >>> from coplay.benchmark.suite import load_suite
+        >>> suite = load_suite("eval-v1")
+        >>> suite.name, suite.version, suite.default_trials
+        ('eval-v1', 1, 30)
+        >>> [(member.name, member.rung) for member in suite.members("tilt_y")[:2]]  # the easiest to play with first
+        [('waits-first', 0), ('drifting-aim', 1)]
+    """
     if str(name).endswith(".toml"):
         path = Path(name)
         if not path.is_file():
