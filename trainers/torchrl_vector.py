@@ -25,7 +25,17 @@ from coplay.vector.maze import VectorMazeEnv
 
 
 class VectorTorchRLEnv(EnvBase):
-    """``VectorMazeEnv`` (autoreset off) behind TorchRL's ``EnvBase``, batch size [N]."""
+    """``VectorMazeEnv`` (autoreset off) behind TorchRL's ``EnvBase``, batch size [N].
+
+    Args:
+        num_envs: how many worlds, N.
+        config: one ``MazeConfig`` for every world, or one per world.
+        preset: a named maze instead of ``config``.
+        threads: worker threads stepping the worlds (None: one per core, at most N).
+
+    Raises:
+        ValueError: ``num_envs`` not a positive int, both a config and a preset, or a config list of another length.
+    """
 
     def __init__(
         self,
@@ -113,10 +123,24 @@ class VectorTorchRLEnv(EnvBase):
         )
 
     def close(self, *, raise_if_closed: bool = True) -> None:
+        """Close the worlds, then the TorchRL env (``raise_if_closed``: as ``EnvBase.close`` takes it)."""
         self.maze.close()
         super().close(raise_if_closed=raise_if_closed)
 
 
 def vector_torchrl_env(num_envs: int, config: MazeConfig | None = None, **kwargs: Any) -> VectorTorchRLEnv:
-    """N batched mazes as a TorchRL env for the pair (see ``VectorTorchRLEnv``)."""
+    """N batched mazes as a TorchRL env for the pair (see ``VectorTorchRLEnv``).
+
+    Args:
+        num_envs: how many worlds, N.
+        config: one ``MazeConfig`` for every world (None: the preset's, else ``MazeConfig()``).
+        **kwargs: ``VectorTorchRLEnv``'s ``preset`` and ``threads``.
+
+    Returns:
+        The ``VectorTorchRLEnv``: each seat's ``observation`` [N, 1, 8], ``action`` [N, 1, 1] and ``reward``
+            [N, 1, 1], and ``done``, ``terminated`` and ``truncated`` [N, 1] at the root.
+
+    Raises:
+        ValueError: what ``VectorMazeEnv`` refuses.
+    """
     return VectorTorchRLEnv(num_envs, config, **kwargs)

@@ -92,10 +92,20 @@ class VectorMazeEnv:
         return self._worlds.envs
 
     def observation_space(self, agent: str) -> spaces.Box:
+        """The batched observation space of ``agent``'s seat: (N, 8) float32, the widest of the worlds' bounds.
+
+        Raises:
+            ConfigError: an unknown seat.
+        """
         check_seat(agent)
         return self._observation_space
 
     def action_space(self, agent: str) -> spaces.Box:
+        """The batched action space of ``agent``'s seat: (N, 1) float32 in [-1, 1].
+
+        Raises:
+            ConfigError: an unknown seat.
+        """
         check_seat(agent)
         return self._action_space
 
@@ -104,7 +114,20 @@ class VectorMazeEnv:
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Infos]]:
-        """Start a trial in every world: world i as ``MazeEnv.reset(seed=seed + i, options=options)``."""
+        """Start a trial in every world: world i as ``MazeEnv.reset(seed=seed + i, options=options)``.
+
+        Args:
+            seed: world i's seed is ``seed + i``; None: each world's RNG and turn of start corners go on.
+            options: ``MazeEnv.reset``'s options (``start_corner`` or ``state``), the same for every world.
+
+        Returns:
+            ``(observations, infos)``: each seat's (N, 8) float32 observations (a copy per seat), and one
+                batched info object for both seats (``MazeEnv``'s keys, each an array of N beside its ``_key``
+                mask).
+
+        Raises:
+            ValueError: a seed that is not an int or None, or options ``MazeEnv.reset`` refuses.
+        """
         n = self.num_envs
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"seed must be an int or None, got {seed!r}")
@@ -124,7 +147,20 @@ class VectorMazeEnv:
         options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None,
     ) -> dict[str, np.ndarray]:
         """Start a new trial in some worlds only (a bool mask of N, or indices), each as ``MazeEnv.reset(seed,
-        options)`` (one options dict for all, or one per world); the observations of all worlds."""
+        options)`` (one options dict for all, or one per world); the observations of all worlds.
+
+        Args:
+            worlds: the worlds to reset: a bool mask of N, or indices in [0, N).
+            seeds: one seed per world reset (None: their RNGs and turns of start corners go on).
+            options: one ``MazeEnv.reset`` options dict for all of them, or a list or tuple of one per world.
+
+        Returns:
+            Each seat's (N, 8) float32 observations of every world (a copy per seat).
+
+        Raises:
+            ValueError: a mask of another shape, indices out of range or not integers, ``seeds`` or ``options``
+                not one per world reset, or options ``MazeEnv.reset`` refuses.
+        """
         chosen = self._indices(worlds)
         seeds = [None] * len(chosen) if seeds is None else [None if x is None else int(x) for x in seeds]
         per_world: list[dict[str, Any] | None] = (
@@ -162,6 +198,24 @@ class VectorMazeEnv:
         ``worlds`` (a bool mask of N, or indices) steps only those: the others keep their observation, get
         reward 0 and no end, their actions are checked but not applied, and their infos are masked out (``_key``
         False).
+
+        Args:
+            actions: ``{seat: (N, 1) actions}`` for both seats, one per world; values outside [-1, 1] are clipped.
+            worlds: step only these worlds (a bool mask of N, or indices); None steps all.
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)``, each a dict by seat: (N, 8) float32
+                observations (a finished world's is its next trial's start under autoreset), (N,) float64 rewards
+                (``goal_reward`` at the goal, else ``step_reward``), (N,) bool terminations (the goal) and
+                truncations (out of frames), and one batched info object for both seats (``MazeEnv``'s keys, each
+                an array of N beside its ``_key`` mask), with ``final_obs`` and ``final_info`` for the worlds
+                autoreset.
+
+        Raises:
+            ValueError: actions ``check_actions`` refuses, or ``worlds`` that are not a mask or indices of the
+                worlds; nothing has moved.
+            RuntimeError: ``step`` before ``reset``, or (autoreset off) a world to step that has finished its
+                trial and waits for ``reset_worlds``.
         """
         if not self.agents:
             raise RuntimeError("call reset() before step()")
@@ -225,10 +279,11 @@ class VectorMazeEnv:
         return {seat: obs.copy() for seat in SEATS}
 
     def state(self) -> np.ndarray:
-        """The global states, (N, 8) float32: what every seat observes."""
+        """The global states, (N, 8) float32: what every seat observes (a copy)."""
         return np.stack([env.state() for env in self._worlds.envs])
 
     def close(self) -> None:
+        """Stop the worker threads and close every world."""
         self._worlds.close()
         self.agents = []
 

@@ -31,18 +31,33 @@ from coplay.physics.mujoco_tray import MujocoTray
 
 @dataclass
 class FrameArrays:
-    """What one frame of all worlds produced; arrays of N, reused from frame to frame."""
+    """What one frame of all worlds produced; arrays of N, reused from frame to frame.
 
-    obs: np.ndarray  # (N, 8) float32: the state at the frame's end (before any reset)
-    frame: np.ndarray  # (N,) int64: control frames of the trial so far
-    success: np.ndarray  # (N,) bool
-    truncated: np.ndarray  # (N,) bool
-    applied: np.ndarray  # (N, 2) float64: the rates (rad/s) the tray carried out, theta then phi
-    limited: np.ndarray  # (N, 2) bool: the tray's limits changed the commanded rate
-    start_corner: np.ndarray  # (N,) int64: the trial's start corner, -1 for a trial started from a given state
+    ``Worlds.reset`` writes a reset world's row (its start, frame 0, nothing applied); ``Worlds.step`` the
+    rows of the worlds it steps. Copy what you keep: the next frame overwrites them.
+
+    Attributes:
+        obs: (N, 8) float32: what the seats observe at the frame's end (the state, or its sensor reading),
+            before any reset.
+        frame: (N,) int64: control frames of the trial so far.
+        success: (N,) bool: the ball is in the goal (and no fault): the trial ends in success.
+        truncated: (N,) bool: the trial ends without the goal (out of frames, or a fault).
+        applied: (N, 2) float64: the rates (rad/s) the tray carried out, theta then phi.
+        limited: (N, 2) bool: the tray's limits changed the commanded rate, theta then phi.
+        start_corner: (N,) int64: the trial's start corner, -1 for a trial started from a given state.
+    """
+
+    obs: np.ndarray
+    frame: np.ndarray
+    success: np.ndarray
+    truncated: np.ndarray
+    applied: np.ndarray
+    limited: np.ndarray
+    start_corner: np.ndarray
 
     @classmethod
     def empty(cls, n: int) -> FrameArrays:
+        """Arrays for ``n`` worlds: zeros, False, and -1 start corners."""
         return cls(
             obs=np.zeros((n, 8), dtype=np.float32),
             frame=np.zeros(n, dtype=np.int64),
@@ -55,13 +70,32 @@ class FrameArrays:
 
 
 def default_threads(num_envs: int) -> int:
-    """One thread per core this process may use, no more than there are worlds."""
+    """One thread per core this process may use, no more than there are worlds.
+
+    Args:
+        num_envs: the number of worlds.
+
+    Returns:
+        The thread count, >= 1: the cores in this process's CPU affinity (else ``os.cpu_count()``), at most
+            ``num_envs``.
+    """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return max(1, min(cores, num_envs))
 
 
 class Worlds:
-    """N mazes, each its own ``MazeEnv``: ``configs`` is one ``MazeConfig`` for all or one per world."""
+    """N mazes, each its own ``MazeEnv``: ``configs`` is one ``MazeConfig`` for all or one per world.
+
+    Worlds of one config share its ``MjModel``. With more than one thread, each owns a fixed slice of the
+    worlds; ``out`` holds what the last ``reset`` or ``step`` wrote.
+
+    Args:
+        configs: each world's maze (N of them; the same object for all is fine).
+        threads: worker threads stepping the worlds (None: ``default_threads(N)``); at most N are used.
+
+    Raises:
+        ValueError: no configs, or ``threads`` not a positive int.
+    """
 
     def __init__(self, configs: Sequence[MazeConfig], *, threads: int | None = None) -> None:
         if not configs:
@@ -86,7 +120,17 @@ class Worlds:
     # -- trials --------------------------------------------------------------------------------
 
     def reset(self, worlds: Sequence[int], seeds: Sequence[int | None], options: Sequence[dict | None]) -> None:
-        """Reset the given worlds (each as ``MazeEnv.reset(seed, options)``); their start goes into ``out.obs``."""
+        """Reset the given worlds (each as ``MazeEnv.reset(seed, options)``); their start goes into ``out.obs``.
+
+        Args:
+            worlds: the worlds' indices.
+            seeds: one seed per world (None: the world's RNG and its turn of start corners go on).
+            options: one ``MazeEnv.reset`` options dict (or None) per world.
+
+        Raises:
+            ValueError: ``seeds`` or ``options`` of another length than ``worlds``, or options ``MazeEnv.reset``
+                refuses (the worlds before that one are reset).
+        """
         out = self.out
         for i, seed, option in zip(worlds, seeds, options, strict=True):
             env = self.envs[i]
@@ -100,7 +144,18 @@ class Worlds:
             out.start_corner[i] = -1 if corner is None else corner
 
     def step(self, theta: np.ndarray, phi: np.ndarray, active: np.ndarray | None = None) -> FrameArrays:
-        """One control frame in every world (or the ``active`` ones), for commands already clipped to [-1, 1]."""
+        """One control frame in every world (or the ``active`` ones), for commands already clipped to [-1, 1].
+
+        An error in a world's step is raised here once every slice has finished its frame.
+
+        Args:
+            theta: (N,) tilt_x's commands, in [-1, 1] (``check_actions`` makes them).
+            phi: (N,) tilt_y's commands, in [-1, 1].
+            active: (N,) bool: step only these worlds (None: all); the others' rows of ``out`` stay as they were.
+
+        Returns:
+            ``out``, the ``FrameArrays`` the frame was written into (the same object every frame).
+        """
         theta_list, phi_list = theta.tolist(), phi.tolist()
         slices = self._slices if active is None else [[i for i in s if active[i]] for s in self._slices]
         if self._pool is None:
@@ -134,9 +189,11 @@ class Worlds:
         out.limited[rows, 0], out.limited[rows, 1] = columns[5], columns[6]
 
     def state(self, i: int) -> np.ndarray:
+        """World ``i``'s state as ``MazeEnv.state`` gives it: the 8 float32s every seat observes (a copy)."""
         return self.envs[i].state()
 
     def close(self) -> None:
+        """Stop the thread pool and close every world."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
@@ -149,6 +206,18 @@ def check_actions(actions: object, n: int) -> tuple[np.ndarray, np.ndarray, np.n
 
     ValueError naming the seat and the first bad world for anything else: a missing or unknown seat,
     a wrong shape, or a value that is not finite. Nothing has moved when it is raised.
+
+    Args:
+        actions: ``{seat: actions}`` for both seats, each (N, 1) (or (N,)) numbers, one per world.
+        n: the number of worlds, N.
+
+    Returns:
+        ``(theta, phi, theta_clipped, phi_clipped)``: tilt_x's and tilt_y's (N,) float64 commands clipped to
+            [-1, 1], and (N,) bool: where each was outside [-1, 1].
+
+    Raises:
+        ValueError: not a dict, an unknown or missing seat, actions that are not numbers, of another shape, or
+            not finite.
     """
     if not isinstance(actions, dict):
         raise ValueError(f"actions must be a dict of seat -> (N, 1) array, got {type(actions).__name__}")
