@@ -34,12 +34,22 @@ class TrayLimits:
     angle limit exactly enforceable: theta + response_time * rate is what the
     axis would reach if commanded to stop, and the governor keeps it inside
     +-max_angle. ``max_accel`` caps the initial acceleration of a command step.
+
+    Attributes:
+        max_angle: rad, > 0: each axis's tilt stays within +-max_angle.
+        max_rate: rad/s, > 0: the rotational velocity an action of 1.0 commands.
+        max_accel: rad/s^2, > 0: the largest initial acceleration of a command step.
+        response_time: s, > 0: the time constant of the rate servo's first-order lag.
+
+    Raises:
+        ConfigError: a limit that is not > 0, or ``max_accel * response_time < max_rate`` (then the acceleration
+            cap could forbid the braking the angle limit needs).
     """
 
-    max_angle: float = 0.1  # rad, per axis, symmetric
-    max_rate: float = 1.0  # rad/s at action 1.0
-    max_accel: float = 20.0  # rad/s^2
-    response_time: float = 0.05  # s, time constant of the rate servo
+    max_angle: float = 0.1
+    max_rate: float = 1.0
+    max_accel: float = 20.0
+    response_time: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("max_angle", "max_rate", "max_accel", "response_time"):
@@ -54,7 +64,15 @@ class TrayLimits:
 
 
 def diagonal_walls(half_size: float, opening: float) -> tuple[Segment, ...]:
-    """The paper's obstacle: the y = x diagonal, with ``opening`` (m) free at the centre."""
+    """The paper's obstacle: the y = x diagonal, with ``opening`` (m) free at the centre.
+
+    Args:
+        half_size: m: half the tray's inner side; the diagonal runs corner to corner.
+        opening: m: the free gap at the centre, measured along the diagonal.
+
+    Returns:
+        The two wall segments (x0, y0, x1, y1), in m.
+    """
     gap = opening / 2 / math.sqrt(2)
     return ((-half_size, -half_size, -gap, -gap), (gap, gap, half_size, half_size))
 
@@ -76,55 +94,93 @@ BALLS = ("hollow", "solid")
 
 @dataclass(frozen=True)
 class MazeConfig:
-    """Everything that defines one maze. Units: m, kg, s, rad."""
+    """Everything that defines one maze. Units: m, kg, s, rad.
 
-    # Tray: inner size of the square, border walls outside it.
+    Positions are in the tray frame (m, the tray's centre at the origin); the defaults are the paper's game.
+
+    Attributes:
+        tray_size: m: the inner side of the square tray; the border walls stand outside it.
+        wall_height: m: the height of every wall, border and inner.
+        border_thickness: m: the border walls' thickness.
+        inner_wall_thickness: m: the inner walls' thickness.
+        inner_opening: m: the free gap at the centre of the paper's diagonal wall (used when ``inner_walls`` is
+            None).
+        inner_walls: the inner walls as segments (x0, y0, x1, y1) in m; None means the paper's diagonal, the
+            y = x line with ``inner_opening`` free at the centre.
+        goal_position: m: the goal hole's centre (the authors' goal centre); the hole must lie on the tray.
+        goal_radius: m: the hole's radius (the 5 cm hole).
+        capture_radius: m, > 0: the ball counts as in the goal with its centre within this of the goal centre ...
+        capture_speed: m/s, > 0: ... moving slower than this, relative to the tray.
+        ball: ``"hollow"`` (the paper's ball, which holds markers) or ``"solid"``; by default either is 6 cm
+            acrylic (``ball_radius``, ``ball_density``).
+        ball_radius: m (3 cm: the 6 cm ball).
+        ball_density: kg/m^3 (1180: acrylic).
+        shell_thickness: m: the hollow ball's shell (hollow ball only).
+        friction: MuJoCo friction of the ball on the tray: sliding, torsional (m), rolling (m).
+        impratio: MuJoCo's friction-to-normal impedance ratio. At 1 (MuJoCo's default) the soft rolling-friction
+            constraint creeps: a ball on a held 0.03 rad tilt rolls 65% too fast; from 5 on it is within 1% of the
+            closed form (docs/physics.md).
+        start_positions: m: ball positions used in turn on successive resets; None means the three corners of the
+            start triangle.
+        limits: the tray drive's limits.
+        frame_duration: s: each action is held this long; a whole number of timesteps.
+        timestep: s: the physics step (docs/physics.md: validated against 2 ms).
+        actuation_delay: s, >= 0: from an action to the tray starting to follow it; a whole number of timesteps.
+        max_frames: >= 1: control frames in a trial before it is truncated.
+        goal_reward: the reward of the frame that brings the ball into the goal.
+        step_reward: the reward of every other frame.
+        human_gain: the gain k_p of the paper's human P-law a = clip(k_p (intent - angle), -1, 1)
+            (docs/spec.md#the-game, III-A): the human models' and the live human's (``OptiTrackHuman``) default.
+        sensor_position_noise: m, >= 0: the spread of white noise on the ball's observed position.
+        sensor_velocity_noise: m/s, >= 0: the spread of white noise on the ball's observed velocity.
+        sensor_dropout: in [0, 1): the chance that a frame's ball reading is lost, so the seats see the last one
+            again (a marker occluded for a frame). The three sensor fields say what the seats observe of the ball,
+            as motion capture reports it: simulation only; 0 is exact.
+
+    Raises:
+        ConfigError: an unknown ball; a ``frame_duration`` that is not a whole number (>= 1) of timesteps, or an
+            ``actuation_delay`` that is negative or not a whole number of them; ``max_frames`` < 1; a goal off the
+            tray; a ``capture_radius`` or ``capture_speed`` that is not > 0; or a sensor field out of its range.
+    """
+
+    # Tray.
     tray_size: float = 0.50
     wall_height: float = 0.04
     border_thickness: float = 0.02
     inner_wall_thickness: float = 0.01
     inner_opening: float = 0.09
-    # Inner walls as segments in the tray frame; None means the paper's diagonal.
     inner_walls: tuple[Segment, ...] | None = None
 
     # Goal: the hole and the rule for the ball to count as in it.
-    goal_position: Point = (0.17, -0.14)  # the authors' goal centre
-    goal_radius: float = 0.025  # the 5 cm hole
-    capture_radius: float = 0.025  # ball centre within this of the goal centre ...
-    capture_speed: float = 0.4  # ... moving slower than this (m/s, relative to the tray)
+    goal_position: Point = (0.17, -0.14)
+    goal_radius: float = 0.025
+    capture_radius: float = 0.025
+    capture_speed: float = 0.4
 
-    # Ball: 6 cm acrylic; "hollow" (the paper's ball holds markers) or "solid".
+    # Ball.
     ball: str = "hollow"
     ball_radius: float = 0.03
-    ball_density: float = 1180.0  # kg/m^3, acrylic
-    shell_thickness: float = 0.002  # m, hollow ball only
-    # MuJoCo friction of the ball on the tray: sliding, torsional (m), rolling (m).
+    ball_density: float = 1180.0
+    shell_thickness: float = 0.002
     friction: tuple[float, float, float] = (0.5, 5e-4, 5e-4)
-    # MuJoCo's friction-to-normal impedance ratio. At 1 (MuJoCo's default) the soft
-    # rolling-friction constraint creeps: a ball on a held 0.03 rad tilt rolls 65% too
-    # fast; from 5 on it is within 1% of the closed form (docs/physics.md).
     impratio: float = 5.0
 
-    # Starts: ball positions (m) used in turn on successive resets; None = the three corners.
+    # Starts.
     start_positions: tuple[Point, ...] | None = None
 
     # Drive and timing.
     limits: TrayLimits = field(default_factory=TrayLimits)
-    frame_duration: float = 0.2  # s, each action is held this long
-    timestep: float = 0.01  # s, physics step (docs/physics.md: validated against 2 ms)
-    actuation_delay: float = 0.0  # s, from action to the tray starting to follow it
+    frame_duration: float = 0.2
+    timestep: float = 0.01
+    actuation_delay: float = 0.0
 
     # Rules.
     max_frames: int = 200
     goal_reward: float = 10.0
     step_reward: float = -1.0
-    # Gain k_p of the paper's human P-law a = clip(k_p (intent - angle), -1, 1) (docs/spec.md#the-game, III-A):
-    # the human models' and the live human's (OptiTrackHuman) default.
     human_gain: float = 2.0
 
-    # Sensing: what the seats observe of the ball, as motion capture reports it (simulation only; 0 = exact).
-    # White noise on the observed position (m) and velocity (m/s), and the chance that a frame's ball
-    # reading is lost, so the seats see the last one again (a marker occluded for a frame).
+    # Sensing (simulation only).
     sensor_position_noise: float = 0.0
     sensor_velocity_noise: float = 0.0
     sensor_dropout: float = 0.0
@@ -165,30 +221,36 @@ class MazeConfig:
 
     @property
     def half_size(self) -> float:
+        """m: half the tray's inner side (the walls' inner faces are at +-half_size)."""
         return self.tray_size / 2
 
     @property
     def steps_per_frame(self) -> int:
+        """Physics steps in a control frame: ``frame_duration / timestep``."""
         return round(self.frame_duration / self.timestep)
 
     @property
     def delay_steps(self) -> int:
+        """Physics steps of actuation delay: ``actuation_delay / timestep``."""
         return round(self.actuation_delay / self.timestep)
 
     @property
     def walls(self) -> tuple[Segment, ...]:
+        """The inner walls as segments (x0, y0, x1, y1) in m: ``inner_walls``, or the paper's diagonal."""
         if self.inner_walls is not None:
             return self.inner_walls
         return diagonal_walls(self.half_size, self.inner_opening)
 
     @property
     def starts(self) -> tuple[Point, ...]:
+        """The ball's start positions (m), used in turn: ``start_positions``, or the three corners."""
         if self.start_positions is not None:
             return self.start_positions
         return _corner_starts(self.half_size, self.ball_radius, self.inner_wall_thickness)
 
     @property
     def ball_mass(self) -> float:
+        """kg: a solid sphere's, or the hollow ball's shell of ``shell_thickness``, at ``ball_density``."""
         r = self.ball_radius
         if self.ball == "solid":
             return self.ball_density * 4 / 3 * math.pi * r**3
@@ -196,7 +258,19 @@ class MazeConfig:
         return self.ball_density * 4 / 3 * math.pi * (r**3 - inner**3)
 
     def replace(self, **changes: Any) -> MazeConfig:
-        """A copy with some fields changed (``limits`` may be given as a dict); the fields check their values."""
+        """A copy with some fields changed (``limits`` may be given as a dict); the fields check their values.
+
+        Args:
+            **changes: ``MazeConfig`` fields; ``limits`` a ``TrayLimits`` or a dict of the ``TrayLimits`` fields to
+                change.
+
+        Returns:
+            The new ``MazeConfig`` (this one is frozen, unchanged).
+
+        Raises:
+            ConfigError: a value a field refuses.
+            TypeError: a name that is not a field.
+        """
         limits = changes.get("limits")
         if isinstance(limits, dict):
             changes["limits"] = dataclasses.replace(self.limits, **limits)
@@ -278,7 +352,15 @@ def preset(name: str, **overrides: Any) -> MazeConfig:
 
 
 def jsonable(value: Any) -> Any:
-    """``value`` (a config's fields, a summary) as strict JSON can hold it: infinities and NaN as strings."""
+    """``value`` (a config's fields, a summary) as strict JSON can hold it: infinities and NaN as strings.
+
+    Args:
+        value: a float, a list or tuple, a dict, or anything else (returned as it is).
+
+    Returns:
+        The value with every non-finite float as ``"inf"``, ``"-inf"`` or ``"nan"``, tuples as lists, dicts
+            and lists rebuilt.
+    """
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)  # "inf": strict JSON has no infinity
     if isinstance(value, (list, tuple)):
@@ -289,7 +371,15 @@ def jsonable(value: Any) -> Any:
 
 
 def config_to_dict(config: MazeConfig) -> dict[str, Any]:
-    """``config`` as plain data (JSON-ready): every field, ``limits`` as a nested dict."""
+    """``config`` as plain data (JSON-ready): every field, ``limits`` as a nested dict.
+
+    Args:
+        config: the maze.
+
+    Returns:
+        Every field by name (``jsonable``: tuples as lists, infinities as strings); ``config_from_dict`` reads it
+            back.
+    """
     return jsonable(dataclasses.asdict(config))
 
 
@@ -299,6 +389,18 @@ def config_from_dict(data: Mapping[str, Any], where: str = "") -> MazeConfig:
     Lists become tuples and "inf"/"nan" strings numbers again. ``where`` starts the message of the
     ``ConfigError`` raised for a field MazeConfig (or TrayLimits, under ``limits``) does not have, or a value
     it refuses.
+
+    Args:
+        data: ``MazeConfig`` fields by name (``limits`` a table of ``TrayLimits`` fields); any left out take
+            their defaults.
+        where: what the data is (a file, a field), to start the error's message.
+
+    Returns:
+        The ``MazeConfig``.
+
+    Raises:
+        ConfigError: ``data`` or its ``limits`` not a mapping, a field that ``MazeConfig`` (or ``TrayLimits``)
+            does not have, or a value it refuses.
     """
 
     def restore(value: Any) -> Any:
@@ -345,7 +447,15 @@ def _toml_value(value: Any) -> str:
 
 def config_to_toml(config: MazeConfig, header: Iterable[str] = ()) -> str:
     """``config`` as TOML, headed by ``header`` as comments: every field (None ones left out: their default),
-    ``limits`` as a table. ``config_from_dict(tomllib.loads(text))`` reads it back."""
+    ``limits`` as a table. ``config_from_dict(tomllib.loads(text))`` reads it back.
+
+    Args:
+        config: the maze.
+        header: lines for the comment at the top (``#`` alone for an empty one).
+
+    Returns:
+        The TOML text, ending in a newline.
+    """
     lines = [f"# {line}" if line else "#" for line in header]
     values = dataclasses.asdict(config)
     limits = values.pop("limits")
