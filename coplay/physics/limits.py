@@ -2,13 +2,13 @@
 
 The real tray's governor (``coplay.hardware.governor``) applies the same rate
 and acceleration limits and bounds the angle for every drive between this lag
-and the UR's speedL ramp (docs/lab-safety.md). Here the drive is modelled as a first-order lag
-(time constant ``response_time``) from commanded to actual rate; for that
-drive ``angle + response_time * rate`` is exactly the angle the axis comes to
-rest at if commanded to stop, and it moves by ``command * duration`` over a
-segment held at ``command`` (in continuous time and for MuJoCo's implicit
-integration alike). Keeping it inside the angle limit therefore keeps the
-angle inside the limit at every instant.
+and the UR's speedL ramp (docs/lab-safety.md). Here the drive is the first-order
+lag of ``coplay.physics.drive`` (time constant ``response_time``) from commanded
+to actual rate; for that drive ``rest_angle`` (``angle + response_time * rate``)
+is exactly the angle the axis comes to rest at if commanded to stop, and it moves
+by ``command * duration`` over a segment held at ``command`` (in continuous time
+and for MuJoCo's implicit integration alike). Keeping it inside the angle limit
+therefore keeps the angle inside the limit at every instant.
 """
 
 from __future__ import annotations
@@ -16,15 +16,7 @@ from __future__ import annotations
 import math
 
 from coplay.core.config import TrayLimits
-
-
-def _clip(value: float, low: float, high: float) -> float:
-    # Comparisons, not min/max: this runs twice per control frame on the hot path.
-    if value < low:
-        return low
-    if value > high:
-        return high
-    return value
+from coplay.physics.drive import _clip, limit_command, rest_angle
 
 
 def safe_rate(
@@ -52,10 +44,9 @@ def safe_rate(
     if not math.isfinite(command):
         command = 0.0
     top, tau = limits.max_rate, limits.response_time
-    step = limits.max_accel * tau
-    u = _clip(_clip(command, -top, top), rate - step, rate + step)
-    low_bound = (-limits.max_angle - (min(angle, high) + tau * rate)) / duration
-    high_bound = (limits.max_angle - (max(angle, high) + tau * rate)) / duration
+    u = limit_command(command, rate, limits)
+    low_bound = (-limits.max_angle - rest_angle(min(angle, high), rate, tau)) / duration
+    high_bound = (limits.max_angle - rest_angle(max(angle, high), rate, tau)) / duration
     if low_bound > high_bound:
         return 0.0
     return _clip(_clip(u, low_bound, high_bound), -top, top)

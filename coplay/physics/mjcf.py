@@ -5,7 +5,7 @@ surface: ``theta`` about the world x axis, then ``phi`` about the tray's own
 y axis, so the tray's orientation is Rx(theta) Ry(phi). Each hinge has a heavy
 armature, so the ball's weight does not disturb it, and a velocity servo with
 gain armature / response_time, so its rate follows the command as a
-first-order lag (see ``coplay.physics.limits``). Walls and floor are boxes; the goal
+first-order lag (``coplay.physics.drive``). Walls and floor are boxes; the goal
 hole is drawn, not cut: whether the ball is in it is the capture rule of
 ``MujocoTray``.
 """

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 
 from coplay.core.config import MazeConfig
+from coplay.physics.drive import rest_angle
 from coplay.physics.limits import safe_rate
 from coplay.physics.mjcf import build_mjcf
 from coplay.physics.tray import (
@@ -170,7 +171,7 @@ class MujocoTray:
             if abs(value) > top + 1e-12:
                 raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
         for name, angle, rate in (("theta", s[THETA], s[THETA_DOT]), ("phi", s[PHI], s[PHI_DOT])):
-            rest = angle + lim.response_time * rate
+            rest = rest_angle(angle, rate, lim.response_time)
             if abs(rest) > lim.max_angle + 1e-12:
                 raise ValueError(
                     f"{name} = {float(angle):.4f} rad turning at {float(rate):.4f} rad/s would come to rest at "
