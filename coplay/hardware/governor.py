@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from coplay.core.config import TrayLimits
+from coplay.physics.drive import limit_command
 
 __all__ = ["DriveBand", "Governor"]
 
@@ -47,6 +48,8 @@ class DriveBand:
         """The gap (rad/s) at which the lag closes at exactly ``max_accel``: there the two approaches swap."""
         return self.max_accel * self.response_time
 
+    # Not coplay.physics.drive.lag (one drive's path): a bound on the band, whose lag pieces (continuous time, gap
+    # form, expm1) meet the ramp at the knee.
     def gap(self, g0: float, t: float, fastest: bool) -> float:
         """The gap to the command ``t`` s after it was ``g0`` (>= 0), by the fastest or the slowest approach."""
         tau, accel, knee = self.response_time, self.max_accel, self.knee
@@ -187,13 +190,12 @@ class Governor:
         past = self._layout([s for s, _ in self._sent], start, now)
         pending = self._sent[self._settled(now) :]
         future = self._layout([*(s for s, _ in pending), now, now + hold], now, now + hold + self.command_delay)
-        top, step = self.limits.max_rate, self.limits.max_accel * self.limits.response_time
+        top = self.limits.max_rate
         rates = []
         for axis in range(2):
             command = float(commands[axis])
             command = command if math.isfinite(command) else 0.0
-            last = self.last[axis]
-            wanted = min(max(command, -top, last - step), top, last + step)
+            wanted = limit_command(command, self.last[axis], self.limits)
             highest, lowest = (top, -top) if forgotten else (self._sent[0][1][axis],) * 2
             pieces, angle = _fill(past, self._sent, axis), float(angles[axis])
             upper = self._carry(pieces, highest, angle, earliest, latest, now, upper=True)
@@ -290,6 +292,7 @@ class Governor:
         falls."""
         tau, sign = self.limits.response_time, 1.0 if bound.upper else -1.0
         env = _Envelope(bound.upper, bound.rate, bound.turned)
+        # Not coplay.physics.drive.rest_angle: the band's rest point adds only a rate towards the limit (any drive).
         best = sign * env.turned + tau * max(sign * env.rate, 0.0)
         for begin, end, lowest, highest in future:
             env.advance(self.band, highest if bound.upper else lowest, end - begin)
