@@ -159,6 +159,7 @@ class StateEstimator:
                     f"frame {tray.frame_number} jumps from the last: ball {math.hypot(raw[0], raw[1]):.2f} m/s "
                     f"(at most {MAX_BALL_SPEED}), tray {np.abs(raw[2:]).max():.2f} rad/s (at most {MAX_TILT_RATE})"
                 )
+            # A measurement filter of the differences, not the drive (coplay.physics.drive): a lag of another signal.
             alpha = dt / (self.filter_time + dt)
             rates = self.state[RATES]
             self.state[RATES] = rates + alpha * (raw - rates)

@@ -21,6 +21,7 @@ from coplay.analysis.fit_sim.estimates import (
 )
 from coplay.analysis.fit_sim.recordings import TrialData
 from coplay.core.config import MazeConfig, TrayLimits
+from coplay.physics.drive import lag, servo_decay
 from coplay.physics.limits import safe_rate
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT
 
@@ -74,13 +75,15 @@ def _segments(
     ``governed``), then the lag.
 
     With implicit integration the servo's rate after j steps at command u is u + (v - u) a^j, a = tau / (tau + h),
-    and the angle moves by h j u + (v - u) tau (1 - a^j). The filtered rate y (y += (1 - b)(v - y) each step,
-    b = filt / (filt + h)) is b^j y + u (1 - b^j) + (v - u)(1 - b) a (b^j - a^j) / (b - a).
+    and the angle moves by h j u + (v - u) tau (1 - a^j): ``coplay.physics.drive.lag``. The filtered rate y
+    (y += (1 - b)(v - y) each step, b = filt / (filt + h)) is
+    b^j y + u (1 - b^j) + (v - u)(1 - b) a (b^j - a^j) / (b - a).
     """
     n, h = config.steps_per_frame, config.timestep
     late, early = divmod(delay_steps, n)
     limits = drive_limits(config.limits, tau)
-    a = tau / (tau + h)
+    a = servo_decay(1, tau, h)
+    # The estimator's low-pass (StateEstimator's), a measurement filter of the rate, not the drive: kept here.
     b = filt / (filt + h)
     if abs(b - a) < 1e-9:
         b = a - 1e-9  # the closed form's limit; a hair off it is as good
@@ -98,10 +101,9 @@ def _segments(
             rates.append(v)
             seens.append(y)
             commanded.append(u)
-            aj, bj = a**steps, b**steps
-            th = th + h * steps * u + (v - u) * tau * (1.0 - aj)
+            aj, bj = servo_decay(steps, tau, h), b**steps
             y = bj * y + u * (1.0 - bj) + (v - u) * (1.0 - b) * a * (bj - aj) / (b - a)
-            v = u + (v - u) * aj
+            th, v = lag(th, v, u, h * steps, tau, aj)
             step += steps
     # After the last frame nothing was commanded that the recording knows of: the servo is taken to hold its rate.
     starts.append(step)
@@ -114,15 +116,14 @@ def _segments(
 
 def _sample(seg: _Segments, tau: float, h: float, filt: float, at: np.ndarray) -> tuple[np.ndarray, ...]:
     """Angle, rate, filtered rate and servo command at (fractional) steps ``at``."""
-    a, b = tau / (tau + h), filt / (filt + h)
+    a, b = servo_decay(1, tau, h), filt / (filt + h)  # b: the estimator's low-pass, as in _segments
     if abs(b - a) < 1e-9:
         b = a - 1e-9
     i = np.clip(np.searchsorted(seg.start, at, side="right") - 1, 0, len(seg.start) - 1)
     j = np.maximum(at - seg.start[i], 0.0)
     u, v = seg.command[i], seg.rate[i]
-    aj, bj = a**j, b**j
-    angle = seg.angle[i] + h * j * u + (v - u) * tau * (1.0 - aj)
-    rate = u + (v - u) * aj
+    aj, bj = servo_decay(j, tau, h), b**j
+    angle, rate = lag(seg.angle[i], v, u, h * j, tau, aj)
     seen = bj * seg.seen[i] + u * (1.0 - bj) + (v - u) * (1.0 - b) * a * (bj - aj) / (b - a)
     return angle, rate, seen, u
 
