@@ -357,13 +357,29 @@ def trial_score(max_frames: Any, frames: Any, success: Any) -> Any:
 
 
 def _action(actions: dict[str, Any], seat: str) -> tuple[float, bool]:
-    """One seat's action as a float in [-1, 1] and whether it was clipped; ValueError if unusable."""
+    """One seat's action out of ``step``'s dict, as ``check_action`` takes it; ValueError if there is none."""
     try:
         raw = actions[seat]
     except KeyError:
         raise ValueError(f"no action for seat {seat!r}; step() needs one for each of {list(SEATS)}") from None
     except (TypeError, IndexError):
         raise ValueError(f"actions must be a dict of seat -> action, got {type(actions).__name__}") from None
+    return check_action(raw, seat)
+
+
+def check_action(raw: Any, seat: str) -> tuple[float, bool]:
+    """One seat's action as ``MazeEnv.step`` takes it: a float in [-1, 1], and whether it was clipped into it.
+
+    Args:
+        raw: the action, shape (1,) (an array, or anything ``numpy.asarray`` makes one of).
+        seat: the seat it is for (named in the error).
+
+    Returns:
+        The command (float) and whether it was clipped into [-1, 1].
+
+    Raises:
+        ValueError: the action is not numeric, not of shape (1,), or not finite.
+    """
     if type(raw) is not np.ndarray or raw.shape != (1,) or raw.dtype.kind != "f":
         # The slow path: anything but a float array of shape (1,) is converted or refused.
         try:

@@ -54,6 +54,28 @@ class Summary:
         )
 
 
+# The rules of a trial, stated once: iter_trials and the worlds of coplay.play.world_trials both play by them.
+
+
+def trial_corner(trial: int, n_starts: int) -> int:
+    """The start corner of trial ``trial`` of a seeded run: ``trial`` mod ``n_starts`` (the config's starts)."""
+    return trial % n_starts
+
+
+def trial_reset(seed: int | None, trial: int, n_starts: int) -> tuple[int | None, dict[str, Any] | None]:
+    """``MazeEnv.reset``'s ``seed`` and ``options`` for trial ``trial`` of a run seeded with ``seed``.
+
+    Unseeded, neither: the env's own turn of starts. Seeded, trial t starts in corner ``trial_corner(t)``:
+    trial 0 by the seed itself (a seeded reset seeds the env's noise and starts in corner 0), every other
+    trial by naming its corner, so a run played in pieces is the run played at once.
+    """
+    if seed is None:
+        return None, None
+    if trial == 0:
+        return seed, None
+    return None, {"start_corner": trial_corner(trial, n_starts)}
+
+
 def partner_seed(seed: int | None, trial: int, seat: str) -> int | None:
     """A distinct, reproducible seed for each partner in each trial."""
     if seed is None:
@@ -61,12 +83,36 @@ def partner_seed(seed: int | None, trial: int, seat: str) -> int | None:
     return derive_seed(seed, trial, SEATS.index(seat))
 
 
+def reset_partners(partners: Mapping[str, Partner], seed: int | None, trial: int) -> None:
+    """Reset each partner for its seat in trial ``trial`` of a run seeded with ``seed`` (after the env's reset)."""
+    for seat, partner in partners.items():
+        partner.reset(seat, seed=partner_seed(seed, trial, seat))
+
+
+def trial_result(trial: int, info: Mapping[str, Any], world: int | None = None) -> TrialResult:
+    """Trial ``trial``'s result from a seat's info at its end: a ``SeatInfo``, or a batched one and the ``world``."""
+
+    def value(key: str) -> Any:
+        return info[key] if world is None else info[key][world]
+
+    corner = value("start_corner")
+    return TrialResult(
+        trial, int(value("score")), bool(value("success")), int(value("frame")), None if corner is None else int(corner)
+    )
+
+
+def learns(partner: object) -> bool:
+    """Whether ``partner`` learns from its transitions: it has an ``observe`` other than the protocol's no-op."""
+    return getattr(type(partner), "observe", None) not in (PartnerBase.observe, Partner.observe, None)
+
+
 def run_trials(env: MazeEnv, partners: Mapping[str, Partner], n_trials: int, **options: Any) -> list[TrialResult]:
     """Play ``n_trials`` trials with ``partners[seat]`` in each seat and return their results; see ``iter_trials``."""
     return list(iter_trials(env, partners, n_trials, **options))
 
 
-def _check_partners(partners: Mapping[str, Partner]) -> None:
+def check_partners(partners: Mapping[str, Partner]) -> None:
+    """Refuse ``partners`` unless they fill each seat once, each with its own ``Partner`` (ValueError, TypeError)."""
     missing = [seat for seat in SEATS if seat not in partners]
     unknown = [seat for seat in partners if seat not in SEATS]
     if missing or unknown:
@@ -106,23 +152,16 @@ def iter_trials(
     corner t mod 3 and its partners get the seeds of trial t, so a run played
     in pieces (``first_trial`` 0, then 5, ...) is the run played at once.
     """
-    _check_partners(partners)
+    check_partners(partners)
     if n_trials < 0 or first_trial < 0:
         raise ValueError(f"n_trials and first_trial must be >= 0, got {n_trials} and {first_trial}")
     # Partners that do not learn keep the no-op observe: skip building their transitions.
-    no_op = (PartnerBase.observe, Partner.observe, None)
-    learners = {seat: p for seat, p in partners.items() if getattr(type(p), "observe", None) not in no_op}
+    learners = {seat: p for seat, p in partners.items() if learns(p)}
     n_starts = len(env.config.starts)
     for trial in range(first_trial, first_trial + n_trials):
-        # A seeded run's first reset takes the seed; its corners follow the trial number, not the env's turn.
-        if seed is None:
-            obs, infos = env.reset()
-        elif trial == 0:
-            obs, infos = env.reset(seed=seed)
-        else:
-            obs, infos = env.reset(options={"start_corner": trial % n_starts})
-        for seat, partner in partners.items():
-            partner.reset(seat, seed=partner_seed(seed, trial, seat))
+        reset_seed, options = trial_reset(seed, trial, n_starts)
+        obs, infos = env.reset(seed=reset_seed, options=options)
+        reset_partners(partners, seed, trial)
         if on_trial_start is not None:
             on_trial_start(trial)
         if recorder is not None:
@@ -143,7 +182,7 @@ def iter_trials(
         info = infos["tilt_x"]
         if recorder is not None:
             recorder.end_trial(info)
-        yield TrialResult(trial, info["score"], info["success"], info["frame"], info["start_corner"])
+        yield trial_result(trial, info)
 
 
 def _frame(
