@@ -13,6 +13,7 @@ MODULES = [
     "coplay.vector.maze",  # coplay.vector_env
     "coplay.play.single_seat",  # coplay.SingleSeatEnv
     "coplay.play.seat_vector",  # SeatVectorEnv
+    "coplay.play.world_trials",  # run_world_trials
     "partners.registry",  # partners.make_partner
     "partners.gymnasium_envs",  # gymnasium.make("coplay/...")
     "trainers.runner",  # trainers.ProtocolRun
