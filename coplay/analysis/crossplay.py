@@ -12,19 +12,15 @@ agents are not played with them.
 
 ``crossplay`` plays the blocks one after another on one ``MazeEnv``;
 ``crossplay_vector`` plays the same trials, with the same rows, as the worlds
-of one ``coplay.vector.VectorMazeEnv``: each world plays one block's trials in
-order (the first reset with the block's seed, the next ones going on round
-the start corners, exactly as ``run_trials`` does), the learned players of all
-worlds act in one ``LearnedPopulation`` forward per frame (one per seat and
-network shape), every other player acts on its own world. A world plays a
-whole block, not one trial of it, because some partners carry state from
-trial to trial (a replay takes the next recorded trial at each reset).
+of one ``coplay.vector.VectorMazeEnv`` (``coplay.play.world_trials``: each
+world plays one block's trials in order, by ``run_trials``' rules), the
+learned players of all worlds acting in one ``LearnedPopulation`` forward per
+frame (one per seat and network shape), every other player on its own world.
 """
 
 from __future__ import annotations
 
 import sys
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -35,8 +31,8 @@ from coplay.core.config import MazeConfig
 from coplay.core.errors import ConfigError
 from coplay.core.seeding import derive_seed
 from coplay.env import SEATS, MazeEnv, other_seat
-from coplay.play import Summary, TrialResult, partner_seed, run_trials
-from coplay.play.partner import Partner, PartnerBase
+from coplay.play import Summary, TrialBlock, TrialResult, run_trials, run_world_trials
+from coplay.play.trials import learns
 
 ORDERS = ("random", "given")
 MAX_WORLDS = 256  # worlds of one vector env in crossplay_vector; more blocks wait for a world to come free
@@ -194,15 +190,27 @@ def crossplay_vector(
         other = other_seat(block.seat)
         players.append({block.seat: agents[block.agent](block.seat), other: partners[block.partner](other)})
     results: list[list[TrialResult]] = [[] for _ in blocks]
-    alone = [b for b, pair in enumerate(players) if any(_learns(p) for p in pair.values())]
+    alone = [b for b, pair in enumerate(players) if any(learns(p) for p in pair.values())]
     together = [b for b in range(len(blocks)) if b not in set(alone)]
     if together:
         n = min(worlds, len(together))
         env = VectorMazeEnv(n, config, threads=threads, autoreset=False)
+
+        def report(i: int, done: list[TrialResult]) -> None:
+            if on_block is not None:
+                on_block(blocks[together[i]], Summary.of(done))
+
         try:
-            _play_worlds(env, blocks, players, together, trials, results, on_block, population)
+            played = run_world_trials(
+                env,
+                [TrialBlock(players[b], trials, blocks[b].seed) for b in together],
+                actor=_Populations([players[b] for b in together]) if population else None,
+                on_block=report,
+            )
         finally:
             env.close()
+        for b, mine in zip(together, played, strict=True):
+            results[b] = mine
     if alone:
         maze = MazeEnv(config)
         try:
@@ -215,18 +223,15 @@ def crossplay_vector(
     return [row for block, done in zip(blocks, results, strict=True) for row in _rows(block, done)]
 
 
-def _learns(player: Any) -> bool:
-    """Whether ``player`` learns from its transitions (``run_trials`` skips the no-op ``observe`` too)."""
-    return getattr(type(player), "observe", None) not in (PartnerBase.observe, Partner.observe, None)
-
-
 class _Populations:
-    """The learned players of all blocks, one ``LearnedPopulation`` per seat and network shape."""
+    """The learned players of all blocks, one ``LearnedPopulation`` per seat and network shape: a ``WorldsActor``
+    for ``run_world_trials``."""
 
     def __init__(self, players: Sequence[Mapping[str, Any]]) -> None:
         module = sys.modules.get("partners.learned")  # loaded already if any player is a LearnedPartner
         self.member: dict[tuple[int, str], tuple[int, int]] = {}  # (block, seat) -> (population, member)
         self.populations: list[Any] = []
+        self.seats: list[str] = []  # the seat each population plays in
         if module is None:
             return
         from partners.learned_population import LearnedPopulation
@@ -241,101 +246,25 @@ class _Populations:
         for key, group in groups.items():
             index[key] = (len(self.populations), {sha: k for k, sha in enumerate(group)})
             self.populations.append(LearnedPopulation(list(group.values())))
+            self.seats.append(key[0])
         for b, pair in enumerate(players):
             for where, player in pair.items():
                 if isinstance(player, module.LearnedPartner):
                     p, members = index[(where, player.shape)]
                     self.member[(b, where)] = (p, members[player.describe()["sha256"]])
 
-    def act(self, obs: np.ndarray, current: Sequence[int], actions: np.ndarray) -> None:
+    def acts_for(self, block: int, seat: str) -> bool:
+        return (block, seat) in self.member
+
+    def act(self, observations: Mapping[str, np.ndarray], blocks: Sequence[int], actions: np.ndarray) -> None:
         """Every learned player's action, into ``actions`` [N, 2] (columns in SEATS order): one forward each."""
         rows: list[list[tuple[int, int, int]]] = [[] for _ in self.populations]
-        for w, b in enumerate(current):
+        for w, b in enumerate(blocks):
             for s, where in enumerate(SEATS):
                 found = self.member.get((b, where)) if b >= 0 else None
                 if found is not None:
                     rows[found[0]].append((w, s, found[1]))
-        for population, mine in zip(self.populations, rows, strict=True):
+        for population, where, mine in zip(self.populations, self.seats, rows, strict=True):
             if mine:
                 worlds, seats, members = (np.array(column) for column in zip(*mine, strict=True))
-                actions[worlds, seats] = population.actions_of(obs[worlds], members)
-
-
-def _play_worlds(
-    env: Any,
-    blocks: Sequence[Block],
-    players: Sequence[Mapping[str, Any]],
-    queue: Sequence[int],
-    trials: int,
-    results: list[list[TrialResult]],
-    on_block: Callable[[Block, Summary], None] | None,
-    population: bool,
-) -> None:
-    """Play the blocks ``queue`` names in the worlds of ``env``, each world one block at a time."""
-    n, n_starts = env.num_envs, len(env.configs[0].starts)
-    populations = _Populations([players[b] for b in queue] if population else [])
-    pending = deque(range(len(queue)))  # positions in queue, which is what populations index
-    current = [-1] * n  # per world, its block's position in queue, -1 once there is none left for it
-    trial = [0] * n
-
-    def begin(worlds: list[int]) -> np.ndarray:
-        """Reset these worlds (each with a block) for their next trial (a block's first with its seed) and their
-        players with it."""
-        seeds = [blocks[queue[current[w]]].seed if trial[w] == 0 else None for w in worlds]
-        obs = env.reset_worlds(worlds, seeds)["tilt_x"]
-        for w in worlds:
-            block = blocks[queue[current[w]]]
-            for where, player in players[queue[current[w]]].items():
-                player.reset(where, seed=partner_seed(block.seed, trial[w], where))
-        return obs
-
-    for w in range(n):
-        current[w] = pending.popleft()
-    obs = begin(list(range(n)))
-    learned = populations.member
-    while True:
-        playing = [w for w, b in enumerate(current) if b >= 0]
-        if not playing:
-            break
-        actions = np.zeros((n, len(SEATS)))
-        populations.act(obs, current, actions)
-        for w in playing:
-            b = current[w]
-            for s, where in enumerate(SEATS):
-                if (b, where) not in learned:
-                    actions[w, s] = _one_action(players[queue[b]][where].act(obs[w].copy()), where)
-        step = {seat: actions[:, [s]] for s, seat in enumerate(SEATS)}
-        next_obs, _, terminations, truncations, infos = env.step(step, worlds=playing)  # idle worlds stay put
-        obs = next_obs["tilt_x"]
-        done = np.flatnonzero(terminations["tilt_x"] | truncations["tilt_x"]).tolist()
-        if not done:
-            continue
-        info = infos["tilt_x"]
-        for w in done:
-            b = current[w]
-            corner = int(info["start_corner"][w])
-            expected = 0 if trial[w] == 0 else trial[w] % n_starts
-            if corner != expected:  # run_trials' corner for this trial: a world that did otherwise is not its twin
-                raise RuntimeError(f"world {w} played trial {trial[w]} from corner {corner}, not {expected}")
-            results[queue[b]].append(
-                TrialResult(trial[w], int(info["score"][w]), bool(info["success"][w]), int(info["frame"][w]), corner)
-            )
-            trial[w] += 1
-            if trial[w] == trials:
-                if on_block is not None:
-                    on_block(blocks[queue[b]], Summary.of(results[queue[b]]))
-                current[w], trial[w] = (pending.popleft() if pending else -1), 0
-        again = [w for w in done if current[w] >= 0]  # a world with no block left is not reset: it is done
-        if again:
-            obs = begin(again)
-
-
-def _one_action(action: Any, seat: str) -> float:
-    """A player's action as ``MazeEnv.step`` takes it (shape (1,), finite; the vector env clips it)."""
-    try:
-        raw = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action for seat {seat!r} is not numeric: {action!r}") from None
-    if raw.shape != (1,):
-        raise ValueError(f"action for seat {seat!r} must have shape (1,), got shape {raw.shape}")
-    return float(raw[0])
+                actions[worlds, seats] = population.actions_of(observations[where][worlds], members)
