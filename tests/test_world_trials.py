@@ -82,6 +82,26 @@ def test_an_actor_for_all_worlds_replaces_the_partners_it_acts_for(sequential):
     assert actor.calls > 0
 
 
+class Fixed:
+    """A partner that always gives one action."""
+
+    name = "fixed"
+
+    def __init__(self, action):
+        self.action = action
+
+    def reset(self, seat, *, seed=None):
+        pass
+
+    def act(self, observation):
+        return self.action
+
+
+class Learner(Fixed):
+    def observe(self, transition):
+        pass
+
+
 def test_what_the_worlds_refuse():
     with pytest.raises(ValueError, match="autoreset=False"):
         run_world_trials(VectorMazeEnv(1), blocks())
@@ -91,20 +111,7 @@ def test_what_the_worlds_refuse():
             run_world_trials(env, [TrialBlock(pair("zero", "zero"), -1)])
         with pytest.raises(ValueError, match="missing \\['tilt_y'\\]"):
             run_world_trials(env, [TrialBlock({"tilt_x": make_partner("zero", seat="tilt_x")}, 1)])
-
-        class Learner:
-            name = "learner"
-
-            def reset(self, seat, *, seed=None):
-                pass
-
-            def act(self, observation):
-                return np.zeros(1, np.float32)
-
-            def observe(self, transition):
-                pass
-
-        learning = {"tilt_x": Learner(), "tilt_y": make_partner("zero", seat="tilt_y")}
+        learning = {"tilt_x": Learner(np.zeros(1, np.float32)), "tilt_y": make_partner("zero", seat="tilt_y")}
         with pytest.raises(ValueError, match="block 0: the partner for tilt_x learns"):
             run_world_trials(env, [TrialBlock(learning, 1)])
         assert run_world_trials(env, []) == []
@@ -117,16 +124,7 @@ def test_what_the_worlds_refuse():
     [(np.zeros(2), r"must have shape \(1,\)"), ("left", "is not numeric"), (np.array([np.nan]), "must be finite")],
 )
 def test_a_bad_action_is_refused_as_maze_env_refuses_it(action, message):
-    class Bad:
-        name = "bad"
-
-        def reset(self, seat, *, seed=None):
-            pass
-
-        def act(self, observation):
-            return action
-
-    players = {"tilt_x": make_partner("zero", seat="tilt_x"), "tilt_y": Bad()}
+    players = {"tilt_x": make_partner("zero", seat="tilt_x"), "tilt_y": Fixed(action)}
     maze = MazeEnv()
     with pytest.raises(ValueError, match=message) as sequential:
         run_trials(maze, players, 1, seed=0)
