@@ -27,14 +27,15 @@ import numpy as np
 
 from coplay.core.config import TrayLimits
 
-__all__ = ["lag", "limit_command", "rest_angle", "servo_decay"]
+__all__ = ["clip", "lag", "limit_command", "rest_angle", "servo_decay"]
 
 # A float, or a numpy array of them: fit-sim samples the lag at many times at once.
 Value = TypeVar("Value", float, np.ndarray)
 
 
-def _clip(value: float, low: float, high: float) -> float:
-    # Comparisons, not min/max: this runs on the simulated tray's hot path, twice per control frame.
+def clip(value: float, low: float, high: float) -> float:
+    """``value`` within [low, high] (low <= high), for a float: the governors' hot-path clip."""
+    # Comparisons, not min/max or np.clip: this runs on the simulated tray's hot path, twice per control frame.
     if value < low:
         return low
     if value > high:
@@ -57,7 +58,7 @@ def limit_command(command: float, rate: float, limits: TrayLimits) -> float:
         rate limit wins where the two leave nothing between them (a ``rate`` beyond the rate limit).
     """
     top, step = limits.max_rate, limits.max_accel * limits.response_time
-    return _clip(_clip(command, rate - step, rate + step), -top, top)
+    return clip(clip(command, rate - step, rate + step), -top, top)
 
 
 def rest_angle(angle: float, rate: float, response_time: float) -> float:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 from coplay.core.config import TrayLimits
-from coplay.physics.drive import _clip, limit_command, rest_angle
+from coplay.physics.drive import clip, limit_command, rest_angle
 
 
 def safe_rate(
@@ -49,4 +49,4 @@ def safe_rate(
     high_bound = (limits.max_angle - rest_angle(max(angle, high), rate, tau)) / duration
     if low_bound > high_bound:
         return 0.0
-    return _clip(_clip(u, low_bound, high_bound), -top, top)
+    return clip(clip(u, low_bound, high_bound), -top, top)
