@@ -116,11 +116,10 @@ def test_a_test_that_falls_after_a_pass_is_a_collapse_and_an_early_failure_is_no
 
 @pytest.mark.slow
 def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path):
-    from trainers.launch import loggers, new_run
+    from trainers.launch import new_run
 
     setup = {"partner": "scripted:intermediate", "compile": False, "progress": False, "seed": 4}
-    probed = new_run(protocol(SHORT), tmp_path / "probed", **setup)
-    probed.loggers = loggers(tmp_path / "probed")
+    probed = new_run(protocol(SHORT), tmp_path / "probed", log=True, **setup)
     plain = new_run(protocol(SHORT), tmp_path / "plain", **setup)
     plain.diagnose = False
     assert probed.run() == plain.run()

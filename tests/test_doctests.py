@@ -17,6 +17,7 @@ MODULES = [
     "partners.registry",  # partners.make_partner
     "partners.gymnasium_envs",  # gymnasium.make("coplay/...")
     "trainers.runner",  # trainers.ProtocolRun
+    "trainers.run_folder",  # trainers.run_folder.RunFolder
     "coplay.benchmark.evaluate",  # coplay evaluate
     "coplay.benchmark.suite",  # load_suite
     "coplay.benchmark.stats",  # iqm

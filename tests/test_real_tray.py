@@ -172,14 +172,14 @@ def test_a_tray_measured_past_its_limits_is_stopped_and_the_trial_ends():
 def test_protocol_steps_that_replay_seeds_record_side_by_side_and_a_resume_replays_a_cut_trial(tmp_path):
     from coplay.play.recording import RecordingError
     from trainers.protocol import parse_protocol
-    from trainers.runner import ProtocolRun
+    from trainers.runner import ProtocolRun, RunHooks
     from trainers.sac import SACTrainer
 
     protocol = parse_protocol({"name": "two-tests", "steps": [{"kind": "test", "trials": 1}] * 2})
     env = MazeEnv(config=MazeConfig(max_frames=10))
     seats = {"tilt_x": SACTrainer(), "tilt_y": make_partner("scripted:expert", seat="tilt_y")}
     recorder = Recorder(tmp_path / "rec", config=env.config, partners=seats)
-    ProtocolRun(protocol, seats, env=env, recorder=recorder, progress=False).run()
+    ProtocolRun(protocol, seats, env=env, hooks=RunHooks(recorder=lambda _: recorder), progress=False).run()
     assert [t.entry["step"] for t in load(tmp_path / "rec").trials] == [0, 1], "the same seeds, in two steps"
 
     again = Recorder(tmp_path / "rec", config=env.config, partners=seats, append=True)

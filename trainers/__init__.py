@@ -5,7 +5,8 @@
 - ``SACLearner``: the networks, the loss, the optimiser and the replay buffer (TorchRL);
 - ``SACTrainer``: a learning partner for one seat, built on a ``SACLearner``;
 - ``Protocol`` (``load_protocol``, ``ProtocolError``): a training protocol of the paper as data
-  (``trainers/protocols/*.toml``); ``ProtocolRun``: playing one, resumably;
+  (``trainers/protocols/*.toml``); ``ProtocolRun``: playing one, resumably, in a ``trainers.run_folder.RunFolder``;
+  ``RunHooks``: what a run calls as it plays;
 - ``save_checkpoint``, ``load_checkpoint``, ``load_trainer`` (``CheckpointError``): a trainer on disk;
 - ``trainers.diagnostics``: what a learner does (``probe``) and the signatures of collapse (``CollapseWatch``).
 
@@ -16,7 +17,7 @@ from trainers.checkpoint import CheckpointError, load_checkpoint, load_trainer, 
 from trainers.config import LEARNERS, SACConfig, named_config
 from trainers.learner import SACLearner
 from trainers.protocol import Protocol, ProtocolError, load_protocol
-from trainers.runner import ProtocolRun
+from trainers.runner import ProtocolRun, RunHooks
 from trainers.sac import SACTrainer
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "Protocol",
     "ProtocolError",
     "ProtocolRun",
+    "RunHooks",
     "SACConfig",
     "SACLearner",
     "SACTrainer",

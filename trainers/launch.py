@@ -11,7 +11,6 @@ learner.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,8 @@ from partners.registry import make_partner
 from trainers.checkpoint import check_full, load_checkpoint, trainer_from_dict
 from trainers.config import named_config
 from trainers.protocol import Protocol
-from trainers.runner import RUN_FILE, ProtocolRun
+from trainers.run_folder import RunFolder
+from trainers.runner import ProtocolRun, RunHooks
 from trainers.sac import SACTrainer
 
 SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
@@ -80,8 +80,9 @@ def new_run(
         if other not in seats:
             specs[other] = partner or protocol.partner or "scripted:expert"
             seats[other] = make_partner(specs[other], env.config, seat=other)
+    hooks = RunHooks(loggers=loggers(Path(out))) if log and out is not None else None
     return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress,
-                       loggers=loggers(Path(out)) if log and out is not None else None)  # fmt: skip
+                       hooks=hooks)  # fmt: skip
 
 
 def check_start(
@@ -163,12 +164,8 @@ def loggers(out: Path) -> list[Any]:
 
 
 def finished(out: str | Path) -> bool:
-    """Whether ``out`` holds a run that has done every step of its protocol."""
-    about = Path(out) / "run.json"
-    if not about.exists():
-        return False
-    facts = json.loads(about.read_text())
-    return facts["steps_done"] == facts["steps"]
+    """Whether ``out`` holds a run that has done every step of its protocol (``RunFolder.finished``)."""
+    return RunFolder(out).finished()
 
 
 def prepare(
@@ -181,8 +178,9 @@ def prepare(
     out = Path(out)
     if finished(out):
         return None, "done"
-    if (out / RUN_FILE).exists():
-        run, how = ProtocolRun.resume(out, progress=setup.get("progress", True), loggers=loggers(out)), "resumed"
+    if RunFolder(out).holds_run:
+        hooks = RunHooks(loggers=loggers(out))
+        run, how = ProtocolRun.resume(out, progress=setup.get("progress", True), hooks=hooks), "resumed"
         for learner in run.learners.values():
             learner.set_compile(compile)
     else:

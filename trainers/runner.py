@@ -5,8 +5,11 @@ lab sessions, so a learner meets a scripted persona here exactly as it would
 meet a person. After each step the whole run (learners, buffers, optimisers,
 protocol position, trial history, torch's RNG) is written atomically to
 ``run.pt``, each learner to ``agent-<seat>.pt`` (a ``learned:FILE``), and
-the trial table to ``trials.csv``; ``ProtocolRun.resume`` continues from
-``run.pt`` and gives what the uninterrupted run would have given.
+the trial table to ``trials.csv``, by the run's ``trainers.run_folder.RunFolder``;
+``ProtocolRun.resume`` continues from ``run.pt`` and gives what the
+uninterrupted run would have given. What a run calls as it plays (a rest
+between blocks, the start and end of a trial, a recorder, loggers) is one
+``RunHooks``.
 
 ``run_lockstep`` plays several runs side by side with every learner's updates
 in one ``trainers.population.PopulationLearner``: each run learns what it
@@ -17,46 +20,54 @@ an update may amplify: a run beside others is not the run alone to the bit).
 from __future__ import annotations
 
 import functools
-import json
 import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from coplay.core.config import config_from_dict, config_to_dict
-from coplay.core.errors import OutputExistsError
-from coplay.core.files import write_atomic
 from coplay.core.seeding import derive_seed
-from coplay.core.version import __version__, stack_versions
 from coplay.env import SEATS, MazeEnv
 from coplay.play import Summary, TrialResult, iter_trials
 from coplay.play.recording import Recorder
 from partners.base import Partner
-from trainers.checkpoint import (
-    CheckpointError,
-    check_checkpoint,
-    check_format,
-    checkpoint_dict,
-    read_torch_file,
-    save_checkpoint,
-    trainer_from_dict,
-    write_torch_file,
-)
+from trainers.checkpoint import CheckpointError
 from trainers.diagnostics import CollapseWatch, bounds_for, probe
-from trainers.protocol import Protocol, Step, parse_protocol, parse_toml
+from trainers.protocol import Protocol, Step
+from trainers.run_folder import RunFolder, RunState
 from trainers.sac import SACTrainer
 
-RUN_FORMAT = "coplay-run"
-RUN_VERSION = 1
-RUN_FILE = "run.pt"
-# What resuming reads from a run checkpoint.
-RUN_KEYS = ("protocol_text", "protocol_source", "seed", "maze_config", "learners", "partners", "position",
-            "trials_played", "history", "torch_rng")  # fmt: skip
 OFFLINE_CHUNK = 1000  # offline updates between progress refreshes
+
+
+@dataclass(frozen=True)
+class RunHooks:
+    """What a ``ProtocolRun`` calls as it plays, and where it reports; each is optional.
+
+    Args:
+        on_rest: called with the step's index after a step with ``rest = true`` (not after the last step).
+        on_trial_start: called with the trial's number after the tray is reset, before the trial's first frame.
+        on_trial_end: called with the training trial's history row after it (and after its checkpoint).
+        recorder: makes the recorder of every trial (``coplay.play.recording.Recorder``) from the run's seats,
+            once, when the run starts playing: a resumed run's seats are those ``ProtocolRun.resume`` rebuilt. A
+            resumed run lets it record again the trials its checkpoint had not seen.
+        loggers: TorchRL loggers (``log_scalar``): the training scores, the tests and the learner's probes.
+
+    Examples:
+        >>> hooks = RunHooks(on_rest=lambda step: print(f"rest after step {step}"))
+        >>> hooks.on_rest(1)
+        rest after step 1
+    """
+
+    on_rest: Callable[[int], None] | None = None
+    on_trial_start: Callable[[int], None] | None = None
+    on_trial_end: Callable[[dict[str, Any]], None] | None = None
+    recorder: Callable[[Mapping[str, Partner]], Recorder] | None = None
+    loggers: Sequence[Any] = ()
 
 
 class ProtocolRun:
@@ -64,9 +75,8 @@ class ProtocolRun:
 
     ``partner_specs`` names how each non-learning seat was made (as
     ``partners.make_partner`` takes it), which ``resume`` needs to rebuild it.
-    ``out`` receives checkpoints, logs and the learning curve; without it
-    nothing is written. ``on_rest(step_index)`` is called after a step with
-    ``rest = true``. ``loggers`` are TorchRL loggers (``log_scalar``).
+    ``out`` receives checkpoints and the learning curve
+    (``trainers.run_folder.RunFolder``); without it nothing is written.
 
     ``trainers.launch.new_run`` builds one from specs, as ``coplay train`` does.
 
@@ -75,19 +85,17 @@ class ProtocolRun:
         seats: each seat's player; a ``SACTrainer`` in a seat learns there.
         env: the env the trials are played on.
         seed: the run's seed (its trials' seeds and the networks' initial weights).
-        out: the run's folder, or None.
+        out: the run's folder: a path for a new run (refused if it holds one), a ``RunFolder`` to write as it is
+            (``resume`` gives the one it read), or None.
         partner_specs: each non-learning seat's spec, for ``resume``.
         progress: a progress bar on stderr.
-        on_rest: called with the step's index after a step with ``rest = true``.
-        loggers: TorchRL loggers.
-        recorder: records every trial (``coplay.play.recording.Recorder``).
-        on_trial_start: called with the trial's number before its first frame.
-        on_trial_end: called with the trial's history row after it.
+        bar_position: the line of its progress bar, where several runs show theirs at once.
+        hooks: what the run calls as it plays (``RunHooks``).
         checkpoint_every_trial: checkpoint after every trial, not only after every step.
         diagnose: keep the learner's diagnostics (``learner.csv``).
 
     Raises:
-        OutputExistsError: ``out`` holds a run already (continue it with ``ProtocolRun.resume``).
+        OutputExistsError: ``out`` is a path that holds a run already (continue it with ``ProtocolRun.resume``).
 
     Examples:
         >>> import coplay
@@ -111,14 +119,11 @@ class ProtocolRun:
         *,
         env: MazeEnv,
         seed: int = 0,
-        out: str | Path | None = None,
-        partner_specs: Mapping[str, str] | None = None,
+        out: str | Path | RunFolder | None = None,
+        partner_specs: Mapping[str, str | None] | None = None,
         progress: bool = True,
-        on_rest: Callable[[int], None] | None = None,
-        loggers: list[Any] | None = None,
-        recorder: Recorder | None = None,
-        on_trial_start: Callable[[int], None] | None = None,
-        on_trial_end: Callable[[dict[str, Any]], None] | None = None,
+        bar_position: int | None = None,
+        hooks: RunHooks | None = None,
         checkpoint_every_trial: bool = False,
         diagnose: bool = True,
     ) -> None:
@@ -133,13 +138,14 @@ class ProtocolRun:
             )
         for learner in self.learners.values():
             learner.set_buffer_size(protocol.buffer_size)
-        self.out = Path(out) if out is not None else None
+        self.folder = out if isinstance(out, RunFolder) or out is None else RunFolder.new(out)
         self.partner_specs = dict(partner_specs or {})
-        self.progress, self.on_rest, self.loggers = progress, on_rest, list(loggers or [])
+        self.progress, self.bar_position, self.hooks = progress, bar_position, hooks or RunHooks()
         self.position = 0  # steps of the schedule completed
         self.trials_played = 0  # training trials so far: each one's number picks its seeds
         self.step_trials = self.step_frames = 0  # of the step in progress, for a checkpoint inside it
-        self.recorder, self.on_trial_start, self.on_trial_end = recorder, on_trial_start, on_trial_end
+        self.recorder: Recorder | None = None  # made by hooks.recorder when the run starts playing
+        self._resumed = False  # restored from a checkpoint: the trials it had not seen are played again
         self.checkpoint_every_trial = checkpoint_every_trial
         self.history: list[dict[str, Any]] = []
         # trainers.diagnostics: each learner probed after every training trial and offline chunk (learner.csv),
@@ -148,11 +154,8 @@ class ProtocolRun:
         self.diagnostics: list[dict[str, Any]] = []
         self.watches = {seat: CollapseWatch() for seat in self.learners}
         self._bar: Any = None
-        self.bar_position: int | None = None  # the line of its progress bar, where several runs show theirs at once
         # run_lockstep's rendezvous: called wherever the learners may have updates queued (SACTrainer.deferred).
         self.sync: Callable[[], None] | None = None
-        if self.out is not None and (self.out / RUN_FILE).exists():
-            raise OutputExistsError(f"{self.out / RUN_FILE} exists: resume it (--resume) or choose another --out")
 
     def in_lockstep(self, sync: Callable[[], None] | None) -> None:
         """Queue the learners' updates for ``sync`` (``run_lockstep``'s meeting) to run, or with None run them
@@ -165,6 +168,7 @@ class ProtocolRun:
     def run(self) -> list[dict[str, Any]]:
         """Play the remaining steps; the history of every trial (one dict per trial)."""
         schedule = self.protocol.schedule()
+        self._open_recorder()
         if self.position == 0 and not self.history:
             torch.manual_seed(self.seed)
         if self.position >= len(schedule):
@@ -182,20 +186,24 @@ class ProtocolRun:
                 self.checkpoint()
                 if self._bar is not None:
                     self._bar.update(1)
-                if step.rest and self.on_rest is not None and index + 1 < len(schedule):
-                    self.on_rest(index)
+                if step.rest and self.hooks.on_rest is not None and index + 1 < len(schedule):
+                    self.hooks.on_rest(index)
         finally:
             if self._bar is not None:
                 self._bar.close()
-        if self.out is not None:
-            from trainers.curves import plot_learning_curve
-
-            plot_learning_curve(self.history, self.out / "learning_curve.png", title=self._title())
-            if self.diagnostics:
-                from trainers.curves import plot_diagnostics
-
-                plot_diagnostics(self.diagnostics, self.out / "learner.png", title=self._title())
+        if self.folder is not None:
+            self.folder.write_figures(self.history, self.diagnostics, title=self._title())
         return self.history
+
+    def _open_recorder(self) -> None:
+        """The recorder ``hooks.recorder`` makes, once; told what a resumed run plays again."""
+        if self.recorder is not None or self.hooks.recorder is None:
+            return
+        self.recorder = self.hooks.recorder(dict(self.seats))
+        if self._resumed:  # what the checkpoint had not seen is played again; what was recorded of it stays
+            done, trials, seed = self.position, self.trials_played, self.seed
+            self.recorder.allow_replay(lambda s, trial, step: step is not None and step >= done and
+                                       not (s == seed and trial < trials))  # fmt: skip
 
     def _train(self, step: Step, index: int) -> None:
         for learner in self.learners.values():
@@ -206,7 +214,8 @@ class ProtocolRun:
             return
         trials = iter_trials(
             self.env, self.seats, step.trials - self.step_trials if step.trials else 10**9, seed=self.seed,
-            first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.on_trial_start, step=index,
+            first_trial=self.trials_played, recorder=self.recorder, on_trial_start=self.hooks.on_trial_start,
+            step=index,
         )  # fmt: skip
         for result in trials:
             if self.sync is not None:
@@ -218,8 +227,8 @@ class ProtocolRun:
             self._probe("train", index)
             if self.checkpoint_every_trial:
                 self.checkpoint()  # first: a lab session that crashes from here on resumes at the next trial
-            if self.on_trial_end is not None:
-                self.on_trial_end(row)
+            if self.hooks.on_trial_end is not None:
+                self.hooks.on_trial_end(row)
             if step.frames and frames >= step.frames:
                 break
 
@@ -250,7 +259,7 @@ class ProtocolRun:
             # The same seeds for every test: each point of the learning curve meets the same starts and partners.
             trials = iter_trials(
                 self.env, seats, step.trials, seed=derive_seed(self.seed, 1), recorder=self.recorder,
-                on_trial_start=self.on_trial_start, step=index,
+                on_trial_start=self.hooks.on_trial_start, step=index,
             )  # fmt: skip
             results = list(trials)
         finally:
@@ -321,7 +330,7 @@ class ProtocolRun:
 
     # -- output ---------------------------------------------------------------------------------
     def _log(self, name: str, value: float, step: int) -> None:
-        for logger in self.loggers:
+        for logger in self.hooks.loggers:
             logger.log_scalar(name, float(value), step=step)
 
     def _open_bar(self, total: int) -> None:
@@ -341,60 +350,39 @@ class ProtocolRun:
         return f"{self.protocol.name} ({seats}; seed {self.seed})"
 
     def checkpoint(self) -> None:
-        """Write run.pt (everything to resume), each agent-<seat>.pt and trials.csv; atomically, each."""
-        if self.out is None:
+        """Write the run into its folder (``RunFolder.write``): run.pt, each agent-<seat>.pt, trials.csv, run.json."""
+        if self.folder is None:
             return
-        self.out.mkdir(parents=True, exist_ok=True)
-        for seat, learner in self.learners.items():
-            save_checkpoint(self.out / f"agent-{seat}.pt", learner, extra={"protocol": self.protocol.name})
-        learnt = {s: state for s, p in self.seats.items() if s not in self.learners and (state := _learnt_state(p))}
-        for seat, state in learnt.items():  # a person as the run left them: adaptive:NAME:from=partner-SEAT.json
-            person = {"name": getattr(self.seats[seat], "name", seat), "spec": self.partner_specs.get(seat),
-                      "learnt": state}  # fmt: skip
-            write_atomic(self.out / f"partner-{seat}.json", json.dumps(person, indent=1))
-        write_torch_file(
-            self.out / RUN_FILE,
-            {
-                "format": RUN_FORMAT,
-                "version": RUN_VERSION,
-                "coplay_version": __version__,
-                "protocol_text": self.protocol.text,
-                "protocol_source": self.protocol.source,
-                "seed": self.seed,
-                "maze_config": config_to_dict(self.env.config),
-                "learners": {seat: checkpoint_dict(learner) for seat, learner in self.learners.items()},
-                "partners": {s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
-                # What a partner that learns (an adaptive persona) has learnt, so a resumed run meets the same person.
-                "partner_states": learnt,
-                "position": self.position,
-                "trials_played": self.trials_played,
-                "step_trials": self.step_trials,
-                "step_frames": self.step_frames,
-                "history": self.history,
-                "diagnostics": self.diagnostics,
-                "watches": {seat: watch.state() for seat, watch in self.watches.items()},
-                "torch_rng": torch.get_rng_state(),
-            },
+        learnt = {s: got for s, p in self.seats.items() if s not in self.learners and (got := _learnt_state(p))}
+        state = RunState(
+            protocol=self.protocol,
+            seed=self.seed,
+            maze=self.env.config,
+            learners=self.learners,
+            partners={s: self.partner_specs.get(s) for s in SEATS if s not in self.learners},
+            torch_rng=torch.get_rng_state(),
+            partner_states=learnt,
+            position=self.position,
+            trials_played=self.trials_played,
+            step_trials=self.step_trials,
+            step_frames=self.step_frames,
+            history=self.history,
+            diagnostics=self.diagnostics,
+            watches={seat: watch.state() for seat, watch in self.watches.items()},
         )
-        import pandas as pd
+        names = {seat: getattr(self.seats[seat], "name", seat) for seat in learnt}
+        self.folder.write(state, names=names)
 
-        write_atomic(self.out / "trials.csv", pd.DataFrame(self.history).to_csv(index=False))
-        if self.diagnostics:
-            write_atomic(self.out / "learner.csv", pd.DataFrame(self.diagnostics).to_csv(index=False))
-        # What was run, readable without torch (the report's captions).
-        about = {
-            "protocol": self.protocol.name,
-            "protocol_source": self.protocol.source,
-            "seed": self.seed,
-            "seats": {s: "learner" if s in self.learners else self.partner_specs.get(s) for s in SEATS},
-            "sac": {s: learner.config.to_dict() for s, learner in self.learners.items()},
-            "steps_done": self.position,
-            "steps": len(self.protocol.schedule()),
-            "warnings": {seat: watch.warnings for seat, watch in self.watches.items() if watch.warnings},
-            "coplay_version": __version__,
-            "versions": stack_versions(),
-        }
-        write_atomic(self.out / "run.json", json.dumps(about, indent=1))
+    def _restore(self, state: RunState) -> None:
+        """Take up where ``state`` left off: the position in the protocol, the history, the watches, torch's RNG."""
+        self.position, self.trials_played = state.position, state.trials_played
+        self.step_trials, self.step_frames = state.step_trials, state.step_frames
+        self.history, self.diagnostics = state.history, state.diagnostics
+        for seat, saved in state.watches.items():
+            if seat in self.watches:
+                self.watches[seat].load(saved)
+        self._resumed = True
+        torch.set_rng_state(state.torch_rng)
 
     # -- resuming -------------------------------------------------------------------------------
     @classmethod
@@ -402,68 +390,59 @@ class ProtocolRun:
         cls,
         out: str | Path,
         *,
-        progress: bool = True,
-        on_rest: Callable[[int], None] | None = None,
-        loggers: list[Any] | None = None,
         env: MazeEnv | None = None,
         seats: Mapping[str, Partner] | None = None,
-        **hooks: Any,
+        progress: bool = True,
+        hooks: RunHooks | None = None,
+        checkpoint_every_trial: bool = False,
+        diagnose: bool = True,
     ) -> ProtocolRun:
         """The run saved in ``out/run.pt``, ready to ``run()`` its remaining steps.
 
-        A lab session gives its own ``env`` (the real tray; its config must be the run's) and ``seats`` for
-        partners not made from a spec (the live human). ``hooks`` are the constructor's ``recorder``,
-        ``on_trial_start``, ``on_trial_end`` and ``checkpoint_every_trial``.
+        Args:
+            out: the run's folder.
+            env: the env to play on (a lab session's real tray), whose config must be the run's; default: a
+                ``MazeEnv`` of the run's config.
+            seats: players for seats whose partner was not made from a spec (a live person).
+            progress: a progress bar on stderr.
+            hooks: what the run calls as it plays (``RunHooks``).
+            checkpoint_every_trial: checkpoint after every trial, not only after every step.
+            diagnose: keep the learner's diagnostics (``learner.csv``).
+
+        Returns:
+            The run, at the step (and trial) of its last checkpoint.
+
+        Raises:
+            CheckpointError: ``out/run.pt`` cannot be resumed (``RunFolder.read``), was played on another maze
+                config than ``env``'s, or names a partner that cannot be rebuilt.
         """
-        out = Path(out)
-        path = out / RUN_FILE
-        data = read_torch_file(path, "run checkpoint")
-        check_format(data, path, RUN_FORMAT, RUN_VERSION, kind="training run", what="run")
-        lacking = [key for key in RUN_KEYS if key not in data]
-        if lacking:
-            raise CheckpointError(f"{path}: the run checkpoint lacks {lacking}")
-        if not data.get("protocol_text"):
-            raise CheckpointError(f"{path}: the run's protocol was not read from TOML, so it cannot be resumed")
-        source = str(data["protocol_source"])
-        protocol = parse_protocol(parse_toml(data["protocol_text"], source), source, data["protocol_text"])
-        try:
-            config = config_from_dict(data["maze_config"])
-        except (TypeError, ValueError) as error:
-            raise CheckpointError(f"{path}: the run's maze config is invalid: {error}") from None
-        if env is not None and env.config != config:
+        folder = RunFolder(out)
+        path = folder.run_file
+        state = folder.read()
+        if env is not None and env.config != state.maze:
             raise CheckpointError(f"{path}: the run was played on another maze config than the env given to resume it")
-        env = env or MazeEnv(config)
+        env = env or MazeEnv(state.maze)
         given = dict(seats or {})
-        players: dict[str, Partner] = {}
-        for seat, state in data["learners"].items():
-            players[seat], _ = trainer_from_dict(check_checkpoint(state, f"{path} [{seat}]"), f"{path} [{seat}]")
+        players: dict[str, Partner] = dict(state.learners)
         from partners.registry import make_partner
 
-        for seat, spec in data["partners"].items():
+        for seat, spec in state.partners.items():
             if seat in given:
                 players[seat] = given[seat]
             elif spec is None:
                 raise CheckpointError(f"{path}: the {seat} partner was not made from a spec, so it cannot be rebuilt")
             else:
                 players[seat] = make_partner(spec, env.config, seat=seat)
-        for seat, state in data.get("partner_states", {}).items():
+        for seat, learnt in state.partner_states.items():
             restore = getattr(players.get(seat), "load_learnt_state", None)
             if not callable(restore):
                 raise CheckpointError(f"{path}: the {seat} partner learnt in the run, but the one rebuilt cannot learn")
-            restore(state)
+            restore(learnt)
         run = cls(
-            protocol, players, env=env, seed=data["seed"], partner_specs=data["partners"],
-            progress=progress, on_rest=on_rest, loggers=loggers, **hooks,
+            state.protocol, players, env=env, seed=state.seed, out=folder, partner_specs=state.partners,
+            progress=progress, hooks=hooks, checkpoint_every_trial=checkpoint_every_trial, diagnose=diagnose,
         )  # fmt: skip
-        run.out = out  # set after construction, which refuses an out that already holds a run
-        run.position, run.trials_played = int(data["position"]), int(data["trials_played"])
-        run.step_trials, run.step_frames = int(data.get("step_trials", 0)), int(data.get("step_frames", 0))
-        run.history = list(data["history"])
-        run.diagnostics = list(data.get("diagnostics", []))  # runs from before the diagnostics have none
-        for seat, state in data.get("watches", {}).items():
-            if seat in run.watches:
-                run.watches[seat].load(state)
-        torch.set_rng_state(data["torch_rng"])
+        run._restore(state)
         return run
 
 

@@ -116,11 +116,11 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from trainers.launch import loggers, new_run
-    from trainers.runner import ProtocolRun
+    from trainers.runner import ProtocolRun, RunHooks
 
     torch.set_num_threads(1)  # networks this small run fastest on one thread
     if args.resume:
-        protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, on_rest=None, loggers=loggers(out))
+        protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, hooks=RunHooks(loggers=loggers(out)))
         for learner in protocol_run.learners.values():
             learner.set_compile(not args.eager)
     else:

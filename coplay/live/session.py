@@ -117,9 +117,9 @@ class LiveSession:
         """Play the session (or what is left of it); its trial history."""
         started = (self.out / PLAN_FILE).exists()
         if self.plan.protocol:  # a lab session from before live.json has only the protocol run's checkpoint
-            from trainers.runner import RUN_FILE
+            from trainers.run_folder import RunFolder
 
-            started = started or (self.out / RUN_FILE).exists()
+            started = started or RunFolder(self.out).holds_run
         if resume and not started:
             raise FileError(f"{self.out}: no session to resume there")
         if not resume and started:
@@ -132,30 +132,27 @@ class LiveSession:
     # -- a learning agent -------------------------------------------------------------------------------------------
     def _protocol_run(self, resume: bool) -> list[dict[str, Any]]:
         from trainers.launch import loggers
-        from trainers.runner import ProtocolRun
+        from trainers.runner import ProtocolRun, RunHooks
 
-        hooks: dict[str, Any] = {"recorder": None, "on_trial_start": self.on_trial_start,
-                                 "on_trial_end": self.on_trial_end, "checkpoint_every_trial": True}  # fmt: skip
+        # The recorder is made when the run starts playing, from the seats it plays (a resume's are rebuilt), and
+        # told by the run what a resume plays again.
+        hooks = RunHooks(on_rest=self.on_rest, on_trial_start=self.on_trial_start, on_trial_end=self.on_trial_end,
+                         recorder=lambda seats: self._recorder(resume, seats), loggers=loggers(self.out))  # fmt: skip
         if resume:
-            run = ProtocolRun.resume(self.out, progress=self.progress, on_rest=self.on_rest, env=self.env,
-                                     seats=self.humans, loggers=loggers(self.out), **hooks)  # fmt: skip
+            run = ProtocolRun.resume(self.out, progress=self.progress, env=self.env, seats=self.humans, hooks=hooks,
+                                     checkpoint_every_trial=True)  # fmt: skip
         else:
             from trainers.protocol import load_protocol
 
             protocol = load_protocol(self.plan.protocol or "")
             run = ProtocolRun(protocol, {**self.humans, **self._agent(protocol)}, env=self.env, seed=self.plan.seed,
-                              out=self.out, partner_specs=self.plan.humans, progress=self.progress,
-                              on_rest=self.on_rest, loggers=loggers(self.out), **hooks)  # fmt: skip
+                              out=self.out, partner_specs=self.plan.humans, progress=self.progress, hooks=hooks,
+                              checkpoint_every_trial=True)  # fmt: skip
             # Written once everything has loaded, and checkpointed before the first trial: a session stopped from
             # here on is resumed, and a bad agent or protocol leaves no folder that looks like a session.
             self.plan.save(self.out)
             run.checkpoint()
         self.seats = dict(run.seats)
-        run.recorder = self._recorder(resume)
-        if resume:  # what the checkpoint had not seen is played again; what was recorded of it stays
-            done, trials = run.position, run.trials_played
-            run.recorder.allow_replay(lambda seed, trial, step: step is not None and step >= done and
-                                      not (seed == run.seed and trial < trials))  # fmt: skip
         self.history = run.history
         return run.run()
 
@@ -188,7 +185,7 @@ class LiveSession:
         self.seats = seats
         if not resume:
             self.plan.save(self.out)  # once the partner has loaded: a bad one leaves no folder like a session
-        recorder = self._recorder(resume)
+        recorder = self._recorder(resume, seats)
         if resume:  # the trials recorded complete stand; the first one missing is played next
             from coplay.play.recording import load
 
@@ -212,10 +209,10 @@ class LiveSession:
         writer.writerows(self.history)
         write_atomic(self.out / "trials.csv", text.getvalue())
 
-    def _recorder(self, resume: bool) -> Any:
+    def _recorder(self, resume: bool, seats: Mapping[str, Partner]) -> Any:
         from coplay.play.recording import Recorder
 
-        return Recorder(self.record, config=self.env.config, partners=self.seats, participant=self.plan.participant,
+        return Recorder(self.record, config=self.env.config, partners=seats, participant=self.plan.participant,
                         notes=self.plan.notes, append=resume, durable=True)  # fmt: skip
 
 
