@@ -120,8 +120,7 @@ def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path):
 
     setup = {"partner": "scripted:intermediate", "compile": False, "progress": False, "seed": 4}
     probed = new_run(protocol(SHORT), tmp_path / "probed", log=True, **setup)
-    plain = new_run(protocol(SHORT), tmp_path / "plain", **setup)
-    plain.diagnose = False
+    plain = new_run(protocol(SHORT), tmp_path / "plain", diagnose=False, **setup)
     assert probed.run() == plain.run()
     assert (tmp_path / "probed" / "trials.csv").read_bytes() == (tmp_path / "plain" / "trials.csv").read_bytes()
     rows = pd.read_csv(tmp_path / "probed" / "learner.csv")
@@ -142,9 +141,7 @@ def test_runs_in_lockstep_are_probed_without_changing_what_they_learn():
 
     setup = {"partner": "scripted:intermediate", "compile": False, "progress": False}
     probed = new_population(protocol(SHORT), [None, None], seed=8, **setup)
-    plain = new_population(protocol(SHORT), [None, None], seed=8, **setup)
-    for run in plain:
-        run.diagnose = False
+    plain = new_population(protocol(SHORT), [None, None], seed=8, diagnose=False, **setup)
     assert run_lockstep(probed) == run_lockstep(plain)
     assert all(len(run.diagnostics) == 4 for run in probed) and not any(run.diagnostics for run in plain)
 

@@ -44,11 +44,14 @@ def new_run(
     learner: str | None = None,
     compile: bool = True,
     progress: bool = True,
+    bar_position: int | None = None,
     log: bool = False,
+    diagnose: bool = True,
 ) -> ProtocolRun:
     """A ``ProtocolRun`` of ``protocol`` with a learner in ``seat`` (or ``both``) and ``partner`` in the other.
 
     With ``log`` (and an ``out``) the run writes TorchRL's CSV and TensorBoard logs into ``out/logs``.
+    ``progress``, ``bar_position`` and ``diagnose`` are ``ProtocolRun``'s.
 
     ``start`` is an agent checkpoint to start from (a protocol with ``start =
     "checkpoint"`` needs one). A new learner is the named ``learner``
@@ -82,7 +85,7 @@ def new_run(
             seats[other] = make_partner(specs[other], env.config, seat=other)
     hooks = RunHooks(loggers=loggers(Path(out))) if log and out is not None else None
     return ProtocolRun(protocol, seats, env=env, seed=seed, out=out, partner_specs=specs, progress=progress,
-                       hooks=hooks)  # fmt: skip
+                       bar_position=bar_position, hooks=hooks, diagnose=diagnose)  # fmt: skip
 
 
 def check_start(
@@ -148,11 +151,11 @@ def check_start(
 def new_population(protocol: Protocol, outs: Sequence[str | Path], *, seed: int = 0, **setup: Any) -> list[ProtocolRun]:
     """``len(outs)`` runs of ``protocol``, run k with seed ``seed + k`` in ``outs[k]``, each as ``new_run`` makes it.
 
-    ``setup`` is ``new_run``'s other keywords, the same for every run.
+    ``setup`` is ``new_run``'s other keywords, the same for every run; run k's progress bar is line k.
     """
     if not outs:
         raise ConfigError("a population needs at least one run")
-    return [new_run(protocol, out, seed=seed + k, **setup) for k, out in enumerate(outs)]
+    return [new_run(protocol, out, seed=seed + k, bar_position=k, **setup) for k, out in enumerate(outs)]
 
 
 def loggers(out: Path) -> list[Any]:

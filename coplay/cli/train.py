@@ -163,11 +163,9 @@ def _run_population(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     runs = new_population(
         protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
-        preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager, progress=False,
-        log=True,
+        preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager,
+        progress=not args.no_progress, log=True,
     )  # fmt: skip
-    for position, run in enumerate(runs):
-        run.progress, run.bar_position = not args.no_progress, position  # one bar per run, one line each
     print(f"coplay train: {protocol.name} x {args.population} (seeds {seeds[0]}..{seeds[-1]}) -> "
           f"{', '.join(map(str, outs))}", file=sys.stderr)  # fmt: skip
     for seed, out, history in zip(seeds, outs, run_lockstep(runs), strict=True):
