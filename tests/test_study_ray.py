@@ -26,13 +26,45 @@ SMALL = config_path("small").parent / "small"
 FOLDERS = ("pretrain", "pilot-group/S1", "co-learning/P1")
 
 
+# The small study's pretrain and pilot-group protocols shrunk further (what is compared does not depend on their
+# size); co-learning stays the small study's: the killed-worker test needs its second block to last a few seconds.
+TINY_PRETRAIN = """name = "pretrain"
+start = "untrained"
+partner = "scripted:expert"
+[[steps]]
+kind = "train"
+trials = 2
+[[steps]]
+kind = "offline"
+updates = 100
+[[steps]]
+kind = "test"
+trials = 1
+"""
+TINY_PILOT_GROUP = """name = "pilot-group"
+start = "untrained"
+[[steps]]
+kind = "train"
+trials = 1
+[[steps]]
+kind = "offline"
+updates = 100
+[[steps]]
+kind = "test"
+trials = 1
+"""
+
+
 def tiny_config(folder: Path) -> Path:
-    """Three runs of the small study's protocols, one of them started from another: about 25 s on 2 cores."""
+    """Three runs, one of them started from another: a tiny pre-trained agent, one pilot-group participant and
+    one co-learning participant (the small study's protocol) who starts from the pre-trained agent."""
+    (folder / "tiny-pretrain.toml").write_text(TINY_PRETRAIN)
+    (folder / "tiny-pilot-group.toml").write_text(TINY_PILOT_GROUP)
     path = folder / "tiny.toml"
     path.write_text(
         f'name = "tiny"\njobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n'
-        f'[pilot_group]\nprotocol = "{SMALL}/pilot-group.toml"\nparticipants = ["S1"]\n'
-        f'[pretrained]\nprotocol = "{SMALL}/pretrain.toml"\n'
+        f'[pilot_group]\nprotocol = "{folder}/tiny-pilot-group.toml"\nparticipants = ["S1"]\n'
+        f'[pretrained]\nprotocol = "{folder}/tiny-pretrain.toml"\n'
         f'[co_learning]\nprotocol = "{SMALL}/co-learning.toml"\nparticipants = ["P1"]\n'
     )
     return path
