@@ -386,8 +386,9 @@ def test_no_command_that_is_not_finite_or_is_past_the_limits_reaches_the_control
     twist within the limits; anything else is refused and the robot is told to stop."""
     floats = st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1.2, 1.2)
     refused = []
-    # A slow watchdog: hypothesis's own work between examples must not trip it (that is tested elsewhere).
-    with URRobot(standin.host, ROTATED, acceleration=20.0, timing=LabTiming(watchdog_hz=0.5)) as robot:
+    # A slow watchdog: hypothesis's own work between examples must not trip it (that is tested elsewhere). At 0.5 Hz
+    # it tripped once with the machine 3.5x oversubscribed (a 2 s stall between examples): 10 s leaves room.
+    with URRobot(standin.host, ROTATED, acceleration=20.0, timing=LabTiming(watchdog_hz=0.1)) as robot:
         top = robot.limits.max_rate
 
         @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
