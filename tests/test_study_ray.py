@@ -26,40 +26,19 @@ SMALL = config_path("small").parent / "small"
 FOLDERS = ("pretrain", "pilot-group/S1", "co-learning/P1")
 
 
-# The small study's pretrain and pilot-group protocols shrunk further (what is compared does not depend on their
-# size); co-learning stays the small study's: the killed-worker test needs its second block to last a few seconds.
-TINY_PRETRAIN = """name = "pretrain"
-start = "untrained"
-partner = "scripted:expert"
-[[steps]]
-kind = "train"
-trials = 2
-[[steps]]
-kind = "offline"
-updates = 100
-[[steps]]
-kind = "test"
-trials = 1
-"""
-TINY_PILOT_GROUP = """name = "pilot-group"
-start = "untrained"
-[[steps]]
-kind = "train"
-trials = 1
-[[steps]]
-kind = "offline"
-updates = 100
-[[steps]]
-kind = "test"
-trials = 1
-"""
+def tiny_protocol(name: str, trials: int, partner: str = "") -> str:
+    """The small study's pretrain or pilot-group protocol shrunk further: what is compared does not depend on its
+    size. Co-learning stays the small study's: the killed-worker test needs its second block to last seconds."""
+    partner = f'partner = "{partner}"\n' if partner else ""
+    return (f'name = "{name}"\nstart = "untrained"\n{partner}[[steps]]\nkind = "train"\ntrials = {trials}\n'
+            '[[steps]]\nkind = "offline"\nupdates = 100\n[[steps]]\nkind = "test"\ntrials = 1\n')  # fmt: skip
 
 
 def tiny_config(folder: Path) -> Path:
     """Three runs, one of them started from another: a tiny pre-trained agent, one pilot-group participant and
     one co-learning participant (the small study's protocol) who starts from the pre-trained agent."""
-    (folder / "tiny-pretrain.toml").write_text(TINY_PRETRAIN)
-    (folder / "tiny-pilot-group.toml").write_text(TINY_PILOT_GROUP)
+    (folder / "tiny-pretrain.toml").write_text(tiny_protocol("pretrain", 2, partner="scripted:expert"))
+    (folder / "tiny-pilot-group.toml").write_text(tiny_protocol("pilot-group", 1))
     path = folder / "tiny.toml"
     path.write_text(
         f'name = "tiny"\njobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n'
