@@ -108,11 +108,34 @@ class Partner(Protocol):
 
     name: str
 
-    def reset(self, seat: str, *, seed: int | None = None) -> None: ...
+    def reset(self, seat: str, *, seed: int | None = None) -> None:
+        """Start a trial in ``seat``.
 
-    def act(self, observation: np.ndarray) -> np.ndarray: ...
+        Args:
+            seat: ``"tilt_x"`` or ``"tilt_y"``, the seat this partner fills for the trial.
+            seed: the trial's seed for the partner's own randomness (``coplay.play.partner_seed`` derives it
+                from the run's seed, the trial and the seat); None leaves it unseeded.
+        """
+        ...
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """The action for one control frame.
+
+        Args:
+            observation: the seat's observation, 8 float32 values in SI units (``coplay.physics.STATE_NAMES``).
+
+        Returns:
+            An array of shape (1,): the axis's rate command as a share of the tray's top rate
+            (``TrayLimits.max_rate``); the env clips it into [-1, 1] and refuses one that is not finite.
+        """
+        ...
 
     def observe(self, transition: Transition) -> None:
+        """See the seat's transition of the frame just played (a learner stores it; the default does nothing).
+
+        Args:
+            transition: the frame's observation, action, reward, next observation and end flags.
+        """
         return None
 
 

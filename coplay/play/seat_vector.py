@@ -38,11 +38,27 @@ class BatchedPartner(Protocol):
         """The given worlds start a trial; each world's partner takes its seed (as ``Partner.reset`` does)."""
         ...
 
-    def act(self, observations: np.ndarray) -> np.ndarray: ...
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Every world's action for one control frame.
+
+        Args:
+            observations: [N, 8] float32, world w's row its seat's observation (as ``Partner.act`` takes it).
+
+        Returns:
+            [N, 1]: world w's row its action, as ``Partner.act`` returns it.
+        """
+        ...
 
 
 class PartnerPerWorld:
-    """A ``BatchedPartner`` from N independent partners, one per world (any ``Partner``)."""
+    """A ``BatchedPartner`` from N independent partners, one per world (any ``Partner``).
+
+    Args:
+        partners: world w's partner at index w; each is reset and acts on its own world only.
+
+    Raises:
+        ValueError: no partners, or (from ``act``) observations for another number of worlds.
+    """
 
     def __init__(self, partners: Sequence[Partner]) -> None:
         if not partners:
