@@ -89,3 +89,17 @@ def test_a_plan_that_cannot_be_played_is_refused(changes, words):
     fields = {"participant": "P", "humans": {"tilt_y": "x"}, "partner": "zero", **changes}
     with pytest.raises(ConfigError, match=words):
         LivePlan(**fields)
+
+
+def test_a_protocol_session_runs_torch_on_one_thread_as_coplay_train_does(tmp_path):
+    """Two threads made an eager update 3 to 5 times slower on these 2-core machines; a person waits for them."""
+    import torch
+
+    (tmp_path / "p.toml").write_text(PROTOCOL)
+    plan = LivePlan(participant="P", humans={"tilt_y": "scripted:novice"}, protocol=str(tmp_path / "p.toml"))
+    torch.set_num_threads(2)  # torch's default here; the suite's conftest sets 1
+    try:
+        session(tmp_path, plan).run()
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(1)

@@ -45,12 +45,10 @@ def _train_one(
     """One training run (in a worker process): how it went (new, resumed, done) and its wall time."""
     import logging
 
-    import torch
-
-    from trainers.launch import train
+    from trainers.launch import one_thread, train
     from trainers.protocol import load_protocol
 
-    torch.set_num_threads(1)  # one core per run: the networks are tiny and the runs are many
+    one_thread()  # one core per run: the networks are small and the runs are many
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # a worker imports TorchRL anew: no line per buffer
     began = time.perf_counter()
     how = train(
@@ -74,12 +72,10 @@ def _train_group(
     """Runs of one protocol (in one worker process), played in lockstep with one population learner."""
     import logging
 
-    import torch
-
-    from trainers.launch import train_together
+    from trainers.launch import one_thread, train_together
     from trainers.protocol import load_protocol
 
-    torch.set_num_threads(1)
+    one_thread()
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     began = time.perf_counter()
     setups = [

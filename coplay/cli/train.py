@@ -113,12 +113,10 @@ def run(args: argparse.Namespace) -> int:
         protocol = load_protocol(args.protocol)
         out = check_output_folder(args.out or f"runs/{protocol.name}-{args.seat}-s{args.seed}", "--out")
         _check_start(args, protocol)
-    import torch
-
-    from trainers.launch import loggers, new_run
+    from trainers.launch import loggers, new_run, one_thread
     from trainers.runner import ProtocolRun, RunHooks
 
-    torch.set_num_threads(1)  # networks this small run fastest on one thread
+    one_thread()
     if args.resume:
         protocol_run = ProtocolRun.resume(out, progress=not args.no_progress, hooks=RunHooks(loggers=loggers(out)))
         for learner in protocol_run.learners.values():
@@ -155,12 +153,10 @@ def _run_population(args: argparse.Namespace) -> int:
         check_output_folder(f"{args.out}/s{seed}" if args.out else f"runs/{protocol.name}-{args.seat}-s{seed}", "--out")
         for seed in seeds
     ]
-    import torch
-
-    from trainers.launch import new_population
+    from trainers.launch import new_population, one_thread
     from trainers.runner import run_lockstep
 
-    torch.set_num_threads(1)
+    one_thread()
     runs = new_population(
         protocol, outs, seed=args.seed, seat=args.seat, partner=args.partner, start=args.start,
         preset=args.preset, sac=_overrides(args), learner=args.learner, compile=not args.eager,

@@ -131,8 +131,10 @@ class LiveSession:
 
     # -- a learning agent -------------------------------------------------------------------------------------------
     def _protocol_run(self, resume: bool) -> list[dict[str, Any]]:
-        from trainers.launch import loggers
+        from trainers.launch import loggers, one_thread
         from trainers.runner import ProtocolRun, RunHooks
+
+        one_thread()  # the updates between a person's trials, as fast as coplay train's
 
         # The recorder is made when the run starts playing, from the seats it plays (a resume's are rebuilt), and
         # told by the run what a resume plays again.

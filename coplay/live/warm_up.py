@@ -36,8 +36,10 @@ def warm_up(maze: MazeConfig, *, agent_seat: str | None = None, compile: bool = 
 
         from coplay.core.plotting import pyplot
         from trainers.config import SACConfig
+        from trainers.launch import one_thread
         from trainers.sac import SACTrainer
 
+        one_thread()  # as the session's updates will run (a compiled update is built for it)
         pyplot()  # matplotlib: the learning curve a protocol run draws at its end
         agent = SACTrainer(SACConfig.from_dict({"compile": compile}), seat=check_seat(agent_seat), maze=maze)
         agent.updates_per_trial = 2
