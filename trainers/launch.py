@@ -34,9 +34,9 @@ SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
 def one_thread() -> None:
     """Run torch on one intra-op thread in this process, as every command that trains does.
 
-    The networks are small (two layers of 256 units, batches of 128): more threads only contend. On this
-    project's 2-core machines an eager update took 13 to 20 ms on one thread and 43 to 80 ms on torch's default
-    two (``SACLearner.update``, measured 2026-12-24).
+    The networks are small (two hidden layers of 32 units, the paper's; batches of 128): more threads only
+    contend. On this project's 2-core machines an eager update took 13 to 20 ms on one thread and 43 to 80 ms on
+    torch's default two (``SACLearner.update``, measured 2026-12-24).
     """
     torch.set_num_threads(1)
 
