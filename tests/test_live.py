@@ -92,7 +92,7 @@ def test_a_plan_that_cannot_be_played_is_refused(changes, words):
 
 
 def test_a_protocol_session_runs_torch_on_one_thread_as_coplay_train_does(tmp_path):
-    """Two threads made an eager update 3 to 5 times slower on these 2-core machines; a person waits for them."""
+    """With the other core busy, two threads made an eager update 3 to 5 times slower here; a person waits for them."""
     import torch
 
     (tmp_path / "p.toml").write_text(PROTOCOL)

@@ -84,11 +84,14 @@ def stop(process: subprocess.Popen) -> None:
 
 @needs_ray
 @pytest.mark.slow
+# Ray runs its workers at niceness 15: with both cores busy at normal priority they get little CPU, and the study
+# took over 240 s (it takes 30 s on a quiet machine). The limit is the same as the killed-worker test's.
+@pytest.mark.timeout(600)
 def test_runs_on_a_local_ray_give_what_local_processes_give(reference):
     config, processes = reference
     out = processes.parent / "ray"
     done = subprocess.run(study_command(config, out, "--ray", "--no-progress"), capture_output=True, text=True,
-                          timeout=240)  # fmt: skip
+                          timeout=570)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert "3 training runs on Ray (local, 2 CPUs)" in done.stderr
     study = json.loads((out / "study.json").read_text())

@@ -34,9 +34,11 @@ SEAT_CHOICES = ("tilt_x", "tilt_y", "both")
 def one_thread() -> None:
     """Run torch on one intra-op thread in this process, as every command that trains does.
 
-    The networks are small (two hidden layers of 32 units, the paper's; batches of 128): more threads only
-    contend. On this project's 2-core machines an eager update took 13 to 20 ms on one thread and 43 to 80 ms on
-    torch's default two (``SACLearner.update``, measured 2026-12-24).
+    The networks are small (two hidden layers of 32 units, the paper's; batches of 128): a second thread does not
+    help, and it contends with whatever else runs. On this project's 2-core machines an eager update
+    (``SACLearner.update``, measured 2026-12-24) took 15 to 18 ms on one thread or two when the machine was quiet,
+    and with the other core busy 13 to 20 ms on one thread against 43 to 80 ms on torch's default two. A lab
+    session's real-time process, or a server's other sessions, keep the other core busy.
     """
     torch.set_num_threads(1)
 
