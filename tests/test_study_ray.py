@@ -84,8 +84,8 @@ def stop(process: subprocess.Popen) -> None:
 
 @needs_ray
 @pytest.mark.slow
-# Ray runs its workers at niceness 15: with both cores busy at normal priority they get little CPU, and the study
-# took over 240 s (it takes 30 s on a quiet machine). The limit is the same as the killed-worker test's.
+# Ray starts its workers niced (ps shows them so: Ray's worker_niceness): with both cores busy at normal priority
+# they get little CPU, and the study took over 240 s (30 s on a quiet machine); the killed-worker test's limit.
 @pytest.mark.timeout(600)
 def test_runs_on_a_local_ray_give_what_local_processes_give(reference):
     config, processes = reference
