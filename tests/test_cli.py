@@ -117,7 +117,7 @@ def test_choices_the_cli_writes_down_are_the_ones_their_modules_take():
     assert train.LEARNER_CHOICES == tuple(LEARNERS)
 
 
-TINY = 'name = "tiny"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_frame = 1\n[[steps]]\nkind = "test"\n'
+TINY = 'name = "tiny"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_trial = 1\n[[steps]]\nkind = "test"\n'
 TINY += "trials = 1\n"
 
 
