@@ -19,11 +19,13 @@ def test_the_grid_has_the_papers_count_and_spacings():
     assert GRID_SIZE == len(states) == 1_265_625 == 9 * 9 * 5**6
     expected = [(-0.22, 0.22, 0.055, 9), (-0.22, 0.22, 0.055, 9)] + [(-0.6, 0.6, 0.3, 5)] * 2
     expected += [(-0.1, 0.1, 0.05, 5)] * 2 + [(-0.4, 0.4, 0.2, 5)] * 2
+    code = np.zeros(len(states), np.int64)  # each row's place in the grid, its columns' value indices in mixed radix
     for column, (low, high, step, count) in enumerate(expected):
-        values = np.unique(states[:, column])
+        values, index = np.unique(states[:, column], return_inverse=True)
         assert len(values) == count and values[0] == pytest.approx(low) and values[-1] == pytest.approx(high)
         np.testing.assert_allclose(np.diff(values), step, rtol=1e-5)
-    assert len(np.unique(states, axis=0)) == GRID_SIZE, "every combination once"
+        code = code * count + index.ravel()
+    assert len(np.unique(code)) == GRID_SIZE, "every combination once"  # one code per row: rows equal, codes equal
     assert [a.name for a in GRID][:2] == ["x", "y"] and (states[: 5**6, 0] == -0.22).all(), "x varies slowest"
 
 
