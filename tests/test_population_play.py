@@ -166,16 +166,18 @@ def test_crossplay_in_worlds_plays_the_sequential_trials(agents):
     players = {"clone0": f"learned:{agents['clone0']}", "clone1": f"learned:{agents['clone1']}"}
     players["expert"] = "scripted:expert"
     agent_makers = {name: maker(spec) for name, spec in players.items()}
-    partner_makers = {p: maker(f"scripted:{p}") for p in ("S1", "P2", "S4")}
+    # Three partners (one with an own agent, one learned) and two trials a block: ten blocks, more than most of the
+    # world counts below, so worlds take block after block; any size would do for "the same trials, to the bit".
+    partner_makers = {p: maker(f"scripted:{p}") for p in ("S1", "S4")}
     partner_makers["learned_y"] = maker(f"learned:{agents['other_seat']}")  # a learned partner in the other seat
-    play = {"trials": 3, "seed": 4, "own": {"S4": "clone1"}}
+    play = {"trials": 2, "seed": 4, "own": {"S4": "clone1"}}
     sequential = crossplay(agent_makers, partner_makers, **play)
     blocks = []
     worlds = crossplay_vector(
         agent_makers, partner_makers, population=False, on_block=lambda b, s: blocks.append(b), **play
     )
     assert worlds == sequential, "each world plays its block's trials as run_trials does, to the bit"
-    assert len(blocks) == len({(b.partner, b.agent, b.role) for b in blocks}) == len(sequential) // 3
+    assert len(blocks) == len({(b.partner, b.agent, b.role) for b in blocks}) == len(sequential) // 2 == 10
     assert crossplay_vector(agent_makers, partner_makers, population=False, worlds=2, **play) == sequential
     learned = [r for r in sequential if r["agent"] != "expert"]
     assert 0 < sum(r["success"] for r in learned) < len(learned), "the clones play: some trials end in the goal"
