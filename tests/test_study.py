@@ -175,10 +175,15 @@ def test_personas_adaptive_makes_every_participant_with_an_adaptive_persona_adap
 def test_a_population_study_groups_a_part_s_runs_whose_first_trial_is_the_run_alone_s(tmp_path):
     """population = true: the pilot group's runs in lockstep, one learner for their updates; each run's first
     trial (before any update) is the one it plays alone, and its agent is an ordinary agent file."""
-    small = config_path("small").parent / "small"
-    head = (
-        f'jobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n[pilot_group]\nprotocol = "{small}/pilot-group.toml"\n'
+    # The small study's pilot-group protocol shrunk further (a trial, updates in lockstep, a trial and a test):
+    # the first trial is played before any update, whatever the protocol's size.
+    protocol = tmp_path / "pilot-group.toml"
+    protocol.write_text(
+        'name = "pilot-group"\nstart = "untrained"\nbuffer_size = 0\n[[steps]]\nkind = "train"\ntrials = 1\n'
+        '[[steps]]\nkind = "offline"\nupdates = 50\n[[steps]]\nkind = "train"\ntrials = 1\n'
+        '[[steps]]\nkind = "test"\ntrials = 1\n'
     )
+    head = f'jobs = 2\ncompile = false\n[sac]\nreward_scale = 0.1\n[pilot_group]\nprotocol = "{protocol}"\n'
     together, alone = tmp_path / "together.toml", tmp_path / "alone.toml"
     together.write_text(f'name = "together"\npopulation = true\n{head}participants = ["S1", "S5"]\n')
     alone.write_text(f'name = "alone"\n{head}participants = ["S1"]\n')
