@@ -5,8 +5,8 @@ import importlib.util
 import json
 import os
 import signal
-import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import Future
 from pathlib import Path
@@ -51,11 +51,26 @@ def tiny_config(folder: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The tiny study with local processes (no Ray): its config and its folder."""
+    """The tiny study with local processes (no Ray): its config and its folder. One process trains its runs one
+    after another (--jobs 1: one interpreter started, not two); what a run gives does not depend on where."""
     folder = tmp_path_factory.mktemp("processes")
     config = tiny_config(folder)
-    assert main(["study", "--config", str(config), "--out", str(folder / "study"), "--no-progress"]) == 0
+    assert main(["study", "--config", str(config), "--out", str(folder / "study"), "--jobs", "1", "--no-progress"]) == 0
     return config, folder / "study"
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray of 2 CPUs for the module's studies, started as `--ray` starts one (RayTasks, "local") and
+    shut down after them. A study run in a process already connected to Ray keeps that connection: each study
+    here runs on this Ray, whose workers (each an interpreter that has imported torch) are started once."""
+    from coplay.analysis.ray_runs import RayTasks
+
+    ray = RayTasks("local", 2)
+    assert ray.cpus() == 2
+    yield ray
+    ray.close()
+    assert not ray.ray.is_initialized(), "the local Ray is shut down"
 
 
 def assert_same_results(study: Path, reference: Path) -> None:
@@ -67,33 +82,17 @@ def assert_same_results(study: Path, reference: Path) -> None:
             assert torch.equal(mine["actor"][name], weights), f"{folder}: another agent ({name})"
 
 
-def study_command(config: Path, out: Path, *more: str) -> list[str]:
-    return [sys.executable, "-m", "coplay.cli", "study", "--config", str(config), "--out", str(out), *more]
-
-
-def stop(process: subprocess.Popen) -> None:
-    """Stop a study still going (a failed test): an interrupt lets it shut its local Ray down."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 @needs_ray
 @pytest.mark.slow
 # Ray starts its workers niced (ps shows them so: Ray's worker_niceness): with both cores busy at normal priority
 # they get little CPU, and the study took over 240 s (30 s on a quiet machine); the killed-worker test's limit.
 @pytest.mark.timeout(600)
-def test_runs_on_a_local_ray_give_what_local_processes_give(reference):
+def test_runs_on_a_local_ray_give_what_local_processes_give(reference, local_ray, capsys):
     config, processes = reference
     out = processes.parent / "ray"
-    done = subprocess.run(study_command(config, out, "--ray", "--no-progress"), capture_output=True, text=True,
-                          timeout=570)  # fmt: skip
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "3 training runs on Ray (local, 2 CPUs)" in done.stderr
+    capsys.readouterr()
+    assert main(["study", "--config", str(config), "--out", str(out), "--ray", "--no-progress"]) == 0
+    assert "3 training runs on Ray (local, 2 CPUs)" in capsys.readouterr().err
     study = json.loads((out / "study.json").read_text())
     assert study["ray"] == "local" and {run["how"] for run in study["runs"].values()} == {"new"}
     assert_same_results(out, processes)
@@ -128,28 +127,39 @@ def task_process(title: str, under: int) -> int | None:
 @needs_ray
 @pytest.mark.slow
 @pytest.mark.timeout(600)  # the only limit on the waits below: with both cores busy the study takes minutes
-def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference):
+def test_a_run_whose_worker_is_killed_is_resumed_from_its_checkpoint(reference, local_ray):
     config, processes = reference
     out = processes.parent / "killed"
     run = out / "co-learning" / "P1"
-    log = (processes.parent / "killed.log").open("w")
-    study = subprocess.Popen(study_command(config, out, "--ray", "--no-progress"), stderr=log, stdout=log)
-    try:
+    seen: list[int | str] = []  # the killed worker's pid, or why none was killed
+    studying = threading.Event()
+
+    def kill_p1() -> None:
         # P1 starts after the pre-trained agent: how long that takes depends on the machine's load, so the wait is
         # for the event (P1's first checkpoint while the study runs), not for a guessed number of seconds.
-        victim = None
-        while victim is None and study.poll() is None:
+        while studying.is_set():
             time.sleep(0.05)
             if (run / "run.json").exists():  # written after run.pt, in each checkpoint
                 facts = json.loads((run / "run.json").read_text())
-                assert facts["steps_done"] < facts["steps"], "P1 ended before it could be killed"
-                victim = task_process("train P1", under=study.pid)
-        assert victim is not None, "P1's worker was never seen with its checkpoint written"
-        os.kill(victim, signal.SIGKILL)  # mid-run: its first step is checkpointed, its second is under way
-        assert study.wait() == 0, (processes.parent / "killed.log").read_text()[-3000:]
+                if facts["steps_done"] >= facts["steps"]:
+                    seen.append("P1 ended before it could be killed")
+                    return
+                victim = task_process("train P1", under=os.getpid())  # the local Ray runs under this process
+                if victim is not None:
+                    os.kill(victim, signal.SIGKILL)  # mid-run: its first step checkpointed, its second under way
+                    seen.append(victim)
+                    return
+
+    studying.set()
+    killer = threading.Thread(target=kill_p1, daemon=True)
+    killer.start()
+    try:
+        done = main(["study", "--config", str(config), "--out", str(out), "--ray", "--no-progress"])
     finally:
-        stop(study)
-        log.close()
+        studying.clear()
+        killer.join()
+    assert seen and isinstance(seen[0], int), seen or "P1's worker was never seen with its checkpoint written"
+    assert done == 0
     runs = json.loads((out / "study.json").read_text())["runs"]
     assert runs["P1"]["how"] == "resumed", "the retried task went on from P1's run.pt"
     assert runs["pretrained"]["how"] == runs["S1"]["how"] == "new"
