@@ -1,6 +1,7 @@
 """The browser seat end to end: `coplay serve` on loopback and a real headless Chromium playing whole trials.
 
-Trials are cut to 25 frames (5 s) with --max-frames to keep the tests short; the game is otherwise the paper's.
+Trials are cut to 25 frames (5 s) with --max-frames to keep the tests short, to 15 or 10 where a test needs no
+more (it checks neither a trial cut at a given time nor many frames drawn); the game is otherwise the paper's.
 """
 
 import math
@@ -16,13 +17,25 @@ from tests.browser import Server, browser, session_folder, wait_phase
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 SHORT = ["--max-frames", "25"]
+SHORTER = ["--max-frames", "15"]  # 3 s: more than the tilt stream's 2 s period
+SHORTEST = ["--max-frames", "10"]  # 2 s: a trial to learn after, of any length
+
+
+@pytest.fixture(scope="module")
+def shared_chromium():
+    """One Chromium for the module's tests: launching one costs about a second of CPU."""
+    with browser() as chromium:
+        yield chromium
 
 
 @pytest.fixture
-def chromium():
-    # A browser of each test's own: pages left from earlier tests would go on drawing at 60 frames a second.
-    with browser() as chromium:
-        yield chromium
+def chromium(shared_chromium):
+    """The module's browser, every page a test opened closed after it: pages left from earlier tests would go on
+    drawing at 60 frames a second (each ``new_page`` has a context of its own, so closing the contexts does it)."""
+    assert shared_chromium.contexts == [], "a page left open by an earlier test"
+    yield shared_chromium
+    for context in list(shared_chromium.contexts):
+        context.close()
 
 
 def open_seat(chromium, url):
@@ -98,7 +111,7 @@ def test_a_whole_trial_with_the_arrow_keys_next_to_the_scripted_expert(chromium,
 
 
 def test_a_phone_tilt_stream_steers_the_seat(chromium, tmp_path):
-    with Server(tmp_path, "--partner", "scripted:expert", "--trials", "1", *SHORT) as server:
+    with Server(tmp_path, "--partner", "scripted:expert", "--trials", "1", *SHORTER) as server:
         page = open_seat(chromium, server.url)
         # A phone's tilt, as a stream of synthetic DeviceOrientation events at 60 Hz: gamma (tilt_y's axis) swings
         # +-20 degrees with a 2 s period.
@@ -123,7 +136,7 @@ def test_a_phone_tilt_stream_steers_the_seat(chromium, tmp_path):
 
 
 def test_two_people_in_two_pages_play_one_trial_together(chromium, tmp_path):
-    with Server(tmp_path, "--seat", "both", "--trials", "1", *SHORT) as server:
+    with Server(tmp_path, "--seat", "both", "--trials", "1", *SHORTER) as server:
         lobby = chromium.new_page()
         lobby.goto(server.url)
         links = lobby.eval_on_selector_all("a.seat", "links => links.map(a => a.href)")
@@ -244,7 +257,7 @@ def test_an_agent_learns_between_trials_in_the_browser_and_is_checkpointed_after
     (tmp_path / "protocol.toml").write_text(PROTOCOL)
     out = tmp_path / "sessions"
     with Server(out, "--protocol", str(tmp_path / "protocol.toml"), "--from", str(tmp_path / "agent.pt"),
-                *SHORT) as server:  # fmt: skip
+                *SHORTEST) as server:  # fmt: skip
         page = open_seat(chromium, server.url)
         folder = session_folder(page.url, out)
         assert play_with_keys(page) == "waiting"
