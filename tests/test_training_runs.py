@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from coplay.cli import main
+from coplay.core.config import MazeConfig
 from coplay.env import MazeEnv
 from partners import make_partner
 from partners.learned import LearnedPartner
@@ -17,25 +18,44 @@ from trainers.protocol import parse_protocol, protocol_text
 from trainers.runner import ProtocolRun
 from trainers.sac import SACTrainer
 
+# Played on a maze whose trials end after SHORT_TRIAL frames: each train step is two trials (an update per frame),
+# each test step two trials.
 TINY = """
 name = "tiny"
 repeat = 2
 [[steps]]
 kind = "train"
-frames = 120
+frames = 20
 updates_per_frame = 1
 [[steps]]
 kind = "offline"
-updates = 60
+updates = 10
 [[steps]]
 kind = "test"
 trials = 2
+"""
+SHORT_TRIAL = 15
+
+# For coplay train, which plays the paper's maze (trials of up to 200 frames): a few updates per trial, not per frame.
+CLI_TINY = """
+name = "tiny"
+repeat = 2
+[[steps]]
+kind = "train"
+trials = 1
+updates_per_trial = 20
+[[steps]]
+kind = "offline"
+updates = 20
+[[steps]]
+kind = "test"
+trials = 1
 """
 
 
 def tiny_run(out, seed=3, seats=("tilt_x",), partner="scripted:intermediate", compile=False):
     torch.manual_seed(seed)
-    env = MazeEnv()
+    env = MazeEnv(MazeConfig(max_frames=SHORT_TRIAL))
     protocol = parse_protocol(tomllib.loads(TINY), "tiny.toml", TINY)
     players, specs = {}, {}
     for seat in ("tilt_x", "tilt_y"):
@@ -118,7 +138,7 @@ def test_checkpoints_load_as_partners_and_refuse_bad_files(tmp_path):
 
 def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
     proto = tmp_path / "tiny.toml"
-    proto.write_text(TINY)
+    proto.write_text(CLI_TINY)
     out = tmp_path / "run"
     argv = ["train", "--protocol", str(proto), "--partner", "scripted:novice", "--out", str(out), "--no-progress"]
     argv += ["--eager"]  # the compiled update is tested in test_fast_update.py
@@ -146,7 +166,7 @@ def test_coplay_train_writes_a_run_that_plays_and_resumes(tmp_path, capsys):
 @pytest.mark.slow
 def test_coplay_train_learner_picks_the_named_learner_and_says_so(tmp_path, capsys):
     proto = tmp_path / "tiny.toml"
-    proto.write_text(TINY)
+    proto.write_text(CLI_TINY)
     argv = ["train", "--protocol", str(proto), "--partner", "scripted:novice", "--no-progress", "--eager"]
     assert main([*argv, "--learner", "robust", "--out", str(tmp_path / "r")]) == 0
     about = json.loads((tmp_path / "r" / "run.json").read_text())
@@ -175,7 +195,8 @@ def test_both_seats_learn_each_from_its_own_transitions(tmp_path):
 def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
     text = protocol_text("pretrain")[0].replace("trials = 8", "trials = 2").replace("updates = 30000", "updates = 50")
     (tmp_path / "pre.toml").write_text(text.replace("trials = 10", "trials = 1"))
-    co = protocol_text("co-learning")[0].replace("repeat = 8", "repeat = 2").replace("trials = 10", "trials = 3")
+    co = protocol_text("co-learning")[0].replace("repeat = 8", "repeat = 2").replace("trials = 10", "trials = 2")
+    co = co.replace("buffer_size = 1000", "buffer_size = 300")  # fewer frames than the trials play
     (tmp_path / "co.toml").write_text(co.replace("updates_per_trial = 200", "updates_per_trial = 7"))
     pretrain = ["train", "--protocol", str(tmp_path / "pre.toml"), "--out", str(tmp_path / "pre"), "--no-progress"]
     pretrain += ["--eager"]
@@ -187,8 +208,9 @@ def test_co_learning_starts_from_a_pretrained_agent(tmp_path, capsys):
     assert main(argv) == 0
     assert "success per 10-trial block" in capsys.readouterr().out
     co_agent, _ = load_trainer(tmp_path / "co" / "agent-tilt_x.pt")
-    assert co_agent.trials_seen == 2 + 6 and co_agent.learner.updates == 50 + 6 * 7
-    assert co_agent.config.buffer_size == 1000 and len(co_agent.learner) <= 1000
+    assert co_agent.trials_seen == 2 + 4 and co_agent.learner.updates == 50 + 4 * 7
+    assert co_agent.frames_seen > 300, "more frames than the buffer holds"
+    assert co_agent.config.buffer_size == 300 and len(co_agent.learner) == 300
 
 
 def test_curves_are_drawn_from_trial_histories(tmp_path):
@@ -213,7 +235,7 @@ def test_curves_are_drawn_from_trial_histories(tmp_path):
 
 def test_a_test_step_can_put_another_player_in_the_agents_seat(tmp_path):
     text = (
-        'name = "swap"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_frame = 1\n'
+        'name = "swap"\n[[steps]]\nkind = "train"\ntrials = 1\nupdates_per_trial = 5\n'
         '[[steps]]\nkind = "test"\ntrials = 2\n[[steps]]\nkind = "test"\ntrials = 2\nagent = "scripted:expert"\n'
     )
     protocol = parse_protocol(tomllib.loads(text), "swap.toml", text)
