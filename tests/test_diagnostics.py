@@ -16,6 +16,8 @@ from trainers.learner import SACLearner
 
 PAPER = ReturnBounds.of(step_reward=-1.0, goal_reward=10.0, reward_scale=0.1, gamma=0.99)
 
+# Two training trials of 10 updates each, then 75 offline updates: with offline chunks of 50 (OFFLINE_CHUNK, 1,000 in
+# a real run; see small_chunks) the learner is probed after each trial and twice offline.
 SHORT = """
 name = "short"
 [sac]
@@ -23,14 +25,20 @@ reward_scale = 0.1
 [[steps]]
 kind = "train"
 trials = 2
-updates_per_frame = 1
+updates_per_trial = 10
 [[steps]]
 kind = "offline"
-updates = 1500
+updates = 75
 [[steps]]
 kind = "test"
 trials = 2
 """
+
+
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Offline steps run (and are probed) in chunks of 50 updates, not 1,000: the same probes on fewer updates."""
+    monkeypatch.setattr("trainers.runner.OFFLINE_CHUNK", 50)
 
 
 def test_the_paper_tasks_returns_at_a_reward_scale_of_a_tenth_lie_in_minus_ten_to_one():
@@ -115,18 +123,20 @@ def test_a_test_that_falls_after_a_pass_is_a_collapse_and_an_early_failure_is_no
 
 
 @pytest.mark.slow
-def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path):
+def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path, small_chunks):
     from trainers.launch import new_run
 
     setup = {"partner": "scripted:intermediate", "compile": False, "progress": False, "seed": 4}
     probed = new_run(protocol(SHORT), tmp_path / "probed", log=True, **setup)
     plain = new_run(protocol(SHORT), tmp_path / "plain", diagnose=False, **setup)
-    assert probed.run() == plain.run()
+    history = probed.run()
+    assert history == plain.run()
     assert (tmp_path / "probed" / "trials.csv").read_bytes() == (tmp_path / "plain" / "trials.csv").read_bytes()
     rows = pd.read_csv(tmp_path / "probed" / "learner.csv")
-    # One row per training trial and per offline chunk of 1,000 updates.
+    # One row per training trial and per offline chunk of 50 updates.
     assert list(rows["kind"]) == ["train", "train", "offline", "offline"]
-    assert list(rows["updates"])[-1] == rows["frames"].iloc[-1] + 1500
+    assert list(rows["updates"]) == [10, 20, 20 + 50, 20 + 75]
+    assert rows["frames"].iloc[-1] == sum(row["frames"] for row in history if row["kind"] == "train")
     assert (tmp_path / "probed" / "learner.png").stat().st_size > 10_000
     assert not (tmp_path / "plain" / "learner.csv").exists()
     scalars = tmp_path / "probed" / "logs" / "csv" / "scalars"
@@ -135,7 +145,7 @@ def test_a_probed_run_is_the_run_unprobed_and_writes_what_it_saw(tmp_path):
     assert "warnings" in json.loads((tmp_path / "probed" / "run.json").read_text())
 
 
-def test_runs_in_lockstep_are_probed_without_changing_what_they_learn():
+def test_runs_in_lockstep_are_probed_without_changing_what_they_learn(small_chunks):
     from trainers.launch import new_population
     from trainers.runner import run_lockstep
 
