@@ -295,13 +295,13 @@ trials = 1
 
 
 # Acting only with the initial actor (one training trial, then offline updates): nothing in the run amplifies the
-# float rounding by which a member differs from the learner alone.
+# float rounding by which a member differs from the learner alone. (Updates per frame in lockstep: SHORT.)
 LEARN_ONCE = """
 name = "learn-once"
 [[steps]]
 kind = "train"
 trials = 1
-updates_per_frame = 1
+updates_per_trial = 20
 [[steps]]
 kind = "offline"
 updates = 40
