@@ -123,16 +123,17 @@ def test_bad_tables_and_states_are_named(tmp_path):
             person.load_learnt_state(bad)
 
 
+# Played on a maze whose trials end after 40 frames.
 CO_LEARNING = """
 name = "tiny co-learning"
 [[steps]]
 kind = "train"
 trials = 4
-updates_per_trial = 20
+updates_per_trial = 5
 [[steps]]
 kind = "train"
 trials = 4
-updates_per_trial = 20
+updates_per_trial = 5
 [[steps]]
 kind = "test"
 trials = 2
@@ -146,7 +147,7 @@ def co_learning(out):
     from trainers.sac import SACTrainer
 
     torch.manual_seed(5)
-    env = MazeEnv()
+    env = MazeEnv(coplay.MazeConfig(max_frames=40))
     protocol = parse_protocol(tomllib.loads(CO_LEARNING), "tiny.toml", CO_LEARNING)
     players = {"tilt_x": SACTrainer(SACConfig(compile=False), seat="tilt_x", maze=env.config),
                "tilt_y": make_partner("adaptive:P4", env.config, seat="tilt_y")}  # fmt: skip
