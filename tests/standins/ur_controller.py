@@ -42,7 +42,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coplay.hardware.calibrate import rotation_vector_matrix
 from tests.standins import STANDIN_NICE
 
 HOST = "127.0.0.1"
@@ -113,7 +112,20 @@ def _zero(kind: str):
     return [scalar] * n if n else scalar
 
 
-# Rotation vectors (UR poses carry orientation as axis * angle).
+# Rotation vectors (UR poses carry orientation as axis * angle). The stand-in's own, not coplay's: importing any of
+# coplay loads the whole package (MuJoCo, gymnasium), most of a stand-in's start, and a controller that shared
+# coplay's rotation maths could not catch a mistake in it.
+def rotation_vector_matrix(vector) -> np.ndarray:
+    """The rotation matrix of a rotation vector (Rodrigues' formula)."""
+    v = np.asarray(vector, dtype=float)
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = v / angle
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross
+
+
 def matrix_to_rotvec(R) -> np.ndarray:
     R = np.asarray(R, float)
     angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
