@@ -2,7 +2,8 @@
 
 A scripted persona holds the human's seat through its handheld tray in the
 Motive stand-in; a SAC agent learns in the other seat through the UR
-stand-in. Trials are shortened to 25 frames (5 s) to keep the test short.
+stand-in. Trials are shortened to ``MAX_FRAMES`` frames (2 s) to keep the tests short, and the Motive stand-in
+is started once for the module (each test gives it the scene of its own twin).
 """
 
 import ctypes
@@ -27,6 +28,7 @@ from tests.standins.sim_lab import identity_calibration
 from tests.standins.twin import TwinPlant, TwinScene, shared_state
 from tests.standins.ur_controller import URControllerStandIn
 
+MAX_FRAMES = 10  # a trial's frames (2 s): each trial still has a middle, and a controller killed 1 s in dies in it
 PROTOCOL = """name = "lab-test"
 start = "untrained"
 buffer_size = 1000
@@ -44,17 +46,42 @@ class Crash(Exception):
     pass
 
 
-@pytest.fixture
-def twin():
+@pytest.fixture(scope="module")
+def motive_server():
+    """The Motive stand-in, started once for the module: its start (a spawned interpreter importing MuJoCo for
+    the twin's scene) cost as much as a short test. It holds no state of the twin's own: ``twin`` gives it each
+    test's new scene, which drops whatever a test changed (a body hidden)."""
     memory = shared_state()
     try:
-        # A free 127/8 address: the controller's ports are fixed, and another run may hold them on 127.0.0.1.
-        with URControllerStandIn(host=None, plant_factory=TwinPlant(memory.name)) as ur:
-            with MotiveStandIn((3, 0), multicast=False, ports=(0, 0), scene=TwinScene(memory.name)) as motive:
-                yield ur, motive
+        with MotiveStandIn((3, 0), multicast=False, ports=(0, 0), scene=TwinScene(memory.name)) as motive:
+            yield motive
     finally:
         memory.close()
         memory.unlink()
+
+
+@pytest.fixture
+def twin(motive_server):
+    """A fresh twin for each test: its own simulated lab in a new controller stand-in (the ball at its start,
+    the tray level, a log of its own), seen through the module's Motive stand-in."""
+    memory = shared_state()
+    try:
+        motive_server.set_scene(TwinScene(memory.name))
+        # A free 127/8 address: the controller's ports are fixed, and another run may hold them on 127.0.0.1.
+        with URControllerStandIn(host=None, plant_factory=TwinPlant(memory.name)) as ur:
+            yield ur, motive_server
+    finally:
+        memory.close()
+        memory.unlink()
+
+
+@pytest.fixture
+def no_figures(monkeypatch):
+    """The run's figures left undrawn, where a test's property is not the finished session's folder: drawing them
+    (matplotlib, after the last trial) cost more than the trials. The crash test still draws them."""
+    from trainers.run_folder import RunFolder
+
+    monkeypatch.setattr(RunFolder, "write_figures", lambda self, *args, **kwargs: None)
 
 
 def session_config(tmp_path, ur, motive) -> SessionConfig:
@@ -68,7 +95,7 @@ def session_config(tmp_path, ur, motive) -> SessionConfig:
             "calibration": "lab.json", "robot": {"host": ur.host},
             "mocap": {"server": "127.0.0.1", "local": "127.0.0.1", "multicast": False,
                       "command_port": ports["command_port"], "data_port": ports["data_port"], "max_age": 0.2},
-            "maze": {"max_frames": 25},
+            "maze": {"max_frames": MAX_FRAMES},
         },
         "session.toml", base=tmp_path,
     )  # fmt: skip
@@ -122,9 +149,10 @@ def test_a_lab_session_in_twin_mode_learns_records_and_resumes_after_a_crash(tmp
 
 
 @pytest.mark.timeout(120)
-def test_tracking_loss_in_twin_mode_stops_the_robot_and_ends_the_trial(tmp_path, twin):
+def test_tracking_loss_in_twin_mode_stops_the_robot_and_ends_the_trial(tmp_path, twin, no_figures):
     ur, motive = twin
     config = session_config(tmp_path, ur, motive)
+    (tmp_path / "protocol.toml").write_text(PROTOCOL.replace("repeat = 2", "repeat = 1"))  # two trials, two losses
     session = LabSession(config, tmp_path / "session", cue=Silent(), on_rest=lambda step: None, progress=False)
     original_end = session._trial_end
 
@@ -137,14 +165,14 @@ def test_tracking_loss_in_twin_mode_stops_the_robot_and_ends_the_trial(tmp_path,
 
     session._trial_start, session._trial_end = lose_the_ball, find_it_again
     history = session.run()
-    assert [r["score"] for r in history] == [0, 0, 0, 0] and all(r["frames"] <= 2 for r in history)
+    assert [r["score"] for r in history] == [0, 0] and all(r["frames"] <= 2 for r in history)
     recording = load(tmp_path / "session" / "recording")
     reasons = [t.to_pandas()["truncation_reason"].iloc[-1] for t in recording.trials]
-    assert reasons == ["tracking_lost"] * 4
+    assert reasons == ["tracking_lost"] * 2
     (event, *_) = recording.trials[0].entry["safety_events"]
     assert event["kind"] == "tracking_lost" and "body 2" in event["detail"]
     commands = ur.commands()
-    assert commands.count("speedStop") >= 4, "stopped at every loss"
+    assert commands.count("speedStop") >= 2, "stopped at every loss"
 
 
 def cpu_hog() -> subprocess.Popen:
@@ -195,7 +223,7 @@ class GilBursts:
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, twin, monkeypatch):
+def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, twin, monkeypatch, no_figures):
     """The other core busy, the interpreter held in 300 ms bursts while the session learns between trials, and a
     full garbage collection in the middle of every trial: the real-time process keeps the watchdog fed, and
     every frame's command arrives in time."""
@@ -243,7 +271,7 @@ def test_a_session_under_load_trips_no_watchdog_and_misses_no_frame(tmp_path, tw
     assert len(recording.trials) == len(history) == 4
     for trial in recording.trials:
         assert trial.entry["safety_events"] == [], "no command late, no fault"
-        assert trial.entry["frames"] == 25 or trial.entry["score"] > 0, "every trial ran its frames"
+        assert trial.entry["frames"] == MAX_FRAMES or trial.entry["score"] > 0, "every trial ran its frames"
         timing = np.array(trial.entry["frame_timing"])
         assert timing[:, 2].max() < 50, "no frame ended more than 50 ms late"
 
@@ -257,7 +285,8 @@ def test_a_controller_killed_mid_trial_ends_it_as_robot_lost_and_coplay_lab_run_
     ports = motive.client_kwargs()
     session_file.write_text(
         f'participant = "twin-expert"\nhuman_seat = "tilt_y"\nprotocol = "{tmp_path / "protocol.toml"}"\n'
-        f'calibration = "lab.json"\n[robot]\nhost = "{ur.host}"\n[cue]\nkind = "none"\n[maze]\nmax_frames = 25\n'
+        f'calibration = "lab.json"\n[robot]\nhost = "{ur.host}"\n[cue]\nkind = "none"\n'
+        f"[maze]\nmax_frames = {MAX_FRAMES}\n"
         f'[mocap]\nserver = "127.0.0.1"\nlocal = "127.0.0.1"\nmulticast = false\n'
         f"command_port = {ports['command_port']}\ndata_port = {ports['data_port']}\nmax_age = 0.2\n"
     )
@@ -323,7 +352,7 @@ def lab_spec(tmp_path, ur, motive):
 
     config = session_config(tmp_path, ur, motive)
     mocap = {key: value for key, value in config.mocap.items() if key != "max_age"}
-    return LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=25), ur.host,
+    return LabSpec(Calibration.load(config.calibration), MazeConfig(max_frames=MAX_FRAMES), ur.host,
                    robot_options={"acceleration": 20.0}, mocap_options=mocap, tray_options={"human_seats": ["tilt_y"]},
                    timing=LabTiming(watchdog_hz=5.0, command_gap=0.2, max_age=config.mocap["max_age"]))  # fmt: skip
 
