@@ -131,10 +131,20 @@ def test_standin_reports_the_time_its_plant_was_stepped_to():
 # ---- the real ur_rtde clients against the stand-in
 
 
-@pytest.fixture
-def standin():
+@pytest.fixture(scope="module")
+def standin_process():
+    """One stand-in process for the module: its start was most of a short test's cost."""
     with URControllerStandIn(host=None) as s:  # a free 127/8 address: the ports are fixed, other runs may hold them
         yield s
+
+
+@pytest.fixture
+def standin(standin_process):
+    """A controller as just started (its log, safety, program and pose fresh), in the module's process."""
+    if standin_process._process is None:  # a test stopped it
+        standin_process.start()
+    standin_process.request("reset")
+    return standin_process
 
 
 def drive(robot, theta_rate, phi_rate, seconds, hz=50.0):

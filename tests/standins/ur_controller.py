@@ -166,6 +166,14 @@ class _Controller:
     def __init__(self, plant: Callable[[float, np.ndarray], np.ndarray], version: tuple[int, int, int, int]):
         self.version = version
         self.lock = threading.Lock()
+        self._fresh(plant)
+
+    def reset(self, plant: Callable[[float, np.ndarray], np.ndarray]) -> None:
+        """As if the controller had just been started with this plant: for a test that reuses the process."""
+        with self.lock:
+            self._fresh(plant)
+
+    def _fresh(self, plant: Callable[[float, np.ndarray], np.ndarray]) -> None:
         self.t0 = time.monotonic()
         self.time = 0.0  # controller time of the current pose (its last tick)
         self.plant = plant
@@ -559,6 +567,10 @@ def _server_main(pipe, host: str | None, plant_factory, version) -> None:
             request = pipe.recv()
             if request == "stop":
                 break
+            if request == "reset":  # a fresh controller for the next test, in the same process
+                ctl.reset((plant_factory or IntegratingPlant)())
+                pipe.send(("ok", True))
+                continue
             try:
                 pipe.send(("ok", ctl.side(request)))
             except Exception as e:
@@ -636,7 +648,8 @@ class URControllerStandIn:
         self.stop()
 
     def request(self, what: str):
-        """Side channel: 'protective_stop', 'emergency_stop', 'state', 'log' or 'script'."""
+        """Side channel: 'protective_stop', 'emergency_stop', 'state', 'log', 'script', or 'reset' (everything
+        as just started, a new plant from the factory; clients still connected stay so)."""
         with self._lock:
             self._pipe.send(what)
             if not self._pipe.poll(5.0):
