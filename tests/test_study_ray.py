@@ -66,7 +66,12 @@ def local_ray():
     here runs on this Ray, whose workers (each an interpreter that has imported torch) are started once."""
     from coplay.analysis.ray_runs import RayTasks
 
-    ray = RayTasks("local", 2)
+    # Ray starts its workers niced (its worker_niceness, 15 by default): beside the suite's other workers they got
+    # a few percent of a core, and with a CPU hog beside the suite this file took 670 s (quiet: 130 s). The tests
+    # compare results, not priorities, so this Ray's workers run at the suite's own priority.
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("RAY_worker_niceness", "0")
+        ray = RayTasks("local", 2)
     assert ray.cpus() == 2
     yield ray
     ray.close()
@@ -84,9 +89,7 @@ def assert_same_results(study: Path, reference: Path) -> None:
 
 @needs_ray
 @pytest.mark.slow
-# Ray starts its workers niced (ps shows them so: Ray's worker_niceness): with both cores busy at normal priority
-# they get little CPU, and the study took over 240 s (30 s on a quiet machine); the killed-worker test's limit.
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(600)  # the study's limit, with room for a machine busy with other work
 def test_runs_on_a_local_ray_give_what_local_processes_give(reference, local_ray, capsys):
     config, processes = reference
     out = processes.parent / "ray"
