@@ -1,10 +1,8 @@
 """The package's layers at run time: what importing the bottom of the stack pulls in."""
 
-import json
-import subprocess
-import sys
-
 import pytest
+
+from tests.forked_imports import run_forked
 
 HEAVY = ("torch", "torchrl", "tensordict", "pyarrow", "pandas", "matplotlib", "partners", "trainers")
 
@@ -16,44 +14,18 @@ STATEMENTS = [
     "import coplay.play.partner",
     "import partners.learned",
 ]
-# Loaded once before the forks, none of them HEAVY or the project's (the parent checks), so whatever HEAVY package a
-# child holds after its statement, the statement loaded.
+# Loaded once before the forks, none of them HEAVY or the project's (checked), so whatever HEAVY package a child
+# holds after its statement, the statement loaded.
 LIGHT = ("numpy", "mujoco", "gymnasium", "pettingzoo")
-FORK_EACH = """
-import importlib, json, os, sys
-heavy, light, statements = json.loads(sys.argv[1])
-def tops():
-    return sorted({m.split(".")[0] for m in sys.modules})
-for name in light:
-    importlib.import_module(name)
-assert not set(tops()) & {*heavy, "coplay"}, tops()
-loaded = {}
-for statement in statements:
-    read, write = os.pipe()
-    if os.fork() == 0:  # the child: a fresh interpreter but for the light packages loaded
-        os.close(read)
-        exec(statement, {})
-        with os.fdopen(write, "w") as pipe:
-            json.dump(tops(), pipe)
-        os._exit(0)
-    os.close(write)
-    with os.fdopen(read) as pipe:
-        said = pipe.read()
-    _, status = os.wait()
-    assert status == 0 and said, f"{statement!r} failed: see stderr"
-    loaded[statement] = json.loads(said)
-print(json.dumps(loaded))
-"""
 _loaded: dict[str, set[str]] = {}
 
 
 def loaded_by(statement: str) -> set[str]:
     """The top-level packages a fresh interpreter has loaded after ``statement`` (one of ``STATEMENTS``)."""
     if not _loaded:
-        argument = json.dumps([HEAVY, LIGHT, STATEMENTS])
-        out = subprocess.run([sys.executable, "-c", FORK_EACH, argument], capture_output=True, text=True, timeout=120)
-        assert out.returncode == 0, out.stderr
-        _loaded.update((k, set(v)) for k, v in json.loads(out.stdout.splitlines()[-1]).items())
+        for said, done in run_forked(STATEMENTS, preload=LIGHT, absent=(*HEAVY, "coplay")).items():
+            assert done["error"] == "", f"{said!r} failed: {done['error']}"
+            _loaded[said] = set(done["modules"])
     return _loaded[statement]
 
 

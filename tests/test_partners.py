@@ -6,6 +6,7 @@ import pytest
 import coplay
 from coplay.play import run_trials
 from partners import PERSONAS, Partner, Random, WaypointController, Zero, make_partner
+from tests.forked_imports import run_forked
 
 
 def test_partners_follow_the_protocol():
@@ -131,53 +132,19 @@ FIRST_IMPORTS = [
 ]
 PROJECT = ("coplay", "partners", "trainers")
 # Third-party packages the project's modules import, loaded once before the forks so that no child pays for them.
-# None of them imports a project module (the parent checks), so an import cycle, which can only run through the
-# project's own modules, is met in a child as in a fresh interpreter.
+# None of them imports a project module (checked), so an import cycle, which can only run through the project's
+# own modules, is met in a child as in a fresh interpreter.
 THIRD_PARTY = ("numpy", "pandas", "pyarrow", "pyarrow.parquet", "mujoco", "torch", "tensordict", "tensordict.nn",
                "torchrl", "torchrl.envs", "torchrl.modules", "torchrl.objectives", "torchrl.collectors",
                "torchrl.data", "gymnasium", "pettingzoo")  # fmt: skip
-FORK_EACH = """
-import importlib, json, os, sys, traceback
-project, modules, third_party = json.loads(sys.argv[1])
-def ours():
-    return sorted(m for m in sys.modules if m.split(".")[0] in project)
-for name in third_party:
-    importlib.import_module(name)
-assert not ours(), f"a third-party package imported {ours()}"
-results = {}
-for module in modules:
-    read, write = os.pipe()
-    if os.fork() == 0:  # the child: a fresh interpreter in all but the third-party packages already loaded
-        os.close(read)
-        try:
-            assert not ours(), ours()
-            importlib.import_module(module)
-            error = ""
-        except BaseException:
-            error = traceback.format_exc()
-        with os.fdopen(write, "wb") as pipe:
-            pipe.write(error.encode() or b"ok")
-        os._exit(0)
-    os.close(write)
-    with os.fdopen(read, "rb") as pipe:
-        said = pipe.read().decode()
-    os.wait()
-    results[module] = "" if said == "ok" else said or "the child died without a word"
-print(json.dumps(results))
-"""
 
 
 @pytest.fixture(scope="module")
 def first_imports():
-    """Each module imported first among the project's in its own forked child of one fresh interpreter."""
-    import json
-    import subprocess
-    import sys
-
-    argument = json.dumps([PROJECT, FIRST_IMPORTS, THIRD_PARTY])
-    done = subprocess.run([sys.executable, "-c", FORK_EACH, argument], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout.splitlines()[-1])
+    """Each module imported first among the project's, in its own forked child of one fresh interpreter."""
+    statements = [f"import {module}" for module in FIRST_IMPORTS]
+    done = run_forked(statements, preload=THIRD_PARTY, absent=PROJECT)
+    return {module: done[f"import {module}"]["error"] for module in FIRST_IMPORTS}
 
 
 @pytest.mark.parametrize("module", FIRST_IMPORTS)
