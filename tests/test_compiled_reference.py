@@ -55,12 +55,20 @@ def test_compiled_runs_give_the_numbers_stored_for_this_processor():
     from trainers.launch import new_population, new_run
     from trainers.runner import run_lockstep
 
+    here = {"processor": processor(), "versions": versions()}
+    stored = json.loads(REFERENCE.read_text())
+    writing = bool(os.environ.get("COPLAY_WRITE_REFERENCE"))
+    # Checked before the runs: they take minutes, and on another processor nothing they give can be compared.
+    if not writing and (here["processor"] != stored["processor"] or here["versions"] != stored["versions"]):
+        pytest.skip(
+            f"the compiled reference was measured on {stored['processor']} with {stored['versions']}; this is "
+            f"{here['processor']} with {here['versions']}: compiled runs are exact only there"
+        )
     setup = {"partner": "scripted:intermediate", "compile": True, "progress": False}
     alone = new_run(protocol(SHORT), None, seed=7, **setup)
     assert next(iter(alone.learners.values())).learner.compiled
     measured = {
-        "processor": processor(),
-        "versions": versions(),
+        **here,
         "alone": [(r["score"], r["agent_updates"]) for r in alone.run()],
         "population": [
             [(r["score"], r["agent_updates"]) for r in history]
@@ -68,13 +76,8 @@ def test_compiled_runs_give_the_numbers_stored_for_this_processor():
         ],
     }
     measured = json.loads(json.dumps(measured))  # tuples as JSON lists, as stored
-    if os.environ.get("COPLAY_WRITE_REFERENCE"):
+    if writing:
         REFERENCE.write_text(json.dumps(measured, indent=1) + "\n")
-    stored = json.loads(REFERENCE.read_text())
-    if measured["processor"] != stored["processor"] or measured["versions"] != stored["versions"]:
-        pytest.skip(
-            f"the compiled reference was measured on {stored['processor']} with {stored['versions']}; this is "
-            f"{measured['processor']} with {measured['versions']}: compiled runs are exact only there"
-        )
+        stored = measured
     assert measured["alone"] == stored["alone"], "the compiled learner's run changed"
     assert measured["population"] == stored["population"], "the compiled population's runs changed"
