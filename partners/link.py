@@ -44,6 +44,7 @@ class SeatLink:
         self._sender: Sender | None = None
         self._connection = 0  # counts connections, so a late detach of a replaced page changes nothing
         self.ready = threading.Event()  # the person asked for the next trial
+        self.left_at: float | None = None  # time.monotonic() when the last page went away (None: none has yet)
         self.offset = 0.0  # s: the page's clock minus ours, from the ping with the shortest round trip
         self.round_trip = float("inf")
 
@@ -65,6 +66,7 @@ class SeatLink:
                 return
             self._sender = None
             self.ready.clear()
+            self.left_at = time.monotonic()
 
     def put_intent(self, angle: float, device: str, page_time_ms: float) -> Intent:
         """Keep ``angle`` (already checked) as the latest intent; it arrived now."""

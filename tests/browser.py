@@ -96,3 +96,30 @@ def session_folder(page_url: str, out: Path) -> Path:
     match = re.search(r"/s/([0-9a-f]{12})", page_url)
     assert match, page_url
     return out / match.group(1)
+
+
+def open_seat(chromium, url):
+    """A new page on ``url``, once it waits for Space; ``page.errors`` and ``page.refused`` (CSP) collect."""
+    page = chromium.new_page(viewport={"width": 900, "height": 700})
+    errors, refused = [], []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    # What the page's Content-Security-Policy refused: Chromium says so on the console.
+    page.on("console", lambda m: refused.append(m.text) if "Content Security Policy" in m.text else None)
+    page.goto(url)
+    wait_phase(page, "waiting")
+    page.errors, page.refused = errors, refused
+    return page
+
+
+def play_with_keys(page, keys=("ArrowRight", "ArrowLeft")):
+    """Press Space, then hold the keys in turn until the trial is over; the phase it ends in."""
+    page.keyboard.press("Space")
+    wait_phase(page, "playing", timeout=30)
+    turn = 0
+    while page.evaluate("window.coplay.phase") == "playing":
+        key = keys[turn % len(keys)]
+        page.keyboard.down(key)
+        page.wait_for_timeout(700)
+        page.keyboard.up(key)
+        turn += 1
+    return page.evaluate("window.coplay.phase")

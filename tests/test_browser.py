@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from coplay.play.recording import load
-from tests.browser import Server, browser, session_folder, wait_phase
+from tests.browser import Server, browser, open_seat, play_with_keys, session_folder, wait_phase
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 SHORT = ["--max-frames", "25"]
@@ -38,30 +38,6 @@ def chromium(shared_chromium):
         context.close()
 
 
-def open_seat(chromium, url):
-    page = chromium.new_page(viewport={"width": 900, "height": 700})
-    errors = []
-    page.on("pageerror", lambda error: errors.append(str(error)))
-    page.goto(url)
-    wait_phase(page, "waiting")
-    page.errors = errors
-    return page
-
-
-def play_with_keys(page, keys=("ArrowRight", "ArrowLeft")):
-    """Press Space, then hold the keys in turn until the trial is over; the phase it ends in."""
-    page.keyboard.press("Space")
-    wait_phase(page, "playing", timeout=30)
-    turn = 0
-    while page.evaluate("window.coplay.phase") == "playing":
-        key = keys[turn % len(keys)]
-        page.keyboard.down(key)
-        page.wait_for_timeout(700)
-        page.keyboard.up(key)
-        turn += 1
-    return page.evaluate("window.coplay.phase")
-
-
 def intents(trial, seat):
     return trial.table.column(f"intent_{seat}").to_numpy()
 
@@ -74,7 +50,7 @@ def test_a_whole_trial_with_the_arrow_keys_next_to_the_scripted_expert(chromium,
         wait_phase(page, "done")
         drawn = page.evaluate("window.coplay.stats")
         folder = session_folder(page.url, tmp_path)
-        assert page.errors == []
+        assert page.errors == [] and page.refused == []  # no error, and the page lives within its CSP
     assert drawn["framesDrawn"] > 50 and drawn["states"] >= 50
     recording = load(folder / "recording")
     assert recording.manifest["participant"] == "K1"
@@ -122,7 +98,7 @@ def test_a_phone_tilt_stream_steers_the_seat(chromium, tmp_path):
                 window.dispatchEvent(new DeviceOrientationEvent("deviceorientation", {alpha: 0, beta: 3, gamma}));
             }, 16);
         }""")
-        page.wait_for_function("window.coplay.live === 'tilt'")
+        page.wait_for_function("() => window.coplay.live === 'tilt'")  # a function: the CSP lets no string be eval'd
         page.keyboard.press("Space")  # the start, as a tap on Start would be
         wait_phase(page, "done", timeout=60)
         folder = session_folder(page.url, tmp_path)
@@ -304,7 +280,7 @@ def test_a_page_closed_for_good_shows_its_codes_reason_and_does_not_reconnect(ch
         quiet.route_web_socket(re.compile(r"/ws/"), lambda ws: ws.close(code=int(CloseCode.REPLACED)))
         for each, url in ((page, unknown), (quiet, server.url)):
             each.goto(url)
-            each.wait_for_function("document.getElementById('conn').classList.contains('fatal')", timeout=10_000)
+            each.wait_for_function("() => document.getElementById('conn').classList.contains('fatal')", timeout=10_000)
         page.wait_for_timeout(1500)  # three times the first reconnect's backoff
         assert page.inner_text("#message") == CloseCode.UNKNOWN.reason and page.inner_text("#conn") == "disconnected"
         assert quiet.inner_text("#message") == CloseCode.REPLACED.reason

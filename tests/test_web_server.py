@@ -13,6 +13,7 @@ from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from coplay.core.config import MazeConfig
+from coplay.web.gate import LOOPBACK_NAMES, AllowedHosts
 from coplay.web.messages import CloseCode
 from coplay.web.server import GENERATED, MAX_REFUSED, make_app
 from coplay.web.sessions import ServeOptions, SessionHub
@@ -28,6 +29,14 @@ def hub(tmp_path):
     hub = SessionHub(options)
     yield hub
     hub.close()
+
+
+TEST_HOSTS = AllowedHosts(frozenset({*LOOPBACK_NAMES, "testserver"}))  # testserver: the name the test client asks for
+
+
+def in_process(hub, **app):
+    """The app on Starlette's test client."""
+    return TestClient(make_app(hub, hosts=TEST_HOSTS, **app))
 
 
 def new_session(client, query=""):
@@ -47,7 +56,7 @@ def receive_until(ws, kind, limit=500):
 
 
 def test_a_visit_makes_a_session_whose_page_and_channel_work(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, where = new_session(client)
         page = client.get(where)
         assert page.status_code == 200 and "/static/play.js" in page.text and "__QUERY__" not in page.text
@@ -64,11 +73,11 @@ def test_a_visit_makes_a_session_whose_page_and_channel_work(hub):
             intent, _ = hub.get(sid).links["tilt_y"].take()
             assert intent.angle == 0.25 and intent.device == "gamepad"
         second, _ = new_session(client)
-        assert second != sid and set(hub.sessions) == {sid, second}  # each visit, a session of its own
+        assert second != sid and set(hub.sessions) == {sid}  # a visit's id, a session only when a page connects
 
 
 def test_unknown_sessions_and_seats_are_refused(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
         assert client.get("/s/abcdef012345/tilt_y").status_code == 404
         assert client.get(f"/s/{sid}/tilt_x").status_code == 404  # the partner's seat is not a person's
@@ -93,14 +102,14 @@ def test_unknown_sessions_and_seats_are_refused(hub):
     ],
 )
 def test_static_files_come_from_the_package_only(hub, path):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         response = client.get(path)
         assert response.status_code in (400, 404), (path, response.status_code)
         assert "import" not in response.text and "root:" not in response.text
 
 
 def test_with_a_token_every_url_and_channel_needs_it(hub):
-    with TestClient(make_app(hub, token="s3cret")) as client:
+    with in_process(hub, token="s3cret") as client:
         assert client.get("/", follow_redirects=False).status_code == 403
         assert client.get("/?token=wrong", follow_redirects=False).status_code == 403
         assert client.get("/static/play.js").status_code == 403
@@ -145,10 +154,10 @@ def imported_modules(entry="play.js", generated=False):
 def test_the_import_map_carries_the_token_to_every_module_the_page_imports(hub):
     modules = imported_modules()
     assert {"net.js", "input.js", "scene.js", "page.js"} <= modules
-    with TestClient(make_app(hub, token="s3cret")) as client:
+    with in_process(hub, token="s3cret") as client:
         _, where = new_session(client, "?token=s3cret")
         page = client.get(where).text
-        maps = re.findall(r'<script type="importmap">(.*?)</script>', page, re.S)
+        maps = re.findall(r'<script type="importmap" nonce="[\w-]+">(.*?)</script>', page, re.S)
         assert len(maps) == 1 and page.index('type="importmap"') < page.index('<script type="module"')
         imports = json.loads(maps[0])["imports"]
         for name in modules:
@@ -168,16 +177,16 @@ def close_codes(module_text):
 def test_the_close_codes_module_is_built_from_the_enum_and_imported_through_the_map_with_the_token(hub):
     assert imported_modules(generated=True) == {"codes.js"} == set(GENERATED)  # net.js imports it
     assert not (STATIC / "codes.js").is_file()  # no copy of it lies among the files
-    with TestClient(make_app(hub, token="s3cret")) as client:
+    with in_process(hub, token="s3cret") as client:
         _, where = new_session(client, "?token=s3cret")
-        (imports,) = re.findall(r'<script type="importmap">(.*?)</script>', client.get(where).text, re.S)
+        (imports,) = re.findall(r'<script type="importmap" nonce="[\w-]+">(.*?)</script>', client.get(where).text, re.S)
         url = json.loads(imports)["imports"]["/static/codes.js"]
         assert url == "/static/codes.js?token=s3cret"
         assert client.get("/static/codes.js").status_code == 403
         response = client.get(url)
     assert response.status_code == 200 and response.headers["content-type"].startswith("text/javascript")
     assert close_codes(response.text) == {int(code): code.reason for code in CloseCode}
-    assert list(close_codes(response.text)) == [4004, 4401, 4409, 1008, 1009]  # the numbers pages already know
+    assert list(close_codes(response.text)) == [4004, 4400, 4401, 4403, 4409, 1008, 1009, 4503]  # pages know these
     assert re.findall(r"^(?:export\s+)?(?:let|var)\b.*", response.text, re.M) == []
 
 
@@ -213,10 +222,10 @@ BAD = [
 
 
 def test_bad_messages_get_an_error_frame_and_change_nothing_and_a_flood_is_closed(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
-        link = hub.get(sid).links["tilt_y"]
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            link = hub.get(sid).links["tilt_y"]
             codes = []
             for text in BAD:
                 ws.send_text(text)
@@ -236,10 +245,10 @@ def test_bad_messages_get_an_error_frame_and_change_nothing_and_a_flood_is_close
 
 
 def test_too_frequent_messages_are_dropped(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
-        link = hub.get(sid).links["tilt_y"]
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
+            link = hub.get(sid).links["tilt_y"]
             for k in range(1000):  # at once: beyond the burst of 200 and several seconds of the rate
                 ws.send_text(json.dumps({"type": "intent", "angle": k / 1000, "t": NOW_MS, "device": "mouse"}))
             ws.send_text('{"type": "ready"}')  # never dropped: only intents are limited
@@ -254,7 +263,7 @@ def test_too_frequent_messages_are_dropped(hub):
 
 
 def test_a_second_page_on_a_seat_takes_it_over_and_the_first_is_told(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as first:
             first.receive_json()
@@ -312,7 +321,7 @@ def test_the_self_signed_certificate_is_kept_while_it_covers_the_host(tmp_path):
 
 
 def test_a_page_that_goes_during_the_countdown_is_waited_for_and_no_trial_is_played_without_it(hub):
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
             ws.send_text('{"type": "ready"}')
@@ -349,7 +358,7 @@ def test_every_frame_a_page_gets_in_a_whole_trial_is_a_declared_server_message(h
     for kind in typing.get_args(messages.ServerMessage):
         declared[kind.type] = {"type"} | {f.name for f in dataclasses.fields(kind)}
     seen = set()
-    with TestClient(make_app(hub)) as client:
+    with in_process(hub) as client:
         sid, _ = new_session(client)
         with client.websocket_connect(f"/ws/{sid}/tilt_y") as ws:
             welcome = ws.receive_json()

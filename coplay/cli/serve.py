@@ -75,6 +75,24 @@ def add_parser(commands: Any) -> None:
                        "self-signed certificate made in OUT/tls")  # fmt: skip
     serve.add_argument("--cert", metavar="FILE", help="TLS certificate (PEM), with --tls")
     serve.add_argument("--key", metavar="FILE", help="TLS private key (PEM), with --tls")
+    proxy = serve.add_argument_group("behind a reverse proxy (docs: serve.md)")
+    proxy.add_argument("--public-url", metavar="URL", help="the URL people open, at the proxy (https://lab.example."
+                       "org/maze/): printed, in the QR codes, its host answered; a token is then required")  # fmt: skip
+    proxy.add_argument("--root-path", default="", metavar="PREFIX", help="the path the proxy serves the app "
+                       "under, which it strips (/maze); default: --public-url's path")  # fmt: skip
+    proxy.add_argument(
+        "--forwarded-allow-ips",
+        metavar="IPS",
+        help="the proxies whose X-Forwarded-For and "
+        "X-Forwarded-Proto are believed (addresses or networks, comma-separated; default none)",
+    )
+    proxy.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="another name this server answers to (repeatable; * for any, when the proxy checks)",
+    )
     serve.set_defaults(run=run)
 
 
@@ -93,6 +111,7 @@ def _options(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--participant must be 1 to 64 letters, digits, '.', '_' or '-', got {args.participant!r}")
     if (args.cert or args.key) and not (args.tls and args.cert and args.key):
         raise ConfigError("--cert and --key go together, with --tls")
+    public_root(args)  # a bad --public-url or --root-path is refused before anything starts
     config = preset(args.preset) if args.max_frames is None else preset(args.preset, max_frames=args.max_frames)
     partner = None if args.seat == "both" or args.protocol else (args.partner or "scripted:expert")
     out = check_output_folder(args.out, "--out")
@@ -127,19 +146,23 @@ def _check_plan(options: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from coplay.live.warm_up import warm_up
-    from coplay.web.server import bind, is_loopback, make_app, serve
+    from coplay.web.gate import AllowedHosts
+    from coplay.web.server import bind, is_loopback, make_app, serve, server_config
     from coplay.web.sessions import SessionHub
 
     options = _options(args)
     _check_plan(options)
-    token = None if is_loopback(args.host) else _token()
+    public_url, root_path = public_root(args)
+    # Off loopback, or behind a proxy that puts it on the internet, every URL carries a token.
+    token = None if is_loopback(args.host) and public_url is None else _token()
     certfile = keyfile = None
     if args.tls:
+        from coplay.web.tls import check_pair, self_signed
+
         if args.cert:
             certfile, keyfile = str(check_existing(args.cert, "--cert")), str(check_existing(args.key, "--key"))
+            check_pair(Path(certfile), Path(keyfile))
         else:
-            from coplay.web.tls import self_signed
-
             cert, key = self_signed(options.out / "tls", [args.host])
             certfile, keyfile = str(cert), str(key)
     try:
@@ -158,10 +181,13 @@ def run(args: argparse.Namespace) -> int:
     port = sock.getsockname()[1]
     shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
     shown = f"[{shown}]" if ":" in shown else shown
-    url = f"{'https' if args.tls else 'http'}://{shown}:{port}/" + (f"?token={token}" if token else "")
+    base = public_url or f"{'https' if args.tls else 'http'}://{shown}:{port}{root_path}/"
+    url = base + (f"?token={token}" if token else "")
     seats = "both seats (two people)" if args.seat == "both" else args.seat
     other = "" if args.seat == "both" else f", {options.protocol or options.partner} in the other seat"
     print(f"coplay serve: a person in {seats}{other}; sessions in {options.out}", file=sys.stderr)
+    if public_url:
+        print(f"coplay serve: listening on {shown}:{port}, behind the proxy at {public_url}", file=sys.stderr)
     if args.resume:
         waiting = [sid for sid, s in hub.sessions.items() if not s.done]
         print(f"coplay serve: resumed {len(waiting)} session(s): "
@@ -172,13 +198,33 @@ def run(args: argparse.Namespace) -> int:
         segno.make(url).terminal(out=sys.stderr, compact=True)
     print(f"coplay serve: open {url}", flush=True)
     try:
-        serve(make_app(hub, token=token), sock, certfile=certfile, keyfile=keyfile, on_exit=hub.stopping)
+        hosts = AllowedHosts.for_server(args.host, port, public_url=public_url, extra=args.allowed_host)
+        config = server_config(make_app(hub, token=token, hosts=hosts), certfile=certfile, keyfile=keyfile,
+                               root_path=root_path, forwarded_allow_ips=args.forwarded_allow_ips)  # fmt: skip
+        serve(config, sock, on_exit=hub.stopping)
     except KeyboardInterrupt:  # uvicorn has shut down and stopped the sessions; it raises the Ctrl-C it caught
         print("coplay serve: stopped (resume the unfinished sessions with --resume)", file=sys.stderr)
     finally:
         hub.close()
         gc.unfreeze()
     return 0
+
+
+def public_root(args: argparse.Namespace) -> tuple[str | None, str]:
+    """``--public-url`` (ending in /) and the root path: ``--root-path``, or the public URL's path."""
+    from urllib.parse import urlsplit
+
+    public = args.public_url
+    if public is not None:
+        parts = urlsplit(public)
+        if parts.scheme not in ("http", "https") or not parts.hostname or parts.query or parts.fragment:
+            raise ConfigError(f"--public-url must be http(s)://HOST[:PORT][/PATH], got {public!r}")
+        public = public if public.endswith("/") else public + "/"
+    root = args.root_path if args.root_path else (urlsplit(public).path if public else "")
+    root = root.rstrip("/")
+    if root and (not root.startswith("/") or not re.fullmatch(r"[A-Za-z0-9/_.~-]+", root) or "//" in root):
+        raise ConfigError(f"--root-path must be a path such as /maze, got {args.root_path!r}")
+    return public, root
 
 
 def _token() -> str:

@@ -251,10 +251,13 @@ class CloseCode(IntEnum):
     reason: str
 
     UNKNOWN = 4004, "no such session or seat"
+    HOST = 4400, "this server does not answer to that name"
     TOKEN = 4401, "a valid token is required"
+    ORIGIN = 4403, "a page of another site may not connect to this server"
     REPLACED = 4409, "another page took this seat"
     POLICY = 1008, "too many messages refused"
     TOO_BIG = 1009, "a message was too big"
+    FULL = 4503, "this server is full: try again when a session has ended"
 
     def __new__(cls, code: int, reason: str = "") -> CloseCode:
         member = int.__new__(cls, code)

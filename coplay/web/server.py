@@ -1,16 +1,16 @@
 """The web app of ``coplay serve`` (Starlette; run under uvicorn) and how it is served.
 
-Routes:
+Routes (under the root a proxy serves the app from, ``--root-path``):
 
-- ``/``: a new session; one person is sent straight to their seat's page, a pair (``--seat both``) to a page with
-  one link (and QR code) per seat;
+- ``/``: a new session's id (nothing is made until a page connects: ``SessionHub``); one person is sent straight to
+  their seat's page, a pair (``--seat both``) to a page with one link (and QR code) per seat;
 - ``/s/{session}`` (the pair's page) and ``/s/{session}/{seat}`` (the game);
 - ``/ws/{session}/{seat}``: the seat's live channel (``coplay.web.messages`` says what a page may send);
 - ``/static/codes.js``: the channel's close codes, an ES module built from ``coplay.web.messages.CloseCode``;
 - ``/static/...``: the page's files, from the package only.
 
-Bound to anything but loopback, every URL and WebSocket must carry ``?token=`` (generated, printed and shown as a
-QR code); without it a request is refused (403) and a WebSocket closed with ``CloseCode.TOKEN``.
+Every request passes ``coplay.web.gate.Gate`` first: its Host, a WebSocket's Origin, the token (off loopback, or
+behind a proxy: generated, printed and shown as a QR code) and the security headers of every answer.
 """
 
 from __future__ import annotations
@@ -25,18 +25,20 @@ import secrets
 import socket
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
 from importlib import resources
 from typing import Any
-from urllib.parse import parse_qs, quote
+from urllib.parse import quote
 
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, RedirectResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from coplay.web.gate import LOOPBACK_NAMES, AllowedHosts, Gate, csp
 from coplay.web.messages import (
     CloseCode,
     ErrorFrame,
@@ -50,14 +52,16 @@ from coplay.web.messages import (
     parse,
 )
 from coplay.web.rate_limit import RateLimit
-from coplay.web.sessions import SessionHub, WebSession
+from coplay.web.sessions import SESSION_ID, ServerFull, SessionHub, WebSession
 
 log = logging.getLogger("coplay.web")
 # Intents: a page sends at most 100 a second; a burst of 200 is what a 2 s stall of the network or of this
 # server's loop delivers at once.
 MESSAGES_PER_S, BURST = 200.0, 200.0
 MAX_REFUSED = 50  # refused messages before a connection is closed (CloseCode.POLICY)
+LOG_LINES_PER_S, LOG_BURST = 0.2, 5.0  # log lines about one connection's refused messages
 PING_INTERVAL = 1.0  # s: clock-offset pings
+SWEEP_S = 5.0  # s: how often sessions that are done or idle are looked for and put away
 QUEUE_SIZE = 256  # messages waiting for a slow page; beyond it states are dropped, not queued
 # The page's modules the server builds (from Python, the one source of what they hold) rather than reads from static/.
 GENERATED = {"codes.js": close_codes_module}
@@ -72,29 +76,6 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-class TokenGate:
-    """ASGI middleware: every HTTP request and WebSocket must carry ``?token=TOKEN`` (when a token is set)."""
-
-    def __init__(self, app: ASGIApp, token: str | None) -> None:
-        self.app, self.token = app, token
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if self.token is None or scope["type"] not in ("http", "websocket"):
-            await self.app(scope, receive, send)
-            return
-        given = parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [""])[0]
-        if secrets.compare_digest(given.encode(), self.token.encode()):
-            await self.app(scope, receive, send)
-            return
-        log.warning("refused %s %s: no valid token", scope["type"], scope.get("path"))
-        if scope["type"] == "websocket":
-            await receive()  # the connect event
-            await send({"type": "websocket.close", "code": int(CloseCode.TOKEN), "reason": CloseCode.TOKEN.reason})
-            return
-        response = PlainTextResponse("a valid ?token= is required (the one coplay serve printed)", status_code=403)
-        await response(scope, receive, send)
-
-
 async def close(websocket: WebSocket, code: CloseCode) -> None:
     """Close ``websocket`` with ``code`` and its reason (the page shows the reason)."""
     await websocket.close(int(code), code.reason)
@@ -106,60 +87,83 @@ def _query(request: Request | WebSocket) -> str:
     return f"?token={quote(token, safe='')}" if token else ""
 
 
+def _root(request: Request) -> str:
+    """Where the app is served from: ``""``, or the prefix a proxy serves it under (``--root-path``)."""
+    return str(request.scope.get("root_path", "")).rstrip("/")
+
+
 def _page(name: str) -> str:
     return (resources.files("coplay.web") / "static" / name).read_text()
 
 
-def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
-    """The app serving ``hub``'s sessions; ``token`` required on every request when given."""
+def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts | None = None) -> ASGIApp:
+    """The app serving ``hub``'s sessions: ``token`` required on every request when given, and only ``hosts``
+    answered (default: the loopback names, on any port)."""
+    seats = hub.options.humans
+    hosts = hosts or AllowedHosts(frozenset(LOOPBACK_NAMES))
 
     async def new_session(request: Request) -> Response:
-        session = hub.new()
-        if session is None:
-            return PlainTextResponse("this server is full: try again when a session has ended", status_code=503)
-        seats = list(session.plan.humans)
-        where = f"/s/{session.id}" if len(seats) > 1 else f"/s/{session.id}/{seats[0]}"
-        return RedirectResponse(where + _query(request), status_code=303)
+        sid = hub.mint()
+        if sid is None:
+            return PlainTextResponse(CloseCode.FULL.reason, status_code=503, headers={"retry-after": "60"})
+        where = f"/s/{sid}" if len(seats) > 1 else f"/s/{sid}/{seats[0]}"
+        return RedirectResponse(_root(request) + where + _query(request), status_code=303)
 
-    def find(request: Request | WebSocket) -> WebSession | None:
-        return hub.get(request.path_params["session"])
+    def unknown(request: Request) -> bool:
+        return not (SESSION_ID.match(request.path_params["session"]) and hub.known(request.path_params["session"]))
 
     async def pair_page(request: Request) -> Response:
-        session = find(request)
-        if session is None:
+        if unknown(request):
             return PlainTextResponse("no such session (a resumed server needs --resume)", status_code=404)
         import segno
 
+        sid, root = request.path_params["session"], _root(request)
         base = f"{request.url.scheme}://{request.url.netloc}"
         items = []
-        for seat in session.plan.humans:
-            path = f"/s/{session.id}/{seat}{_query(request)}"
+        for seat in seats:
+            path = f"{root}/s/{sid}/{seat}{_query(request)}"
             qr = segno.make(base + path).svg_inline(scale=4)
             items.append(f'<li><a class="seat" href="{html.escape(path)}">{seat}</a><div>{qr}</div>'
                          f"<code>{html.escape(base + path)}</code></li>")  # fmt: skip
-        body = _page("pair.html").replace("__SESSION__", session.id).replace("__SEATS__", "\n".join(items))
+        body = _page("pair.html").replace("__SESSION__", sid).replace("__SEATS__", "\n".join(items))
+        body = body.replace("__ROOT__", html.escape(root)).replace("__QUERY__", html.escape(_query(request)))
         return HTMLResponse(body)
 
     async def play_page(request: Request) -> Response:
-        session = find(request)
-        if session is None or request.path_params["seat"] not in session.links:
+        if unknown(request) or request.path_params["seat"] not in seats:
             return PlainTextResponse("no such session or seat (a resumed server needs --resume)", status_code=404)
-        # Every __QUERY__: the stylesheet's, the entry module's and each module's in the import map.
-        return HTMLResponse(_page("play.html").replace("__QUERY__", html.escape(_query(request))))
+        # Every __QUERY__ and __ROOT__: the stylesheet's, the entry module's and each module's in the import map.
+        nonce = secrets.token_urlsafe(16)
+        body = _page("play.html").replace("__QUERY__", html.escape(_query(request)))
+        body = body.replace("__ROOT__", html.escape(_root(request))).replace("__NONCE__", nonce)
+        return HTMLResponse(body, headers={"content-security-policy": csp(nonce)})
 
     async def channel(websocket: WebSocket) -> None:
-        session = find(websocket)
-        seat = websocket.path_params["seat"]
+        sid, seat = websocket.path_params["session"], websocket.path_params["seat"]
         await websocket.accept()
-        if session is None or seat not in session.links:
+        try:
+            session = hub.open(sid) if SESSION_ID.match(sid) and seat in seats else None
+        except ServerFull:
+            await close(websocket, CloseCode.FULL)
+            return
+        if session is None:
             await close(websocket, CloseCode.UNKNOWN)
             return
         await serve_seat(websocket, session, seat)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: Starlette) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+
+        async def sweep() -> None:  # off the loop: putting a session away joins its thread
+            while True:
+                await asyncio.sleep(SWEEP_S)
+                await loop.run_in_executor(None, hub.put_away_idle)
+
+        sweeper = asyncio.create_task(sweep())
         yield
-        await asyncio.get_running_loop().run_in_executor(None, hub.close)  # sessions cut short, recorded so
+        sweeper.cancel()
+        await loop.run_in_executor(None, hub.close)  # sessions cut short, recorded so
 
     def generated(text: str) -> Callable[[Request], Awaitable[Response]]:
         async def module(request: Request) -> Response:
@@ -177,7 +181,7 @@ def make_app(hub: SessionHub, *, token: str | None = None) -> ASGIApp:
         Mount("/static", app=static, name="static"),
     ]
     app = Starlette(routes=routes, lifespan=lifespan)
-    return TokenGate(app, token)
+    return Gate(app, hosts=hosts, token=token)
 
 
 async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> None:
@@ -229,6 +233,7 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
 
     writer, pinger = asyncio.create_task(write()), asyncio.create_task(ping())
     limit, refused, last_error = RateLimit(MESSAGES_PER_S, BURST), 0, 0.0
+    log_lines, logged = RateLimit(LOG_LINES_PER_S, LOG_BURST), 0
     try:
         while True:
             event = await websocket.receive()
@@ -241,7 +246,10 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                 message = parse(text)
             except MessageError as error:
                 refused += 1
-                log.warning("session %s %s: refused a message: %s", session.id, seat, error)
+                if log_lines.allow():  # a page reconnecting with bad messages must not flood the log
+                    more = f" ({refused - logged - 1} more refused since the last line)" if refused - logged > 1 else ""
+                    log.warning("session %s %s: refused a message: %s%s", session.id, seat, error, more)
+                    logged = refused
                 if refused >= MAX_REFUSED:
                     await close(websocket, CloseCode.POLICY)
                     break
@@ -285,15 +293,102 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def serve(
+@dataclass(frozen=True)
+class Limits:
+    """How much of this server one client may hold (uvicorn has no header timeout of its own)."""
+
+    header_timeout_s: float = 10.0  # a connection that has not finished a request's headers by then is closed
+    concurrency: int = 256  # connections and requests at once; beyond it uvicorn answers 503
+
+
+def header_timeout_protocol(timeout_s: float) -> type[asyncio.Protocol]:
+    """uvicorn's h11 protocol, closing a connection whose request headers are not complete ``timeout_s`` after it
+    opened or after its last answer: without it a client that opens connections and never finishes a request
+    (slowloris) holds every one of them for good."""
+    import h11
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    class HeaderTimeout(H11Protocol):
+        _header_timer: asyncio.TimerHandle | None = None
+
+        def _arm(self) -> None:
+            self._disarm()
+            self._header_timer = self.loop.call_later(timeout_s, self._headers_late)
+
+        def _disarm(self) -> None:
+            if self._header_timer is not None:
+                self._header_timer.cancel()
+                self._header_timer = None
+
+        def _headers_late(self) -> None:
+            if self.conn.their_state is h11.IDLE and not self.transport.is_closing():
+                self.transport.close()
+
+        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+            super().connection_made(transport)
+            self._arm()
+
+        def handle_events(self) -> None:
+            super().handle_events()
+            if self.conn.their_state is not h11.IDLE:  # the headers are in (a WebSocket's too: it has upgraded)
+                self._disarm()
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            if not self.transport.is_closing() and self.conn.their_state is h11.IDLE:
+                self._arm()  # the next request on this connection has as long
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            self._disarm()
+            super().connection_lost(exc)
+
+    return HeaderTimeout
+
+
+def quiet_websocket_protocol() -> type[asyncio.Protocol]:
+    """uvicorn's WebSocket protocol (the ``websockets`` library's sans-I/O one), closing a text frame that is not
+    UTF-8 with 1007 and one log line: uvicorn's own logs a traceback for it and then fails in its handler."""
+    from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+
+    class QuietWebSocket(WebSocketsSansIOProtocol):
+        def send_receive_event_to_app(self) -> None:
+            if self.curr_msg_data_type == "text" and not self.close_sent:
+                try:
+                    b"".join(self.frames).decode()
+                except UnicodeDecodeError:
+                    self.frames = []
+                    log.warning("closed a WebSocket that sent a text frame that is not UTF-8 (1007)")
+                    self.conn.fail(1007, "invalid UTF-8")  # the close frame, and the protocol's state
+                    self.handle_parser_exception()  # the app is told, the frame written, the transport closed
+                    return
+            super().send_receive_event_to_app()
+
+    return QuietWebSocket
+
+
+def server_config(
     app: ASGIApp,
-    sock: socket.socket,
     *,
     certfile: str | None = None,
     keyfile: str | None = None,
-    on_exit: Callable[[], None] | None = None,
-) -> None:
-    """Serve ``app`` on ``sock`` until Ctrl-C or SIGTERM (uvicorn; WebSockets by the ``websockets`` library).
+    root_path: str = "",
+    forwarded_allow_ips: str | None = None,
+    limits: Limits = Limits(),
+) -> Any:
+    """uvicorn's configuration of ``app``: WebSockets by the ``websockets`` library (``quiet_websocket_protocol``),
+    the ``limits``, proxy headers (``X-Forwarded-For``/``-Proto``) believed from ``forwarded_allow_ips`` only
+    (None: from nobody)."""
+    import uvicorn
+
+    return uvicorn.Config(app, http=header_timeout_protocol(limits.header_timeout_s), ws=quiet_websocket_protocol(),
+                          ws_max_size=4096, log_level="warning", lifespan="on", ssl_certfile=certfile,
+                          ssl_keyfile=keyfile, timeout_graceful_shutdown=3, root_path=root_path,
+                          proxy_headers=forwarded_allow_ips is not None, forwarded_allow_ips=forwarded_allow_ips,
+                          limit_concurrency=limits.concurrency, server_header=False)  # fmt: skip
+
+
+def serve(config: Any, sock: socket.socket, *, on_exit: Callable[[], None] | None = None) -> None:
+    """Serve ``config`` (``server_config``) on ``sock`` until Ctrl-C or SIGTERM.
 
     ``on_exit()`` runs as soon as the signal arrives, before uvicorn closes any connection: the sessions must
     know they are stopping before their pages seem to go away, or a trial cut short would pass for a
@@ -307,6 +402,4 @@ def serve(
                 on_exit()
             super().handle_exit(sig, frame)
 
-    config = uvicorn.Config(app, ws="websockets-sansio", ws_max_size=4096, log_level="warning", lifespan="on",
-                            ssl_certfile=certfile, ssl_keyfile=keyfile, timeout_graceful_shutdown=3)  # fmt: skip
     Server(config).run(sockets=[sock])

@@ -37,6 +37,7 @@ from partners.link import SeatLink
 log = logging.getLogger("coplay.web")
 SESSION_ID = re.compile(r"^[0-9a-f]{12}$")  # 48 random bits: a session's URL is not guessed from another's
 IDLE_S = 600.0  # s: a session with no page for this long is put away (its folder stays, resumable)
+MAX_MINTED = 4096  # ids handed out by visits to / that no page has connected to yet, at most
 LATE_FRAME_MS = 5.0  # a frame that ends this much after its deadline counts as late
 
 
@@ -89,7 +90,7 @@ class WebSession:
         self.last_state: State | None = None
         self.done = False
         self._latencies: list[float] = []  # ms, each fresh input's page-to-server time in the trial in progress
-        self._seen = time.monotonic()
+        self._made = time.monotonic()
         self.thread = threading.Thread(target=self._run, name=f"coplay-session-{sid}", daemon=True)
 
     # -- what a page is told ----------------------------------------------------------------------------------------
@@ -172,11 +173,18 @@ class WebSession:
         self.seats.set_all("done", message)
 
     @property
+    def has_page(self) -> bool:
+        """Whether a page is connected to one of its seats now."""
+        return any(link.connected for link in self.links.values())
+
+    @property
     def idle(self) -> float:
-        """Seconds since a page was last connected to this session (0 while one is)."""
-        if any(link.connected for link in self.links.values()):
-            self._seen = time.monotonic()
-        return time.monotonic() - self._seen
+        """Seconds since the last page left this session (0 while one is connected; since it was made if none
+        ever was)."""
+        if self.has_page:
+            return 0.0
+        left = [link.left_at for link in self.links.values() if link.left_at is not None]
+        return time.monotonic() - max(left, default=self._made)
 
     @property
     def played(self) -> bool:
@@ -196,11 +204,19 @@ class WebSession:
 
 
 class SessionHub:
-    """The server's sessions: new ones made from ``options``, and with ``resume`` the unfinished ones in ``out``."""
+    """The server's sessions: new ones made from ``options``, and with ``resume`` the unfinished ones in ``out``.
 
-    def __init__(self, options: ServeOptions, *, resume: bool = False) -> None:
-        self.options = options
+    A visit to ``/`` only mints a session's id (``mint``): the session, its thread and its folder are made when
+    the first page connects to it (``open``), so that a link preview, a crawler or a reload of ``/`` leaves
+    nothing behind. Only sessions with a page connected count against ``max_sessions``; a session no page has
+    been at for ``idle_s`` since the last one left, or one that is done, is put away (``put_away_idle``; its
+    folder stays, for ``--resume``).
+    """
+
+    def __init__(self, options: ServeOptions, *, resume: bool = False, idle_s: float = IDLE_S) -> None:
+        self.options, self.idle_s = options, idle_s
         self.sessions: dict[str, WebSession] = {}
+        self._minted: dict[str, float] = {}  # ids handed out that no page has connected to yet: when
         self._lock = threading.Lock()
         options.out.mkdir(parents=True, exist_ok=True)
         if resume:
@@ -211,7 +227,7 @@ class SessionHub:
                         raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
                     session = WebSession(folder.name, plan, options, resume=True)
                     if not session.played:
-                        continue  # opened and never started (a link preview, a reload of /): nothing to go on with
+                        continue  # connected to and never started: nothing to go on with
                     if plan.extra.get("maze") != config_to_dict(options.config):
                         raise ConfigError(f"{folder}: this session was played on another maze; resume it with the "
                                           "--preset and --max-frames it was started with")  # fmt: skip
@@ -219,29 +235,70 @@ class SessionHub:
         for session in self.sessions.values():
             session.start()
 
-    def new(self) -> WebSession | None:
-        """A new session, started; None when ``max_sessions`` are playing."""
+    @property
+    def full(self) -> bool:
+        """Whether ``max_sessions`` sessions have a page connected."""
+        return sum(s.has_page for s in list(self.sessions.values())) >= self.options.max_sessions
+
+    def mint(self) -> str | None:
+        """A new session's id for a page to connect to (nothing is made yet); None when the server is full."""
         with self._lock:
-            playing = sum(not s.done for s in self.sessions.values())
-            if playing >= self.options.max_sessions:
+            if self.full:
                 return None
-            self._put_away_idle()
+            self._forget_old_ids()
             sid = secrets.token_hex(6)
-            while sid in self.sessions or (self.options.out / sid).exists():
+            while sid in self.sessions or sid in self._minted or (self.options.out / sid).exists():
                 sid = secrets.token_hex(6)
+            self._minted[sid] = time.monotonic()
+            while len(self._minted) > MAX_MINTED:  # a flood of visits forgets the oldest ids, never grows memory
+                del self._minted[next(iter(self._minted))]
+            return sid
+
+    def known(self, sid: str) -> bool:
+        """Whether ``sid`` is a session's, or an id minted for one that a page may still connect to."""
+        with self._lock:
+            self._forget_old_ids()
+            return sid in self.sessions or sid in self._minted
+
+    def open(self, sid: str) -> WebSession | None:
+        """The session a page connecting to ``sid`` joins, made (and started) if it is the first; None for an id
+        that is no session's. Raises ``ServerFull`` for a new one when ``max_sessions`` have pages.
+
+        Called on the server's event loop, which also attaches the page right after (no await between): the
+        count of sessions with a page cannot be overtaken by another connection in between.
+        """
+        with self._lock:
+            self._forget_old_ids()
+            session = self.sessions.get(sid)
+            if session is not None:
+                return session  # a page coming back is let in, full or not: its place was its own
+            if sid not in self._minted:
+                return None
+            if self.full:
+                raise ServerFull(sid)
+            del self._minted[sid]
             session = WebSession(sid, self.options.plan(sid), self.options)
             self.sessions[sid] = session
         session.start()
         log.info("session %s started", sid)
         return session
 
-    def _put_away_idle(self) -> None:
-        """Stop the sessions no page has been at for ``IDLE_S`` (their folders stay, for --resume)."""
-        for sid, session in list(self.sessions.items()):
-            if session.done or session.idle > IDLE_S:
-                session.close()
+    def _forget_old_ids(self) -> None:
+        deadline = time.monotonic() - self.idle_s
+        while self._minted and next(iter(self._minted.values())) < deadline:
+            del self._minted[next(iter(self._minted))]
+
+    def put_away_idle(self) -> list[str]:
+        """Stop the sessions that are done or that no page has been at for ``idle_s`` (their folders stay, for
+        --resume); their ids. It joins their threads: call it off the event loop."""
+        with self._lock:
+            gone = {sid: s for sid, s in self.sessions.items() if s.done or s.idle > self.idle_s}
+            for sid in gone:
                 del self.sessions[sid]
-                log.info("session %s put away (%s)", sid, "done" if session.done else "idle")
+        for sid, session in gone.items():
+            session.close()
+            log.info("session %s put away (%s)", sid, "done" if session.done else "idle")
+        return list(gone)
 
     def stopping(self) -> None:
         """The server is stopping: every session stops now, before any of its pages is seen to go."""
@@ -257,3 +314,7 @@ class SessionHub:
             session.stop.set()
         for session in list(self.sessions.values()):
             session.close()
+
+
+class ServerFull(Exception):
+    """A page came to start a session while ``max_sessions`` sessions have pages."""

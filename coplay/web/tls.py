@@ -38,7 +38,32 @@ def _still_good(cert_path: Path, key_path: Path, hosts: list[str]) -> bool:
     covered = {str(n) for n in names.get_values_for_type(x509.DNSName)}
     covered |= {str(n) for n in names.get_values_for_type(x509.IPAddress)}
     fresh = cert.not_valid_after_utc > datetime.datetime.now(datetime.UTC) + datetime.timedelta(days=1)
-    return key_path.exists() and fresh and set(hosts) <= covered
+    return fresh and set(hosts) <= covered and _matches(cert, key_path)
+
+
+def _matches(cert: object, key_path: Path) -> bool:
+    """Whether the key in ``key_path`` is the certificate's (a pair rewritten by halves is not kept)."""
+    from cryptography.hazmat.primitives import serialization
+
+    try:
+        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    except (OSError, ValueError, TypeError):
+        return False
+    public = serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+    return key.public_key().public_bytes(*public) == cert.public_key().public_bytes(*public)  # type: ignore[attr-defined]
+
+
+def check_pair(cert_path: Path, key_path: Path) -> None:
+    """An operator's ``--cert`` and ``--key``: ConfigError unless they load and belong together."""
+    import ssl
+
+    from coplay.core.errors import ConfigError
+
+    try:
+        ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(cert_path, key_path)
+    except ssl.SSLError as error:
+        why = "the key is not the certificate's" if "KEY_VALUES_MISMATCH" in str(error) else str(error)
+        raise ConfigError(f"--cert {cert_path} and --key {key_path}: {why}") from None
 
 
 def _make(folder: Path, hosts: list[str]) -> tuple[Path, Path]:
@@ -72,6 +97,7 @@ def _make(folder: Path, hosts: list[str]) -> tuple[Path, Path]:
     cert_path, key_path = folder / "cert.pem", folder / "key.pem"
     cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
     fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    os.fchmod(fd, 0o600)  # os.open's mode applies to a new file only: a key rewritten over a 0644 one stays private
     with os.fdopen(fd, "wb") as out:
         out.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                     serialization.NoEncryption()))  # fmt: skip

@@ -23,10 +23,12 @@ export function pageMs(perfMs = performance.now()) {
   return performance.timeOrigin + perfMs;
 }
 
-// The channel's URL for this page's session and seat, with the page's query (the token) on it.
+// The channel's URL for this page's session and seat, with the page's query (the token) on it. The page is
+// ROOT/s/{session}/{seat}; the channel is ROOT/ws/{session}/{seat} (ROOT: where a proxy serves the app, or "").
 export function socketUrl(location, sessionPart, seatPart) {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
-  return `${scheme}://${location.host}/ws/${sessionPart}/${seatPart}${location.search}`;
+  const root = location.pathname.split("/").slice(0, -3).join("/");
+  return `${scheme}://${location.host}${root}/ws/${sessionPart}/${seatPart}${location.search}`;
 }
 
 // handlers: message type -> function(msg). onLost(): the socket closed and a reconnect is coming.

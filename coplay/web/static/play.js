@@ -28,7 +28,8 @@ function main() {
   const coplay = { phase: null, lastState: null, live: null, intent: 0, sent: 0, stats: { framesDrawn: 0, states: 0 } };
   window.coplay = coplay;
 
-  const [, , sessionPart, seatPart] = location.pathname.split("/");
+  // The page is ROOT/s/{session}/{seat}: ROOT is where a proxy serves the app ("" when none does).
+  const [sessionPart, seatPart] = location.pathname.split("/").slice(-2);
   const el = findElements(document);
   // What the server said of this session and seat.
   const session = {
