@@ -123,7 +123,7 @@ class WebSession:
 
     # -- the game thread's hooks ------------------------------------------------------------------------------------
     def _publish(self, wall_time: float, state: list[float], frame: int) -> None:
-        self.last_state = State(t=wall_time, s=[round(v, 7) for v in state], frame=frame, trial=self.seats.trial)
+        self.last_state = State(t=wall_time, s=[float(v) for v in state], frame=frame, trial=self.seats.trial)
         self.seats.broadcast(self.last_state)
 
     def _trial_start(self, trial: int) -> None:
