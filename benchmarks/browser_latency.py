@@ -95,6 +95,23 @@ def measure(playwright, sessions: int, trials: int, frames: int, cpu: int | None
         chromium.close()
 
 
+def measure_bots(sessions: int, frames: int, cpu: int | None) -> dict:
+    """One server, ``sessions`` bots (``coplay.web.bots``, persona P3, one trial each) from this process."""
+    import asyncio
+
+    from coplay.web.bots import Bot, run_bots
+
+    with tempfile.TemporaryDirectory() as scratch:
+        out = Path(scratch)
+        with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(frames),
+                    "--max-sessions", str(max(sessions, 1)), cpu=cpu) as server:  # fmt: skip
+            started = time.monotonic()
+            reports = asyncio.run(run_bots([Bot(server.url, "P3", seed=k) for k in range(sessions)]))
+            wall = time.monotonic() - started
+        ended = {why: sum(r.closed == why for r in reports) for why in {r.closed for r in reports}}
+        return {"sessions": sessions, "wall_s": wall, "bots_ended": ended, **figures(out)}
+
+
 def figures(out: Path) -> dict[str, object]:
     beyond, transit, start, late = [], [], [], []
     frames = 0
@@ -126,49 +143,74 @@ def figures(out: Path) -> dict[str, object]:
     }
 
 
+def with_ratios(runs: list[dict]) -> None:
+    """Each run's frame-lateness p99 as a ratio to the first run's (the fewest sessions, same command)."""
+    for row in runs:
+        row[f"frame_lateness_p99_ratio_to_{runs[0]['sessions']}_session"] = (
+            row["frame_lateness_ms"]["p99"] / runs[0]["frame_lateness_ms"]["p99"]
+        )
+
+
+def most_without_late_frames(runs: list[dict]) -> int:
+    """The most sessions that, and every smaller count tried, had no late frame."""
+    held = 0
+    for row in runs:
+        if row["late_frames"]:
+            break
+        held = row["sessions"]
+    return held
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sessions", default="1,2,4,8,12,16", help="numbers of concurrent sessions to try")
     parser.add_argument("--frames", type=int, default=50, help="frames per trial (default %(default)s: 10 s)")
     parser.add_argument("--latency-trials", type=int, default=4, help="trials of the latency run (default %(default)s)")
     parser.add_argument("--screenshot", type=Path, help="save a screenshot of the page mid-trial")
+    parser.add_argument("--bot-sessions", default="1,8,16,32,48,64", help="numbers of concurrent bot sessions to try")
+    parser.add_argument("--bots-only", action="store_true", help="only the bots' capacity (no browser)")
     args = parser.parse_args()
     counts = [int(k) for k in args.sessions.split(",")]
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     server_cpu = cores[0] if len(cores) >= 2 and shutil.which("taskset") else None
-    from playwright.sync_api import sync_playwright
+    latency, capacity, held = None, [], None
+    if not args.bots_only:
+        from playwright.sync_api import sync_playwright
 
-    with sync_playwright() as playwright:
-        # Latency: one person, nothing pinned (the server and the browser share the machine as they would).
-        print("browser_latency: latency, 1 session", file=sys.stderr, flush=True)
-        latency = measure(playwright, 1, args.latency_trials, args.frames, None, args.screenshot)
+        with sync_playwright() as playwright:
+            # Latency: one person, nothing pinned (the server and the browser share the machine as they would).
+            print("browser_latency: latency, 1 session", file=sys.stderr, flush=True)
+            latency = measure(playwright, 1, args.latency_trials, args.frames, None, args.screenshot)
     # Capacity: the server alone on one core; this process, Playwright's driver and the browser (started anew, so
-    # that they inherit it) on the other.
+    # that they inherit it), or the bots, on the other.
     if server_cpu is not None:
         os.sched_setaffinity(0, set(cores[1:]))
-    with sync_playwright() as playwright:
-        capacity = []
-        for k in counts:
-            print(f"browser_latency: capacity, {k} session(s)", file=sys.stderr, flush=True)
-            capacity.append(measure(playwright, k, 1, args.frames, server_cpu, None))
-    reference = capacity[0]
-    for row in capacity:
-        ratio = row["frame_lateness_ms"]["p99"] / reference["frame_lateness_ms"]["p99"]
-        row[f"frame_lateness_p99_ratio_to_{reference['sessions']}_session"] = ratio
-    held = 0
-    for row in capacity:  # the most sessions that, and every smaller count tried, had no late frame
-        if row["late_frames"]:
-            break
-        held = row["sessions"]
+    if not args.bots_only:
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as playwright:
+            for k in counts:
+                print(f"browser_latency: capacity, {k} session(s)", file=sys.stderr, flush=True)
+                capacity.append(measure(playwright, k, 1, args.frames, server_cpu, None))
+        with_ratios(capacity)
+        held = most_without_late_frames(capacity)
+    bots = []
+    for k in [int(k) for k in args.bot_sessions.split(",")]:
+        print(f"browser_latency: bots' capacity, {k} session(s)", file=sys.stderr, flush=True)
+        bots.append(measure_bots(k, args.frames, server_cpu))
+    with_ratios(bots)
     print(json.dumps({
         "benchmark": "browser_latency",
         "late_frame_ms": LATE_FRAME_MS,
         "frames_per_trial": args.frames,
         "latency": latency,
         "capacity": {"server_core": server_cpu, "runs": capacity, "sessions_without_late_frames": held},
+        "bot_capacity": {"server_core": server_cpu, "persona": "P3", "runs": bots,
+                         "sessions_without_late_frames": most_without_late_frames(bots)},
         "targets": {"input_to_apply_beyond_quantisation_p99_ms": 20, "frame_lateness_p99_ms": 5,
-                    "sessions_on_one_core_without_late_frames": 8},
-        "reference": f"capacity runs against {reference['sessions']} session(s), same command",
+                    "sessions_on_one_core_without_late_frames": 8,
+                    "bot_sessions_with_lateness_p99_under_5_ms_and_max_under_20_ms": 48},
+        "reference": "each capacity run against the first of its kind (fewest sessions), same command",
         "machine": machine(),
     }, indent=1))  # fmt: skip
 

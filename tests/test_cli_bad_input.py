@@ -244,6 +244,9 @@ NUMBER_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("serve --out {missing}.s", "--max-sessions", (*BAD_NUMBERS, "65")),
     ("serve --out {missing}.s", "--k-p", ("-3", "0", "nan", "inf", "1e400")),
     ("serve --out {missing}.s", "--seed", ("-3", "nan", "99999999999999999999999")),
+    ("bots http://127.0.0.1:9/", "--n", (*BAD_NUMBERS, "1001")),
+    ("bots http://127.0.0.1:9/", "--trials", BAD_NUMBERS),
+    ("bots http://127.0.0.1:9/", "--duration", ("-3", "0", "nan", "inf", "1e400")),
 ]
 
 # Bad values that are not numbers: a partner spec, a name, a pair of arguments that do not go together.
@@ -283,6 +286,8 @@ VALUE_CASES: list[tuple[str, str, str]] = [
     ("serve cert without --tls", "serve --cert {text} --key {text} --out {missing}.s", "--cert"),
     ("serve unknown seat", "serve --seat tilt_z --out {missing}.s", "--seat"),
     ("serve an address that cannot be bound", "serve --host 256.0.0.1 --out {missing}.s", "256.0.0.1"),
+    ("bots an unknown persona", "bots http://127.0.0.1:9/ --persona wizard", "wizard"),
+    ("bots a server that is not there", "bots http://127.0.0.1:9/", "127.0.0.1:9"),
     ("serve a public url that is no url", "serve --public-url lab.example.org --out {missing}.s", "--public-url"),
     ("serve a public url with a query", "serve --public-url https://x.org/?a=1 --out {missing}.s", "--public-url"),
     ("serve a root path with no slash", "serve --root-path maze --out {missing}.s", "--root-path"),
@@ -375,7 +380,7 @@ def test_every_subcommand_is_in_the_table():
 
 
 @pytest.mark.parametrize("command", ["", "play", "fit-proxy", "testdrive", "crossplay", "report", "curves", "study",
-                                     "train", "lab", "lab run", "lab calibrate", "serve"])  # fmt: skip
+                                     "train", "lab", "lab run", "lab calibrate", "serve", "bots"])  # fmt: skip
 def test_help_shows_for_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as done:
         main([*command.split(), "--help"])

@@ -15,6 +15,7 @@ import os
 import sys
 
 from coplay.cli import (
+    bots,
     crossplay,
     curves,
     evaluate,
@@ -48,6 +49,7 @@ SUBCOMMANDS = (
     study,
     lab,
     serve,
+    bots,
     train,
 )
 

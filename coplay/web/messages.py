@@ -32,7 +32,7 @@ PAGE_MAX_INTENT = 0.6  # rad: where the page's keys, drag and stick top out (k_p
 HAND_RATE = 1.5  # rad/s: how fast a held key tilts the page's handheld angle (0.4 s from level to the top)
 # ms since the epoch: 2001 to 2286. A page's clock outside this is broken, whatever its offset from ours.
 PAGE_TIME_RANGE = (1e12, 1e13)
-DEVICES = ("keyboard", "mouse", "touch", "gamepad", "tilt")
+DEVICES = ("keyboard", "mouse", "touch", "gamepad", "tilt", "bot")  # bot: coplay.web.bots, no person
 MAX_PING_ID = 2**53
 
 
