@@ -31,7 +31,8 @@ def add_parser(commands: Any) -> None:
         "serve",
         help="play in a web browser: a person in a seat next to any partner, a learning agent or another person",
         description="Serve the maze as a web page (keyboard, mouse or touch, gamepad, a phone's tilt over --tls). "
-        "Each visit to the printed URL starts a session of its own: its folder is OUT/<session>.",
+        "Each visit to the printed URL is sent to a session of its own, made when its page connects: its folder "
+        "is OUT/<session>.",
     )
     serve.add_argument(
         "--host",
@@ -70,7 +71,8 @@ def add_parser(commands: Any) -> None:
     serve.add_argument("--record", metavar="DIR", help="record each session into DIR/<session> (default "
                        "OUT/<session>/recording)")  # fmt: skip
     serve.add_argument("--resume", action="store_true", help="continue the unfinished sessions in --out")
-    serve.add_argument("--max-sessions", type=integer(1, 64), default=16, help="sessions at once (default %(default)s)")
+    serve.add_argument("--max-sessions", type=integer(1, 64), default=16, help="sessions with a page connected at "
+                       "once (default %(default)s); a full server answers 503")  # fmt: skip
     serve.add_argument("--tls", action="store_true", help="HTTPS (a phone's tilt needs it): --cert/--key, or a "
                        "self-signed certificate made in OUT/tls")  # fmt: skip
     serve.add_argument("--cert", metavar="FILE", help="TLS certificate (PEM), with --tls")
