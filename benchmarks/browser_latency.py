@@ -30,6 +30,7 @@ import shutil
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +109,7 @@ def measure_bots(sessions: int, frames: int, cpu: int | None) -> dict:
             started = time.monotonic()
             reports = asyncio.run(run_bots([Bot(server.url, "P3", seed=k) for k in range(sessions)]))
             wall = time.monotonic() - started
-        ended = {why: sum(r.closed == why for r in reports) for why in {r.closed for r in reports}}
+        ended = dict(Counter(r.closed for r in reports))
         return {"sessions": sessions, "wall_s": wall, "bots_ended": ended, **figures(out)}
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from typing import Any
 
 from coplay.cli.arguments import add_preset_argument, add_seed, count, integer, number
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         "successes": sum(bool(t["success"]) for t in trials),
         "mean_score": sum(t["score"] for t in trials) / len(trials) if trials else None,
         "late_frames": sum(t["late_frames"] for t in trials),
-        "ended": {why: sum(r.closed == why for r in reports) for why in sorted({r.closed for r in reports})},
+        "ended": dict(sorted(Counter(r.closed for r in reports).items())),
     }
     print(json.dumps(summary))
     return 0

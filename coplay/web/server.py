@@ -52,7 +52,7 @@ from coplay.web.messages import (
     parse,
 )
 from coplay.web.rate_limit import RateLimit
-from coplay.web.sessions import SESSION_ID, ServerFull, SessionHub, WebSession
+from coplay.web.sessions import ServerFull, SessionHub, WebSession
 
 log = logging.getLogger("coplay.web")
 # Intents: a page sends at most 100 a second; a burst of 200 is what a 2 s stall of the network or of this
@@ -110,7 +110,7 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
         return RedirectResponse(_root(request) + where + _query(request), status_code=303)
 
     def unknown(request: Request) -> bool:
-        return not (SESSION_ID.match(request.path_params["session"]) and hub.known(request.path_params["session"]))
+        return not hub.known(request.path_params["session"])
 
     async def pair_page(request: Request) -> Response:
         if unknown(request):
@@ -142,7 +142,7 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
         sid, seat = websocket.path_params["session"], websocket.path_params["seat"]
         await websocket.accept()
         try:
-            session = hub.open(sid) if SESSION_ID.match(sid) and seat in seats else None
+            session = hub.open(sid) if seat in seats else None
         except ServerFull:
             await close(websocket, CloseCode.FULL)
             return

@@ -256,6 +256,8 @@ class SessionHub:
 
     def known(self, sid: str) -> bool:
         """Whether ``sid`` is a session's, or an id minted for one that a page may still connect to."""
+        if not SESSION_ID.match(sid):
+            return False
         with self._lock:
             self._forget_old_ids()
             return sid in self.sessions or sid in self._minted
@@ -267,6 +269,8 @@ class SessionHub:
         Called on the server's event loop, which also attaches the page right after (no await between): the
         count of sessions with a page cannot be overtaken by another connection in between.
         """
+        if not SESSION_ID.match(sid):
+            return None
         with self._lock:
             self._forget_old_ids()
             session = self.sessions.get(sid)

@@ -38,32 +38,30 @@ def _still_good(cert_path: Path, key_path: Path, hosts: list[str]) -> bool:
     covered = {str(n) for n in names.get_values_for_type(x509.DNSName)}
     covered |= {str(n) for n in names.get_values_for_type(x509.IPAddress)}
     fresh = cert.not_valid_after_utc > datetime.datetime.now(datetime.UTC) + datetime.timedelta(days=1)
-    return fresh and set(hosts) <= covered and _matches(cert, key_path)
+    return fresh and set(hosts) <= covered and pair_problem(cert_path, key_path) is None
 
 
-def _matches(cert: object, key_path: Path) -> bool:
-    """Whether the key in ``key_path`` is the certificate's (a pair rewritten by halves is not kept)."""
-    from cryptography.hazmat.primitives import serialization
-
-    try:
-        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
-    except (OSError, ValueError, TypeError):
-        return False
-    public = serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
-    return key.public_key().public_bytes(*public) == cert.public_key().public_bytes(*public)  # type: ignore[attr-defined]
-
-
-def check_pair(cert_path: Path, key_path: Path) -> None:
-    """An operator's ``--cert`` and ``--key``: ConfigError unless they load and belong together."""
+def pair_problem(cert_path: Path, key_path: Path) -> str | None:
+    """Why ``cert_path`` and ``key_path`` cannot serve TLS together (TLS loads them so), or None when they can:
+    a pair rewritten by halves, or an operator's two files that do not belong together."""
     import ssl
-
-    from coplay.core.errors import ConfigError
 
     try:
         ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(cert_path, key_path)
     except ssl.SSLError as error:
-        why = "the key is not the certificate's" if "KEY_VALUES_MISMATCH" in str(error) else str(error)
-        raise ConfigError(f"--cert {cert_path} and --key {key_path}: {why}") from None
+        return "the key is not the certificate's" if "KEY_VALUES_MISMATCH" in str(error) else str(error)
+    except OSError as error:
+        return str(error)
+    return None
+
+
+def check_pair(cert_path: Path, key_path: Path) -> None:
+    """An operator's ``--cert`` and ``--key``: ConfigError unless they load and belong together."""
+    from coplay.core.errors import ConfigError
+
+    why = pair_problem(cert_path, key_path)
+    if why is not None:
+        raise ConfigError(f"--cert {cert_path} and --key {key_path}: {why}")
 
 
 def _make(folder: Path, hosts: list[str]) -> tuple[Path, Path]:
