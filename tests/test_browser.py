@@ -179,7 +179,9 @@ def test_a_killed_server_resumed_loses_no_completed_trial(chromium, tmp_path):
         page = open_seat(chromium, f"{base}/s/{folder.name}/tilt_y")
         assert play_with_keys(page) == "done" or wait_phase(page, "done") == "done"
     trials = load(folder / "recording").trials
-    assert [(t.entry["run_trial"], t.complete) for t in trials] == [(0, True), (1, True)]
+    # The trial the kill cut is kept from its journal, marked cut short, and played again.
+    assert [(t.entry["run_trial"], t.complete) for t in trials] == [(0, True), (1, False), (1, True)]
+    assert "journal" in trials[1].entry["error"] and trials[1].entry["frames"] > 0
     assert (folder / "trials.csv").read_text().count("\n") == 3  # header and two trials
 
 

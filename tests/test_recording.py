@@ -228,3 +228,57 @@ def test_a_killed_session_keeps_every_completed_trial(tmp_path):
     assert all(t.complete and t.table.num_rows == t.entry["frames"] > 0 for t in rec.trials)
     on_disk = sorted(p.name for p in path.iterdir() if p.suffix == ".parquet")
     assert on_disk == [f"trial_{t.index:05d}.parquet" for t in rec.trials], "the trial in progress is absent"
+
+
+@pytest.mark.timeout(120)
+def test_a_durable_session_killed_mid_trial_keeps_that_trial_s_frames_as_cut_short(tmp_path):
+    path = tmp_path / "killed"
+    child = subprocess.Popen([sys.executable, "-c", CHILD.replace("partners=partners)", "partners=partners, "
+                              "durable=True)"), str(path)], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    done = [child.stdout.readline() for _ in range(2)]
+    time.sleep(0.3)  # the third trial under way
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    assert all(line.strip() for line in done)
+    left = [p.name for p in path.iterdir() if p.suffix == ".journal"]
+    assert len(left) == 1, left
+    env = coplay.parallel_env()
+    partners = {"tilt_x": ScriptedHuman("novice"), "tilt_y": ScriptedHuman("novice")}
+    resumed = Recorder(path, config=env.config, partners=partners, append=True, durable=True)
+    assert not [p for p in path.iterdir() if p.suffix == ".journal"], "the journal is written and removed"
+    rec = load(path)
+    *kept, cut = rec.trials
+    assert all(t.complete for t in kept) and len(kept) >= 2
+    assert not cut.complete and "journal" in cut.entry["error"]
+    assert cut.index == int(left[0][6:11]) and resumed.next_index == cut.index + 1
+    assert cut.table.num_rows == cut.entry["frames"] > 0
+    frames = cut.table.column("frame").to_pylist()
+    assert frames == list(range(1, len(frames) + 1)) or frames == list(range(len(frames)))
+    # The same seed's trial played again gives the frames the journal kept, cell for cell.
+    again = tmp_path / "again"
+    run_trials(env, partners, cut.entry["run_trial"] + 1, recorder=Recorder(again, config=env.config,
+               partners=partners), seed=0)  # fmt: skip
+    replay = load(again).trials[cut.entry["run_trial"]].table.drop_columns(["wall_time", "trial"])
+    kept_frames = cut.table.drop_columns(["wall_time", "trial"])
+    assert kept_frames.equals(replay.slice(0, kept_frames.num_rows))
+
+
+def test_a_journal_cut_off_mid_line_keeps_its_whole_lines_and_a_bad_one_is_named(tmp_path):
+    env = coplay.parallel_env()
+    partners = {"tilt_x": Zero(), "tilt_y": Zero()}
+    recorder = Recorder(tmp_path / "r", config=env.config, partners=partners, durable=True)
+    run_trials(env, partners, 1, recorder=recorder, seed=1)
+    assert not list((tmp_path / "r").glob("*.journal"))  # a trial that ended leaves no journal
+    recorder.begin_trial(seed=1, run_trial=1, start_corner=0)
+    obs = np.zeros(8, np.float32)
+    for frame in range(3):
+        recorder.record_frame(frame, obs, {"tilt_x": np.zeros(1), "tilt_y": np.zeros(1)}, {}, {"tilt_x": 0.0,
+                              "tilt_y": 0.0}, 0.0, False, False, None, obs)  # fmt: skip
+    journal = tmp_path / "r" / "trial_00001.journal"
+    journal.write_bytes(journal.read_bytes()[:-7])  # the process died inside the last frame's write
+    Recorder(tmp_path / "r", config=env.config, partners=partners, append=True, durable=True)
+    cut = load(tmp_path / "r").trials[1]
+    assert not cut.complete and cut.entry["frames"] == 2
+    (tmp_path / "r" / "trial_00002.journal").write_text('{"index": 2}\nnot json\n')
+    with pytest.raises(RecordingError, match="trial_00002.journal: not a trial journal"):
+        Recorder(tmp_path / "r", config=env.config, partners=partners, append=True, durable=True)

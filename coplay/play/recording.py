@@ -8,10 +8,13 @@ A session is a directory::
 
 The manifest is written once, when the session starts (replaced whole when a
 session is resumed). Each trial is buffered in memory while it runs and
-written when it ends, to a temporary name that is renamed into place, so a
-process killed at any moment loses at most the trial in progress and every
+written when it ends, to a temporary name that is renamed into place, so every
 trial file that exists is complete. A trial cut short by an error is still
-written, marked incomplete, so nothing recorded is lost. Each trial file
+written, marked incomplete, so nothing recorded is lost. A durable recorder
+(a live session's) also journals each frame as it is played
+(``coplay.play.trial_journal``): a process killed mid-trial leaves its frames
+behind, and the recorder that resumes the session writes them as a trial
+marked cut short. Each trial file
 carries its own summary (score, success, start, seed, final state), so there
 is no second list to keep in step with the files.
 
@@ -41,6 +44,7 @@ from coplay.core.errors import FileError
 from coplay.core.files import error_detail, read_file, read_text, write_atomic
 from coplay.env import SEATS
 from coplay.physics.tray import STATE_NAMES
+from coplay.play.trial_journal import JournalError, JournalledTrial, TrialJournal, journal_file, journals, read_journal
 
 FORMAT = "coplay-recording"
 FORMAT_VERSION = 1
@@ -76,6 +80,8 @@ COLUMNS = SCHEMA.names
 TIMING_COLUMNS = ("frame", "latency_ms", "late_ms")
 INPUT_COLUMNS = ("frame", "device", "event_time", "arrival", "applied", "held", "seq", "clock_offset")
 
+# The error of a trial written from the journal a killed process left behind.
+JOURNAL_ERROR = "cut short: the process recording it ended mid-trial (its frames recovered from the trial's journal)"
 # What every trial file's summary must say.
 _SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")
 
@@ -103,7 +109,9 @@ class Recorder:
     resumed session), and only with the same config. Renaming finished files
     into place already survives a killed process; ``durable=True`` also
     fsyncs each file, so that a power cut keeps them (a lab session wants
-    this; it costs a few ms a trial).
+    this; it costs a few ms a trial), and journals the trial in progress, so
+    that a killed process loses none of its frames: ``append=True`` writes a
+    journal left behind as a trial cut short.
     """
 
     def __init__(
@@ -121,6 +129,11 @@ class Recorder:
 
         self.directory = Path(directory)
         self.durable = durable
+        self._values: list[float] | None = None  # the trial's numeric cells, row after row
+        self._reasons: list[str | None] = []
+        self._summary: dict[str, Any] = {}
+        self._journal: TrialJournal | None = None
+        self._seats_json = ""
         now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
         if self.directory.exists() and not self.directory.is_dir():
             raise RecordingError(f"{self.directory}: a file, not a folder to record a session into")
@@ -130,6 +143,9 @@ class Recorder:
             existing = load(self.directory)
             if existing.config != config:
                 raise RecordingError(f"{self.directory} was recorded with another MazeConfig; cannot append")
+            if journals(self.directory):
+                self._recover_journals()
+                existing = load(self.directory)
             self.manifest = existing.manifest
             self.manifest.setdefault("resumed", []).append(
                 {"started": now, "participant": participant, "notes": notes, "seats": self.seats(partners)}
@@ -157,9 +173,6 @@ class Recorder:
         self._manifest_pending = append and (self.directory / MANIFEST).exists()
         if not self._manifest_pending:
             self._write_manifest()
-        self._values: list[float] | None = None  # the trial's numeric cells, row after row
-        self._reasons: list[str | None] = []
-        self._summary: dict[str, Any] = {}
 
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest, indent=2, allow_nan=False)
@@ -206,6 +219,9 @@ class Recorder:
             "start_corner": start_corner,
         }
         self._next += 1
+        if self.durable:
+            header = {**self._summary, "seats": self._seats}
+            self._journal = TrialJournal(self.directory / journal_file(self._summary["index"]), header)
         return self._summary["index"]
 
     def allow_replay(self, replayed: Callable[[int | None, int, int | None], bool]) -> None:
@@ -241,31 +257,62 @@ class Recorder:
         if self._values is None:
             raise RuntimeError("record_frame called outside a trial: call begin_trial first")
         ix, iy = _intent(intents.get("tilt_x"), "tilt_x"), _intent(intents.get("tilt_y"), "tilt_y")
-        self._values.extend(
-            (
-                self._summary["index"],
-                frame,
-                time.time(),
-                *observation.tolist(),
-                float(actions["tilt_x"][0]),
-                float(actions["tilt_y"][0]),
-                ix,
-                iy,
-                applied_rates["tilt_x"],
-                applied_rates["tilt_y"],
-                reward,
-                terminated,
-                truncated,
-            )
+        cells = (
+            self._summary["index"],
+            frame,
+            time.time(),
+            *observation.tolist(),
+            float(actions["tilt_x"][0]),
+            float(actions["tilt_y"][0]),
+            ix,
+            iy,
+            applied_rates["tilt_x"],
+            applied_rates["tilt_y"],
+            reward,
+            terminated,
+            truncated,
         )
-        self._reasons.append(truncation_reason)
-        self._summary["final_state"] = next_observation
-        if timing is not None:  # a real-time frame's latency and lateness, kept in the trial's summary
-            self._summary.setdefault("frame_timing", []).append([frame, timing["latency_ms"], timing["late_ms"]])
-        if inputs:
-            rows = self._summary.setdefault("frame_inputs", {})
-            for seat, given in inputs.items():
-                rows.setdefault(seat, []).append([frame, *(given.get(name) for name in INPUT_COLUMNS[1:])])
+        timing_row = None if timing is None else [frame, timing["latency_ms"], timing["late_ms"]]
+        input_rows = {seat: [frame, *(given.get(name) for name in INPUT_COLUMNS[1:])]
+                      for seat, given in (inputs or {}).items()}  # fmt: skip
+        self._add_frame(self._summary, cells, truncation_reason, timing_row, input_rows, next_observation)
+        if self._journal is not None:
+            self._journal.frame(list(cells), truncation_reason, timing_row, input_rows, next_observation.tolist())
+
+    def _add_frame(self, entry: dict[str, Any], cells: Any, reason: str | None, timing_row: list[Any] | None,
+                   input_rows: Mapping[str, list[Any]], final_state: np.ndarray) -> None:  # fmt: skip
+        assert self._values is not None
+        self._values.extend(cells)
+        self._reasons.append(reason)
+        entry["final_state"] = final_state
+        if timing_row is not None:  # a real-time frame's latency and lateness, kept in the trial's summary
+            entry.setdefault("frame_timing", []).append(timing_row)
+        for seat, row in input_rows.items():
+            entry.setdefault("frame_inputs", {}).setdefault(seat, []).append(row)
+
+    def _recover_journals(self) -> None:
+        """Write each journal a killed process left as its trial, marked cut short, and remove the journal."""
+        for path in journals(self.directory):
+            try:
+                trial = read_journal(path)
+            except JournalError as error:
+                raise RecordingError(str(error)) from None
+            if trial is not None and not (self.directory / trial_file(trial.header["index"])).exists():
+                self._write_journalled(trial)
+            path.unlink()
+
+    def _write_journalled(self, trial: JournalledTrial) -> None:
+        entry = {key: value for key, value in trial.header.items() if key != "seats"}
+        self._values, self._reasons = [], []
+        for cells, reason, timing_row, input_rows, final_state in trial.frames:
+            self._add_frame(entry, cells, reason, timing_row, input_rows, np.asarray(final_state, dtype=np.float32))
+        seats = self._seats_json
+        self._seats_json = json.dumps(trial.header.get("seats", {}))  # who sat there then
+        self._summary = entry
+        try:
+            self.end_trial({}, complete=False, error=JOURNAL_ERROR)
+        finally:
+            self._seats_json = seats
 
     def end_trial(self, summary: Mapping[str, Any], *, complete: bool = True, error: str | None = None) -> Path:
         """Write the buffered trial. ``summary`` gives score and success; ``complete=False`` marks a cut-short trial."""
@@ -309,6 +356,9 @@ class Recorder:
         data = sink.getvalue()
         path = self.directory / trial_file(entry["index"])
         write_atomic(path, data, durable=self.durable)
+        if self._journal is not None:  # the trial's file is in place: its journal is not needed
+            self._journal.remove()
+            self._journal = None
         return path
 
 
@@ -458,4 +508,5 @@ def load(path: str | Path) -> Recording:
     partial = sorted(p for p in path.iterdir() if p.name.endswith(".parquet.tmp"))
     if partial:
         warnings.warn(f"{path}: ignoring partly written trial file(s) {[p.name for p in partial]}", stacklevel=2)
+    partial += journals(path)  # a trial in progress, or one a killed process left: a resumed recorder writes it
     return Recording(path, manifest, config, trials, partial)
