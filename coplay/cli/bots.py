@@ -30,6 +30,8 @@ def add_parser(commands: Any) -> None:
     add_seed(bots, help="seed of the bots' personas (bot k plays seed + k)")
     bots.add_argument("--insecure", action="store_true", help="accept a certificate no one vouches for "
                       "(coplay serve --tls's self-signed one)")  # fmt: skip
+    bots.add_argument("--reconnect", action="store_true", help="open a channel that dropped again, as the page "
+                      "does (a server's worker that died, a network that went away)")  # fmt: skip
     bots.set_defaults(run=run)
 
 
@@ -48,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"coplay bots: session {report.session}: {status['line']}", file=sys.stderr, flush=True)
 
     bots = [Bot(args.url, args.persona, trials=args.trials, duration=args.duration, seed=args.seed + k,
-                maze=args.preset, context=context, on_trial=heard) for k in range(args.n)]  # fmt: skip
+                maze=args.preset, context=context, on_trial=heard, reconnect=args.reconnect)
+            for k in range(args.n)]  # fmt: skip
     reports = asyncio.run(run_bots(bots))
     trials = [t for r in reports for t in r.trials]
     summary = {
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         "successes": sum(bool(t["success"]) for t in trials),
         "mean_score": sum(t["score"] for t in trials) / len(trials) if trials else None,
         "late_frames": sum(t["late_frames"] for t in trials),
+        "reconnects": sum(r.reconnects for r in reports),
         "ended": dict(sorted(Counter(r.closed for r in reports).items())),
     }
     print(json.dumps(summary))

@@ -23,7 +23,6 @@ from coplay.core.errors import ConfigError
 from coplay.env import SEATS
 
 PARTICIPANT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-SWITCH_INTERVAL = 5e-4  # s: how long a thread may hold the interpreter while another waits (Python's default 5 ms)
 
 
 def add_parser(commands: Any) -> None:
@@ -71,8 +70,10 @@ def add_parser(commands: Any) -> None:
     serve.add_argument("--record", metavar="DIR", help="record each session into DIR/<session> (default "
                        "OUT/<session>/recording)")  # fmt: skip
     serve.add_argument("--resume", action="store_true", help="continue the unfinished sessions in --out")
-    serve.add_argument("--max-sessions", type=integer(1, 64), default=16, help="sessions with a page connected at "
-                       "once (default %(default)s); a full server answers 503")  # fmt: skip
+    serve.add_argument("--max-sessions", type=integer(1, 1024), default=16, help="sessions with a page connected "
+                       "at once (default %(default)s; shared by --workers); a full server answers 503")  # fmt: skip
+    serve.add_argument("--workers", type=integer(1, 64), default=1, help="processes the sessions are spread over, "
+                       "one core each (default %(default)s); a killed one's sessions go on in the others")  # fmt: skip
     serve.add_argument("--tls", action="store_true", help="HTTPS (a phone's tilt needs it): --cert/--key, or a "
                        "self-signed certificate made in OUT/tls")  # fmt: skip
     serve.add_argument("--cert", metavar="FILE", help="TLS certificate (PEM), with --tls")
@@ -113,6 +114,9 @@ def _options(args: argparse.Namespace) -> Any:
         raise ConfigError(f"--participant must be 1 to 64 letters, digits, '.', '_' or '-', got {args.participant!r}")
     if (args.cert or args.key) and not (args.tls and args.cert and args.key):
         raise ConfigError("--cert and --key go together, with --tls")
+    if args.tls and args.workers > 1:
+        raise ConfigError("--workers hands each connection to a worker by its path, which TLS hides: serve "
+                          "--workers behind a proxy that holds the certificate (docs/serve.md)")  # fmt: skip
     public_root(args)  # a bad --public-url or --root-path is refused before anything starts
     config = preset(args.preset) if args.max_frames is None else preset(args.preset, max_frames=args.max_frames)
     partner = None if args.seat == "both" or args.protocol else (args.partner or "scripted:expert")
@@ -147,10 +151,9 @@ def _check_plan(options: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from coplay.live.warm_up import warm_up
     from coplay.web.gate import AllowedHosts
-    from coplay.web.server import bind, is_loopback, make_app, serve, server_config
-    from coplay.web.sessions import SessionHub
+    from coplay.web.server import bind, is_loopback, make_app, ready_for_frames, serve, server_config
+    from coplay.web.sessions import SessionHub, resumable
 
     options = _options(args)
     _check_plan(options)
@@ -171,15 +174,13 @@ def run(args: argparse.Namespace) -> int:
         sock = bind(args.host, args.port)
     except OSError as error:
         raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
-    plan = options.plan("000000")
-    warm_up(options.config, agent_seat=plan.other_seat if plan.protocol else None)
-    hub = SessionHub(options, resume=args.resume)
-    # Partners and torch are loaded: collect once and freeze, so that no full collection over them stalls a frame.
-    gc.collect()
-    gc.freeze()
-    # A session's thread waking for its frame waits for the interpreter until the thread holding it yields, by
-    # default after 5 ms (a late frame); the web server's loop and the other sessions yield far sooner this way.
-    sys.setswitchinterval(SWITCH_INTERVAL)
+    hub = None
+    if args.workers == 1:
+        ready_for_frames(options)
+        hub = SessionHub(options, resume=args.resume)
+        resumed = [sid for sid, s in hub.sessions.items() if not s.done]
+    else:
+        resumed = resumable(options) if args.resume else []
     port = sock.getsockname()[1]
     shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
     shown = f"[{shown}]" if ":" in shown else shown
@@ -191,16 +192,26 @@ def run(args: argparse.Namespace) -> int:
     if public_url:
         print(f"coplay serve: listening on {shown}:{port}, behind the proxy at {public_url}", file=sys.stderr)
     if args.resume:
-        waiting = [sid for sid, s in hub.sessions.items() if not s.done]
-        print(f"coplay serve: resumed {len(waiting)} session(s): "
-              + " ".join(f"{url.split('?')[0]}s/{sid}" for sid in waiting), file=sys.stderr)  # fmt: skip
-    if token:
-        import segno
+        print(f"coplay serve: resumed {len(resumed)} session(s): "
+              + " ".join(f"{url.split('?')[0]}s/{sid}" for sid in resumed), file=sys.stderr)  # fmt: skip
 
-        segno.make(url).terminal(out=sys.stderr, compact=True)
-    print(f"coplay serve: open {url}", flush=True)
+    def announce() -> None:
+        if token:
+            import segno
+
+            segno.make(url).terminal(out=sys.stderr, compact=True)
+        print(f"coplay serve: open {url}", flush=True)
+
+    hosts = AllowedHosts.for_server(args.host, port, public_url=public_url, extra=args.allowed_host)
+    if hub is None:
+        from coplay.web.workers import Front, WorkerSpec
+
+        spec = WorkerSpec(options, token, hosts, root_path=root_path, forwarded_allow_ips=args.forwarded_allow_ips)
+        Front(spec, sock, args.workers, resume=resumed, on_ready=announce).run()  # the URL once the workers serve
+        print("coplay serve: stopped (resume the unfinished sessions with --resume)", file=sys.stderr)
+        return 0
+    announce()
     try:
-        hosts = AllowedHosts.for_server(args.host, port, public_url=public_url, extra=args.allowed_host)
         config = server_config(make_app(hub, token=token, hosts=hosts), certfile=certfile, keyfile=keyfile,
                                root_path=root_path, forwarded_allow_ips=args.forwarded_allow_ips)  # fmt: skip
         serve(config, sock, on_exit=hub.stopping)

@@ -36,6 +36,7 @@ from coplay.core.config import MazeConfig, preset
 from coplay.core.errors import ConfigError
 
 DEVICE = "bot"
+RECONNECT_S, RECONNECT_MAX_S = 0.25, 4.0  # s: the first wait before opening a channel again, and the longest
 
 
 @dataclass
@@ -48,6 +49,7 @@ class BotReport:
     starts: int = 0  # trials started (the tray reset); each gives the persona its seed (persona_seed)
     extra_delay: float = 0.0  # s: how much later than its persona it plays (its reaction beyond one frame's)
     closed: str = ""  # why the channel ended: "done", "enough", "duration", or the close code and reason
+    reconnects: int = 0  # channels opened again after a drop, a reload or a server's worker that died
 
 
 def persona_seed(bot_seed: int, trial: int) -> int:
@@ -100,32 +102,68 @@ class Bot:
         maze: str = "paper",
         context: ssl.SSLContext | None = None,
         on_trial: Callable[[BotReport, dict[str, Any]], None] | None = None,
+        reconnect: bool = False,
     ) -> None:
         from partners.scripted import PERSONAS
 
         if persona not in PERSONAS:
             raise ConfigError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}")
         self.url, self.persona, self.trials, self.duration, self.seed = url, persona, trials, duration, seed
-        self.maze, self.context, self.on_trial = maze, context, on_trial
+        self.maze, self.context, self.on_trial, self.reconnect = maze, context, on_trial, reconnect
         self.report = BotReport()
+        self._ws: Any = None
+        self._again = False  # the bot itself closed its channel (a reload): open it again
 
     async def run(self) -> BotReport:
+        """Play until done. With ``reconnect``, a channel that ends for any reason but one of the server's final
+        ``CloseCode``s is opened again, as the page does (a dropped connection, a worker that died)."""
         from websockets.asyncio.client import connect
-        from websockets.exceptions import ConnectionClosed
+        from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
+
+        from coplay.web.messages import CloseCode
 
         page = await asyncio.to_thread(seat_page, self.url, self.context)
         parts = urlsplit(page)
         self.report.session = parts.path.rstrip("/").split("/")[-2]
         ends = None if self.duration is None else time.monotonic() + self.duration
         origin = f"{parts.scheme}://{parts.netloc}"
-        try:
-            async with connect(socket_url(page), origin=origin, ssl=self.context if parts.scheme == "https" else None,  # type: ignore[arg-type]
-                               open_timeout=30, max_size=2**20) as ws:  # fmt: skip
-                await self._play(ws, ends)
-        except ConnectionClosed as closed:
-            received = closed.rcvd
-            self.report.closed = "closed" if received is None else f"closed {received.code}: {received.reason}"
-        return self.report
+        tls = self.context if parts.scheme == "https" else None
+        final = {int(code) for code in CloseCode}
+        wait = RECONNECT_S
+        while True:
+            self._again = False
+            try:
+                async with connect(socket_url(page), origin=origin, ssl=tls, open_timeout=30, max_size=2**20) as ws:  # type: ignore[arg-type]
+                    self._ws, wait = ws, RECONNECT_S
+                    await self._play(ws, ends)
+                    return self.report
+            except ConnectionClosed as closed:
+                received = closed.rcvd
+                self.report.closed = "closed" if received is None else f"closed {received.code}: {received.reason}"
+                if received is not None and received.code in final and not self._again:
+                    return self.report
+            except (OSError, InvalidHandshake, TimeoutError) as error:  # refused while a worker is replaced
+                if isinstance(error, InvalidStatus) or not self.reconnect:
+                    raise
+                self.report.closed = f"cannot connect: {error}"
+            finally:
+                self._ws = None
+            if not (self.reconnect or self._again) or (ends is not None and time.monotonic() > ends):
+                return self.report
+            await asyncio.sleep(wait)
+            wait = min(2 * wait, RECONNECT_MAX_S)
+            self.report.reconnects += 1
+
+    async def reload(self) -> None:
+        """Close the channel as a page being reloaded does (1001), and open it again."""
+        if self._ws is not None:
+            self._again = True
+            await self._ws.close(1001, "reload")
+
+    def drop(self) -> None:
+        """Drop the connection without a close frame (a network that went away); with ``reconnect`` it comes back."""
+        if self._ws is not None:
+            self._ws.transport.abort()
 
     async def _play(self, ws: Any, ends: float | None) -> None:
         person, seat, max_intent = None, "", 0.0

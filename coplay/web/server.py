@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import html
 import ipaddress
 import json
 import logging
 import secrets
 import socket
+import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
@@ -30,6 +32,7 @@ from importlib import resources
 from typing import Any
 from urllib.parse import quote
 
+import uvicorn
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, RedirectResponse, Response
@@ -52,7 +55,7 @@ from coplay.web.messages import (
     parse,
 )
 from coplay.web.rate_limit import RateLimit
-from coplay.web.sessions import ServerFull, SessionHub, WebSession
+from coplay.web.sessions import ServeOptions, ServerFull, SessionHub, WebSession
 
 log = logging.getLogger("coplay.web")
 # Intents: a page sends at most 100 a second; a burst of 200 is what a 2 s stall of the network or of this
@@ -62,6 +65,7 @@ MAX_REFUSED = 50  # refused messages before a connection is closed (CloseCode.PO
 LOG_LINES_PER_S, LOG_BURST = 0.2, 5.0  # log lines about one connection's refused messages
 PING_INTERVAL = 1.0  # s: clock-offset pings
 SWEEP_S = 5.0  # s: how often sessions that are done or idle are looked for and put away
+SWITCH_INTERVAL = 5e-4  # s: how long a thread may hold the interpreter while another waits (Python's default 5 ms)
 QUEUE_SIZE = 256  # messages waiting for a slow page; beyond it states are dropped, not queued
 # The page's modules the server builds (from Python, the one source of what they hold) rather than reads from static/.
 GENERATED = {"codes.js": close_codes_module}
@@ -378,8 +382,6 @@ def server_config(
     """uvicorn's configuration of ``app``: WebSockets by the ``websockets`` library (``quiet_websocket_protocol``),
     the ``limits``, proxy headers (``X-Forwarded-For``/``-Proto``) believed from ``forwarded_allow_ips`` only
     (None: from nobody)."""
-    import uvicorn
-
     return uvicorn.Config(app, http=header_timeout_protocol(limits.header_timeout_s), ws=quiet_websocket_protocol(),
                           ws_max_size=4096, log_level="warning", lifespan="on", ssl_certfile=certfile,
                           ssl_keyfile=keyfile, timeout_graceful_shutdown=3, root_path=root_path,
@@ -387,19 +389,35 @@ def server_config(
                           limit_concurrency=limits.concurrency, server_header=False)  # fmt: skip
 
 
+class StoppingServer(uvicorn.Server):
+    """uvicorn's server, calling ``on_exit()`` as soon as Ctrl-C or SIGTERM arrives, before uvicorn closes any
+    connection: the sessions must know they are stopping before their pages seem to go away, or a trial cut short
+    would pass for a ``disconnected`` one that ended."""
+
+    def __init__(self, config: uvicorn.Config, *, on_exit: Callable[[], None] | None = None) -> None:
+        super().__init__(config)
+        self.on_exit = on_exit
+
+    def handle_exit(self, sig: int, frame: Any) -> None:
+        if self.on_exit is not None:
+            self.on_exit()
+        super().handle_exit(sig, frame)
+
+
 def serve(config: Any, sock: socket.socket, *, on_exit: Callable[[], None] | None = None) -> None:
-    """Serve ``config`` (``server_config``) on ``sock`` until Ctrl-C or SIGTERM.
+    """Serve ``config`` (``server_config``) on ``sock`` until Ctrl-C or SIGTERM (``StoppingServer``)."""
+    StoppingServer(config, on_exit=on_exit).run(sockets=[sock])
 
-    ``on_exit()`` runs as soon as the signal arrives, before uvicorn closes any connection: the sessions must
-    know they are stopping before their pages seem to go away, or a trial cut short would pass for a
-    ``disconnected`` one that ended.
-    """
-    import uvicorn
 
-    class Server(uvicorn.Server):
-        def handle_exit(self, sig: int, frame: Any) -> None:
-            if on_exit is not None:
-                on_exit()
-            super().handle_exit(sig, frame)
+def ready_for_frames(options: ServeOptions) -> None:
+    """Make this process keep the sessions' frames on time: everything a first trial loads, loaded now; partners
+    and torch frozen out of the garbage collector's full collections; a short interpreter switch interval."""
+    from coplay.live.warm_up import warm_up
 
-    Server(config).run(sockets=[sock])
+    plan = options.plan("000000")
+    warm_up(options.config, agent_seat=plan.other_seat if plan.protocol else None)
+    gc.collect()
+    gc.freeze()  # no full collection over what is loaded now stalls a frame
+    # A session's thread waking for its frame waits for the interpreter until the thread holding it yields, by
+    # default after 5 ms (a late frame); the web server's loop and the other sessions yield far sooner this way.
+    sys.setswitchinterval(SWITCH_INTERVAL)

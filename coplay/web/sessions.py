@@ -18,6 +18,7 @@ import secrets
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -189,8 +190,7 @@ class WebSession:
     @property
     def played(self) -> bool:
         """Whether any trial of it is recorded (a session nobody started is not worth resuming)."""
-        folder = Path(self.plan.extra.get("record") or self.out / "recording")
-        return folder.is_dir() and any(folder.glob("trial_*.parquet"))
+        return _played(self.out, self.plan)
 
     def poke(self) -> None:
         """A page connected or asked to go on: look now rather than at the next poll."""
@@ -213,25 +213,23 @@ class SessionHub:
     folder stays, for ``--resume``).
     """
 
-    def __init__(self, options: ServeOptions, *, resume: bool = False, idle_s: float = IDLE_S) -> None:
-        self.options, self.idle_s = options, idle_s
+    def __init__(
+        self,
+        options: ServeOptions,
+        *,
+        resume: bool = False,
+        idle_s: float = IDLE_S,
+        slot: Slot | None = None,
+        on_change: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.options, self.idle_s, self.slot, self.on_change = options, idle_s, slot, on_change
         self.sessions: dict[str, WebSession] = {}
         self._minted: dict[str, float] = {}  # ids handed out that no page has connected to yet: when
         self._lock = threading.Lock()
         options.out.mkdir(parents=True, exist_ok=True)
         if resume:
-            for folder in sorted(options.out.iterdir()):
-                if SESSION_ID.match(folder.name) and (folder / PLAN_FILE).exists():
-                    plan = LivePlan.load(folder)
-                    if plan.extra.get("session") != folder.name:
-                        raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
-                    session = WebSession(folder.name, plan, options, resume=True)
-                    if not session.played:
-                        continue  # connected to and never started: nothing to go on with
-                    if plan.extra.get("maze") != config_to_dict(options.config):
-                        raise ConfigError(f"{folder}: this session was played on another maze; resume it with the "
-                                          "--preset and --max-frames it was started with")  # fmt: skip
-                    self.sessions[folder.name] = session
+            for sid in resumable(options):
+                self.sessions[sid] = _resumed(sid, options)
         for session in self.sessions.values():
             session.start()
 
@@ -246,13 +244,20 @@ class SessionHub:
             if self.full:
                 return None
             self._forget_old_ids()
-            sid = secrets.token_hex(6)
+            sid = self._new_id()
             while sid in self.sessions or sid in self._minted or (self.options.out / sid).exists():
-                sid = secrets.token_hex(6)
+                sid = self._new_id()
             self._minted[sid] = time.monotonic()
             while len(self._minted) > MAX_MINTED:  # a flood of visits forgets the oldest ids, never grows memory
                 del self._minted[next(iter(self._minted))]
             return sid
+
+    def _new_id(self) -> str:
+        if self.slot is None:
+            return secrets.token_hex(6)
+        # One of a worker's own ids (Slot.of): the front sends its first page here before any other worker knows it.
+        workers = self.slot.workers
+        return f"{secrets.randbelow(2**48 // workers) * workers + self.slot.index:012x}"
 
     def known(self, sid: str) -> bool:
         """Whether ``sid`` is a session's, or an id minted for one that a page may still connect to."""
@@ -285,7 +290,30 @@ class SessionHub:
             self.sessions[sid] = session
         session.start()
         log.info("session %s started", sid)
+        self._changed("opened", sid)
         return session
+
+    def adopt(self, sid: str) -> WebSession:
+        """Take over the session ``sid`` from its folder (a worker that held it was killed): it goes on at its next
+        trial, and a trial the kill cut is recorded cut short (from its journal) and played again."""
+        with self._lock:
+            session = self.sessions.get(sid)
+            if session is not None:
+                return session
+            folder = self.options.out / sid
+            if (folder / PLAN_FILE).exists():
+                session = _resumed(sid, self.options)
+            else:  # opened, but killed before its plan was written: nothing of it was played
+                session = WebSession(sid, self.options.plan(sid), self.options)
+            self.sessions[sid] = session
+        session.start()
+        log.info("session %s taken over", sid)
+        self._changed("opened", sid)
+        return session
+
+    def _changed(self, event: str, sid: str) -> None:
+        if self.on_change is not None:
+            self.on_change(event, sid)
 
     def _forget_old_ids(self) -> None:
         deadline = time.monotonic() - self.idle_s
@@ -302,7 +330,13 @@ class SessionHub:
         for sid, session in gone.items():
             session.close()
             log.info("session %s put away (%s)", sid, "done" if session.done else "idle")
+            self._changed("away", sid)
         return list(gone)
+
+    @property
+    def load(self) -> int:
+        """Sessions with a page connected, and ids handed out that a page may still connect to."""
+        return sum(s.has_page for s in list(self.sessions.values())) + len(self._minted)
 
     def stopping(self) -> None:
         """The server is stopping: every session stops now, before any of its pages is seen to go."""
@@ -318,6 +352,50 @@ class SessionHub:
             session.stop.set()
         for session in list(self.sessions.values()):
             session.close()
+
+
+@dataclass(frozen=True)
+class Slot:
+    """A worker's place among ``workers`` (``coplay serve --workers``): the ids it mints are ``index`` modulo
+    ``workers``, so that the front knows a new session's worker from its id alone."""
+
+    index: int
+    workers: int
+
+    @staticmethod
+    def of(sid: str, workers: int) -> int:
+        return int(sid, 16) % workers
+
+
+def resumable(options: ServeOptions) -> list[str]:
+    """The sessions in ``options.out`` that ``--resume`` brings back: those with a trial played."""
+    found = []
+    for folder in sorted(options.out.iterdir()):
+        if SESSION_ID.match(folder.name) and (folder / PLAN_FILE).exists():
+            if _played(folder, LivePlan.load(folder)):  # one connected to and never started has nothing to go on with
+                _plan_of(folder, options)
+                found.append(folder.name)
+    return found
+
+
+def _played(out: Path, plan: LivePlan) -> bool:
+    """Whether the session in ``out`` has a trial recorded, or one in progress when its process was killed."""
+    folder = Path(plan.extra.get("record") or out / "recording")
+    return folder.is_dir() and any(p.suffix in (".parquet", ".journal") for p in folder.glob("trial_*"))
+
+
+def _plan_of(folder: Path, options: ServeOptions) -> LivePlan:
+    plan = LivePlan.load(folder)
+    if plan.extra.get("session") != folder.name:
+        raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
+    if plan.extra.get("maze") != config_to_dict(options.config):
+        raise ConfigError(f"{folder}: this session was played on another maze; resume it with the "
+                          "--preset and --max-frames it was started with")  # fmt: skip
+    return plan
+
+
+def _resumed(sid: str, options: ServeOptions) -> WebSession:
+    return WebSession(sid, _plan_of(options.out / sid, options), options, resume=True)
 
 
 class ServerFull(Exception):
