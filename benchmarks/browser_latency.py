@@ -19,6 +19,7 @@ browser's core, not the server. The reference is K = 1 in the same command: each
 as a ratio to it. Prints one JSON object.
 
     python benchmarks/browser_latency.py [--sessions 1,2,4,8,12,16] [--frames 50] [--screenshot FILE]
+    python benchmarks/browser_latency.py --bots-only --bot-sessions 32,48,64,96 --bot-workers 1,2
 """
 
 from __future__ import annotations
@@ -96,8 +97,9 @@ def measure(playwright, sessions: int, trials: int, frames: int, cpu: int | None
         chromium.close()
 
 
-def measure_bots(sessions: int, frames: int, cpu: int | None) -> dict:
-    """One server, ``sessions`` bots (``coplay.web.bots``, persona P3, one trial each) from this process."""
+def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) -> dict:
+    """One server of ``workers`` worker(s), ``sessions`` bots (``coplay.web.bots``, persona P3, one trial each)
+    from this process."""
     import asyncio
 
     from coplay.web.bots import Bot, run_bots
@@ -105,12 +107,13 @@ def measure_bots(sessions: int, frames: int, cpu: int | None) -> dict:
     with tempfile.TemporaryDirectory() as scratch:
         out = Path(scratch)
         with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(frames),
-                    "--max-sessions", str(max(sessions, 1)), cpu=cpu) as server:  # fmt: skip
+                    "--max-sessions", str(max(sessions, 1)), "--workers", str(workers), cpu=cpu) as server:  # fmt: skip
             started = time.monotonic()
             reports = asyncio.run(run_bots([Bot(server.url, "P3", seed=k) for k in range(sessions)]))
             wall = time.monotonic() - started
         ended = dict(Counter(r.closed for r in reports))
-        return {"sessions": sessions, "wall_s": wall, "bots_ended": ended, **figures(out)}
+        return {"sessions": sessions, "workers": workers, "server_core": cpu, "wall_s": wall, "bots_ended": ended,
+                **figures(out)}  # fmt: skip
 
 
 def figures(out: Path) -> dict[str, object]:
@@ -170,6 +173,8 @@ def main() -> None:
     parser.add_argument("--screenshot", type=Path, help="save a screenshot of the page mid-trial")
     parser.add_argument("--bot-sessions", default="1,8,16,32,48,64", help="numbers of concurrent bot sessions to try")
     parser.add_argument("--bots-only", action="store_true", help="only the bots' capacity (no browser)")
+    parser.add_argument("--bot-workers", default="1", help="coplay serve --workers counts for the bots' capacity: "
+                        "one worker is pinned to one core, more share every core with the bots")  # fmt: skip
     args = parser.parse_args()
     counts = [int(k) for k in args.sessions.split(",")]
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
@@ -195,19 +200,23 @@ def main() -> None:
                 capacity.append(measure(playwright, k, 1, args.frames, server_cpu, None))
         with_ratios(capacity)
         held = most_without_late_frames(capacity)
-    bots = []
-    for k in [int(k) for k in args.bot_sessions.split(",")]:
-        print(f"browser_latency: bots' capacity, {k} session(s)", file=sys.stderr, flush=True)
-        bots.append(measure_bots(k, args.frames, server_cpu))
-    with_ratios(bots)
+    bots, by_workers = [], {}
+    for workers in [int(w) for w in args.bot_workers.split(",")]:
+        runs = []
+        for k in [int(k) for k in args.bot_sessions.split(",")]:
+            print(f"browser_latency: bots' capacity, {k} session(s), {workers} worker(s)", file=sys.stderr, flush=True)
+            runs.append(measure_bots(k, args.frames, server_cpu if workers == 1 else None, workers))
+        with_ratios(runs)
+        bots += runs
+        by_workers[workers] = most_without_late_frames(runs)
     print(json.dumps({
         "benchmark": "browser_latency",
         "late_frame_ms": LATE_FRAME_MS,
         "frames_per_trial": args.frames,
         "latency": latency,
         "capacity": {"server_core": server_cpu, "runs": capacity, "sessions_without_late_frames": held},
-        "bot_capacity": {"server_core": server_cpu, "persona": "P3", "runs": bots,
-                         "sessions_without_late_frames": most_without_late_frames(bots)},
+        "bot_capacity": {"server_core": server_cpu, "bots_cores": sorted(os.sched_getaffinity(0)), "persona": "P3",
+                         "runs": bots, "sessions_without_late_frames_by_workers": by_workers},
         "targets": {"input_to_apply_beyond_quantisation_p99_ms": 20, "frame_lateness_p99_ms": 5,
                     "sessions_on_one_core_without_late_frames": 8,
                     "bot_sessions_with_lateness_p99_under_5_ms_and_max_under_20_ms": 48},
