@@ -8,6 +8,7 @@ import signal
 import socket
 import time
 import urllib.request
+from collections import Counter
 
 import pytest
 from hypothesis import given
@@ -36,6 +37,13 @@ def test_the_session_is_read_from_the_request_line_s_path():
 def test_any_bytes_give_a_session_id_or_none(head):
     sid = workers.session_of(head)
     assert sid is None or re.fullmatch(r"[0-9a-f]{12}", sid)
+
+
+def test_a_visit_is_a_request_for_the_root():
+    assert workers.is_visit(b"GET / HTTP/1.1\r\n") and workers.is_visit(b"GET /?token=x HTTP/1.1\r\n")
+    assert workers.is_visit(b"GET /maze/ HTTP/1.1\r\n", "/maze") and workers.is_visit(b"GET /?t=1 HTTP/1.1", "/maze")
+    for line in (b"GET /static/play.js HTTP/1.1", b"GET /s/0123456789ab HTTP/1.1", b"GET //x HTTP/1.1", b""):
+        assert not workers.is_visit(line, "/maze"), line
 
 
 @pytest.mark.parametrize("count", [2, 3, 7])
@@ -101,7 +109,8 @@ def ready_workers(server, count, timeout=60):
 @pytest.mark.timeout(300)
 def test_a_killed_worker_s_sessions_go_on_in_another_and_the_cut_trial_is_kept_and_played_again(tmp_path):
     trials, count = 3, 6
-    args = ["--workers", "2", "--partner", "scripted:expert", "--trials", str(trials), "--max-frames", "40"]
+    args = ["--workers", "2", "--partner", "scripted:expert", "--trials", str(trials), "--max-frames", "40",
+            "--max-sessions", str(count)]  # fmt: skip
     with Server(tmp_path, *args) as server:
         pids = ready_workers(server, 2)
         with urllib.request.urlopen(server.url.replace("?", "static/play.js?") if "?" in server.url
@@ -131,8 +140,8 @@ def test_a_killed_worker_s_sessions_go_on_in_another_and_the_cut_trial_is_kept_a
         reports, victim = asyncio.run(scenario())
         said = "".join(server.stderr)
     assert "worker 1 ended (signal 9)" in said and len(WORKER.findall(said)) == 3, said  # and a new worker 1
-    slots = {Slot.of(r.session, 2) for r in reports}
-    assert slots == {0, 1}, "new sessions go to both workers"
+    # Visits 50 ms apart, each worker holding half of --max-sessions: each got its half, and nobody a 503.
+    assert Counter(Slot.of(r.session, 2) for r in reports) == {0: count // 2, 1: count // 2}
     cut_sessions = 0
     for report in reports:
         assert report.closed == "done" and len(report.trials) == trials, report

@@ -225,6 +225,7 @@ class SessionHub:
         self.options, self.idle_s, self.slot, self.on_change = options, idle_s, slot, on_change
         self.sessions: dict[str, WebSession] = {}
         self._minted: dict[str, float] = {}  # ids handed out that no page has connected to yet: when
+        self.visits = 0  # calls of mint(), full or not (the front of --workers counts the visits it sent)
         self._lock = threading.Lock()
         options.out.mkdir(parents=True, exist_ok=True)
         if resume:
@@ -241,6 +242,7 @@ class SessionHub:
     def mint(self) -> str | None:
         """A new session's id for a page to connect to (nothing is made yet); None when the server is full."""
         with self._lock:
+            self.visits += 1
             if self.full:
                 return None
             self._forget_old_ids()

@@ -10,7 +10,9 @@ frames cost no hop through the front. A connection goes
   (``opened``, ``away``);
 - for an id a worker minted that no page has opened yet, to that worker: its ids are its index modulo N
   (``Slot``);
-- otherwise (``/``, the static files), to the worker with the fewest sessions in use (``load``).
+- a visit to ``/`` (a new session), to the worker with the fewest sessions in use: those it reported
+  (``load``), and the visits sent to it that it had not yet counted when it reported;
+- anything else (the static files), to the next worker in turn.
 
 Workers answer every plain HTTP request with ``Connection: close``, so that each request is routed by the front
 (a browser would otherwise send the next page's request down a connection to the last page's worker).
@@ -75,14 +77,21 @@ def share(options: ServeOptions, workers: int) -> ServeOptions:
     return replace(options, max_sessions=math.ceil(options.max_sessions / workers))
 
 
+def _target(request_head: bytes) -> bytes:
+    parts = request_head.split(b"\n", 1)[0].split(b" ")
+    return parts[1] if len(parts) >= 2 else b""
+
+
 def session_of(request_head: bytes) -> str | None:
     """The session id the request line's path names, if any."""
-    line = request_head.split(b"\n", 1)[0]
-    parts = line.split(b" ")
-    if len(parts) < 2:
-        return None
-    match = SESSION_IN_PATH.search(parts[1] + b" ")
+    match = SESSION_IN_PATH.search(_target(request_head) + b" ")
     return match.group(1).decode() if match else None
+
+
+def is_visit(request_head: bytes, root_path: str = "") -> bool:
+    """Whether the request is for ``/`` (under ``root_path``, which a proxy may have stripped): a new session."""
+    path = _target(request_head).split(b"?", 1)[0]
+    return path in (b"/", f"{root_path}/".encode(), root_path.encode() or b"/")
 
 
 # -- a worker ---------------------------------------------------------------------------------------------------------
@@ -161,9 +170,10 @@ class HandedServer(StoppingServer):
         while True:
             await asyncio.sleep(LOAD_EVERY_S)
             load = self.hub.load
-            if load != said:
-                self.report(op="load", load=load)
-                said = load
+            now = (load, self.hub.visits)
+            if now != said:
+                self.report(op="load", load=load, visits=self.hub.visits)
+                said = now
 
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         self._reporter.cancel()
@@ -206,13 +216,14 @@ class Worker:
     inbox: socket.socket  # the front's end: connections and adoptions go down it
     outbox: socket.socket  # the front's end: the worker's reports come up it
     ready: bool = False
-    load: int = 0
-    routed: int = 0  # new visits sent since its last load report
-    started: float = field(default_factory=time.monotonic)
+    load: int = 0  # sessions in use, as it last reported
+    visits_counted: int = 0  # visits it had answered when it reported
+    visits_sent: int = 0
 
     @property
     def busy(self) -> int:
-        return self.load + self.routed
+        """Sessions in use, counting the visits on their way to it: each may become one."""
+        return self.load + self.visits_sent - self.visits_counted
 
 
 class Front:
@@ -227,6 +238,7 @@ class Front:
         self.owner: dict[str, int] = {}  # session id -> the slot whose worker holds it
         self.stopping = False
         self.pending = 0
+        self._turn = 0
         self._context = multiprocessing.get_context("spawn")  # a clean interpreter: no torch state forked
         self._first = {k: tuple((resume or [])[k::workers]) for k in range(workers)}
         for k, sids in self._first.items():
@@ -291,7 +303,7 @@ class Front:
                     self.on_ready()
                     self.on_ready = None
             elif op == "load":
-                worker.load, worker.routed = int(message["load"]), 0
+                worker.load, worker.visits_counted = int(message["load"]), int(message["visits"])
             elif op == "opened":
                 self.owner[message["sid"]] = worker.slot.index
             elif op == "away" and self.owner.get(message["sid"]) == worker.slot.index:
@@ -323,7 +335,7 @@ class Front:
             heir = min(others, key=lambda w: w.busy)
             if self._send(heir, {"op": "adopt", "sid": sid}):
                 self.owner[sid] = heir.slot.index
-                heir.routed += 1
+                heir.load += 1  # until it reports: a page is coming back to it
             else:
                 kept.append(sid)
         self._start(worker.slot.index, tuple(kept))
@@ -353,7 +365,7 @@ class Front:
         try:
             head = await self._request_line(connection)
             if head is not None:
-                worker = self._worker_for(session_of(head))
+                worker = self._worker_for(session_of(head), visit=is_visit(head, self.spec.root_path))
                 if worker is None or not self._send(worker, {"op": "connection"}, connection.fileno()):
                     pass  # no worker to take it (one is starting): the page reconnects, a visit retries
         finally:
@@ -389,7 +401,7 @@ class Front:
                 await asyncio.sleep(0.01)
         return None
 
-    def _worker_for(self, sid: str | None) -> Worker | None:
+    def _worker_for(self, sid: str | None, *, visit: bool) -> Worker | None:
         if sid is not None:
             index = self.owner.get(sid, Slot.of(sid, self.count))
             worker = self.workers.get(index)
@@ -398,8 +410,11 @@ class Front:
         ready = [w for w in self.workers.values() if w.ready]
         if not ready:
             return None
+        if not visit:
+            self._turn += 1
+            return ready[self._turn % len(ready)]
         chosen = min(ready, key=lambda w: w.busy)
-        chosen.routed += 1
+        chosen.visits_sent += 1
         return chosen
 
     def _stop(self) -> None:
