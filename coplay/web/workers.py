@@ -180,9 +180,22 @@ class HandedServer(StoppingServer):
         await super().shutdown(sockets)
 
 
+def pin(slot: Slot) -> int | None:
+    """Keep worker ``slot`` on one core of those this process may use (the ``slot.index``-th, in turn), where
+    there are at least as many cores as workers; the core, or None. A worker's threads take turns on one
+    interpreter lock: spread over several cores they hand it across cores, at a cost in time and lateness."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if len(cores) < slot.workers:
+        return None
+    core = cores[slot.index % len(cores)]
+    os.sched_setaffinity(0, {core})
+    return core
+
+
 def worker_main(spec: WorkerSpec, slot: Slot, inbox: socket.socket, outbox: socket.socket) -> None:
     """A worker process: its hub, its sessions' frames kept on time, uvicorn serving what the front hands it."""
     os.setpgrp()  # a Ctrl-C in the terminal reaches the front only, which stops the workers in order
+    pin(slot)
     logging.basicConfig(level=logging.WARNING, format=f"coplay serve worker {slot.index}: %(message)s")
 
     def report(**message: Any) -> None:
