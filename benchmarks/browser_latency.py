@@ -15,11 +15,14 @@ sessions' recordings:
 - capacity: the largest K whose sessions had no late frame.
 
 In the capacity runs the pages share one core, so their page-to-server times grow with K: that is the test
-browser's core, not the server. The reference is K = 1 in the same command: each K's frame-lateness p99 is also given
+browser's core, not the server. The bots' capacity (``coplay bots``, no browser) is measured the same way for each
+``--bot-workers`` count: one worker pinned to core 0, or several workers, each pinned to a core of its own by
+``coplay serve``; the bots run in a process of their own on the last core, niced, since they stand in for people
+on devices of their own. The reference is K = 1 in the same command: each K's frame-lateness p99 is also given
 as a ratio to it. Prints one JSON object.
 
     python benchmarks/browser_latency.py [--sessions 1,2,4,8,12,16] [--frames 50] [--screenshot FILE]
-    python benchmarks/browser_latency.py --bots-only --bot-sessions 32,48,64,96 --bot-workers 1,2
+    python benchmarks/browser_latency.py --bots-only --bot-sessions 16,32,48,64,96,128 --bot-workers 1,2
 """
 
 from __future__ import annotations
@@ -28,10 +31,10 @@ import argparse
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +49,7 @@ from coplay.web.sessions import LATE_FRAME_MS  # noqa: E402
 from tests.browser import CHROMIUM_ARGS, Server, chromium_path, wait_phase  # noqa: E402
 
 KEYS = ("ArrowRight", "ArrowLeft")
+BOTS_NICE = 10  # the bots stand in for people on devices of their own: they yield the server's core to it
 HOLD_S = 0.6
 
 
@@ -98,20 +102,20 @@ def measure(playwright, sessions: int, trials: int, frames: int, cpu: int | None
 
 
 def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) -> dict:
-    """One server of ``workers`` worker(s), ``sessions`` bots (``coplay.web.bots``, persona P3, one trial each)
-    from this process."""
-    import asyncio
-
-    from coplay.web.bots import Bot, run_bots
-
+    """One server of ``workers`` worker(s), ``sessions`` bots (``coplay bots``, persona P3, one trial each) in a
+    process of their own, niced (``BOTS_NICE``) so that they take what the server leaves of the core they share."""
     with tempfile.TemporaryDirectory() as scratch:
         out = Path(scratch)
         with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(frames),
                     "--max-sessions", str(max(sessions, 1)), "--workers", str(workers), cpu=cpu) as server:  # fmt: skip
             started = time.monotonic()
-            reports = asyncio.run(run_bots([Bot(server.url, "P3", seed=k) for k in range(sessions)]))
+            command = [sys.executable, "-m", "coplay.cli", "bots", server.url, "--n", str(sessions), "--persona", "P3",
+                       "--trials", "1"]  # fmt: skip
+            bots = subprocess.run(
+                command, capture_output=True, text=True, check=True, preexec_fn=lambda: os.nice(BOTS_NICE)
+            )
             wall = time.monotonic() - started
-        ended = dict(Counter(r.closed for r in reports))
+        ended = json.loads(bots.stdout)["ended"]
         return {"sessions": sessions, "workers": workers, "server_core": cpu, "wall_s": wall, "bots_ended": ended,
                 **figures(out)}  # fmt: skip
 
