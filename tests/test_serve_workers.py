@@ -9,6 +9,7 @@ import socket
 import time
 import urllib.request
 from collections import Counter
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -174,3 +175,28 @@ def test_a_browser_plays_through_the_front(chromium, tmp_path):
         assert not page.errors and not page.refused
         (trial,) = load(session_folder(page.url, tmp_path) / "recording").trials
         assert trial.complete and trial.entry["frames"] == 10
+
+
+def alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.timeout(120)
+def test_workers_pinned_one_to_a_core_and_gone_when_their_front_is_killed(tmp_path):
+    server = Server(tmp_path, "--workers", "2", "--partner", "zero")
+    try:
+        pids = ready_workers(server, 2)
+        cores = sorted(os.sched_getaffinity(0))
+        if len(cores) >= 2:
+            assert [sorted(os.sched_getaffinity(pids[k])) for k in (0, 1)] == [[cores[0]], [cores[1]]]
+        server.stop(signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while any(alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(pid) for pid in pids.values()), "a worker outlived its front"
+    finally:
+        server.stop(signal.SIGKILL)

@@ -383,8 +383,8 @@ def server_config(
     the ``limits``, proxy headers (``X-Forwarded-For``/``-Proto``) believed from ``forwarded_allow_ips`` only
     (None: from nobody)."""
     return uvicorn.Config(app, http=header_timeout_protocol(limits.header_timeout_s), ws=quiet_websocket_protocol(),
-                          ws_max_size=4096, ws_per_message_deflate=False, log_level="warning", lifespan="on", ssl_certfile=certfile,
-                          ssl_keyfile=keyfile, timeout_graceful_shutdown=3, root_path=root_path,
+                          ws_max_size=4096, ws_per_message_deflate=False, log_level="warning", lifespan="on",
+                          ssl_certfile=certfile, ssl_keyfile=keyfile, timeout_graceful_shutdown=3, root_path=root_path,
                           proxy_headers=forwarded_allow_ips is not None, forwarded_allow_ips=forwarded_allow_ips,
                           limit_concurrency=limits.concurrency, server_header=False)  # fmt: skip
 

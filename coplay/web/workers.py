@@ -358,8 +358,8 @@ class Front:
         try:
             if fd is None:
                 worker.inbox.send(data)
-            else:
-                socket.send_fds(worker.inbox, [data], [fd])
+            else:  # never wait on a worker that is not reading: the page's connection is dropped, and it retries
+                socket.send_fds(worker.inbox, [data], [fd], socket.MSG_DONTWAIT)
         except OSError:
             return False
         return True
