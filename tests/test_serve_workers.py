@@ -77,12 +77,16 @@ def test_the_front_waits_for_a_request_line_leaves_it_in_place_and_closes_a_sile
         head = await reading
         assert workers.session_of(head) == "0123456789ab"
         assert ours.recv(100).startswith(b"GET /ws/"), "the bytes are left for the worker"
+        long, sender = socket.socketpair()
+        long.setblocking(False)
+        sender.send(b"GET /" + b"a" * workers.REQUEST_LINE_MAX)
+        assert await front._request_line(long) is None, "a request line too long is not handed on"
         silent, other = socket.socketpair()
         silent.setblocking(False)
         started = time.monotonic()
         assert await front._request_line(silent) is None
         assert 0.4 < time.monotonic() - started < 2.0
-        for s in (ours, theirs, silent, other):
+        for s in (ours, theirs, long, sender, silent, other):
             s.close()
 
     asyncio.run(scenario())

@@ -189,9 +189,9 @@ class LiveSession:
             self.plan.save(self.out)  # once the partner has loaded: a bad one leaves no folder like a session
         recorder = self._recorder(resume, seats)
         if resume:  # the trials recorded complete stand; the first one missing is played next
-            from coplay.play.recording import load
+            from coplay.play.recording import summaries
 
-            done = [t.entry for t in load(self.record).trials if t.complete and t.entry["seed"] == plan.seed]
+            done = [t.entry for t in summaries(self.record).trials if t.complete and t.entry["seed"] == plan.seed]
             self.history = [_row(e["run_trial"], e["score"], e["success"], e["frames"], e["start_corner"])
                             for e in sorted(done, key=lambda e: e["run_trial"])]  # fmt: skip
         first = len(self.history)

@@ -140,12 +140,12 @@ class Recorder:
         if (self.directory / MANIFEST).exists():
             if not append:
                 raise RecordingError(f"{self.directory} already holds a recording; pass append=True to add to it")
-            existing = load(self.directory)
+            existing = summaries(self.directory)
             if existing.config != config:
                 raise RecordingError(f"{self.directory} was recorded with another MazeConfig; cannot append")
             if journals(self.directory):
                 self._recover_journals()
-                existing = load(self.directory)
+                existing = summaries(self.directory)
             self.manifest = existing.manifest
             self.manifest.setdefault("resumed", []).append(
                 {"started": now, "participant": participant, "notes": notes, "seats": self.seats(partners)}
@@ -458,11 +458,8 @@ def _read_manifest(path: Path, given: Path) -> dict[str, Any]:
     return manifest
 
 
-def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
-    table = read_file(file, "trial file", lambda data: pq.read_table(pa.BufferReader(data)),
-                      corrupt=(pa.ArrowException, OSError), problem="corrupt or truncated Parquet file",
-                      error=RecordingError)  # fmt: skip
-    metadata = table.schema.metadata or {}
+def _entry(file: Path, metadata: Mapping[bytes, bytes]) -> dict[str, Any]:
+    """A trial file's summary, from its Parquet metadata, checked."""
     if metadata.get(b"coplay.format") != FORMAT.encode():
         raise RecordingError(f"{file}: a Parquet file, but not a coplay trial (no coplay format tag)")
     try:
@@ -477,6 +474,14 @@ def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
         raise RecordingError(
             f"{file}: trial format version {version}; this coplay reads versions 1 to {FORMAT_VERSION}"
         )
+    return entry
+
+
+def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
+    table = read_file(file, "trial file", lambda data: pq.read_table(pa.BufferReader(data)),
+                      corrupt=(pa.ArrowException, OSError), problem="corrupt or truncated Parquet file",
+                      error=RecordingError)  # fmt: skip
+    entry = _entry(file, table.schema.metadata or {})
     missing = [name for name in COLUMNS if name not in table.column_names]
     if missing:
         raise RecordingError(f"{file}: missing column(s) {missing}")
@@ -488,15 +493,65 @@ def _read_trial(file: Path) -> tuple[pa.Table, dict[str, Any]]:
     return table.select(COLUMNS), entry
 
 
+@dataclass
+class TrialEntry:
+    """A recorded trial's summary without its frames (``summaries``)."""
+
+    index: int
+    entry: dict[str, Any]
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.entry.get("complete", True))
+
+
+@dataclass
+class Summaries:
+    """A recording's manifest, config and each trial's summary, read from the trial files' footers alone."""
+
+    path: Path
+    manifest: dict[str, Any]
+    config: MazeConfig
+    trials: list[TrialEntry]
+
+
+def summaries(path: str | Path) -> Summaries:
+    """What a resumed session needs of its recording: which trials are recorded, and how (their summaries).
+
+    Only each trial file's footer is read, never its frames: a server taking over many long sessions at once
+    (``coplay serve --workers``) would otherwise hold every frame of them in its memory's high-water mark.
+    """
+    given = Path(path)
+    path = given.parent if given.is_file() else given
+    manifest, config = _manifest_and_config(path, given)
+    trials = []
+    for file in sorted(path.iterdir()):
+        match = _TRIAL_FILE.match(file.name)
+        if match:
+            try:
+                metadata = pq.read_schema(file).metadata or {}
+            except (pa.ArrowException, OSError) as error:
+                raise RecordingError(f"{file}: corrupt or truncated Parquet file ({error_detail(error)})") from None
+            entry = _entry(file, metadata)
+            if entry.get("index") != int(match.group(1)):
+                raise RecordingError(f"{file}: says it is trial {entry.get('index')}")
+            trials.append(TrialEntry(int(match.group(1)), entry))
+    return Summaries(path, manifest, config, trials)
+
+
+def _manifest_and_config(path: Path, given: Path) -> tuple[dict[str, Any], MazeConfig]:
+    manifest = _read_manifest(path, given)
+    try:
+        return manifest, config_from_dict(manifest["config"])
+    except (TypeError, ValueError) as error:
+        raise RecordingError(f"{path / MANIFEST}: its MazeConfig is invalid ({error_detail(error)})") from None
+
+
 def load(path: str | Path) -> Recording:
     """Read and check a session directory (or any file inside it)."""
     given = Path(path)
     path = given.parent if given.is_file() else given
-    manifest = _read_manifest(path, given)
-    try:
-        config = config_from_dict(manifest["config"])
-    except (TypeError, ValueError) as error:
-        raise RecordingError(f"{path / MANIFEST}: its MazeConfig is invalid ({error_detail(error)})") from None
+    manifest, config = _manifest_and_config(path, given)
     trials = []
     for file in sorted(path.iterdir()):
         match = _TRIAL_FILE.match(file.name)

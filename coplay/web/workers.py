@@ -154,7 +154,10 @@ class HandedServer(StoppingServer):
                 connection = socket.socket(fileno=fds[0])
                 asyncio.ensure_future(self._serve_connection(connection))
             elif message["op"] == "adopt":
-                self.hub.adopt(message["sid"])
+                try:
+                    self.hub.adopt(message["sid"])
+                except Exception:  # a folder it cannot go on from: that session ends, the others go on
+                    log.exception("cannot take over session %s", message["sid"])
             for extra in fds[1:]:
                 os.close(extra)
 
@@ -301,6 +304,7 @@ class Front:
                 data = b""
             if not data:
                 asyncio.get_running_loop().remove_reader(worker.outbox.fileno())
+                worker.outbox.close()
                 return
             message = json.loads(data)
             op = message["op"]
@@ -399,8 +403,10 @@ class Front:
                 return None
             if head == b"":
                 return None
-            if head is not None and (b"\n" in head or len(head) >= REQUEST_LINE_MAX):
+            if head is not None and b"\n" in head:
                 return head
+            if head is not None and len(head) >= REQUEST_LINE_MAX:
+                return None
             if head is None:  # nothing yet: wait until there is
                 ready = loop.create_future()
                 loop.add_reader(connection.fileno(), _settle, ready)
