@@ -1,0 +1,163 @@
+"""The online study's database on a real SQLite file: assignment balanced under concurrent arrivals, a returning
+participant continuing, nothing acknowledged lost to a killed process, bad input refused with nothing stored."""
+
+import os
+import signal
+import subprocess
+import sys
+from collections import Counter
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sqlalchemy import func, select
+
+from coplay.online.database import Answer, Event, Participant, StudyClosed, StudyDatabase, StudyDataError
+
+
+def database(tmp_path, **kwargs):
+    options = {"name": "demo", "sha256": "a" * 64, "conditions": ["expert", "novice"], "seed": 0, **kwargs}
+    return StudyDatabase(f"sqlite:///{tmp_path / 'study.sqlite'}", **options)
+
+
+def test_arrivals_are_assigned_balanced_and_a_returning_participant_continues(tmp_path):
+    db = database(tmp_path)
+    rows = [db.arrive(f"P{k}", {"STUDY_ID": "s1"}) for k in range(10)]
+    assert [r.arrival for r in rows] == list(range(10))
+    assert Counter(r.condition for r in rows) == {"expert": 5, "novice": 5}
+    db.store_trial("P3", condition=rows[3].condition, kind="play", number=0, recording="P3/recording",
+                   recording_trial=0, score=12, success=True, complete=True)  # fmt: skip
+    again = database(tmp_path).arrive("P3")  # a new process, the same file
+    assert (again.condition, again.arrival, again.trial, again.recruitment) == (
+        rows[3].condition,
+        3,
+        1,
+        {"STUDY_ID": "s1"},
+    )
+
+
+def test_drop_outs_do_not_unbalance_the_study(tmp_path):
+    db = database(tmp_path, time_limit_minutes=30)
+    first = [db.arrive(f"P{k}") for k in range(4)]
+    for row in first:
+        if row.condition == "expert":
+            db.end(row.id, "left", "closed the tab")  # both expert participants leave
+    later = [db.arrive(f"Q{k}") for k in range(2)]
+    assert [r.condition for r in later] == ["expert", "expert"]
+    left = db.participant(next(r.id for r in first if r.condition == "expert"))
+    assert left.state == "left" and left.reason == "closed the tab"  # kept, with why
+
+
+def test_within_subjects_each_participant_gets_a_balanced_order(tmp_path):
+    db = database(tmp_path, conditions=["a", "b", "c"], assignment="within")
+    rows = [db.arrive(f"P{k}") for k in range(12)]
+    assert Counter(r.condition for r in rows) == {name: 2 for name in {r.condition for r in rows}}
+    assert len({r.condition for r in rows}) == 6 and all(sorted(r.order) == ["a", "b", "c"] for r in rows)
+
+
+ARRIVE = """
+import sys
+from coplay.online.database import StudyDatabase
+db = StudyDatabase(sys.argv[1], name="demo", sha256="a" * 64, conditions=["expert", "novice"])
+for k in range(int(sys.argv[3])):
+    db.arrive(f"{sys.argv[2]}{k}")
+"""
+
+
+@pytest.mark.timeout(120)
+def test_concurrent_arrivals_in_separate_processes_are_counted_one_after_the_other(tmp_path):
+    database(tmp_path)
+    url = f"sqlite:///{tmp_path / 'study.sqlite'}"
+    children = [subprocess.Popen([sys.executable, "-c", ARRIVE, url, name, "15"]) for name in ("A", "B", "C", "D")]
+    assert [child.wait(100) for child in children] == [0, 0, 0, 0]
+    with database(tmp_path).session() as db:
+        rows = db.execute(select(Participant.arrival, Participant.condition)).all()
+    assert sorted(a for a, _ in rows) == list(range(60))  # no arrival number twice
+    assert Counter(c for _, c in rows) == {"expert": 30, "novice": 30}
+
+
+ANSWER = """
+import sys
+from coplay.online.database import StudyDatabase
+db = StudyDatabase(sys.argv[1], name="demo", sha256="a" * 64, conditions=["expert", "novice"])
+db.arrive("P1")
+for k in range(100000):
+    db.store_answer("P1", "workload", "end", f"item{k}", k)
+    print(k, flush=True)  # acknowledged: the commit returned
+"""
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_server_loses_no_answer_it_acknowledged(tmp_path):
+    database(tmp_path)
+    url = f"sqlite:///{tmp_path / 'study.sqlite'}"
+    child = subprocess.Popen([sys.executable, "-c", ANSWER, url], stdout=subprocess.PIPE, text=True)
+    acknowledged = [int(child.stdout.readline()) for _ in range(40)]
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait()
+    with database(tmp_path).session() as db:
+        kept = {row.item for row in db.execute(select(Answer)).scalars()}
+    assert {f"item{k}" for k in acknowledged} <= kept
+
+
+@given(st.text(max_size=80) | st.integers() | st.none())
+@settings(max_examples=200, deadline=None)
+def test_a_bad_participant_id_is_refused_and_nothing_stored(tmp_path_factory, participant):
+    db = database(tmp_path_factory.mktemp("ids"))
+    good = isinstance(participant, str) and 0 < len(participant) <= 64 and participant[0].isascii() and (
+        participant[0].isalnum()) and all(c.isascii() and (c.isalnum() or c in "_.-") for c in participant)  # fmt: skip
+    if good:
+        assert db.arrive(participant).id == participant
+        return
+    with pytest.raises(StudyDataError, match="a participant id is 1 to 64"):
+        db.arrive(participant)
+    with db.session() as session:
+        assert session.execute(select(func.count()).select_from(Participant)).scalar_one() == 0
+
+
+def test_completion_codes_are_earned_once_and_refused_otherwise(tmp_path):
+    db = database(tmp_path)
+    db.arrive("P1")
+    db.arrive("P2")
+    with pytest.raises(StudyDataError, match="has played 0 of 2 trials"):
+        db.complete("P1", trials_wanted=2)  # a forged completion request
+    for number in range(2):
+        db.store_trial("P1", condition="x", kind="play", number=number, recording="r", recording_trial=number,
+                       score=1, success=True, complete=True)  # fmt: skip
+    code = db.complete("P1", trials_wanted=2)
+    assert len(code) == 10 and db.complete("P1", trials_wanted=2) == code  # asked again: the same code
+    db.end("P2", "excluded", "tab hidden 12 s in trial 3")
+    with pytest.raises(StudyDataError, match="ended as excluded"):
+        db.complete("P2", trials_wanted=0)
+    with pytest.raises(StudyDataError, match="no participant 'P9'"):
+        db.complete("P9", trials_wanted=0)
+
+
+def test_answers_stand_and_events_must_be_finite(tmp_path):
+    db = database(tmp_path)
+    db.arrive("P1")
+    db.store_answer("P1", "workload", "end", "effort", 55)
+    db.store_answer("P1", "workload", "end", "effort", 55)  # the page sent it twice: one row
+    with pytest.raises(StudyDataError, match="already answered"):
+        db.store_answer("P1", "workload", "end", "effort", 60)
+    db.store_answer("P1", "workload", "block 1", "effort", 60)  # another occasion
+    with pytest.raises(StudyDataError, match="finite JSON"):
+        db.record_event("P1", "ping", {"rtt_ms": float("nan")})
+    with pytest.raises(StudyDataError, match="kind is 1 to 32"):
+        db.record_event("P1", "Ping!", {})
+    db.record_event("P1", "page", {"page": "consent", "sha256": "b" * 64})
+    with db.session() as session:
+        assert session.execute(select(func.count()).select_from(Answer)).scalar_one() == 2
+        kinds = [e.kind for e in session.execute(select(Event).order_by(Event.id)).scalars()]
+    assert kinds == ["assigned", "page"]
+
+
+def test_a_closed_study_lets_nobody_new_in_and_another_version_of_the_file_is_refused(tmp_path):
+    db = database(tmp_path)
+    db.arrive("P1")
+    db.close_study()
+    with pytest.raises(StudyClosed):
+        db.arrive("P2")
+    assert db.arrive("P1").id == "P1"  # a returning participant still gets in
+    with pytest.raises(StudyDataError, match="from another version of its file"):
+        database(tmp_path, sha256="b" * 64)
