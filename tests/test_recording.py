@@ -282,3 +282,20 @@ def test_a_journal_cut_off_mid_line_keeps_its_whole_lines_and_a_bad_one_is_named
     (tmp_path / "r" / "trial_00002.journal").write_text('{"index": 2}\nnot json\n')
     with pytest.raises(RecordingError, match="trial_00002.journal: not a trial journal"):
         Recorder(tmp_path / "r", config=env.config, partners=partners, append=True, durable=True)
+
+
+def test_summaries_are_the_trials_entries_without_their_frames_and_a_damaged_file_is_named(tmp_path):
+    from coplay.play.recording import summaries
+
+    env = coplay.parallel_env()
+    partners = {"tilt_x": ScriptedHuman("novice"), "tilt_y": ScriptedHuman("expert")}
+    run_trials(env, partners, 3, recorder=Recorder(tmp_path / "s", config=env.config, partners=partners), seed=2)
+    whole, light = load(tmp_path / "s"), summaries(tmp_path / "s")
+    assert [(t.index, t.entry, t.complete) for t in light.trials] == [
+        (t.index, t.entry, t.complete) for t in whole.trials
+    ]
+    assert light.config == whole.config and light.manifest == whole.manifest
+    file = tmp_path / "s" / "trial_00001.parquet"
+    file.write_bytes(file.read_bytes()[:-20])  # its footer cut off
+    with pytest.raises(RecordingError, match="trial_00001.parquet: corrupt or truncated Parquet file"):
+        summaries(tmp_path / "s")
