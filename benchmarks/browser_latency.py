@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -108,6 +109,9 @@ def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) 
         out = Path(scratch)
         with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(frames),
                     "--max-sessions", str(max(sessions, 1)), "--workers", str(workers), cpu=cpu) as server:  # fmt: skip
+            pids = processes(server.process.pid)
+            cpu_before = sum(cpu_s(pid) for pid in pids)
+            children_before = resource.getrusage(resource.RUSAGE_CHILDREN)
             started = time.monotonic()
             command = [sys.executable, "-m", "coplay.cli", "bots", server.url, "--n", str(sessions), "--persona", "P3",
                        "--trials", "1"]  # fmt: skip
@@ -115,9 +119,34 @@ def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) 
                 command, capture_output=True, text=True, check=True, preexec_fn=lambda: os.nice(BOTS_NICE)
             )
             wall = time.monotonic() - started
+            server_cpu = sum(cpu_s(pid) for pid in pids) - cpu_before
+            children = resource.getrusage(resource.RUSAGE_CHILDREN)
+            bots_cpu = sum(getattr(children, f) - getattr(children_before, f) for f in ("ru_utime", "ru_stime"))
         ended = json.loads(bots.stdout)["ended"]
         return {"sessions": sessions, "workers": workers, "server_core": cpu, "wall_s": wall, "bots_ended": ended,
-                **figures(out)}  # fmt: skip
+                "server_cores_used": server_cpu / wall, "bots_cores_used": bots_cpu / wall, **figures(out)}  # fmt: skip
+
+
+def processes(pid: int) -> list[int]:
+    """``pid`` and its children (a --workers server's workers), from /proc."""
+    found = [pid]
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
+
+
+def cpu_s(pid: int) -> float:
+    """CPU seconds process ``pid`` has used (user and system), 0 once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def figures(out: Path) -> dict[str, object]:
