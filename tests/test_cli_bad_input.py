@@ -190,6 +190,11 @@ FILE_CASES: list[tuple[str, str]] = [
     *((f"serve protocol {k}", f"serve --protocol {{{k}}} --out {{missing}}.s") for k in (*TOML_FILES, "toml-study")),
     *((f"serve partner {k}", f"serve --partner replay:{{{k}}} --out {{missing}}.s") for k in RECORDINGS),
     ("serve out is a file", "serve --out {text}"),
+    ("study-data no database in a folder", "study-data {folder} --export {missing}.x"),
+    *(
+        (f"study-data database {k}", f"study-data {{folder}} --db sqlite:///{{{k}}} --export {{missing}}.x")
+        for k in ("text", "empty")
+    ),  # fmt: skip
     ("serve record is a file", "serve --record {text} --out {missing}.s"),
     ("serve cert missing", "serve --tls --cert {missing} --key {text} --out {missing}.s"),
 ]

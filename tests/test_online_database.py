@@ -161,3 +161,41 @@ def test_a_closed_study_lets_nobody_new_in_and_another_version_of_the_file_is_re
     assert db.arrive("P1").id == "P1"  # a returning participant still gets in
     with pytest.raises(StudyDataError, match="from another version of its file"):
         database(tmp_path, sha256="b" * 64)
+
+
+def test_the_export_keeps_everyone_flags_the_excluded_and_reads_back(tmp_path, capsys):
+    import json
+
+    import pandas as pd
+
+    from coplay.cli import main
+
+    db = database(tmp_path)
+    for k in range(4):
+        db.arrive(f"P{k}", {"STUDY_ID": "s1", "SESSION_ID": f"x{k}"})
+        db.record_event(f"P{k}", "page", {"page": "consent", "sha256": "c" * 64})
+    db.store_trial("P0", condition="expert", kind="play", number=0, recording="P0/recording", recording_trial=0,
+                   score=17, success=True, complete=True)  # fmt: skip
+    db.store_answer("P0", "partner", "end", "trust", 6)
+    db.store_answer("P0", "partner", "end", "comments", 'steady, "quick"\nand kind')
+    db.complete("P0", trials_wanted=1)
+    db.end("P1", "excluded", "tab hidden 12 s in trial 3")
+    db.mark("P2", "disconnected 3 times")
+    db.end("P3", "left", "closed the page")
+    assert main(["study-data", str(tmp_path), "--export", str(tmp_path / "export")]) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert said["rows"] == {"participants": 4, "trials": 1, "answers": 2, "events": 12}
+    people = pd.read_parquet(tmp_path / "export" / "participants.parquet").set_index("participant")
+    assert list(people.index) == ["P0", "P1", "P2", "P3"]  # nobody left out
+    assert people.loc["P1", "flagged"] and people.loc["P2", "flagged"] and not people.loc["P0", "flagged"]
+    assert people.loc["P1", "reason"] == "tab hidden 12 s in trial 3" and people.loc["P3", "state"] == "left"
+    assert people.loc["P2", "recruitment_SESSION_ID"] == "x2" and len(people.loc["P0", "completion_code"]) == 10
+    answers = pd.read_csv(tmp_path / "export" / "answers.csv")
+    assert [json.loads(v) for v in answers["value"]] == [6, 'steady, "quick"\nand kind']  # CSV keeps the text whole
+    sheet = json.loads((tmp_path / "export" / "datasheet.json").read_text())
+    assert sheet["exclusions_by_reason"] == {"tab hidden 12 s in trial 3": 1}
+    assert (
+        sheet["page_versions_shown"] == {"consent": ["c" * 64]} and sheet["studies"][0]["study_file_sha256"] == "a" * 64
+    )
+    assert main(["study-data", str(tmp_path / "none"), "--export", str(tmp_path / "x")]) == 2
+    assert "no study.sqlite" in capsys.readouterr().err

@@ -26,6 +26,7 @@ from coplay.cli import (
     report,
     serve,
     study,
+    study_data,
     tasks,
     testdrive,
     train,
@@ -50,6 +51,7 @@ SUBCOMMANDS = (
     lab,
     serve,
     bots,
+    study_data,
     train,
 )
 

@@ -33,6 +33,7 @@ from coplay.online.assignment import least_counted, order_name, williams_orders
 PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 RECRUITMENT_VALUE = re.compile(r"^[A-Za-z0-9_.:-]{0,128}$")
 DETAIL_MAX = 4096  # bytes of one event's detail, as JSON
+DATABASE_FILE = "study.sqlite"  # the default database, in the study's --out folder
 # A participant's states; those in ENDED are final, and only ACTIVE ones within their time limit are counted.
 ACTIVE = ("arrived", "consented", "practising", "playing", "asked")
 ENDED = ("completed", "excluded", "timed_out", "left")
