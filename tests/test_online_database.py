@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import uuid
 from collections import Counter
 
 import pytest
@@ -13,21 +14,38 @@ from hypothesis import strategies as st
 from sqlalchemy import func, select
 
 from coplay.online.database import Answer, Event, Participant, StudyClosed, StudyDatabase, StudyDataError
+from tests.postgres import fresh_database, postgres_server
 
 
-def database(tmp_path, **kwargs):
+@pytest.fixture(scope="module")
+def postgres():
+    with postgres_server() as url:
+        yield url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, tmp_path):
+    """An empty database: an SQLite file, or a new database on a real PostgreSQL server."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'study.sqlite'}"
+    return fresh_database(request.getfixturevalue("postgres"), f"t{uuid.uuid4().hex[:12]}")
+
+
+def database(url, **kwargs):
     options = {"name": "demo", "sha256": "a" * 64, "conditions": ["expert", "novice"], "seed": 0, **kwargs}
-    return StudyDatabase(f"sqlite:///{tmp_path / 'study.sqlite'}", **options)
+    if not isinstance(url, str):  # a folder: its SQLite file
+        url = f"sqlite:///{url / 'study.sqlite'}"
+    return StudyDatabase(url, **options)
 
 
-def test_arrivals_are_assigned_balanced_and_a_returning_participant_continues(tmp_path):
-    db = database(tmp_path)
+def test_arrivals_are_assigned_balanced_and_a_returning_participant_continues(url):
+    db = database(url)
     rows = [db.arrive(f"P{k}", {"STUDY_ID": "s1"}) for k in range(10)]
     assert [r.arrival for r in rows] == list(range(10))
     assert Counter(r.condition for r in rows) == {"expert": 5, "novice": 5}
     db.store_trial("P3", condition=rows[3].condition, kind="play", number=0, recording="P3/recording",
                    recording_trial=0, score=12, success=True, complete=True)  # fmt: skip
-    again = database(tmp_path).arrive("P3")  # a new process, the same file
+    again = database(url).arrive("P3")  # a new process, the same file
     assert (again.condition, again.arrival, again.trial, again.recruitment) == (
         rows[3].condition,
         3,
@@ -36,8 +54,8 @@ def test_arrivals_are_assigned_balanced_and_a_returning_participant_continues(tm
     )
 
 
-def test_drop_outs_do_not_unbalance_the_study(tmp_path):
-    db = database(tmp_path, time_limit_minutes=30)
+def test_drop_outs_do_not_unbalance_the_study(url):
+    db = database(url, time_limit_minutes=30)
     first = [db.arrive(f"P{k}") for k in range(4)]
     for row in first:
         if row.condition == "expert":
@@ -48,8 +66,8 @@ def test_drop_outs_do_not_unbalance_the_study(tmp_path):
     assert left.state == "left" and left.reason == "closed the tab"  # kept, with why
 
 
-def test_within_subjects_each_participant_gets_a_balanced_order(tmp_path):
-    db = database(tmp_path, conditions=["a", "b", "c"], assignment="within")
+def test_within_subjects_each_participant_gets_a_balanced_order(url):
+    db = database(url, conditions=["a", "b", "c"], assignment="within")
     rows = [db.arrive(f"P{k}") for k in range(12)]
     assert Counter(r.condition for r in rows) == {name: 2 for name in {r.condition for r in rows}}
     assert len({r.condition for r in rows}) == 6 and all(sorted(r.order) == ["a", "b", "c"] for r in rows)
@@ -65,12 +83,11 @@ for k in range(int(sys.argv[3])):
 
 
 @pytest.mark.timeout(120)
-def test_concurrent_arrivals_in_separate_processes_are_counted_one_after_the_other(tmp_path):
-    database(tmp_path)
-    url = f"sqlite:///{tmp_path / 'study.sqlite'}"
+def test_concurrent_arrivals_in_separate_processes_are_counted_one_after_the_other(url):
+    database(url)
     children = [subprocess.Popen([sys.executable, "-c", ARRIVE, url, name, "15"]) for name in ("A", "B", "C", "D")]
     assert [child.wait(100) for child in children] == [0, 0, 0, 0]
-    with database(tmp_path).session() as db:
+    with database(url).session() as db:
         rows = db.execute(select(Participant.arrival, Participant.condition)).all()
     assert sorted(a for a, _ in rows) == list(range(60))  # no arrival number twice
     assert Counter(c for _, c in rows) == {"expert": 30, "novice": 30}
@@ -88,14 +105,13 @@ for k in range(100000):
 
 
 @pytest.mark.timeout(120)
-def test_a_killed_server_loses_no_answer_it_acknowledged(tmp_path):
-    database(tmp_path)
-    url = f"sqlite:///{tmp_path / 'study.sqlite'}"
+def test_a_killed_server_loses_no_answer_it_acknowledged(url):
+    database(url)
     child = subprocess.Popen([sys.executable, "-c", ANSWER, url], stdout=subprocess.PIPE, text=True)
     acknowledged = [int(child.stdout.readline()) for _ in range(40)]
     os.kill(child.pid, signal.SIGKILL)
     child.wait()
-    with database(tmp_path).session() as db:
+    with database(url).session() as db:
         kept = {row.item for row in db.execute(select(Answer)).scalars()}
     assert {f"item{k}" for k in acknowledged} <= kept
 
@@ -115,8 +131,8 @@ def test_a_bad_participant_id_is_refused_and_nothing_stored(tmp_path_factory, pa
         assert session.execute(select(func.count()).select_from(Participant)).scalar_one() == 0
 
 
-def test_completion_codes_are_earned_once_and_refused_otherwise(tmp_path):
-    db = database(tmp_path)
+def test_completion_codes_are_earned_once_and_refused_otherwise(url):
+    db = database(url)
     db.arrive("P1")
     db.arrive("P2")
     with pytest.raises(StudyDataError, match="has played 0 of 2 trials"):
@@ -133,8 +149,8 @@ def test_completion_codes_are_earned_once_and_refused_otherwise(tmp_path):
         db.complete("P9", trials_wanted=0)
 
 
-def test_answers_stand_and_events_must_be_finite(tmp_path):
-    db = database(tmp_path)
+def test_answers_stand_and_events_must_be_finite(url):
+    db = database(url)
     db.arrive("P1")
     db.store_answer("P1", "workload", "end", "effort", 55)
     db.store_answer("P1", "workload", "end", "effort", 55)  # the page sent it twice: one row
@@ -152,15 +168,15 @@ def test_answers_stand_and_events_must_be_finite(tmp_path):
     assert kinds == ["assigned", "page"]
 
 
-def test_a_closed_study_lets_nobody_new_in_and_another_version_of_the_file_is_refused(tmp_path):
-    db = database(tmp_path)
+def test_a_closed_study_lets_nobody_new_in_and_another_version_of_the_file_is_refused(url):
+    db = database(url)
     db.arrive("P1")
     db.close_study()
     with pytest.raises(StudyClosed):
         db.arrive("P2")
     assert db.arrive("P1").id == "P1"  # a returning participant still gets in
     with pytest.raises(StudyDataError, match="from another version of its file"):
-        database(tmp_path, sha256="b" * 64)
+        database(url, sha256="b" * 64)
 
 
 def test_the_export_keeps_everyone_flags_the_excluded_and_reads_back(tmp_path, capsys):
