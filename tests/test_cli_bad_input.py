@@ -191,6 +191,7 @@ FILE_CASES: list[tuple[str, str]] = [
     *((f"serve partner {k}", f"serve --partner replay:{{{k}}} --out {{missing}}.s") for k in RECORDINGS),
     ("serve out is a file", "serve --out {text}"),
     ("study-data no database in a folder", "study-data {folder} --export {missing}.x"),
+    *((f"study-sim {k}", f"study-sim {{{k}}} --out {{missing}}.sim") for k in TOML_FILES),
     *(
         (f"study-data database {k}", f"study-data {{folder}} --db sqlite:///{{{k}}} --export {{missing}}.x")
         for k in ("text", "empty")
@@ -248,6 +249,7 @@ NUMBER_CASES: list[tuple[str, str, tuple[str, ...]]] = [
     ("serve --out {missing}.s", "--max-frames", BAD_NUMBERS),
     ("serve --out {missing}.s", "--max-sessions", (*BAD_NUMBERS, "1025")),
     ("serve --out {missing}.s", "--workers", (*BAD_NUMBERS, "65")),
+    ("study-sim {missing}.toml --out {missing}.sim", "--participants", (*BAD_NUMBERS, "100001")),
     ("serve --out {missing}.s", "--k-p", ("-3", "0", "nan", "inf", "1e400")),
     ("serve --out {missing}.s", "--seed", ("-3", "nan", "99999999999999999999999")),
     ("bots http://127.0.0.1:9/", "--n", (*BAD_NUMBERS, "1001")),

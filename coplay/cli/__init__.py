@@ -27,6 +27,7 @@ from coplay.cli import (
     serve,
     study,
     study_data,
+    study_sim,
     tasks,
     testdrive,
     train,
@@ -51,6 +52,7 @@ SUBCOMMANDS = (
     lab,
     serve,
     bots,
+    study_sim,
     study_data,
     train,
 )
