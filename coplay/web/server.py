@@ -32,7 +32,6 @@ from importlib import resources
 from typing import Any
 from urllib.parse import quote
 
-import uvicorn
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, RedirectResponse, Response
@@ -382,6 +381,8 @@ def server_config(
     """uvicorn's configuration of ``app``: WebSockets by the ``websockets`` library (``quiet_websocket_protocol``),
     the ``limits``, proxy headers (``X-Forwarded-For``/``-Proto``) believed from ``forwarded_allow_ips`` only
     (None: from nobody)."""
+    import uvicorn
+
     return uvicorn.Config(app, http=header_timeout_protocol(limits.header_timeout_s), ws=quiet_websocket_protocol(),
                           ws_max_size=4096, ws_per_message_deflate=False, log_level="warning", lifespan="on",
                           ssl_certfile=certfile, ssl_keyfile=keyfile, timeout_graceful_shutdown=3, root_path=root_path,
@@ -389,23 +390,10 @@ def server_config(
                           limit_concurrency=limits.concurrency, server_header=False)  # fmt: skip
 
 
-class StoppingServer(uvicorn.Server):
-    """uvicorn's server, calling ``on_exit()`` as soon as Ctrl-C or SIGTERM arrives, before uvicorn closes any
-    connection: the sessions must know they are stopping before their pages seem to go away, or a trial cut short
-    would pass for a ``disconnected`` one that ended."""
-
-    def __init__(self, config: uvicorn.Config, *, on_exit: Callable[[], None] | None = None) -> None:
-        super().__init__(config)
-        self.on_exit = on_exit
-
-    def handle_exit(self, sig: int, frame: Any) -> None:
-        if self.on_exit is not None:
-            self.on_exit()
-        super().handle_exit(sig, frame)
-
-
 def serve(config: Any, sock: socket.socket, *, on_exit: Callable[[], None] | None = None) -> None:
     """Serve ``config`` (``server_config``) on ``sock`` until Ctrl-C or SIGTERM (``StoppingServer``)."""
+    from coplay.web.stopping import StoppingServer
+
     StoppingServer(config, on_exit=on_exit).run(sockets=[sock])
 
 

@@ -47,8 +47,9 @@ import uvicorn
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from coplay.web.gate import AllowedHosts
-from coplay.web.server import StoppingServer, make_app, ready_for_frames, server_config
+from coplay.web.server import make_app, ready_for_frames, server_config
 from coplay.web.sessions import ServeOptions, SessionHub, Slot
+from coplay.web.stopping import StoppingServer
 
 log = logging.getLogger("coplay.web")
 SESSION_IN_PATH = re.compile(rb"/(?:s|ws)/([0-9a-f]{12})(?:[/?# ]|$)")
