@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Callable, Sequence
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -54,61 +56,18 @@ def export(url: str, folder: str | Path) -> dict[str, Any]:
     if not studies:
         raise FileError(f"{url}: no study in this database")
     parameters = sorted({key for p in people for key in p.recruitment})
+    participant_columns: dict[str, Callable[[Any], Any]] = {
+        "participant": attrgetter("id"), **_columns("study", "arrival", "condition"),
+        "order": lambda p: " > ".join(p.order), **_columns("state", "reason"),
+        "flags": lambda p: "; ".join(p.flags), "flagged": lambda p: p.state == "excluded" or bool(p.flags),
+        "trials_played": attrgetter("trial"), **_columns("completion_code", "arrived_at", "ended_at"),
+        **{f"recruitment_{key}": _recruitment(key) for key in parameters},
+    }  # fmt: skip
     tables = {
-        "participants": pd.DataFrame(
-            [
-                {
-                    "participant": p.id,
-                    "study": p.study,
-                    "arrival": p.arrival,
-                    "condition": p.condition,
-                    "order": " > ".join(p.order),
-                    "state": p.state,
-                    "reason": p.reason,
-                    "flags": "; ".join(p.flags),
-                    "flagged": p.state == "excluded" or bool(p.flags),
-                    "trials_played": p.trial,
-                    "completion_code": p.completion_code,
-                    "arrived_at": p.arrived_at,
-                    "ended_at": p.ended_at,
-                    **{f"recruitment_{key}": p.recruitment.get(key) for key in parameters},
-                }
-                for p in people
-            ],
-            columns=[
-                "participant",
-                "study",
-                "arrival",
-                "condition",
-                "order",
-                "state",
-                "reason",
-                "flags",
-                "flagged",
-                "trials_played",
-                "completion_code",
-                "arrived_at",
-                "ended_at",
-                *(f"recruitment_{key}" for key in parameters),
-            ],
-        ),  # fmt: skip
-        "trials": pd.DataFrame(
-            [
-                {
-                    "participant": t.participant,
-                    "condition": t.condition,
-                    "kind": t.kind,
-                    "number": t.number,
-                    "recording": t.recording,
-                    "recording_trial": t.recording_trial,
-                    "score": t.score,
-                    "success": t.success,
-                    "complete": t.complete,
-                    "at": t.at,
-                }
-                for t in trials
-            ],
-            columns=[
+        "participants": _table(people, participant_columns),
+        "trials": _table(
+            trials,
+            _columns(
                 "participant",
                 "condition",
                 "kind",
@@ -119,33 +78,23 @@ def export(url: str, folder: str | Path) -> dict[str, Any]:
                 "success",
                 "complete",
                 "at",
-            ],
+            ),
         ),  # fmt: skip
-        "answers": pd.DataFrame(
-            [
-                {
-                    "participant": a.participant,
-                    "questionnaire": a.questionnaire,
-                    "occasion": a.occasion,
-                    "item": a.item,
-                    "value": json.dumps(a.value["value"]),
-                    "at": a.at,
-                }
-                for a in answers
-            ],
-            columns=["participant", "questionnaire", "occasion", "item", "value", "at"],
+        "answers": _table(
+            answers,
+            {
+                **_columns("participant", "questionnaire", "occasion", "item"),
+                "value": lambda a: json.dumps(a.value["value"]),
+                "at": attrgetter("at"),
+            },
         ),  # fmt: skip
-        "events": pd.DataFrame(
-            [
-                {
-                    "participant": e.participant,
-                    "kind": e.kind,
-                    "detail": json.dumps(e.detail, sort_keys=True),
-                    "at": e.at,
-                }
-                for e in events
-            ],
-            columns=["participant", "kind", "detail", "at"],
+        "events": _table(
+            events,
+            {
+                **_columns("participant", "kind"),
+                "detail": lambda e: json.dumps(e.detail, sort_keys=True),
+                "at": attrgetter("at"),
+            },
         ),  # fmt: skip
     }
     folder = Path(folder)
@@ -156,6 +105,20 @@ def export(url: str, folder: str | Path) -> dict[str, Any]:
     sheet = datasheet(studies, people, events, tables)
     write_atomic(folder / "datasheet.json", json.dumps(sheet, indent=1, default=str))
     return sheet
+
+
+def _columns(*names: str) -> dict[str, Callable[[Any], Any]]:
+    """Columns that are the rows' attributes of the same names."""
+    return {name: attrgetter(name) for name in names}
+
+
+def _recruitment(key: str) -> Callable[[Any], Any]:
+    return lambda participant: participant.recruitment.get(key)
+
+
+def _table(rows: Sequence[Any], columns: dict[str, Callable[[Any], Any]]) -> pd.DataFrame:
+    """One row per database row, each column its getter's value (the columns named even when there is no row)."""
+    return pd.DataFrame([[get(row) for get in columns.values()] for row in rows], columns=list(columns))
 
 
 def datasheet(studies: Any, people: Any, events: Any, tables: dict[str, pd.DataFrame]) -> dict[str, Any]:
