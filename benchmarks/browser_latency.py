@@ -44,6 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 from _machine import machine  # noqa: E402
+from _processes import cpu_s, descendants  # noqa: E402
 
 from coplay.play.recording import load  # noqa: E402
 from coplay.web.sessions import LATE_FRAME_MS  # noqa: E402
@@ -109,7 +110,7 @@ def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) 
         out = Path(scratch)
         with Server(out, "--partner", "scripted:expert", "--trials", "1", "--max-frames", str(frames),
                     "--max-sessions", str(max(sessions, 1)), "--workers", str(workers), cpu=cpu) as server:  # fmt: skip
-            pids = processes(server.process.pid)
+            pids = descendants(server.process.pid)
             cpu_before = sum(cpu_s(pid) for pid in pids)
             children_before = resource.getrusage(resource.RUSAGE_CHILDREN)
             started = time.monotonic()
@@ -125,28 +126,6 @@ def measure_bots(sessions: int, frames: int, cpu: int | None, workers: int = 1) 
         ended = json.loads(bots.stdout)["ended"]
         return {"sessions": sessions, "workers": workers, "server_core": cpu, "wall_s": wall, "bots_ended": ended,
                 "server_cores_used": server_cpu / wall, "bots_cores_used": bots_cpu / wall, **figures(out)}  # fmt: skip
-
-
-def processes(pid: int) -> list[int]:
-    """``pid`` and its children (a --workers server's workers), from /proc."""
-    found = [pid]
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                    found.append(int(entry.name))
-            except OSError:
-                continue
-    return found
-
-
-def cpu_s(pid: int) -> float:
-    """CPU seconds process ``pid`` has used (user and system), 0 once it is gone."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def figures(out: Path) -> dict[str, object]:

@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 from _machine import machine  # noqa: E402
+from _processes import descendants, rss_mb  # noqa: E402
 
 from coplay.play.recording import load  # noqa: E402
 from coplay.web.bots import Bot, run_bots  # noqa: E402
@@ -42,34 +43,6 @@ from coplay.web.sessions import LATE_FRAME_MS  # noqa: E402
 from tests.browser import Server  # noqa: E402
 
 WORKER = re.compile(r"worker (\d+) ready \(pid (\d+)\)")
-
-
-def descendants(pid: int) -> list[int]:
-    """``pid`` and every process below it."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            children.setdefault(int(fields[1]), []).append(int(entry.name))
-    found, todo = [], [pid]
-    while todo:
-        here = todo.pop()
-        found.append(here)
-        todo += children.get(here, [])
-    return found
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return 0.0
 
 
 def worker_pids(server: Server) -> dict[int, int]:
@@ -132,21 +105,22 @@ async def soak(server: Server, args: argparse.Namespace) -> dict[str, object]:
         events["workers_killed"] += 1
         print(f"serve_soak: killed worker {args.workers - 1} (pid {victim})", file=sys.stderr, flush=True)
 
-    async def sample() -> None:
+    def sample() -> None:
+        pids = descendants(server.process.pid)
+        samples.append({"minute": (time.monotonic() - started) / 60, "rss_mb": sum(rss_mb(p) for p in pids),
+                        "by_process_mb": {p: rss_mb(p) for p in pids}})  # fmt: skip
+
+    async def sampling() -> None:
         while True:
-            pids = descendants(server.process.pid)
-            samples.append({"minute": (time.monotonic() - started) / 60, "rss_mb": sum(rss_mb(p) for p in pids),
-                            "by_process_mb": {p: rss_mb(p) for p in pids}})  # fmt: skip
+            sample()
             await asyncio.sleep(args.sample_s)
 
     tasks = [asyncio.ensure_future(chaos(b)) for b in bots] + [asyncio.ensure_future(kill())]
-    sampler = asyncio.ensure_future(sample())
+    sampler = asyncio.ensure_future(sampling())
     reports = await run_bots(bots, stagger=0.25)
     for task in [*tasks, sampler]:
         task.cancel()
-    pids = descendants(server.process.pid)
-    samples.append({"minute": (time.monotonic() - started) / 60, "rss_mb": sum(rss_mb(p) for p in pids),
-                    "by_process_mb": {p: rss_mb(p) for p in pids}})  # fmt: skip
+    sample()
     at_5 = min(samples, key=lambda s: abs(float(s["minute"]) - 5.0))  # type: ignore[arg-type]
     end = samples[-1]
     return {

@@ -374,8 +374,9 @@ def resumable(options: ServeOptions) -> list[str]:
     found = []
     for folder in sorted(options.out.iterdir()):
         if SESSION_ID.match(folder.name) and (folder / PLAN_FILE).exists():
-            if _played(folder, LivePlan.load(folder)):  # one connected to and never started has nothing to go on with
-                _plan_of(folder, options)
+            plan = LivePlan.load(folder)
+            if _played(folder, plan):  # one connected to and never started has nothing to go on with
+                _check_plan(folder, plan, options)
                 found.append(folder.name)
     return found
 
@@ -387,7 +388,10 @@ def _played(out: Path, plan: LivePlan) -> bool:
 
 
 def _plan_of(folder: Path, options: ServeOptions) -> LivePlan:
-    plan = LivePlan.load(folder)
+    return _check_plan(folder, LivePlan.load(folder), options)
+
+
+def _check_plan(folder: Path, plan: LivePlan, options: ServeOptions) -> LivePlan:
     if plan.extra.get("session") != folder.name:
         raise ConfigError(f"{folder / PLAN_FILE}: the plan of another session")
     if plan.extra.get("maze") != config_to_dict(options.config):
