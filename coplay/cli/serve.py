@@ -7,6 +7,7 @@ import gc
 import re
 import socket
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +71,15 @@ def add_parser(commands: Any) -> None:
     serve.add_argument("--record", metavar="DIR", help="record each session into DIR/<session> (default "
                        "OUT/<session>/recording)")  # fmt: skip
     serve.add_argument("--resume", action="store_true", help="continue the unfinished sessions in --out")
+    study = serve.add_argument_group("an online study (docs: online-study.md)")
+    study.add_argument(
+        "--study",
+        metavar="STUDY.toml",
+        help="serve this online study: its participants' whole path, "
+        "the plans and pages its file names (the seat, partner and trial options do not apply)",
+    )
+    study.add_argument("--db", metavar="URL", help="the study's database (default sqlite under --out; "
+                       "postgresql+psycopg://... for several processes)")  # fmt: skip
     serve.add_argument("--max-sessions", type=integer(1, 1024), default=16, help="sessions with a page connected "
                        "at once (default %(default)s; shared by --workers); a full server answers 503")  # fmt: skip
     serve.add_argument("--workers", type=integer(1, 64), default=1, help="processes the sessions are spread over, "
@@ -151,29 +161,19 @@ def _check_plan(options: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from coplay.web.gate import AllowedHosts
-    from coplay.web.server import bind, is_loopback, make_app, ready_for_frames, serve, server_config
+    if args.study:
+        from coplay.cli.serve_study import run_study
+
+        return run_study(args)
+    if args.db:
+        raise ConfigError("--db is an online study's database: give --study too")
+    from coplay.web.server import make_app, ready_for_frames, serve, server_config
     from coplay.web.sessions import SessionHub, resumable
 
     options = _options(args)
     _check_plan(options)
-    public_url, root_path = public_root(args)
-    # Off loopback, or behind a proxy that puts it on the internet, every URL carries a token.
-    token = None if is_loopback(args.host) and public_url is None else _token()
-    certfile = keyfile = None
-    if args.tls:
-        from coplay.web.tls import check_pair, self_signed
-
-        if args.cert:
-            certfile, keyfile = str(check_existing(args.cert, "--cert")), str(check_existing(args.key, "--key"))
-            check_pair(Path(certfile), Path(keyfile))
-        else:
-            cert, key = self_signed(options.out / "tls", [args.host])
-            certfile, keyfile = str(cert), str(key)
-    try:
-        sock = bind(args.host, args.port)
-    except OSError as error:
-        raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
+    listening = listen(args, options.out)
+    sock, token, public_url, root_path = listening.sock, listening.token, listening.public_url, listening.root_path
     hub = None
     if args.workers == 1:
         ready_for_frames(options)
@@ -181,16 +181,12 @@ def run(args: argparse.Namespace) -> int:
         resumed = [sid for sid, s in hub.sessions.items() if not s.done]
     else:
         resumed = resumable(options) if args.resume else []
-    port = sock.getsockname()[1]
-    shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
-    shown = f"[{shown}]" if ":" in shown else shown
-    base = public_url or f"{'https' if args.tls else 'http'}://{shown}:{port}{root_path}/"
-    url = base + (f"?token={token}" if token else "")
+    url = listening.base + (f"?token={token}" if token else "")
     seats = "both seats (two people)" if args.seat == "both" else args.seat
     other = "" if args.seat == "both" else f", {options.protocol or options.partner} in the other seat"
     print(f"coplay serve: a person in {seats}{other}; sessions in {options.out}", file=sys.stderr)
     if public_url:
-        print(f"coplay serve: listening on {shown}:{port}, behind the proxy at {public_url}", file=sys.stderr)
+        print(f"coplay serve: listening on {listening.where}, behind the proxy at {public_url}", file=sys.stderr)
     if args.resume:
         print(f"coplay serve: resumed {len(resumed)} session(s): "
               + " ".join(f"{url.split('?')[0]}s/{sid}" for sid in resumed), file=sys.stderr)  # fmt: skip
@@ -202,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
             segno.make(url).terminal(out=sys.stderr, compact=True)
         print(f"coplay serve: open {url}", flush=True)
 
-    hosts = AllowedHosts.for_server(args.host, port, public_url=public_url, extra=args.allowed_host)
+    hosts = listening.hosts
     if hub is None:
         from coplay.web.workers import Front, WorkerSpec
 
@@ -212,7 +208,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     announce()
     try:
-        config = server_config(make_app(hub, token=token, hosts=hosts), certfile=certfile, keyfile=keyfile,
+        config = server_config(make_app(hub, token=token, hosts=hosts), certfile=listening.certfile,
+                               keyfile=listening.keyfile,
                                root_path=root_path, forwarded_allow_ips=args.forwarded_allow_ips)  # fmt: skip
         serve(config, sock, on_exit=hub.stopping)
     except KeyboardInterrupt:  # uvicorn has shut down and stopped the sessions; it raises the Ctrl-C it caught
@@ -221,6 +218,51 @@ def run(args: argparse.Namespace) -> int:
         hub.close()
         gc.unfreeze()
     return 0
+
+
+@dataclass(frozen=True)
+class Listening:
+    """Where ``coplay serve`` listens and how it is reached: its socket, token, TLS pair and public URL."""
+
+    sock: socket.socket
+    token: str | None  # every URL's, off loopback or behind a proxy
+    certfile: str | None
+    keyfile: str | None
+    public_url: str | None
+    root_path: str
+    hosts: Any  # coplay.web.gate.AllowedHosts
+    where: str  # host:port, as printed
+    base: str  # the URL people open, without its token
+
+
+def listen(args: argparse.Namespace, out: Path) -> Listening:
+    """Bind ``--host``/``--port`` (``--tls``: with ``--cert``/``--key`` or a self-signed pair made in ``out/tls``)."""
+    from coplay.web.gate import AllowedHosts
+    from coplay.web.server import bind, is_loopback
+
+    public_url, root_path = public_root(args)
+    # Off loopback, or behind a proxy that puts it on the internet, every URL carries a token.
+    token = None if is_loopback(args.host) and public_url is None else _token()
+    certfile = keyfile = None
+    if args.tls:
+        from coplay.web.tls import check_pair, self_signed
+
+        if args.cert:
+            certfile, keyfile = str(check_existing(args.cert, "--cert")), str(check_existing(args.key, "--key"))
+            check_pair(Path(certfile), Path(keyfile))
+        else:
+            cert, key = self_signed(out / "tls", [args.host])
+            certfile, keyfile = str(cert), str(key)
+    try:
+        sock = bind(args.host, args.port)
+    except OSError as error:
+        raise ConfigError(f"cannot listen on {args.host}:{args.port}: {error.strerror or error}") from None
+    port = sock.getsockname()[1]
+    shown = socket.gethostname() if args.host in ("0.0.0.0", "::") else args.host
+    shown = f"[{shown}]" if ":" in shown else shown
+    base = public_url or f"{'https' if args.tls else 'http'}://{shown}:{port}{root_path}/"
+    hosts = AllowedHosts.for_server(args.host, port, public_url=public_url, extra=args.allowed_host)
+    return Listening(sock, token, certfile, keyfile, public_url, root_path, hosts, f"{shown}:{port}", base)
 
 
 def public_root(args: argparse.Namespace) -> tuple[str | None, str]:

@@ -29,6 +29,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
 
 from coplay.core.errors import CoplayError
 from coplay.online.assignment import least_counted, order_name, williams_orders
+from coplay.online.participant_path import Progress
 
 PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 RECRUITMENT_VALUE = re.compile(r"^[A-Za-z0-9_.:-]{0,128}$")
@@ -97,7 +98,7 @@ class Answer(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     participant: Mapped[str] = mapped_column(ForeignKey("participants.id"), index=True)
     questionnaire: Mapped[str] = mapped_column(String(64))
-    occasion: Mapped[str] = mapped_column(String(32))  # "block 1", ..., "end"
+    occasion: Mapped[str] = mapped_column(String(100))  # "<condition> block 1", ..., "end" (participant_path)
     item: Mapped[str] = mapped_column(String(64))
     value: Mapped[dict[str, Any]] = mapped_column()  # {"value": ...}: JSON of any of the items' kinds
     at: Mapped[datetime.datetime] = mapped_column(DateTime(timezone=True), default=_now)
@@ -263,18 +264,56 @@ class StudyDatabase:
             db.add(Answer(participant=participant, questionnaire=questionnaire, occasion=occasion, item=item,
                           value={"value": value}))  # fmt: skip
 
+    def store_answers(self, participant: str, questionnaire: str, occasion: str, answers: Mapping[str, Any]) -> None:
+        """A questionnaire submitted whole (each value ``Question.check``'s): every answer and the ``answered``
+        event that marks it done, in one transaction. Submitting the same answers again changes nothing; different
+        ones are refused, and nothing of them is stored."""
+        with self.session() as db:
+            self._active(db, participant)
+            same = (Answer.participant == participant, Answer.questionnaire == questionnaire,
+                    Answer.occasion == occasion)  # fmt: skip
+            there = {a.item: a.value for a in db.execute(select(Answer).where(*same)).scalars()}
+            for item, value in answers.items():
+                if item in there and there[item] != {"value": value}:
+                    raise StudyDataError(f"{questionnaire} {item} ({occasion}) is already answered")
+            if there and set(there) == set(answers):
+                return
+            for item, value in answers.items():
+                if item not in there:
+                    db.add(Answer(participant=participant, questionnaire=questionnaire, occasion=occasion,
+                                  item=item, value={"value": value}))  # fmt: skip
+            db.add(Event(participant=participant, kind="answered",
+                         detail={"questionnaire": questionnaire, "occasion": occasion}))  # fmt: skip
+
+    def progress(self, participant: str) -> Progress:
+        """What the database holds of ``participant``'s way along their path (``coplay.online.participant_path``)."""
+        with self.session() as db:
+            row = self._active(db, participant)
+            events = db.execute(select(Event.kind, Event.detail).where(Event.participant == participant)).all()
+            whole = (TrialRow.participant == participant, TrialRow.kind == "practice", TrialRow.complete)
+            practice = db.execute(select(TrialRow.number).where(*whole)).scalars()
+            return Progress(events={kind for kind, _ in events}, practice_trials=len(set(practice)), trials=row.trial,
+                            answered={(d["questionnaire"], d["occasion"]) for k, d in events if k == "answered"},
+                            completed=row.completion_code is not None)  # fmt: skip
+
     def store_trial(self, participant: str, *, condition: str, kind: str, number: int, recording: str,
-                    recording_trial: int, score: int, success: bool, complete: bool) -> None:  # fmt: skip
-        """A trial played (and recorded); a played, complete one moves the participant to their next trial."""
+                    recording_trial: int, score: int, success: bool, complete: bool) -> bool:  # fmt: skip
+        """A trial played (and recorded); a played, complete one moves the participant to their next trial. A trial
+        already stored (the same recording's same trial) is not stored again: False."""
         if kind not in ("practice", "play"):
             raise StudyDataError(f"a trial is 'practice' or 'play', got {kind!r}")
         with self.session() as db:
             row = self._active(db, participant)
+            there = select(TrialRow.id).where(TrialRow.participant == participant, TrialRow.recording == recording,
+                                              TrialRow.recording_trial == recording_trial)  # fmt: skip
+            if db.execute(there).first() is not None:
+                return False
             db.add(TrialRow(participant=participant, condition=condition, kind=kind, number=number,
                             recording=recording, recording_trial=recording_trial, score=score, success=success,
                             complete=complete))  # fmt: skip
             if kind == "play" and complete and number == row.trial:
                 row.trial = number + 1
+        return True
 
     def mark(self, participant: str, reason: str) -> None:
         """Flag a participant (a screening rule's ``mark``): they go on, and the export says why."""
@@ -317,6 +356,43 @@ class StudyDatabase:
     def participant(self, participant: str) -> Participant | None:
         with self.session() as db:
             return db.get(Participant, participant)
+
+    def counted(self) -> dict[str, int]:
+        """Per condition (or order), the participants assignment counts: completed, or active within the limit."""
+        with self.session() as db:
+            return self._counted(db)
+
+    def active(self) -> list[str]:
+        """The participants who have not ended."""
+        with self.session() as db:
+            return list(db.execute(select(Participant.id).where(Participant.study == self.name,
+                                                                Participant.state.in_(ACTIVE))).scalars())  # fmt: skip
+
+    def events(self, participant: str, kind: str) -> list[dict[str, Any]]:
+        """The details of ``participant``'s events of ``kind``, in order."""
+        with self.session() as db:
+            found = select(Event.detail).where(Event.participant == participant, Event.kind == kind).order_by(Event.id)
+            return list(db.execute(found).scalars())
+
+    def participants(self) -> list[Participant]:
+        """Every participant of the study, in the order they arrived."""
+        with self.session() as db:
+            found = select(Participant).where(Participant.study == self.name).order_by(Participant.arrival)
+            return list(db.execute(found).scalars())
+
+    def scores(self) -> dict[str, tuple[int, float, int]]:
+        """Per participant with a trial played whole (not practice): (trials, mean score, successes)."""
+        with self.session() as db:
+            rows = db.execute(select(TrialRow.participant, TrialRow.score, TrialRow.success)
+                              .where(TrialRow.kind == "play", TrialRow.complete)).all()  # fmt: skip
+        found: dict[str, list[tuple[int, bool]]] = {}
+        for participant, score, success in rows:
+            found.setdefault(participant, []).append((score, success))
+        return {p: (len(t), sum(s for s, _ in t) / len(t), sum(w for _, w in t)) for p, t in found.items()}
+
+    def is_open(self) -> bool:
+        with self.session() as db:
+            return db.get_one(StudyRow, self.name).open
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Per condition (or order), participants by state."""

@@ -231,3 +231,26 @@ def _labels(data: dict[str, Any], key: str, where: str) -> tuple[str, ...]:
     if not isinstance(value, list) or not all(isinstance(v, str) and 0 < len(v.strip()) <= OPTION_MAX for v in value):
         raise ConfigError(f"{where}: {key} must be a list of labels (1 to {OPTION_MAX} characters each)")
     return tuple(value)
+
+
+def form_answer(question: Question, values: list[str]) -> Any:
+    """What an HTML form sent for ``question`` (each of its fields' string values) as ``Question.check`` takes it:
+    a number from a Likert point, slider or number field, the option chosen, the options ticked, the text. An empty
+    field is no answer (None); a field given twice where one is wanted, or a number that does not parse, is
+    ``AnswerError``."""
+    if question.kind == "multiple":
+        return list(values) if values else None
+    if len(values) > 1:
+        raise AnswerError(f"{question.id}: one answer is wanted, got {len(values)}")
+    value = values[0] if values else ""
+    if question.kind == "text":
+        return value if value.strip() or not question.optional else None
+    if not value.strip():
+        return None
+    if question.kind == "choice":
+        return value
+    try:
+        number = float(value)
+    except ValueError:
+        raise AnswerError(f"{question.id}: {_shown(value)} is not a number") from None
+    return int(number) if question.kind == "likert" and number.is_integer() else number

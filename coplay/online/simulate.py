@@ -24,7 +24,9 @@ from coplay.core.errors import OutputExistsError
 from coplay.env import MazeEnv
 from coplay.live import LivePlan, LiveSession
 from coplay.online.database import DATABASE_FILE, StudyDatabase
-from coplay.online.study_file import Condition, Study
+from coplay.online.part_plans import PERSON_KINDS, part_plan, part_seat
+from coplay.online.participant_path import PRACTICE, trials_wanted
+from coplay.online.study_file import Study
 from coplay.play.partner import Partner
 
 PEOPLE = {"adaptive": [f"adaptive:P{k}" for k in range(1, 8)], "scripted": [f"scripted:P{k}" for k in range(1, 8)]}
@@ -50,44 +52,30 @@ def simulate(study: Study, out: str | Path, *, people: str | Sequence[str] = "ad
     db = StudyDatabase(url, name=study.name, sha256=study.sha256, conditions=[c.name for c in study.conditions],
                        assignment=study.assignment, seed=study.seed,
                        time_limit_minutes=study.time_limit_minutes)  # fmt: skip
-    conditions = {c.name: c for c in study.conditions}
     wanted = participants if participants is not None else study.participants_wanted
     say = progress or (lambda line: print(line, file=sys.stderr, flush=True))
     for arrival in range(wanted):
         spec = specs[arrival % len(specs)]
         participant = f"sim-{arrival:04d}"
         row = db.arrive(participant, {"person": spec.replace(":", "_")})
-        seat = conditions[row.order[0]].seat
-        person = make_partner(spec, config, seat=seat)  # one person through practice and every condition
-        seed = study.seed * 100_003 + arrival
-        if study.practice_trials:
-            practice = LivePlan(participant=participant, humans={seat: spec}, partner=study.practice_partner,
-                                trials=study.practice_trials, seed=seed, extra={"kind": "practice"})  # fmt: skip
-            history = _play(practice, MazeEnv(config), {seat: person}, out / participant / "practice")
-            for number, trial in enumerate(history):
-                db.store_trial(participant, condition="practice", kind="practice", number=number,
-                               recording=f"{participant}/practice/recording", recording_trial=number,
-                               score=trial["score"], success=bool(trial["success"]), complete=True)  # fmt: skip
+        person = make_partner(spec, config, seat=part_seat(study, row.order, row.order[0]))  # one person throughout
+        parts = ([PRACTICE] if study.practice_trials else []) + list(row.order)
         number = 0
-        for name in row.order:
-            condition = conditions[name]
-            plan = _plan(condition, participant, spec, seed)
-            folder = out / participant / name
-            history = _play(plan, MazeEnv(config), {condition.seat: person}, folder)
-            for index, trial in enumerate(t for t in history if t["kind"] in ("train", "play")):
-                db.store_trial(participant, condition=name, kind="play", number=number,
-                               recording=f"{participant}/{name}/recording", recording_trial=index,
-                               score=trial["score"], success=bool(trial["success"]), complete=True)  # fmt: skip
-                number += 1
-        code = db.complete(participant, trials_wanted=number)
+        for part in parts:
+            plan = part_plan(study, participant=participant, arrival=arrival, order=row.order, part=part,
+                             person=spec)  # fmt: skip
+            seat = part_seat(study, row.order, part)
+            history = _play(plan, MazeEnv(config), {seat: person}, out / participant / part)
+            for index, trial in enumerate(t for t in history if t["kind"] in PERSON_KINDS):
+                practice = part == PRACTICE
+                db.store_trial(participant, condition=part, kind="practice" if practice else "play",
+                               number=index if practice else number, recording=f"{participant}/{part}/recording",
+                               recording_trial=index, score=trial["score"], success=bool(trial["success"]),
+                               complete=True)  # fmt: skip
+                number += not practice
+        code = db.complete(participant, trials_wanted=trials_wanted(study, row.order))
         say(f"coplay study-sim: {participant} ({spec}) played {' > '.join(row.order)}: {number} trials, code {code}")
     return url
-
-
-def _plan(condition: Condition, participant: str, spec: str, seed: int) -> LivePlan:
-    return LivePlan(participant=participant, humans={condition.seat: spec}, partner=condition.partner,
-                    protocol=condition.protocol, agent=None if condition.agent is None else str(condition.agent),
-                    trials=condition.trials, seed=seed, extra={"condition": condition.name})  # fmt: skip
 
 
 def _play(plan: LivePlan, env: MazeEnv, humans: dict[str, Partner], folder: Path) -> list[dict[str, Any]]:

@@ -81,12 +81,15 @@ class Condition:
     partner: str | None
     protocol: str | None
     agent: Path | None
-    blocks: int
-    trials_per_block: int
+    block_trials: tuple[int, ...]  # the trials of each block: a partner's blocks, or a protocol's (cut at rests)
+
+    @property
+    def blocks(self) -> int:
+        return len(self.block_trials)
 
     @property
     def trials(self) -> int:
-        return self.blocks * self.trials_per_block
+        return sum(self.block_trials)
 
 
 @dataclass(frozen=True)
@@ -246,10 +249,40 @@ def _conditions(data: Any, path: Path) -> tuple[Condition, ...]:
             raise ConfigError(f"{where}: from names the agent a protocol starts from: give protocol too")
         else:
             partner = _spec(partner, f"{where} partner")
-        blocks = _int(table.get("blocks", 1), f"{where} blocks", 1, 100)
-        per_block = _int(table.get("trials_per_block", 10), f"{where} trials_per_block", 1, 1000)
-        found.append(Condition(name, seat, partner, protocol, agent, blocks, per_block))
+        if protocol is not None:
+            protocol, block_trials = _protocol_blocks(protocol, path, where)
+        else:
+            blocks = _int(table.get("blocks", 1), f"{where} blocks", 1, 100)
+            block_trials = (_int(table.get("trials_per_block", 10), f"{where} trials_per_block", 1, 1000),) * blocks
+        found.append(Condition(name, seat, partner, protocol, agent, block_trials))
     return tuple(found)
+
+
+def _protocol_blocks(protocol: str, study: Path, where: str) -> tuple[str, tuple[int, ...]]:
+    """A protocol's name (or its file beside the study, as a path) and the trials of each block it plays with a
+    person: its train and test steps' trials, cut after each step with a rest. A study counts a participant's trials
+    in advance, so a step that counts frames is refused."""
+    from trainers.protocol import ProtocolError, load_protocol
+
+    beside = study.resolve().parent / protocol
+    try:
+        loaded = load_protocol(beside if beside.is_file() else protocol)
+    except ProtocolError as error:
+        raise ConfigError(f"{where} protocol: {error}") from None
+    blocks, trials = [], 0
+    for step in loaded.schedule():
+        if step.kind == "train" and step.frames:
+            raise ConfigError(f"{where}: protocol {protocol!r} has a train step that counts frames; a study counts "
+                              "each participant's trials in advance, so its steps must count trials")  # fmt: skip
+        trials += step.trials
+        if step.rest and trials:
+            blocks.append(trials)
+            trials = 0
+    if trials:
+        blocks.append(trials)
+    if not blocks:
+        raise ConfigError(f"{where}: protocol {protocol!r} plays no trial with the person")
+    return (str(beside) if beside.is_file() else protocol), tuple(blocks)
 
 
 def _pages(data: Any, path: Path) -> dict[str, Page]:
@@ -272,8 +305,7 @@ def _questionnaires(data: Any, path: Path, conditions: tuple[Condition, ...]) ->
     if not isinstance(data, list):
         raise ConfigError(f"{path}: questionnaires are [[questionnaire]] tables")
     found, names = [], set()
-    fewest_blocks = min(c.blocks for c in conditions if c.protocol is None) if any(
-        c.protocol is None for c in conditions) else None  # fmt: skip
+    fewest_blocks = min(c.blocks for c in conditions)
     for number, table in enumerate(data, 1):
         where = f"{path} [[questionnaire]] {number}"
         table = _table(table, where, {"name", "after_blocks", "at_end", "template", "item"}, required={"name"})
@@ -285,7 +317,7 @@ def _questionnaires(data: Any, path: Path, conditions: tuple[Condition, ...]) ->
         if not isinstance(after, list) or not all(isinstance(b, int) and not isinstance(b, bool) and b >= 1
                                                   for b in after):  # fmt: skip
             raise ConfigError(f"{where}: after_blocks must be a list of block numbers from 1, got {after!r}")
-        if fewest_blocks is not None and any(b > fewest_blocks for b in after):
+        if any(b > fewest_blocks for b in after):
             raise ConfigError(f"{where}: after_blocks {after} names a block a condition does not have (the fewest "
                               f"is {fewest_blocks})")  # fmt: skip
         at_end = table.get("at_end", not after)

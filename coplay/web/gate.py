@@ -38,15 +38,17 @@ SECURITY_HEADERS = {
 }
 
 
-def csp(nonce: str | None = None) -> str:
-    """The page's Content-Security-Policy: its own files only; ``nonce`` lets one inline script in (the import map).
+def csp(nonce: str | None = None, *, forms: bool = False) -> str:
+    """The page's Content-Security-Policy: its own files only; ``nonce`` lets one inline script in (the import map);
+    ``forms``: its forms may be sent, to this server only (an online study's pages).
 
     ``connect-src 'self'`` covers the page's own ``ws:``/``wss:`` (CSP level 3); ``data:`` images are the empty
     favicon.
     """
     script = f"'self' 'nonce-{nonce}'" if nonce else "'self'"
+    form = "'self'" if forms else "'none'"
     return (f"default-src 'self'; script-src {script}; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
-            "frame-ancestors 'none'; base-uri 'none'; form-action 'none'")  # fmt: skip
+            f"frame-ancestors 'none'; base-uri 'none'; form-action {form}")  # fmt: skip
 
 
 def split_host(host: str) -> tuple[str, int | None]:

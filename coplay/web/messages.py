@@ -66,8 +66,17 @@ class PongMessage:
     page_time: float
 
 
-ClientMessage = IntentMessage | ReadyMessage | PongMessage
-KEYS = {"intent": {"type", "angle", "t", "device"}, "ready": {"type"}, "pong": {"type", "id", "t"}}
+@dataclass(frozen=True)
+class VisibilityMessage:
+    """The page was hidden (another tab, a minimised window) or shown again (Page Visibility), at ``page_time``."""
+
+    hidden: bool
+    page_time: float
+
+
+ClientMessage = IntentMessage | ReadyMessage | PongMessage | VisibilityMessage
+KEYS = {"intent": {"type", "angle", "t", "device"}, "ready": {"type"}, "pong": {"type", "id", "t"},
+        "visibility": {"type", "hidden", "t"}}  # fmt: skip
 
 
 def _no_constant(name: str) -> Any:
@@ -113,6 +122,10 @@ def parse(text: str | bytes) -> ClientMessage:
     if kind == "ready":
         return ReadyMessage()
     page_time = _number(data, "t", *PAGE_TIME_RANGE)
+    if kind == "visibility":
+        if not isinstance(data["hidden"], bool):
+            raise MessageError("bad_value", "hidden must be true or false")
+        return VisibilityMessage(data["hidden"], page_time)
     if kind == "pong":
         ping = data["id"]
         if isinstance(ping, bool) or not isinstance(ping, int) or not 0 <= ping <= MAX_PING_ID:
@@ -235,7 +248,16 @@ class ErrorFrame(_ServerMessage):
     detail: str
 
 
-ServerMessage = Welcome | Phase | State | Cue | Status | Ping | ErrorFrame
+@dataclass(frozen=True)
+class Measured(_ServerMessage):
+    """An online study's entry check: the round trip to this server, measured by pings (the median, in ms)."""
+
+    type: ClassVar[str] = "measured"
+    round_trip_ms: float
+    samples: int
+
+
+ServerMessage = Welcome | Phase | State | Cue | Status | Ping | ErrorFrame | Measured
 
 
 # -- how the server closes a page's channel ----------------------------------------------------------------------
@@ -258,6 +280,7 @@ class CloseCode(IntEnum):
     POLICY = 1008, "too many messages refused"
     TOO_BIG = 1009, "a message was too big"
     FULL = 4503, "this server is full: try again when a session has ended"
+    NEXT = 4300, "this part of the study is over: on to the next"  # the page goes to its study's next step
 
     def __new__(cls, code: int, reason: str = "") -> CloseCode:
         member = int.__new__(cls, code)
@@ -277,4 +300,6 @@ def close_codes_module() -> str:
         "// coplay serve's close codes, generated from coplay.web.messages.CloseCode: edit that, not this.\n"
         "// Each ends the connection for good, with what to say when the close frame gives no reason.\n"
         f"export const FINAL_CLOSES = new Map({json.dumps(reasons)});\n"
+        "// An online study's page goes on to its study's next step after this one.\n"
+        f"export const NEXT_STEP = {int(CloseCode.NEXT)};\n"
     )

@@ -50,6 +50,7 @@ from coplay.web.messages import (
     PongMessage,
     ReadyMessage,
     ServerMessage,
+    VisibilityMessage,
     close_codes_module,
     parse,
 )
@@ -135,11 +136,7 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
     async def play_page(request: Request) -> Response:
         if unknown(request) or request.path_params["seat"] not in seats:
             return PlainTextResponse("no such session or seat (a resumed server needs --resume)", status_code=404)
-        # Every __QUERY__ and __ROOT__: the stylesheet's, the entry module's and each module's in the import map.
-        nonce = secrets.token_urlsafe(16)
-        body = _page("play.html").replace("__QUERY__", html.escape(_query(request)))
-        body = body.replace("__ROOT__", html.escape(_root(request))).replace("__NONCE__", nonce)
-        return HTMLResponse(body, headers={"content-security-policy": csp(nonce)})
+        return play_html(request)
 
     async def channel(websocket: WebSocket) -> None:
         sid, seat = websocket.path_params["session"], websocket.path_params["seat"]
@@ -187,24 +184,36 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
     return Gate(app, hosts=hosts, token=token)
 
 
+def play_html(request: Request, next_step: str = "") -> Response:
+    """The game's page. ``next_step``: in an online study, where the page goes when its part is over."""
+    # Every __QUERY__ and __ROOT__: the stylesheet's, the entry module's and each module's in the import map.
+    nonce = secrets.token_urlsafe(16)
+    body = _page("play.html").replace("__QUERY__", html.escape(_query(request)))
+    body = body.replace("__ROOT__", html.escape(_root(request))).replace("__NONCE__", nonce)
+    body = body.replace("__NEXT__", html.escape(next_step))
+    return HTMLResponse(body, headers={"content-security-policy": csp(nonce)})
+
+
 async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> None:
     """One page's connection to one seat: what it says goes (checked) to the seat's link, what the session says
     goes to it. A page that connects to a seat another page holds takes it over; the other is closed
     (``CloseCode.REPLACED``)."""
     link = session.links[seat]
     loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[ServerMessage | None] = asyncio.Queue(QUEUE_SIZE)
+    queue: asyncio.Queue[ServerMessage | CloseCode | None] = asyncio.Queue(QUEUE_SIZE)
     pings: dict[int, float] = {}
 
-    def put(message: ServerMessage | None) -> None:
-        if message is None:  # replaced: nothing queued for this page matters any more, and the close must get in
+    def put(message: ServerMessage | CloseCode | None) -> None:
+        # Replaced (None): nothing queued for this page matters any more. Closed by the application (a CloseCode):
+        # what is queued goes first (a trial's status). Either way the close must get in.
+        if message is None or (isinstance(message, CloseCode) and queue.full()):
             while not queue.empty():
                 queue.get_nowait()
         elif queue.full():
             return  # a page that cannot keep up misses states; the game does not wait for it
         queue.put_nowait(message)
 
-    def sender(message: ServerMessage | None) -> None:  # any thread
+    def sender(message: ServerMessage | CloseCode | None) -> None:  # any thread
         with contextlib.suppress(RuntimeError):  # the loop has closed: the server is stopping
             loop.call_soon_threadsafe(put, message)
 
@@ -220,8 +229,8 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
             await websocket.send_text(json.dumps(greeting.to_json()))
         while True:
             message = await queue.get()
-            if message is None:
-                await close(websocket, CloseCode.REPLACED)
+            if message is None or isinstance(message, CloseCode):
+                await close(websocket, message or CloseCode.REPLACED)
                 return
             await websocket.send_text(json.dumps(message.to_json()))
 
@@ -275,6 +284,8 @@ async def serve_seat(websocket: WebSocket, session: WebSession, seat: str) -> No
                 session.poke()
             elif isinstance(message, PongMessage) and message.id in pings:
                 link.put_pong(pings.pop(message.id), message.page_time)
+            elif isinstance(message, VisibilityMessage):
+                session.page_visibility(seat, message.hidden)
     except WebSocketDisconnect:
         pass
     finally:

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from coplay.clock.timing import COUNTDOWN_BEEPS, DEFAULT_TIMING
 from coplay.core.config import MazeConfig, config_to_dict
@@ -68,14 +68,32 @@ class ServeOptions:
                                                "record": record})  # fmt: skip
 
 
-class WebSession:
-    """One browser session. ``start()`` runs it in its thread; ``close()`` stops it at once (a trial is cut short)."""
+class SessionWatcher(Protocol):
+    """What an application around the sessions (an online study) is told of one, on the thread that knows it."""
 
-    def __init__(self, sid: str, plan: LivePlan, options: ServeOptions, *, resume: bool = False) -> None:
+    def trial_ended(self, session: WebSession, row: dict[str, Any]) -> Any:
+        """A trial ended (recorded); the game thread, before its status reaches the pages. What it returns, if not
+        None, is the ``CloseCode`` the pages' channels are closed with once the status has reached them."""
+
+    def visibility(self, session: WebSession, seat: str, hidden: bool) -> None:
+        """A page was hidden or shown again; the server's event loop (keep it short)."""
+
+    def finished(self, session: WebSession) -> None:
+        """The session played its plan to the end; the game thread."""
+
+
+class WebSession:
+    """One browser session. ``start()`` runs it in its thread; ``close()`` stops it at once (a trial is cut short).
+
+    Its folder is ``options.out/<id>`` unless ``out`` names another; a ``watcher`` is told of its trials, its
+    pages' visibility and its end."""
+
+    def __init__(self, sid: str, plan: LivePlan, options: ServeOptions, *, resume: bool = False,
+                 out: Path | None = None, watcher: SessionWatcher | None = None) -> None:  # fmt: skip
         from partners.browser import BrowserHuman
 
-        self.id, self.plan, self.options, self.resume = sid, plan, options, resume
-        self.out = options.out / sid
+        self.id, self.plan, self.options, self.resume, self.watcher = sid, plan, options, resume, watcher
+        self.out = out if out is not None else options.out / sid
         self.links = {seat: SeatLink(seat) for seat in plan.humans}
         self.stop = threading.Event()
         self.seats = SeatPhases(self.links, None if plan.protocol else plan.trials, self.stop)
@@ -136,6 +154,8 @@ class WebSession:
             self._latencies.append(1e3 * (info["arrival"] - info["event_time"]))
 
     def _trial_end(self, row: dict[str, Any]) -> None:
+        # The watcher first: what it stores is stored before the pages see the trial's status.
+        then = self.watcher.trial_ended(self, row) if self.watcher is not None else None
         self.seats.end_trial()
         late = [ms for ms in self.tray.trial_lateness if ms > LATE_FRAME_MS]
         summary = TrialSummary.after(row, self.live.history, latencies_ms=self._latencies, late_frames=len(late),
@@ -148,6 +168,8 @@ class WebSession:
         self.seats.broadcast(self.status)
         print(f"coplay serve: session {self.id}: {line}", file=sys.stderr, flush=True)
         summary.write(self.out)
+        if then is not None:
+            self.send_pages_on(then)
 
     def _rest(self, step: int) -> None:
         self.seats.rest()
@@ -170,8 +192,21 @@ class WebSession:
             wins = sum(bool(r["success"]) for r in history if r["kind"] in ("train", "play"))
             message = f"Session complete: {wins} successes. Thank you!"
             print(f"coplay serve: session {self.id} complete: {wins} successes", file=sys.stderr, flush=True)
+            if self.watcher is not None:
+                self.watcher.finished(self)
         self.done = True
         self.seats.set_all("done", message)
+
+    def page_visibility(self, seat: str, hidden: bool) -> None:
+        """A page of ``seat`` was hidden or shown again (the server's event loop)."""
+        if self.watcher is not None:
+            self.watcher.visibility(self, seat, hidden)
+
+    def send_pages_on(self, code: Any) -> None:
+        """Close every page's channel with ``code`` (a ``CloseCode``, such as ``NEXT``): the session goes on, and
+        a page that reconnects is let in again only if its application allows."""
+        for link in self.links.values():
+            link.send(code)
 
     @property
     def has_page(self) -> bool:
@@ -190,7 +225,7 @@ class WebSession:
     @property
     def played(self) -> bool:
         """Whether any trial of it is recorded (a session nobody started is not worth resuming)."""
-        return _played(self.out, self.plan)
+        return has_played(self.out, self.plan)
 
     def poke(self) -> None:
         """A page connected or asked to go on: look now rather than at the next poll."""
@@ -375,13 +410,13 @@ def resumable(options: ServeOptions) -> list[str]:
     for folder in sorted(options.out.iterdir()):
         if SESSION_ID.match(folder.name) and (folder / PLAN_FILE).exists():
             plan = LivePlan.load(folder)
-            if _played(folder, plan):  # one connected to and never started has nothing to go on with
+            if has_played(folder, plan):  # one connected to and never started has nothing to go on with
                 _check_plan(folder, plan, options)
                 found.append(folder.name)
     return found
 
 
-def _played(out: Path, plan: LivePlan) -> bool:
+def has_played(out: Path, plan: LivePlan) -> bool:
     """Whether the session in ``out`` has a trial recorded, or one in progress when its process was killed."""
     folder = Path(plan.extra.get("record") or out / "recording")
     return folder.is_dir() and any(p.suffix in (".parquet", ".journal") for p in folder.glob("trial_*"))

@@ -32,7 +32,7 @@ export function socketUrl(location, sessionPart, seatPart) {
 }
 
 // handlers: message type -> function(msg). onLost(): the socket closed and a reconnect is coming.
-// onFinal(text): it closed for good, with the reason to show.
+// onFinal(text, code): it closed for good, with the reason to show and the close code.
 export class Connection {
   #url;
   #handlers;
@@ -92,7 +92,7 @@ export class Connection {
     this.#welcomed = false;
     const final = FINAL_CLOSES.get(e.code);
     if (final !== undefined) {
-      this.#onFinal(e.reason || final);
+      this.#onFinal(e.reason || final, e.code);
       return;
     }
     this.#onLost();

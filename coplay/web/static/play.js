@@ -20,6 +20,7 @@
 //   stats      { framesDrawn, states }: animation frames drawn, state messages received
 
 import { Clock, Connection, IntentSender, pageMs, socketUrl } from "./net.js";
+import { NEXT_STEP } from "./codes.js";
 import { SEATS, createInput } from "./input.js";
 import { createScene } from "./scene.js";
 import { createPage, findElements } from "./page.js";
@@ -49,6 +50,8 @@ function main() {
   const page = createPage(el, coplay);
   const clock = new Clock();
   const scene = createScene({ canvas: el.view, stage: el.stage, seat: seatInfo, clock });
+  // An online study's next step, from the page the server wrote (empty outside a study).
+  const nextStep = document.querySelector('meta[name="coplay-next"]')?.content ?? "";
   const connection = new Connection(socketUrl(location, sessionPart, seatPart), {
     handlers: {
       welcome: onWelcome,
@@ -63,12 +66,22 @@ function main() {
       page.hideStart(); // a ready could not be sent; the next welcome and phase bring it back
       page.showConnection("connection lost: reconnecting");
     },
-    onFinal(reason) {
+    onFinal(reason, code) {
       page.hideStart();
       session.stopped = true;
+      // In an online study the server closes with NEXT_STEP when this part is over; the page goes on to the study's
+      // next step (the address the server wrote into the page: never one a message could name).
+      if (code === NEXT_STEP && nextStep) {
+        page.showFatal("On to the next part…");
+        location.assign(nextStep);
+        return;
+      }
       page.showFatal(reason);
     },
   });
+  // Page Visibility: the server counts the time a study's participant spends away from a trial.
+  const sayVisibility = () => connection.send({ type: "visibility", hidden: document.hidden, t: pageMs() });
+  document.addEventListener("visibilitychange", sayVisibility);
   const sender = new IntentSender({ connection, hook: coplay, limits, toast: page.toast });
   const input = createInput({
     hook: coplay,
@@ -93,6 +106,7 @@ function main() {
     page.showConnection(null);
     page.showSeat(seatInfo().hint, msg);
     sender.send(pageMs());  // the server learns the current angle at once
+    if (document.hidden) sayVisibility();
   }
 
   function onState(msg) {
