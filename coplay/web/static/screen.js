@@ -5,7 +5,7 @@
 const form = document.getElementById("screen-form");
 const wanted = form.dataset.keys.split(",");
 const seen = new Set();
-let measured = false;
+const check = { measured: false };  // the module holds no state of its own but this
 
 function mark(id, state, text) {
   document.getElementById(`check-${id}`).dataset.state = state;
@@ -13,7 +13,7 @@ function mark(id, state, text) {
 }
 
 function update() {
-  document.getElementById("continue").disabled = !(measured && wanted.every((k) => seen.has(k)));
+  document.getElementById("continue").disabled = !(check.measured && wanted.every((k) => seen.has(k)));
 }
 
 document.getElementById("screen").value = `${screen.width}x${screen.height}`;
@@ -34,11 +34,11 @@ socket.onmessage = (e) => {
   const msg = JSON.parse(e.data);
   if (msg.type === "ping") socket.send(JSON.stringify({ type: "pong", id: msg.id, t: performance.timeOrigin + performance.now() }));
   if (msg.type === "measured") {
-    measured = true;
+    check.measured = true;
     mark("connection", "ok", `${Math.round(msg.round_trip_ms)} ms round trip`);
     update();
   }
 };
 socket.onclose = (e) => {
-  if (!measured) mark("connection", "bad", `could not be measured (${e.reason || "the connection closed"}): reload the page`);
+  if (!check.measured) mark("connection", "bad", `could not be measured (${e.reason || "the connection closed"}): reload the page`);
 };
