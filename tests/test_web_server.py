@@ -186,7 +186,17 @@ def test_the_close_codes_module_is_built_from_the_enum_and_imported_through_the_
         response = client.get(url)
     assert response.status_code == 200 and response.headers["content-type"].startswith("text/javascript")
     assert close_codes(response.text) == {int(code): code.reason for code in CloseCode}
-    assert list(close_codes(response.text)) == [4004, 4400, 4401, 4403, 4409, 1008, 1009, 4503, 4300]  # pages know these
+    assert list(close_codes(response.text)) == [
+        4004,
+        4400,
+        4401,
+        4403,
+        4409,
+        1008,
+        1009,
+        4503,
+        4300,
+    ]  # pages know these
     assert re.findall(r"^(?:export\s+)?(?:let|var)\b.*", response.text, re.M) == []
 
 

@@ -56,6 +56,7 @@ def run_study(args: argparse.Namespace) -> int:
           f"{study.participants_wanted} participants wanted; {len(db.participants())} arrived so far); data in "
           f"{options.out}, database {db.engine.url.render_as_string(hide_password=True)}", file=sys.stderr)  # fmt: skip
     print(f"coplay serve: dashboard {listening.base}dashboard?{query}key={key}", file=sys.stderr, flush=True)
+    print(f"coplay serve: open {listening.base}{'?token=' + token if token else ''}", flush=True)
     print(f"coplay serve: recruitment link {listening.base}?{query}{ids}", flush=True)
     app = make_study_app(server, token=token, hosts=listening.hosts, dashboard_key=key)
     try:

@@ -194,7 +194,7 @@ def _study(data: dict[str, Any], path: Path, sha256: str) -> Study:
     pages = _pages(data["pages"], path)
     practice = _table(data.get("practice", {}), f"{where} [practice]", {"trials", "partner"})
     practice_trials = _int(practice.get("trials", 0), f"{where} [practice] trials", 0, 100)
-    practice_partner = _spec(practice.get("partner", "scripted:expert"), f"{where} [practice] partner")
+    practice_partner = _partner(practice.get("partner", "scripted:expert"), path, f"{where} [practice] partner")
     questionnaires = _questionnaires(data.get("questionnaire", []), path, conditions)
     recruitment = _table(data.get("recruitment", {}), f"{where} [recruitment]", {"id_parameters", "redirect"})
     ids = recruitment.get("id_parameters", ["participant"])
@@ -248,7 +248,7 @@ def _conditions(data: Any, path: Path) -> tuple[Condition, ...]:
         elif "from" in table:
             raise ConfigError(f"{where}: from names the agent a protocol starts from: give protocol too")
         else:
-            partner = _spec(partner, f"{where} partner")
+            partner = _partner(partner, path, f"{where} partner")
         if protocol is not None:
             protocol, block_trials = _protocol_blocks(protocol, path, where)
         else:
@@ -384,6 +384,15 @@ def _spec(value: Any, where: str) -> str:
     if not isinstance(value, str) or not value.strip() or len(value) > 500:
         raise ConfigError(f"{where}: a spec such as 'scripted:expert', got {value!r}")
     return value
+
+
+def _partner(value: Any, study: Path, where: str) -> str:
+    """A partner spec; a learned agent's file (``learned:agent.pt``) is one beside the study, named by its path."""
+    spec = _spec(value, where)
+    kind, _, file = spec.partition(":")
+    if kind.strip() == "learned" and file:
+        return f"learned:{_beside(file, study, where)}"
+    return spec
 
 
 def _int(value: Any, where: str, low: int, high: int) -> int:

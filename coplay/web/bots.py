@@ -185,7 +185,7 @@ class Bot:
             elif kind == "phase" and message["phase"] == "done":
                 self.report.closed = "done"
                 return
-            elif kind == "phase" and message["phase"] == "waiting":
+            elif kind == "phase" and message["phase"] in ("waiting", "rest"):  # Space, as a person presses it
                 if self.trials is not None and len(self.report.trials) >= self.trials:
                     self.report.closed = "enough"
                     return

@@ -181,9 +181,17 @@ class StudyBot:
 
         played = len(self.report.trials)
         limit = None if self.leave_after is None else max(self.leave_after - played, 0)
-        bot = Bot(page, self.persona, trials=limit, seed=self.seed * 1000 + played, maze=self.study.preset,
-                  reconnect=True)  # fmt: skip
-        report = await bot.run()
+        deadline = time.monotonic() + RETRY_S
+        while True:
+            bot = Bot(page, self.persona, trials=limit, seed=self.seed * 1000 + played, maze=self.study.preset,
+                      reconnect=True)  # fmt: skip
+            try:
+                report = await bot.run()
+                break
+            except ConfigError as error:  # the server went before the bot reached its game: it may be restarting
+                if "cannot reach" not in str(error) or time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.5)
         part = report.session.rpartition("~")[2]
         seen = {(t["part"], t["trial"]) for t in self.report.trials}
         # A page coming back to a part is greeted with its last status again: each trial is counted once.

@@ -155,6 +155,8 @@ class StudyServer:
                 raise ServerFull(sid)
             session = self._session(sid, row, part)
             self.sessions[sid] = session
+        if session.resume:
+            self.store_trials(session)  # what a kill left recorded and unstored, stored before anything is played
         session.start()
         log.info("session %s started", sid)
         return session
@@ -227,6 +229,7 @@ class StudyServer:
         return CloseCode.NEXT if step is None or step.kind != "play" or step.part != part else None
 
     def finished(self, session: WebSession) -> None:
+        self.store_trials(session)  # a resumed session whose trials were all recorded ends at once: they are stored
         session.send_pages_on(CloseCode.NEXT)
 
     def _check(self, participant: str, rule: Rule | None, kind: str, reason: str, value: float) -> None:
@@ -261,6 +264,6 @@ class StudyServer:
         for entry in sorted(summaries(record).trials, key=lambda t: t.index):
             self.db.store_trial(participant, condition=part, kind="practice" if part == PRACTICE else "play",
                                 number=base + played, recording=recording, recording_trial=entry.index,
-                                score=int(entry.entry.get("score", 0)), success=bool(entry.entry.get("success")),
+                                score=int(entry.entry.get("score") or 0), success=bool(entry.entry.get("success")),
                                 complete=entry.complete)  # fmt: skip
             played += entry.complete

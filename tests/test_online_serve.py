@@ -1,0 +1,99 @@
+"""coplay serve --study end to end: twelve bots walk the short co-learning study's whole path over HTTP and the
+game's WebSocket, the server is SIGKILLed in the middle and started again with --resume, and every row in the
+database is the recording's and every status a bot was sent is stored."""
+
+import asyncio
+import shutil
+import signal
+import sqlite3
+from collections import Counter
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from coplay.cli import main
+from coplay.online.study_file import Study
+from coplay.play.recording import load
+from coplay.web.study_bots import StudyBot
+from tests.browser import Server
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "online"
+
+
+def played_rows(database: Path) -> int:
+    if not database.exists():
+        return 0
+    with sqlite3.connect(database, timeout=10) as db:
+        return db.execute("select count(*) from trials where kind = 'play' and complete").fetchone()[0]
+
+
+@pytest.mark.timeout(600)
+def test_twelve_bots_play_the_short_co_learning_study_through_a_kill_and_resume(tmp_path, capsys):
+    folder = tmp_path / "study"
+    shutil.copytree(EXAMPLES / "co-learning", folder)
+    study = Study.load(folder / "short.toml")
+    out = tmp_path / "out"
+    first = Server(out, "--study", str(folder / "short.toml"))
+    servers = [first]
+    bots = [StudyBot(first.url, study, f"bot{k:02d}", persona=f"P{1 + k % 7}", seed=k,
+                     recruitment={"STUDY_ID": "short", "SESSION_ID": f"s{k}"}) for k in range(12)]  # fmt: skip
+
+    async def run() -> list:
+        playing = asyncio.gather(*(bot.run() for bot in bots))
+        # A third of the way in, while a trial is being played (its journal open): killed mid-study, mid-trial.
+        while played_rows(out / "study.sqlite") < 20 or not any(out.glob("*/*/recording/trial_*.journal")):
+            await asyncio.sleep(0.05)
+        first.stop(signal.SIGKILL)
+        before = {bot.participant: list(bot.report.trials) for bot in bots}
+        servers.append(
+            Server(
+                out, "--study", str(folder / "short.toml"), "--resume", "--port", first.url.split(":")[-1].strip("/")
+            )
+        )
+        return [await playing, before]
+
+    try:
+        reports, before_kill = asyncio.run(asyncio.wait_for(run(), 500))
+    finally:
+        for server in servers:
+            server.stop()
+    assert all(r.ended == "completed" and r.code for r in reports), [(r.participant, r.ended) for r in reports]
+    assert main(["study-data", str(out), "--export", str(tmp_path / "export")]) == 0
+    capsys.readouterr()
+    people = pd.read_parquet(tmp_path / "export" / "participants.parquet")
+    trials = pd.read_parquet(tmp_path / "export" / "trials.parquet")
+    events = pd.read_parquet(tmp_path / "export" / "events.parquet")
+    answers = pd.read_parquet(tmp_path / "export" / "answers.parquet")
+    assert len(people) == 12 and set(people["state"]) == {"completed"}
+    assert Counter(people["condition"]) == {"learning": 6, "frozen": 6}  # balanced by arrival, kill or no kill
+    assert Counter(events[events["kind"] == "assigned"]["participant"]) == {f"bot{k:02d}": 1 for k in range(12)}
+    codes = {r.participant: r.code for r in reports}
+    assert dict(zip(people["participant"], people["completion_code"], strict=True)) == codes
+    assert all(r.redirect == f"https://app.prolific.com/submissions/complete?cc={r.code}" for r in reports)
+    wanted = {"learning": 5, "frozen": 4}
+    for person in people.itertuples():
+        mine = trials[trials["participant"] == person.participant]
+        whole = mine[mine["complete"]]
+        play = whole[whole["kind"] == "play"]
+        assert list(play["number"]) == list(range(wanted[person.condition])), person.participant  # each once
+        assert set(play["condition"]) == {person.condition}  # the returning bot went on in its condition
+        assert len(whole[whole["kind"] == "practice"]) == 1
+        cut = mine[~mine["complete"]]
+        for row in cut.itertuples():  # a trial the kill cut is kept, and the same number played again after it
+            again = whole[(whole["number"] == row.number) & (whole["kind"] == row.kind)]
+            assert len(again) == 1 and again["recording_trial"].iloc[0] > row.recording_trial
+        occasions = set(answers[answers["participant"] == person.participant]["occasion"])
+        assert occasions == {f"{person.condition} block 1", "end"}
+    assert not trials["complete"].all()  # the kill cut at least one trial (it came while one was played)
+    for row in trials.itertuples():  # every row is the trial its recording holds
+        recorded = load(out / row.recording).trials[row.recording_trial]
+        assert recorded.complete == row.complete
+        if row.complete:
+            assert (recorded.entry["score"], recorded.entry["success"]) == (row.score, row.success)
+    for participant, statuses in before_kill.items():  # nothing the server acknowledged before the kill is lost
+        mine = trials[(trials["participant"] == participant) & trials["complete"]]
+        for status in statuses:
+            kind = "practice" if status["part"] == "practice" else "play"
+            stored = mine[(mine["condition"] == status["part"]) & (mine["kind"] == kind)]
+            assert status["score"] in list(stored["score"]), (participant, status)
