@@ -6,6 +6,7 @@ import html
 import json
 import re
 import shutil
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -20,6 +21,7 @@ from coplay.cli.serve_study import study_options
 from coplay.online.database import Answer, Event, Participant, StudyDatabase
 from coplay.online.study_file import Study
 from coplay.web.gate import AllowedHosts
+from coplay.web.messages import CloseCode
 from coplay.web.study_app import make_study_app
 from coplay.web.study_server import StudyServer
 
@@ -258,3 +260,48 @@ def test_a_study_with_the_participants_it_wants_lets_no_one_else_in(tmp_path):
         assert "The study is full" in client.get("/?PROLIFIC_PID=F3").text
         server.end("F1", "left", "declined consent")  # a drop-out frees a place
         assert client.get("/?PROLIFIC_PID=F3", follow_redirects=False).status_code == 303
+
+
+class FakeSession:
+    """What the rules read of a game session: its id, its seats' phases and link faults, its recording."""
+
+    def __init__(self, sid, record, phase="playing"):
+        self.id, self.phase, self.dropped = sid, phase, False
+        self.live = SimpleNamespace(record=record)
+        self.stop = threading.Event()
+        self.sent = []
+        self.seats = SimpleNamespace(of=lambda seat: SimpleNamespace(phase=self.phase),
+                                     fault=lambda: "disconnected" if self.dropped else None)  # fmt: skip
+
+    def send_pages_on(self, code):
+        self.sent.append(code)
+
+
+def test_time_hidden_during_trials_excludes_and_disconnections_mark_by_the_study_rules(tmp_path):
+    client, server = served(tmp_path)  # hidden 10 s: exclude; 3 disconnections: mark
+    with client:
+        for participant in ("H1", "D1"):
+            client.get(f"/?PROLIFIC_PID={participant}")
+        hidden = FakeSession("H1~practice", tmp_path / "none")
+        server.visibility(hidden, "tilt_y", True)
+        server.visibility(hidden, "tilt_y", False)  # a blink: well under the limit
+        # Their step is the screening, not this game: the page is sent on to it, and the session is not stopped.
+        assert server.trial_ended(hidden, {"trial": 0}) == CloseCode.NEXT and not hidden.stop.is_set()
+        assert server.db.participant("H1").state == "arrived"
+        hidden.phase = "waiting"
+        server.visibility(hidden, "tilt_y", True)  # hidden between trials: not counted
+        hidden.phase = "playing"
+        server.visibility(hidden, "tilt_y", False)
+        server.visibility(hidden, "tilt_y", True)
+        server._hidden_since[hidden.id] -= 11.0  # 11 s away from a trial
+        assert server.trial_ended(hidden, {"trial": 1}) == CloseCode.NEXT and hidden.stop.is_set()
+        row = server.db.participant("H1")
+        assert row.state == "excluded" and row.reason.startswith("hidden: the page hidden for 11")
+        assert len(server.db.events("H1", "hidden")) == 2  # each trial's time away, kept
+        dropped = FakeSession("D1~practice", tmp_path / "none")
+        dropped.dropped = True
+        for trial in range(4):
+            server.trial_ended(dropped, {"trial": trial})
+            flags = server.db.participant("D1").flags
+            assert flags == ([] if trial < 2 else ["disconnected: 3 disconnections during trials"])  # marked once
+        assert server.db.participant("D1").state == "arrived"  # marked, not excluded: they go on

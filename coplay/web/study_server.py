@@ -217,12 +217,14 @@ class StudyServer:
         hidden = self._hidden_s.pop(session.id, 0.0) + (time.monotonic() - since if since is not None else 0.0)
         if hidden > 0:
             self.db.record_event(participant, "hidden", {**trial, "seconds": round(hidden, 3)})
-            self._check(participant, self.study.hidden, "hidden", "the page hidden for {:g} s during trials",
-                        sum(e["seconds"] for e in self.db.events(participant, "hidden")))  # fmt: skip
+            away, rule = sum(e["seconds"] for e in self.db.events(participant, "hidden")), self.study.hidden
+            self._check(participant, rule, "hidden", f"the page hidden for {away:.1f} s during trials",
+                        rule is not None and away > rule.limit)  # fmt: skip
         if session.seats.fault() is not None:
             self.db.record_event(participant, "disconnected", trial)
-            self._check(participant, self.study.disconnections, "disconnected", "{:g} disconnections during trials",
-                        len(self.db.events(participant, "disconnected")))  # fmt: skip
+            drops, rule = len(self.db.events(participant, "disconnected")), self.study.disconnections
+            self._check(participant, rule, "disconnected", f"{drops} disconnections during trials",
+                        rule is not None and drops >= rule.limit)  # fmt: skip
         _, step = self.where(participant)
         if step is None:
             session.stop.set()
@@ -232,12 +234,12 @@ class StudyServer:
         self.store_trials(session)  # a resumed session whose trials were all recorded ends at once: they are stored
         session.send_pages_on(CloseCode.NEXT)
 
-    def _check(self, participant: str, rule: Rule | None, kind: str, reason: str, value: float) -> None:
-        """Apply ``rule`` to ``value`` (seconds hidden, disconnections so far): beyond its limit, mark the
-        participant (once per rule) or exclude them, with ``reason``."""
-        if rule is None or value <= rule.limit:
+    def _check(self, participant: str, rule: Rule | None, kind: str, reason: str, broken: bool) -> None:
+        """Apply ``rule`` where it is ``broken`` (more seconds hidden than its limit, as many disconnections as its
+        count): mark the participant (once per rule) or exclude them, with ``reason``."""
+        if rule is None or not broken:
             return
-        because = f"{kind}: " + reason.format(value)
+        because = f"{kind}: {reason}"
         if rule.action == "exclude":
             self.end(participant, "excluded", because)
             return
