@@ -189,7 +189,7 @@ def test_the_export_keeps_everyone_flags_the_excluded_and_reads_back(tmp_path, c
     db = database(tmp_path)
     for k in range(4):
         db.arrive(f"P{k}", {"STUDY_ID": "s1", "SESSION_ID": f"x{k}"})
-        db.record_event(f"P{k}", "page", {"page": "consent", "sha256": "c" * 64})
+        db.record_event(f"P{k}", "consented", {"page": "c" * 64})
     db.store_trial("P0", condition="expert", kind="play", number=0, recording="P0/recording", recording_trial=0,
                    score=17, success=True, complete=True)  # fmt: skip
     db.store_answer("P0", "partner", "end", "trust", 6)

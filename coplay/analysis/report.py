@@ -312,20 +312,57 @@ table.table td, table.table th { padding: 2px 8px; border-bottom: 1px solid #ddd
 """
 
 
-def build_report(root: str | Path) -> str:
+def _online_section(root: Path, simulated: Path | None, scratch: Path) -> list[str]:
+    """An online study (``coplay serve --study``'s folder), with its simulation (``coplay study-sim``) beside it."""
+    from coplay.analysis.online_report import BOOTSTRAP, online_study, plot_online_curves
+    from coplay.online.database import DATABASE_FILE
+
+    def url(folder: Path) -> str:
+        return f"sqlite:///{(folder / DATABASE_FILE).resolve()}"
+
+    study = online_study(url(root), simulated=None if simulated is None else url(simulated))
+    beside = f" beside its simulation ({simulated})" if simulated else " (no simulation given: --simulated DIR)"
+    out = [f"<h2>Online study {html.escape(study.name)}: people and agents{html.escape(beside)}</h2>"]
+    out += [_caption(note) for note in study.notes]
+    shown = study.conditions.rename(columns={f"{v}_{end}": f"{v} 95% {end}" for v in ("score", "success")
+                                             for end in ("low", "high")})  # fmt: skip
+    out += ["<h3>Per condition, people as the unit</h3>", _table(shown),
+            _caption(f"Each participant's mean over their trials, then the mean over participants; 95% bootstrap "
+                     f"intervals over participants ({BOOTSTRAP} resamples).")]  # fmt: skip
+    if len(study.curves):
+        figure = plot_online_curves(study.curves, scratch / "online_curves.png")
+        out += ["<h3>Learning curves</h3>", _image(figure, "score by trial, per condition and source"),
+                _caption("Mean score over participants at each trial of the condition, with its 95% bootstrap "
+                         "band; dashed: simulated people.")]  # fmt: skip
+    out += [f"<h3>Mixed-effects model: <code>{html.escape(study.model_formula)}</code></h3>"]
+    out += [_table(study.model)] if study.model is not None else []
+    out += [_caption(study.model_note)]
+    if len(study.questionnaires):
+        out += ["<h3>Questionnaires</h3>", _table(study.questionnaires)]
+    if len(study.ended):
+        out += ["<h3>Participants who did not complete</h3>", _table(study.ended)]
+    return out
+
+
+def build_report(root: str | Path, *, simulated: str | Path | None = None) -> str:
     """The HTML page for everything under ``root``; FileError if nothing coplay wrote is there, or a file of
-    what is there cannot be read."""
+    what is there cannot be read. An online study's folder is compared with its simulation's, ``simulated``."""
+    from coplay.online.database import DATABASE_FILE
+
     root = Path(root)
     if not root.is_dir():
         raise FileError(f"{root}: no such folder" if not root.exists() else f"{root}: a file, not a folder")
+    online = (root / DATABASE_FILE).is_file()
+    if simulated is not None and not (Path(simulated) / DATABASE_FILE).is_file():
+        raise FileError(f"--simulated {simulated}: no {DATABASE_FILE} there (coplay study-sim's --out)")
     runs = _runs(root)
     drives = sorted(p.parent for p in root.rglob("grid.json"))
     plays = sorted(p.parent for p in root.rglob("settings.json") if (p.parent / "summary.csv").exists())
     evaluations = sorted((p.parent for p in root.rglob("evaluation.json")), key=_natural)
-    if not (runs or drives or plays or evaluations):
+    if not (runs or drives or plays or evaluations or online):
         raise FileError(
-            f"{root}: no training run, test-drive or cross-play found, nor an evaluation "
-            "(run.json, grid.json, settings.json, evaluation.json)"
+            f"{root}: no training run, test-drive or cross-play found, nor an evaluation or an online study "
+            f"(run.json, grid.json, settings.json, evaluation.json, {DATABASE_FILE})"
         )
     import mujoco
     import torch
@@ -338,6 +375,8 @@ def build_report(root: str | Path) -> str:
         body += _findings_section(root)
     pilots = [(folder, about) for folder, about in runs if about["protocol"] == "pilot"]
     with tempfile.TemporaryDirectory() as scratch:
+        if online:
+            body += _online_section(root, None if simulated is None else Path(simulated), Path(scratch))
         # The paper's figures first (SPEC item 7), in the order of its experiments; every other run last.
         body += _training_section(pilots, root, "The pilot: learning curve")
         body += _pilot_group_section(runs, Path(scratch))

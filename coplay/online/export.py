@@ -33,11 +33,25 @@ from coplay.core.files import write_atomic
 from coplay.online.database import Answer, Event, Participant, StudyRow, TrialRow, engine_for
 
 TABLES = ("participants", "trials", "answers", "events")
+PAGE_EVENTS = {"consented": "consent", "instructed": "instructions", "debriefed": "debrief"}
 
 
 def export(url: str, folder: str | Path) -> dict[str, Any]:
     """Write the study in the database at ``url`` to ``folder`` (its four tables and ``datasheet.json``); the
     datasheet."""
+    studies, people, events, tables = read_tables(url)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, table in tables.items():
+        table.to_parquet(folder / f"{name}.parquet", index=False)
+        table.to_csv(folder / f"{name}.csv", index=False)
+    sheet = datasheet(studies, people, events, tables)
+    write_atomic(folder / "datasheet.json", json.dumps(sheet, indent=1, default=str))
+    return sheet
+
+
+def read_tables(url: str) -> tuple[list[Any], list[Any], list[Any], dict[str, pd.DataFrame]]:
+    """The database at ``url``'s studies, participants and events (its rows) and its four tables."""
     from sqlalchemy.exc import SQLAlchemyError
     from sqlalchemy.orm import Session
 
@@ -97,14 +111,7 @@ def export(url: str, folder: str | Path) -> dict[str, Any]:
             },
         ),  # fmt: skip
     }
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, table in tables.items():
-        table.to_parquet(folder / f"{name}.parquet", index=False)
-        table.to_csv(folder / f"{name}.csv", index=False)
-    sheet = datasheet(studies, people, events, tables)
-    write_atomic(folder / "datasheet.json", json.dumps(sheet, indent=1, default=str))
-    return sheet
+    return list(studies), list(people), list(events), tables
 
 
 def _columns(*names: str) -> dict[str, Callable[[Any], Any]]:
@@ -127,9 +134,9 @@ def datasheet(studies: Any, people: Any, events: Any, tables: dict[str, pd.DataF
     from coplay.core.version import __version__
 
     pages: dict[str, set[str]] = {}
-    for e in events:
-        if e.kind == "page" and isinstance(e.detail.get("page"), str):
-            pages.setdefault(e.detail["page"], set()).add(str(e.detail.get("sha256")))
+    for e in events:  # each page's version is kept with the event of its being read (and agreed to)
+        if e.kind in PAGE_EVENTS and isinstance(e.detail.get("page"), str):
+            pages.setdefault(PAGE_EVENTS[e.kind], set()).add(e.detail["page"])
     by_condition: dict[str, Counter[str]] = {}
     for p in people:
         by_condition.setdefault(p.condition, Counter())[p.state] += 1
