@@ -69,7 +69,7 @@ nav:
       - Test-drive, cross-play, curves, report: analysis.md
       - The study: study.md
   - The browser seat: serve.md
-  - Online studies (being built): online-study.md
+  - Running an online study: online-study.md
   - The lab:
       - UR10, OptiTrack and a live session: lab.md
       - Safety checks: lab-safety.md

@@ -192,6 +192,7 @@ FILE_CASES: list[tuple[str, str]] = [
     ("serve out is a file", "serve --out {text}"),
     ("study-data no database in a folder", "study-data {folder} --export {missing}.x"),
     *((f"study-sim {k}", f"study-sim {{{k}}} --out {{missing}}.sim") for k in TOML_FILES),
+    *((f"serve study {k}", f"serve --study {{{k}}} --out {{missing}}.s") for k in TOML_FILES),
     *(
         (f"study-data database {k}", f"study-data {{folder}} --db sqlite:///{{{k}}} --export {{missing}}.x")
         for k in ("text", "empty")
@@ -298,6 +299,11 @@ VALUE_CASES: list[tuple[str, str, str]] = [
     ("bots a server that is not there", "bots http://127.0.0.1:9/", "127.0.0.1:9"),
     ("serve a public url that is no url", "serve --public-url lab.example.org --out {missing}.s", "--public-url"),
     ("serve a public url with a query", "serve --public-url https://x.org/?a=1 --out {missing}.s", "--public-url"),
+    ("serve a study with a partner", "serve --study {demo} --partner zero --out {missing}.s", "--partner"),
+    ("serve a study with a seat", "serve --study {demo} --seat tilt_x --out {missing}.s", "--seat"),
+    ("serve a study on workers", "serve --study {demo} --workers 2 --out {missing}.s", "--workers"),
+    ("serve a database without a study", "serve --db sqlite:///x.sqlite --out {missing}.s", "--study"),
+    ("report a simulation that is none", "report {folder} --simulated {text}", "--simulated"),
     ("serve a root path with no slash", "serve --root-path maze --out {missing}.s", "--root-path"),
     ("serve a root path with a quote", "serve --root-path '/ma\"ze' --out {missing}.s", "--root-path"),
     ("--from of the other seat", "train --protocol co-learning --seat tilt_y --from {agent}", "--from"),
@@ -322,9 +328,12 @@ def agent(files, tmp_path_factory):
     return save_checkpoint(tmp_path_factory.mktemp("agent") / "agent-tilt_x.pt", trainer, full=False)
 
 
+DEMO_STUDY = Path(__file__).resolve().parent.parent / "examples" / "online" / "demo" / "study.toml"
+
+
 def _argv(template: str, files: dict[str, Path], **more: Path) -> list[str]:
     """The words of ``template`` with each {NAME} replaced by that file's path."""
-    for name, path in {**files, **more}.items():
+    for name, path in {**files, "demo": DEMO_STUDY, **more}.items():
         template = template.replace("{" + name + "}", str(path))
     assert "{" not in template, template
     return template.split()

@@ -12,6 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from coplay.analysis.report import build_report
 from coplay.cli import main
 from coplay.online.study_file import Study
 from coplay.play.recording import load
@@ -91,6 +92,8 @@ def test_twelve_bots_play_the_short_co_learning_study_through_a_kill_and_resume(
         assert recorded.complete == row.complete
         if row.complete:
             assert (recorded.entry["score"], recorded.entry["success"]) == (row.score, row.success)
+    page = build_report(out)  # the report is made from what the bots left
+    assert "Online study co-learning-short" in page and "<img" in page and "C(condition)[T.learning]" in page
     for participant, statuses in before_kill.items():  # nothing the server acknowledged before the kill is lost
         mine = trials[(trials["participant"] == participant) & trials["complete"]]
         for status in statuses:

@@ -305,3 +305,12 @@ def test_time_hidden_during_trials_excludes_and_disconnections_mark_by_the_study
             flags = server.db.participant("D1").flags
             assert flags == ([] if trial < 2 else ["disconnected: 3 disconnections during trials"])  # marked once
         assert server.db.participant("D1").state == "arrived"  # marked, not excluded: they go on
+
+
+def test_serving_a_study_into_a_folder_that_holds_it_needs_resume(tmp_path, capsys):
+    from coplay.cli import main
+
+    client, _ = served(tmp_path)  # leaves tmp_path/out/study.sqlite
+    code = main(["serve", "--study", str(tmp_path / "study" / "study.toml"), "--out", str(tmp_path / "out"),
+                 "--port", "0"])  # fmt: skip
+    assert code != 0 and "continue it with --resume" in capsys.readouterr().err

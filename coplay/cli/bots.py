@@ -10,6 +10,7 @@ from collections import Counter
 from typing import Any
 
 from coplay.cli.arguments import add_preset_argument, add_seed, count, integer, number
+from coplay.core.errors import ConfigError
 
 
 def add_parser(commands: Any) -> None:
@@ -32,12 +33,41 @@ def add_parser(commands: Any) -> None:
                       "(coplay serve --tls's self-signed one)")  # fmt: skip
     bots.add_argument("--reconnect", action="store_true", help="open a channel that dropped again, as the page "
                       "does (a server's worker that died, a network that went away)")  # fmt: skip
+    bots.add_argument("--study", metavar="STUDY.toml", help="a coplay serve --study: each bot walks a participant's "
+                      "whole path (entry check, consent, practice, blocks, questionnaires, completion); personas "
+                      "P1 to P7 in turn")  # fmt: skip
     bots.set_defaults(run=run)
+
+
+def run_study_bots(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from coplay.online.study_file import Study
+    from coplay.web.study_bots import StudyBot
+    from coplay.web.study_bots import run_study_bots as run_all
+
+    if args.insecure or args.trials or args.duration:
+        raise ConfigError("--study: each bot plays the study's path to its end, over HTTP: --insecure, --trials and "
+                          "--duration do not apply")  # fmt: skip
+    study = Study.load(args.study)
+    bots = [StudyBot(args.url, study, f"bot-{args.seed + k:04d}", persona=f"P{1 + (args.seed + k) % 7}",
+                     seed=args.seed + k) for k in range(args.n)]  # fmt: skip
+    reports = asyncio.run(run_all(bots))
+    for report in reports:
+        print(f"coplay bots: {report.participant}: {len(report.trials)} trials, {report.ended}"
+              + (f", code {report.code}" if report.code else ""), file=sys.stderr)  # fmt: skip
+    summary = {"bots": len(reports), "study": study.name, "ended": dict(Counter(r.ended for r in reports)),
+               "trials": sum(len(r.trials) for r in reports)}  # fmt: skip
+    print(json.dumps(summary))
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
     import ssl
+
+    if args.study:
+        return run_study_bots(args)
 
     from coplay.web.bots import Bot, BotReport, run_bots
 

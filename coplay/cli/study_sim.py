@@ -18,8 +18,8 @@ def add_parser(commands: Any) -> None:
     )
     sim.add_argument("study", help="the study file")
     sim.add_argument("--out", required=True, help="a new folder for the study's database and recordings")
-    sim.add_argument("--people", default="adaptive", help="adaptive (default), scripted, or partner specs "
-                     "separated by commas, taken in turn")  # fmt: skip
+    sim.add_argument("--people", "--personas", dest="people", default="adaptive", help="who plays the people: "
+                     "adaptive (default), scripted, or partner specs separated by commas, taken in turn")  # fmt: skip
     sim.add_argument("--participants", type=integer(1, 100_000), metavar="N",
                      help="how many (default: as many as the study wants)")  # fmt: skip
     sim.set_defaults(run=run)
