@@ -3,6 +3,7 @@ game's WebSocket, the server is SIGKILLed in the middle and started again with -
 database is the recording's and every status a bot was sent is stored."""
 
 import asyncio
+import re
 import shutil
 import signal
 import sqlite3
@@ -100,3 +101,49 @@ def test_twelve_bots_play_the_short_co_learning_study_through_a_kill_and_resume(
             kind = "practice" if status["part"] == "practice" else "play"
             stored = mine[(mine["condition"] == status["part"]) & (mine["kind"] == kind)]
             assert status["score"] in list(stored["score"]), (participant, status)
+
+
+@pytest.mark.timeout(300)
+def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tmp_path):
+    import subprocess
+    import time
+
+    from tests.test_browser_internet import NGINX_CONF, free_port, nginx_site
+
+    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
+    if not Path(nginx).exists():
+        raise RuntimeError("the proxy test needs Debian's nginx: apt-get install -y nginx (.ci/run does)")
+    folder = tmp_path / "study"
+    shutil.copytree(EXAMPLES / "demo", folder)
+    path = folder / "study.toml"
+    path.write_text(path.read_text().replace("max_frames = 100", "max_frames = 10")
+                    .replace("trials_per_block = 3", "trials_per_block = 1"))  # fmt: skip
+    listen = free_port()
+    public = f"http://127.0.0.1:{listen}/maze/"
+    with Server(tmp_path / "out", "--study", str(path), "--public-url", public, "--forwarded-allow-ips",
+                "127.0.0.1") as server:  # fmt: skip
+        assert server.url.startswith(public + "?token=")
+        deadline = time.monotonic() + 10
+        while not any("listening on" in line for line in server.stderr) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (line,) = [line for line in server.stderr if "listening on" in line]
+        upstream = int(re.search(r"listening on \S+:(\d+)", line).group(1))
+        (tmp_path / "nginx").mkdir()
+        conf = tmp_path / "nginx" / "nginx.conf"
+        conf.write_text(NGINX_CONF.format(tmp=tmp_path / "nginx", site=nginx_site(listen, upstream)))
+        proxy = subprocess.Popen([nginx, "-c", str(conf), "-p", str(tmp_path / "nginx")], stderr=subprocess.PIPE)
+        try:
+            study = Study.load(path)
+            bots = [StudyBot(server.url, study, f"web{k}", seed=k) for k in range(2)]
+
+            async def walk() -> list:
+                return await asyncio.wait_for(asyncio.gather(*(bot.run() for bot in bots)), 240)
+
+            reports = asyncio.run(walk())
+            refused = asyncio.run(StudyBot(public, study, "nobody").run())  # no token: refused at the door
+        finally:
+            proxy.terminate()
+            proxy.wait(20)
+    assert [r.ended for r in reports] == ["completed", "completed"]
+    assert [len(r.trials) for r in reports] == [3, 3]
+    assert refused.ended != "completed" and refused.steps == []

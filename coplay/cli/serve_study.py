@@ -55,6 +55,9 @@ def run_study(args: argparse.Namespace) -> int:
     print(f"coplay serve: study {study.name!r} ({study.assignment} subjects, {len(study.conditions)} conditions, "
           f"{study.participants_wanted} participants wanted; {len(db.participants())} arrived so far); data in "
           f"{options.out}, database {db.engine.url.render_as_string(hide_password=True)}", file=sys.stderr)  # fmt: skip
+    if listening.public_url:
+        print(f"coplay serve: listening on {listening.where}, behind the proxy at {listening.public_url}",
+              file=sys.stderr)  # fmt: skip
     print(f"coplay serve: dashboard {listening.base}dashboard?{query}key={key}", file=sys.stderr, flush=True)
     print(f"coplay serve: open {listening.base}{'?token=' + token if token else ''}", flush=True)
     print(f"coplay serve: recruitment link {listening.base}?{query}{ids}", flush=True)

@@ -171,9 +171,11 @@ class StudyDatabase:
             yield db
 
     # -- arrival and assignment ----------------------------------------------------------------------------------------
-    def arrive(self, participant: str, recruitment: Mapping[str, str] | None = None) -> Participant:
+    def arrive(self, participant: str, recruitment: Mapping[str, str] | None = None, *,
+               wanted: int | None = None) -> Participant:  # fmt: skip
         """The participant ``participant`` (their row, made and assigned if they are new). A returning participant
-        gets their row back unchanged: the same condition, the next trial."""
+        gets their row back unchanged: the same condition, the next trial. A new one is refused (``StudyClosed``)
+        when the study is closed, or (``StudyFull``) when ``wanted`` participants are counted already."""
         check_participant_id(participant)
         recruitment = dict(recruitment or {})
         for key, value in recruitment.items():
@@ -188,9 +190,11 @@ class StudyDatabase:
                 return known
             if not study.open:
                 raise StudyClosed(self.name)
+            counted = self._counted(db)
+            if wanted is not None and sum(counted.values()) >= wanted:  # under the lock: no two take the last place
+                raise StudyFull(self.name)
             arrival = study.arrivals
             study.arrivals += 1
-            counted = self._counted(db)
             if self.assignment == "between":
                 condition = least_counted(self.conditions, counted, seed=self.seed, arrival=arrival)
                 order = [condition]
@@ -408,6 +412,10 @@ class StudyDatabase:
 
 class StudyClosed(StudyDataError):
     """The study is closed: no new participant is let in."""
+
+
+class StudyFull(StudyDataError):
+    """The study has the participants it wants (completed, or in it within the time limit): no new one is let in."""
 
 
 def check_participant_id(participant: Any) -> str:

@@ -37,14 +37,14 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from coplay.online.database import StudyClosed, StudyDataError, check_participant_id
+from coplay.online.database import StudyClosed, StudyDataError, StudyFull, check_participant_id
 from coplay.online.participant_path import Step, trials_wanted
 from coplay.online.questions import AnswerError, form_answer
 from coplay.web.gate import LOOPBACK_NAMES, AllowedHosts, Gate, csp
 from coplay.web.messages import CloseCode, Measured, MessageError, Ping, PongMessage, parse
 from coplay.web.server import GENERATED, SWEEP_S, _query, _root, close, play_html, serve_seat
 from coplay.web.sessions import ServerFull
-from coplay.web.study_server import StudyFull, StudyServer, session_id, split_session_id
+from coplay.web.study_server import StudyServer, session_id, split_session_id
 
 FORM_MAX = 256 * 1024  # bytes of one submitted form
 FIELDS_MAX = 2000  # fields of one submitted form

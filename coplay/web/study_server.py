@@ -56,10 +56,6 @@ def split_session_id(sid: str) -> tuple[str, str] | None:
     return participant, part
 
 
-class StudyFull(StudyDataError):
-    """The study has the participants it wants (completed or playing): no new one is let in."""
-
-
 class StudyServer:
     """``study`` served into ``db`` and the folder ``options.out``, each session as ``options`` says (its maze,
     its partner's gains, at most ``options.max_sessions`` with a page at once)."""
@@ -82,14 +78,8 @@ class StudyServer:
             raise StudyDataError(f"the study is entered from its recruitment link, which carries your id as {first}")
         check_participant_id(participant)
         recruitment = {name: parameters[name] for name in others if name in parameters}
-        if self.db.participant(participant) is None and self.counted() >= self.study.participants_wanted:
-            raise StudyFull(self.study.name)
-        self.db.arrive(participant, recruitment)
+        self.db.arrive(participant, recruitment, wanted=self.study.participants_wanted)
         return participant
-
-    def counted(self) -> int:
-        """Participants who completed the study or are in it now (within their time limit)."""
-        return sum(self.db.counted().values())
 
     def path(self, order: list[str]) -> list[Step]:
         key = tuple(order)
