@@ -33,9 +33,21 @@ def play_step(page) -> None:
         page.wait_for_timeout(400)
         page.keyboard.up(key)
         turn += 1
-        if "/s/" in page.url and page.evaluate("window.coplay && window.coplay.phase") == "waiting":
+        if "/s/" in page.url and phase(page) == "waiting":
             page.keyboard.press("Space")  # the next trial of the same block
     page.wait_for_selector("form")
+
+
+def phase(page) -> str | None:
+    """The game page's phase, or None while the page is going on to the next step (the server sent it on)."""
+    from playwright.sync_api import Error
+
+    try:
+        return page.evaluate("window.coplay && window.coplay.phase")
+    except Error as error:  # the page navigated between the check of its address and this
+        if "context was destroyed" not in str(error) and "navigat" not in str(error):
+            raise
+        return None
 
 
 def answer_with_keys(page, presses: int) -> None:
