@@ -282,10 +282,19 @@ def public_root(args: argparse.Namespace) -> tuple[str | None, str]:
     return public, root
 
 
+TOKEN_VARIABLE = "COPLAY_TOKEN"  # several processes behind one proxy share one token, given in the environment
+
+
 def _token() -> str:
+    import os
     import secrets
 
-    return secrets.token_urlsafe(16)
+    given = os.environ.get(TOKEN_VARIABLE)
+    if given is None:
+        return secrets.token_urlsafe(16)
+    if len(given) < 16 or not re.fullmatch(r"[A-Za-z0-9_-]+", given):
+        raise ConfigError(f"{TOKEN_VARIABLE} must be 16 or more letters, digits, '-' or '_' (a URL's token)")
+    return given
 
 
 def check_existing(path: str, argument: str) -> Path:

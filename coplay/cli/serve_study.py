@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import secrets
 import sys
 from typing import Any
@@ -11,6 +12,7 @@ from typing import Any
 from coplay.cli.arguments import check_output_folder
 from coplay.core.errors import ConfigError, OutputExistsError
 
+DASHBOARD_KEY_VARIABLE = "COPLAY_DASHBOARD_KEY"
 # The options of a single plan that a study's file decides instead, with the value each has when not given.
 PLAN_OPTIONS = {"seat": "tilt_y", "partner": None, "protocol": None, "agent": None, "trials": 10,
                 "participant": "browser", "record": None, "max_frames": None, "preset": "paper", "seed": 0}  # fmt: skip
@@ -29,8 +31,8 @@ def run_study(args: argparse.Namespace) -> int:
         raise ConfigError(f"--study: the study file says what each participant plays, so {', '.join(given)} "
                           "cannot be given with it")  # fmt: skip
     if args.workers > 1:
-        raise ConfigError("--study serves from one process for now (--workers 1); several processes are a --db "
-                          "on PostgreSQL behind a proxy, which is not built yet")  # fmt: skip
+        raise ConfigError("--study is served by --workers 1: serve a study from several processes as several coplay "
+                          "serve --study on one --db behind nginx (docs/online-study.md)")  # fmt: skip
     study = Study.load(args.study)
     options = study_options(study, args)
     check_partners(study, options)
@@ -48,7 +50,10 @@ def run_study(args: argparse.Namespace) -> int:
     listening = listen(args, options.out)
     ready_for_frames(options)
     server = StudyServer(study, db, options)
-    key = secrets.token_urlsafe(16)
+    # Several processes serving one study (on one PostgreSQL) share one dashboard key, given in the environment.
+    key = os.environ.get(DASHBOARD_KEY_VARIABLE) or secrets.token_urlsafe(16)
+    if len(key) < 16:
+        raise ConfigError(f"{DASHBOARD_KEY_VARIABLE} must be at least 16 characters, got {len(key)}")
     token = listening.token
     query = f"token={token}&" if token else ""
     ids = "&".join(f"{name}={{{name}}}" for name in study.id_parameters)
