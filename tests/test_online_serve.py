@@ -1,12 +1,15 @@
 """coplay serve --study end to end: twelve bots walk the short co-learning study's whole path over HTTP and the
 game's WebSocket, the server is SIGKILLed in the middle and started again with --resume, and every row in the
-database is the recording's and every status a bot was sent is stored."""
+database is the recording's and every status a bot was sent is stored; a study through nginx under a root path;
+and two processes on one PostgreSQL behind nginx, one of them killed mid-study."""
 
 import asyncio
 import re
 import shutil
 import signal
 import sqlite3
+import subprocess
+import urllib.request
 from collections import Counter
 from pathlib import Path
 
@@ -105,7 +108,6 @@ def test_twelve_bots_play_the_short_co_learning_study_through_a_kill_and_resume(
 
 @pytest.mark.timeout(300)
 def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tmp_path):
-    import subprocess
     import time
 
     from tests.test_browser_internet import NGINX_CONF, free_port, nginx_site
@@ -147,3 +149,80 @@ def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tm
     assert [r.ended for r in reports] == ["completed", "completed"]
     assert [len(r.trials) for r in reports] == [3, 3]
     assert refused.ended != "completed" and refused.steps == []
+
+
+def nginx_study_site(listen: int, upstreams: list[int]) -> str:
+    """docs/online-study.md's nginx site for several processes, on ``listen``, in front of ``upstreams``."""
+    docs = (Path(__file__).parents[1] / "docs" / "online-study.md").read_text()
+    (site,) = re.findall(r"```nginx study\n(.*?)```", docs, re.S)
+    site = site.replace("listen 443 ssl;", f"listen 127.0.0.1:{listen};")
+    for documented, port in zip(("127.0.0.1:8001", "127.0.0.1:8002"), upstreams, strict=True):
+        site = site.replace(documented, f"127.0.0.1:{port}")
+    return "\n".join(line for line in site.splitlines() if not line.strip().startswith("ssl_"))
+
+
+@pytest.mark.timeout(600)
+def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(tmp_path, monkeypatch):
+    from sqlalchemy import create_engine, text
+
+    from tests.postgres import fresh_database, postgres_server
+    from tests.test_browser_internet import NGINX_CONF, free_port
+
+    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
+    if not Path(nginx).exists():
+        raise RuntimeError("the proxy test needs Debian's nginx: apt-get install -y nginx (.ci/run does)")
+    folder = tmp_path / "study"
+    shutil.copytree(EXAMPLES / "co-learning", folder)
+    study = Study.load(folder / "short.toml")
+    monkeypatch.setenv("COPLAY_TOKEN", "a-token-of-the-two-processes")
+    monkeypatch.setenv("COPLAY_DASHBOARD_KEY", "a-dashboard-key-of-the-two")
+    listen, ports = free_port(), [free_port(), free_port()]
+    public = f"http://127.0.0.1:{listen}/study/"
+    with postgres_server() as server_url:
+        url = fresh_database(server_url, "twoprocesses")
+        engine = create_engine(url)
+
+        def played() -> int:
+            with engine.connect() as db:
+                return db.execute(text("select count(*) from trials where kind = 'play' and complete")).scalar_one()
+
+        servers = [Server(tmp_path / "out", "--study", str(folder / "short.toml"), "--db", url, "--resume",
+                          "--port", str(port), "--public-url", public, "--forwarded-allow-ips", "127.0.0.1")
+                   for port in ports]  # fmt: skip
+        (tmp_path / "nginx").mkdir()
+        conf = tmp_path / "nginx" / "nginx.conf"
+        conf.write_text(NGINX_CONF.format(tmp=tmp_path / "nginx", site=nginx_study_site(listen, ports)))
+        proxy = subprocess.Popen([nginx, "-c", str(conf), "-p", str(tmp_path / "nginx")], stderr=subprocess.PIPE)
+        try:
+            assert servers[0].url == servers[1].url == public + "?token=a-token-of-the-two-processes"
+            bots = [StudyBot(servers[0].url, study, f"pg{k:02d}", persona=f"P{1 + k % 7}", seed=k) for k in range(6)]
+
+            async def run() -> list:
+                playing = asyncio.gather(*(bot.run() for bot in bots))
+                while played() < 8 or not any((tmp_path / "out").glob("*/*/recording/trial_*.journal")):
+                    await asyncio.sleep(0.05)
+                servers[0].stop(signal.SIGKILL)  # one process dies mid-study, mid-trial
+                return await asyncio.wait_for(playing, 400)
+
+            reports = asyncio.run(run())
+            key = "token=a-token-of-the-two-processes&key=a-dashboard-key-of-the-two"
+            board = urllib.request.urlopen(f"{public}dashboard?{key}", timeout=30).read()  # either process's
+        finally:
+            proxy.terminate()
+            proxy.wait(20)
+            for server in servers:
+                server.stop()
+        with engine.connect() as db:
+            people = db.execute(text("select id, condition, state from participants")).all()
+            trials = db.execute(text("select participant, number, complete from trials where kind = 'play'")).all()
+        engine.dispose()
+    assert [r.ended for r in reports] == ["completed"] * 6
+    assert Counter(condition for _, condition, _ in people) == {"learning": 3, "frozen": 3}
+    served = [{line.split("session ")[1].split("~")[0] for line in s.stderr if "session pg" in line} for s in servers]
+    assert served[0] and served[1] - served[0]  # each process had participants; the killed one's went on in the other
+    wanted = {"learning": 5, "frozen": 4}
+    for participant, condition, _ in people:
+        numbers = sorted(n for p, n, complete in trials if p == participant and complete)
+        assert numbers == list(range(wanted[condition])), participant  # each trial once, the cut one played again
+    assert any(not complete for _, _, complete in trials)
+    assert b"pg05" in board

@@ -16,9 +16,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sqlalchemy import func, select, update
 from starlette.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from coplay.cli.serve_study import study_options
-from coplay.online.database import Answer, Event, Participant, StudyDatabase
+from coplay.online.database import Answer, Event, Participant, StudyDatabase, TrialRow
 from coplay.online.study_file import Study
 from coplay.web.gate import AllowedHosts
 from coplay.web.messages import CloseCode
@@ -116,7 +117,7 @@ def test_a_participant_goes_step_by_step_and_a_stale_replayed_or_forged_form_cha
     page = client.get("/s/P1~practice/tilt_y").text
     assert '<meta name="coplay-next" content="/p/P1">' in page
     for elsewhere in ("/s/P1~expert/tilt_y", "/s/P1~practice/tilt_x", "/s/P2~practice/tilt_y"):
-        assert client.get(elsewhere, follow_redirects=False).status_code in (303, 404)  # not their step now
+        assert client.get(elsewhere, follow_redirects=False).status_code in (303, 403)  # not their step, or theirs
     assert client.post("/p/P1", data={"step": "debrief", "action": "finish"}).status_code == 409  # still forged
     again = client.get("/?PROLIFIC_PID=P1", follow_redirects=False)  # coming back: the same participant, same place
     assert again.headers["location"] == "/p/P1" and server.db.participant("P1").arrival == 0
@@ -136,11 +137,12 @@ def test_any_participant_id_is_let_in_only_if_it_is_one(study, participant):
     assert all(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", i) for i in ids)
 
 
-def test_a_link_without_an_id_and_a_page_of_nobody_are_refused_by_name(study):
+def test_a_link_without_an_id_and_a_page_of_nobody_are_refused(study):
     client, server = study
     answer = client.get("/?STUDY_ID=s1")
     assert answer.status_code == 400 and "PROLIFIC_PID" in answer.text
-    assert client.get("/p/nobody").status_code == 404
+    # Whether an id is a participant's is not told: a browser without its key is refused either way.
+    assert client.get("/p/nobody").status_code == 403
     assert client.get("/p/..%2Fetc").status_code == 404
     assert rows(server, Participant) == 0
 
@@ -214,7 +216,10 @@ def test_a_slow_connection_is_excluded_at_entry_with_its_reason_and_kept(study):
     assert answer.status_code == 200 and "900 ms" in answer.text and "250 ms" in answer.text
     row = server.db.participant("P9")
     assert row.state == "excluded" and "round trip of 900 ms" in row.reason
-    assert server.db.events("P9", "screened")[0]["passed"] is False
+    assert (
+        server.db.events("P9", "screened") == []
+        and server.db.events("P9", "screening_failed")[0]["round_trip_ms"] == 900
+    )
     assert client.get("/?PROLIFIC_PID=P9", follow_redirects=True).status_code == 200  # still told, never let on
     assert server.db.participant("P9").state == "excluded"
 
@@ -257,6 +262,11 @@ def test_a_study_with_the_participants_it_wants_lets_no_one_else_in(tmp_path):
     with client:
         for participant in ("F1", "F2"):
             assert client.get(f"/?PROLIFIC_PID={participant}", follow_redirects=False).status_code == 303
+        # Arrivals who have not passed the entry check hold no place (a script's arrivals do not fill the study).
+        assert client.get("/?PROLIFIC_PID=X1", follow_redirects=False).status_code == 303
+        for participant in ("F1", "F2"):
+            measure(client, participant)
+            client.post(f"/p/{participant}", data={"step": "screening", "keys": "ArrowLeft,ArrowRight"})
         assert "The study is full" in client.get("/?PROLIFIC_PID=F3").text
         server.end("F1", "left", "declined consent")  # a drop-out frees a place
         assert client.get("/?PROLIFIC_PID=F3", follow_redirects=False).status_code == 303
@@ -314,3 +324,74 @@ def test_serving_a_study_into_a_folder_that_holds_it_needs_resume(tmp_path, caps
     code = main(["serve", "--study", str(tmp_path / "study" / "study.toml"), "--out", str(tmp_path / "out"),
                  "--port", "0"])  # fmt: skip
     assert code != 0 and "continue it with --resume" in capsys.readouterr().err
+
+
+def test_only_the_browser_that_entered_acts_for_a_participant_and_the_recruitment_link_moves_it(study):
+    client, server = study
+    assert client.get("/?PROLIFIC_PID=K1&STUDY_ID=s1&SESSION_ID=secret1", follow_redirects=False).status_code == 303
+    measure(client, "K1")
+    with TestClient(client.app) as stranger:  # knows the id, not the key
+        for answer in (stranger.get("/p/K1"), stranger.post("/p/K1", data={"step": "screening", "keys": "x"}),
+                       stranger.get("/s/K1~practice/tilt_y", follow_redirects=False)):  # fmt: skip
+            assert answer.status_code == 403 and "recruitment site" in html.unescape(answer.text)
+        with pytest.raises(WebSocketDisconnect), stranger.websocket_connect("/p/K1/screen") as ws:
+            ws.receive_text()
+        with pytest.raises(WebSocketDisconnect) as closed, stranger.websocket_connect("/ws/K1~practice/tilt_y") as ws:
+            ws.receive_text()
+        assert closed.value.code == int(CloseCode.UNKNOWN)
+        # The id alone, or with another session id, does not move the participant to this browser...
+        for link in ("/?PROLIFIC_PID=K1", "/?PROLIFIC_PID=K1&STUDY_ID=s1&SESSION_ID=guess"):
+            answer = stranger.get(link, follow_redirects=False)
+            assert answer.status_code == 400 and "from another browser" in answer.text
+        assert len(server.db.events("K1", "bound")) == 1
+        # ... the whole link does (the person in a new browser), and the first browser no longer acts for them.
+        moved = stranger.get("/?PROLIFIC_PID=K1&STUDY_ID=s1&SESSION_ID=secret1")
+        assert moved.status_code == 200 and step_of(moved.text) == "screening"
+    assert client.get("/p/K1").status_code == 403
+    assert server.db.events("K1", "bound") == [{"again": False}, {"again": True}]
+    assert server.db.participant("K1").arrival == 0  # the same participant, the same place
+
+
+def test_trials_a_resumed_run_plays_again_are_stored_once_each_and_the_earlier_ones_kept_superseded(tmp_path):
+    from coplay.core.config import preset
+    from coplay.env import MazeEnv
+    from coplay.play import iter_trials
+    from coplay.play.recording import Recorder
+    from partners.registry import make_partner
+
+    client, server = served(tmp_path)
+    with client:
+        client.get("/?PROLIFIC_PID=R1")
+        config = preset("paper", max_frames=5)
+        env = MazeEnv(config)
+        seats = {seat: make_partner("zero", config, seat=seat) for seat in ("tilt_x", "tilt_y")}
+        record = server.options.out / "R1" / "practice" / "recording"
+        recorder = Recorder(record, config=config, partners=seats, participant="R1")
+        session = FakeSession("R1~practice", record)
+        for _ in iter_trials(env, seats, 3, recorder=recorder, seed=7, step=4):
+            server.store_trials(session)  # as each trial ended, before a kill
+        # The resumed run's checkpoint had seen only the first: it plays run trials 1 and 2 of the step again.
+        recorder.allow_replay(lambda seed, run_trial, step: run_trial >= 1)
+        for _ in iter_trials(env, seats, 2, recorder=recorder, seed=7, step=4, first_trial=1):
+            server.store_trials(session)
+        with server.db.session() as db:
+            mine = select(TrialRow.recording_trial, TrialRow.number, TrialRow.complete).where(
+                TrialRow.participant == "R1"
+            )
+            stored = db.execute(mine.order_by(TrialRow.recording_trial)).all()
+        assert [tuple(r) for r in stored] == [(0, 0, True), (1, 1, False), (2, 2, False), (3, 1, True), (4, 2, True)]
+        assert [e["recording_trial"] for e in server.db.events("R1", "superseded")] == [1, 2]
+        server.store_trials(session)  # again: nothing changes
+        assert len(server.db.events("R1", "superseded")) == 2
+
+
+def test_pongs_sent_before_their_pings_measure_nothing(study):
+    client, server = study
+    client.get("/?PROLIFIC_PID=Q1")
+    with client.websocket_connect("/p/Q1/screen") as ws:  # answers at once, to ids it guesses, never to a ping
+        for guess in range(1, 11):
+            ws.send_text(json.dumps({"type": "pong", "id": guess, "t": time.time() * 1e3}))
+        with pytest.raises(WebSocketDisconnect) as closed:
+            while True:
+                assert json.loads(ws.receive_text())["type"] == "ping"
+    assert "too few pings" in closed.value.reason and server.db.events("Q1", "round_trip") == []

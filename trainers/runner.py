@@ -51,7 +51,7 @@ class RunHooks:
     Args:
         on_rest: called with the step's index after a step with ``rest = true`` (not after the last step).
         on_trial_start: called with the trial's number after the tray is reset, before the trial's first frame.
-        on_trial_end: called with the training trial's history row after it (and after its checkpoint).
+        on_trial_end: called with each trial's history row after it (a training trial's after its checkpoint).
         recorder: makes the recorder of every trial (``coplay.play.recording.Recorder``) from the run's seats,
             once, when the run starts playing: a resumed run's seats are those ``ProtocolRun.resume`` rebuilt. A
             resumed run lets it record again the trials its checkpoint had not seen.
@@ -261,11 +261,15 @@ class ProtocolRun:
                 self.env, seats, step.trials, seed=derive_seed(self.seed, 1), recorder=self.recorder,
                 on_trial_start=self.hooks.on_trial_start, step=index,
             )  # fmt: skip
-            results = list(trials)
+            results, rows = [], []
+            for result in trials:  # each test trial ends as a training trial does: a live session's person hears it
+                results.append(result)
+                rows.append(self._add("test", index, result, agent=step.agent))
+                if self.hooks.on_trial_end is not None:
+                    self.hooks.on_trial_end(rows[-1])
         finally:
             for learner in self.learners.values():
                 learner.training = True
-        rows = [self._add("test", index, r, agent=step.agent) for r in results]
         summary = Summary.of(results)
         frames = rows[-1]["agent_frames"] if rows else 0
         tag = "test_expert" if step.agent else "test"

@@ -115,6 +115,9 @@ def _curves(played: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
 
 def _questionnaires(answers: pd.DataFrame, completed: pd.DataFrame) -> pd.DataFrame:
     mine = answers.merge(completed[["participant", "condition"]], on="participant")
+    # An answer after a block belongs to that block's condition (within subjects, not the participant's order).
+    after_block = mine["occasion"].str.contains(" block ", regex=False)
+    mine.loc[after_block, "condition"] = mine.loc[after_block, "occasion"].str.split(" block ").str[0]
     rows = []
     for (questionnaire, occasion, item, condition, source), group in mine.groupby(
         ["questionnaire", "occasion", "item", "condition", "source"]

@@ -16,6 +16,7 @@ Nothing is deleted: an excluded, timed-out or departed participant keeps every r
 from __future__ import annotations
 
 import datetime
+import hashlib
 import json
 import re
 import secrets
@@ -36,7 +37,7 @@ RECRUITMENT_VALUE = re.compile(r"^[A-Za-z0-9_.:-]{0,128}$")
 DETAIL_MAX = 4096  # bytes of one event's detail, as JSON
 DATABASE_FILE = "study.sqlite"  # the default database, in the study's --out folder
 # A participant's states; those in ENDED are final, and only ACTIVE ones within their time limit are counted.
-ACTIVE = ("arrived", "consented", "practising", "playing", "asked")
+ACTIVE = ("arrived", "screened", "consented", "practising", "playing", "asked")
 ENDED = ("completed", "excluded", "timed_out", "left")
 
 
@@ -76,6 +77,7 @@ class Participant(Base):
     flags: Mapped[list[Any]] = mapped_column(default=list)  # reasons it was marked (it still counts)
     reason: Mapped[str | None] = mapped_column(String(500), default=None)  # why it ended, if not completed
     completion_code: Mapped[str | None] = mapped_column(String(16), unique=True, default=None)
+    key_hash: Mapped[str | None] = mapped_column(String(64), default=None)  # SHA-256 of their browser's key
     arrived_at: Mapped[datetime.datetime] = mapped_column(DateTime(timezone=True), default=_now)
     ended_at: Mapped[datetime.datetime | None] = mapped_column(DateTime(timezone=True), default=None)
 
@@ -191,7 +193,9 @@ class StudyDatabase:
             if not study.open:
                 raise StudyClosed(self.name)
             counted = self._counted(db)
-            if wanted is not None and sum(counted.values()) >= wanted:  # under the lock: no two take the last place
+            # Under the lock, so that no two take the last place; counting only those past the entry check, so that
+            # arrivals who never pass it (or a script's) do not fill the study.
+            if wanted is not None and sum(self._counted(db, entered=True).values()) >= wanted:
                 raise StudyFull(self.name)
             arrival = study.arrivals
             study.arrivals += 1
@@ -210,8 +214,9 @@ class StudyDatabase:
             db.add(Event(participant=participant, kind="assigned", detail=detail))
         return row
 
-    def _counted(self, db: Session) -> dict[str, int]:
-        """Per condition (or order): participants who completed it, and those active within their time limit."""
+    def _counted(self, db: Session, *, entered: bool = False) -> dict[str, int]:
+        """Per condition (or order): participants who completed it, and those active within their time limit
+        (``entered``: those past the entry check only)."""
         since = _now() - self.time_limit
         rows = db.execute(select(Participant.condition, Participant.state, Participant.arrived_at)
                           .where(Participant.study == self.name)).all()  # fmt: skip
@@ -219,7 +224,7 @@ class StudyDatabase:
         for condition, state, arrived in rows:
             if arrived.tzinfo is None:  # SQLite gives back naive UTC times
                 arrived = arrived.replace(tzinfo=datetime.UTC)
-            if state == "completed" or (state in ACTIVE and arrived >= since):
+            if state == "completed" or (state in ACTIVE and arrived >= since and not (entered and state == "arrived")):
                 counted[condition] = counted.get(condition, 0) + 1
         return counted
 
@@ -249,9 +254,8 @@ class StudyDatabase:
             raise StudyDataError(f"a participant's state is one of {list(ACTIVE)} (or ended by its own call)")
         with self.session() as db:
             row = self._active(db, participant)
-            if row.state in ENDED:
-                raise StudyDataError(f"participant {participant!r} has ended ({row.state}): no state after that")
-            row.state = state
+            if row.state not in ENDED:  # one that ended meanwhile (a page and the sweep race) keeps how it ended
+                row.state = state
 
     def store_answer(self, participant: str, questionnaire: str, occasion: str, item: str, value: Any) -> None:
         """Keep one checked answer (``Question.check``'s value). Answering the same item on the same occasion again
@@ -319,6 +323,44 @@ class StudyDatabase:
                 row.trial = number + 1
         return True
 
+    def bind(self, participant: str) -> str:
+        """A new key for ``participant``'s browser (kept as its SHA-256; a browser that held the old one no longer
+        can act for them); the key."""
+        key = secrets.token_urlsafe(24)
+        with self.session() as db:
+            row = self._active(db, participant)
+            again = row.key_hash is not None
+            row.key_hash = hashlib.sha256(key.encode()).hexdigest()
+            db.add(Event(participant=participant, kind="bound", detail={"again": again}))
+        return key
+
+    def holds_key(self, participant: str, key: str | None) -> bool:
+        """Whether ``key`` is ``participant``'s browser's (compared in constant time)."""
+        if not key:
+            return False
+        with self.session() as db:
+            row = db.get(Participant, participant)
+            stored = None if row is None or row.study != self.name else row.key_hash
+        given = hashlib.sha256(key.encode()).hexdigest()
+        return stored is not None and secrets.compare_digest(stored, given)
+
+    def stored_trials(self, participant: str, recording: str) -> dict[int, bool]:
+        """The trials of ``recording`` stored for ``participant``: each one's index there, and whether it counts."""
+        with self.session() as db:
+            found = select(TrialRow.recording_trial, TrialRow.complete).where(
+                TrialRow.participant == participant, TrialRow.recording == recording)  # fmt: skip
+            return {index: complete for index, complete in db.execute(found).all()}
+
+    def supersede(self, participant: str, recording: str, recording_trial: int) -> None:
+        """A stored trial that a resumed run played again: it stays, marked incomplete (the replay counts)."""
+        with self.session() as db:
+            same = (TrialRow.participant == participant, TrialRow.recording == recording,
+                    TrialRow.recording_trial == recording_trial)  # fmt: skip
+            row = db.execute(select(TrialRow).where(*same)).scalar_one()
+            row.complete = False
+            detail = {"recording": recording, "recording_trial": recording_trial, "number": row.number}
+            db.add(Event(participant=participant, kind="superseded", detail=detail))
+
     def mark(self, participant: str, reason: str) -> None:
         """Flag a participant (a screening rule's ``mark``): they go on, and the export says why."""
         with self.session() as db:
@@ -337,13 +379,16 @@ class StudyDatabase:
             row.state, row.reason, row.ended_at = state, reason[:500], _now()
             db.add(Event(participant=participant, kind=state, detail={"reason": reason[:500]}))
 
-    def complete(self, participant: str, *, trials_wanted: int) -> str:
+    def complete(self, participant: str, *, trials_wanted: int, debriefed: dict[str, Any] | None = None) -> str:
         """The participant's completion code, once they have played ``trials_wanted`` trials; the same code when
-        asked again. Refused for one who has not played them, or who was excluded."""
+        asked again. Refused for one who has not played them, or who was excluded. ``debriefed``: the detail of the
+        ``debriefed`` event, kept in the same transaction as the code."""
         with self.session() as db:
             row = self._active(db, participant)
             if row.completion_code is not None:
                 return row.completion_code
+            if debriefed is not None:
+                db.add(Event(participant=participant, kind="debriefed", detail=dict(debriefed)))
             if row.state in ENDED:
                 raise StudyDataError(f"participant {participant!r} ended as {row.state}: no completion code")
             if row.trial < trials_wanted:

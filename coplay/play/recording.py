@@ -86,7 +86,8 @@ JOURNAL_ERROR = "cut short: the process recording it ended mid-trial (its frames
 _SUMMARY_KEYS = ("index", "frames", "complete", "score", "success", "start_corner", "seed", "run_trial")
 
 
-def _played_key(entry: dict[str, Any]) -> tuple[Any, Any, Any]:
+def played_key(entry: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """What makes a recorded trial the same trial when a resumed run plays it again: its seed, run trial and step."""
     return entry.get("seed"), entry.get("run_trial"), entry.get("step")
 
 
@@ -152,7 +153,7 @@ class Recorder:
             )
             self._next = max((t.index for t in existing.trials), default=-1) + 1
             # A trial cut short may be played again (a lab session resumed after a crash): it stays recorded.
-            self._played = {_played_key(t.entry) for t in existing.trials if t.complete}
+            self._played = {played_key(t.entry) for t in existing.trials if t.complete}
         else:
             self.directory.mkdir(parents=True, exist_ok=True)
             self.manifest = {

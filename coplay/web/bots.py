@@ -62,11 +62,11 @@ class _NoRedirect(urllib.request.HTTPRedirectHandler):
         return None  # the redirect is read, not followed: its Location is the seat's page
 
 
-def seat_page(url: str, context: ssl.SSLContext | None = None) -> str:
+def seat_page(url: str, context: ssl.SSLContext | None = None, headers: dict[str, str] | None = None) -> str:
     """The seat page a visit to ``url`` is sent to (a new session's id; the token kept)."""
     opener = urllib.request.build_opener(_NoRedirect, urllib.request.HTTPSHandler(context=context))
     try:
-        opener.open(url, timeout=30)
+        opener.open(urllib.request.Request(url, headers=headers or {}), timeout=30)
     except urllib.error.HTTPError as answer:
         location = answer.headers.get("location")
         if answer.code == 303 and location:
@@ -103,6 +103,7 @@ class Bot:
         context: ssl.SSLContext | None = None,
         on_trial: Callable[[BotReport, dict[str, Any]], None] | None = None,
         reconnect: bool = False,
+        headers: Callable[[], dict[str, str]] | None = None,
     ) -> None:
         from partners.scripted import PERSONAS
 
@@ -110,6 +111,7 @@ class Bot:
             raise ConfigError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}")
         self.url, self.persona, self.trials, self.duration, self.seed = url, persona, trials, duration, seed
         self.maze, self.context, self.on_trial, self.reconnect = maze, context, on_trial, reconnect
+        self.headers = headers  # more headers for the channel, asked anew at each connection (a study's cookie)
         self.report = BotReport()
         self._ws: Any = None
         self._again = False  # the bot itself closed its channel (a reload): open it again
@@ -122,7 +124,7 @@ class Bot:
 
         from coplay.web.messages import CloseCode
 
-        page = await asyncio.to_thread(seat_page, self.url, self.context)
+        page = await asyncio.to_thread(seat_page, self.url, self.context, self.headers() if self.headers else None)
         parts = urlsplit(page)
         self.report.session = parts.path.rstrip("/").split("/")[-2]
         ends = None if self.duration is None else time.monotonic() + self.duration
@@ -133,7 +135,9 @@ class Bot:
         while True:
             self._again = False
             try:
-                async with connect(socket_url(page), origin=origin, ssl=tls, open_timeout=30, max_size=2**20) as ws:  # type: ignore[arg-type]
+                more = self.headers() if self.headers is not None else None
+                async with connect(socket_url(page), origin=origin, ssl=tls, open_timeout=30, max_size=2**20,  # type: ignore[arg-type]
+                                   additional_headers=more) as ws:  # fmt: skip
                     self._ws, wait = ws, RECONNECT_S
                     await self._play(ws, ends)
                     return self.report

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import functools
 import json
+import logging
 import secrets
 import statistics
 import time
@@ -37,15 +38,16 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from coplay.online.database import StudyClosed, StudyDataError, StudyFull, check_participant_id
+from coplay.online.database import ACTIVE, ENDED, StudyClosed, StudyDataError, StudyFull, check_participant_id
 from coplay.online.participant_path import Step, trials_wanted
 from coplay.online.questions import AnswerError, form_answer
 from coplay.web.gate import LOOPBACK_NAMES, AllowedHosts, Gate, csp
-from coplay.web.messages import CloseCode, Measured, MessageError, Ping, PongMessage, parse
+from coplay.web.messages import MAX_PING_ID, CloseCode, Measured, MessageError, Ping, PongMessage, parse
 from coplay.web.server import GENERATED, SWEEP_S, _query, _root, close, play_html, serve_seat
 from coplay.web.sessions import ServerFull
 from coplay.web.study_server import StudyServer, session_id, split_session_id
 
+log = logging.getLogger("coplay.web")
 FORM_MAX = 256 * 1024  # bytes of one submitted form
 FIELDS_MAX = 2000  # fields of one submitted form
 PINGS, PING_TIMEOUT_S = 10, 3.0  # the entry check's pings, one at a time, and how long one may take
@@ -87,8 +89,9 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
     # -- the participant -------------------------------------------------------------------------------------------
     async def enter(request: Request) -> Response:
         parameters = {k: v for k, v in request.query_params.items() if k != "token"}
+        given = parameters.get(study.id_parameters[0], "")
         try:
-            participant = await ask(server.enter, parameters)
+            participant, key = await ask(server.enter, parameters, request.cookies.get(cookie_name(given)))
         except StudyClosed:
             return say(request, "The study is closed", "This study takes no new participants now. Thank you for "
                        "your interest.")  # fmt: skip
@@ -96,12 +99,20 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             return say(request, "The study is full", "This study has all the participants it needs. Thank you for "
                        "your interest.")  # fmt: skip
         except StudyDataError as error:
-            return say(request, "This link is not complete", str(error), status=400)
-        return RedirectResponse(here(request, participant), status_code=303)
+            return say(request, "This link cannot be used", str(error), status=400)
+        answer = RedirectResponse(here(request, participant), status_code=303)
+        if key is not None:  # this browser, and only it, acts for the participant from now on
+            answer.set_cookie(cookie_name(participant), key, max_age=int(60 * study.time_limit_minutes) + 86_400,
+                              path=_root(request) + "/", secure=request.url.scheme == "https", httponly=True,
+                              samesite="lax")  # fmt: skip
+        return answer
 
     async def where(request: Request, participant: str) -> tuple[str, Any, Step | None] | Response:
         try:
             check_participant_id(participant)
+            if not await ask(server.allowed, participant, request.cookies.get(cookie_name(participant))):
+                return say(request, "Open your link", "This browser does not hold this participant's place in the "
+                           "study: open the link your recruitment site gave you.", status=403)  # fmt: skip
             row, step = await ask(server.where, participant)
         except StudyDataError as error:
             return say(request, "Unknown participant", str(error), status=404)
@@ -142,6 +153,8 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             return render(request, "questionnaire.html", status=status, title="A few questions", action=action,
                           step=step.name, items=questionnaire.items, **values)  # fmt: skip
         code = row.completion_code
+        if code is None:  # every step done, the code not given (a database from before it was one transaction)
+            return say(request, "Almost done", "Your completion code is being made: reload this page.", status=503)
         redirect = study.redirect.replace("{code}", quote(code)) if study.redirect else None
         return render(request, "complete.html", title="Complete", code=code, redirect=redirect,
                       redirect_after=REDIRECT_AFTER_S)  # fmt: skip
@@ -189,8 +202,9 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
                 return say(request, "Refused", str(error), status=409, link=here(request, participant),
                            link_text="Continue")  # fmt: skip
         elif step.kind == "debrief":
-            await ask(db.record_event, participant, "debriefed", {"page": study.pages["debrief"].sha256})
-            await ask(functools.partial(db.complete, participant, trials_wanted=trials_wanted(study, row.order)))
+            debriefed = {"page": study.pages["debrief"].sha256}
+            await ask(functools.partial(db.complete, participant, trials_wanted=trials_wanted(study, row.order),
+                                        debriefed=debriefed))  # fmt: skip
         return RedirectResponse(here(request, participant), status_code=303)
 
     async def screened(request: Request, participant: str, row: Any, step: Step,
@@ -199,7 +213,7 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         if not measured:
             return show(request, participant, row, step, status=409, error="Your connection is still being "
                         "measured: wait for its tick, then continue.")  # fmt: skip
-        round_trip = measured[-1]["median_ms"]
+        round_trip = measured[0]["median_ms"]  # the first: measuring again until one passes does not help
         seat = server.seat_of(session_id(participant, row.order[0])) or "tilt_y"
         keys = form.get("keys", [""])[0].split(",")
         if not all(key in keys for key in KEYS[seat]):
@@ -208,11 +222,12 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
                  "user_agent": request.headers.get("user-agent", "")[:300]}  # fmt: skip
         limit = study.max_round_trip_ms
         if limit is not None and round_trip > limit:
-            await ask(db.record_event, participant, "screened", {**facts, "passed": False})
+            # Kept as an event that does not pass the step: a kill before the exclusion lets no one through.
+            await ask(db.record_event, participant, "screening_failed", facts)
             await ask(server.end, participant, "excluded", f"a round trip of {round_trip:.0f} ms, over the study's "
                       f"{limit:g} ms")  # fmt: skip
         else:
-            await ask(db.record_event, participant, "screened", {**facts, "passed": True})
+            await ask(db.record_event, participant, "screened", facts)
         return RedirectResponse(here(request, participant), status_code=303)
 
     async def screen_channel(websocket: WebSocket) -> None:
@@ -220,6 +235,8 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         await websocket.accept()
         try:
             check_participant_id(participant)
+            if not await ask(server.allowed, participant, websocket.cookies.get(cookie_name(participant))):
+                raise StudyDataError("this browser does not hold the participant's place")
             _, step = await ask(server.where, participant)
         except StudyDataError:
             await close(websocket, CloseCode.UNKNOWN)
@@ -229,8 +246,9 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             return
         samples = []
         try:
-            for number in range(1, PINGS + 1):
-                sent = time.time()
+            for _ in range(PINGS):
+                # A random id per ping, sent one at a time: a pong sent before its ping cannot name it.
+                number, sent = secrets.randbelow(MAX_PING_ID) + 1, time.time()
                 await websocket.send_text(json.dumps(Ping(id=number, server_time=sent).to_json()))
                 while True:
                     text = await asyncio.wait_for(websocket.receive_text(), PING_TIMEOUT_S)
@@ -270,6 +288,10 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
     async def channel(websocket: WebSocket) -> None:
         sid, seat = websocket.path_params["session"], websocket.path_params["seat"]
         await websocket.accept()
+        split = split_session_id(sid)
+        if split is None or not await ask(server.allowed, split[0], websocket.cookies.get(cookie_name(split[0]))):
+            await close(websocket, CloseCode.UNKNOWN)
+            return
         try:
             session = await ask(server.open, sid)
         except ServerFull:
@@ -297,8 +319,7 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
 
     def dashboard_view() -> dict[str, Any]:
         rows, scores, counted = db.participants(), db.scores(), db.counted()
-        states = ["arrived", "consented", "practising", "playing", "asked", "completed", "excluded", "timed_out",
-                  "left"]  # fmt: skip
+        states = [*ACTIVE, *ENDED]
         between = study.assignment == "between"
         names = [c.name for c in study.conditions] if between else sorted({r.condition for r in rows})
         balance: dict[str, dict[str, Any]] = {n: {"counted": counted.get(n, 0), "states": {}, "score": "",
@@ -340,7 +361,10 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         async def sweep() -> None:
             while True:
                 await asyncio.sleep(SWEEP_S)
-                await loop.run_in_executor(None, server.put_away)
+                try:
+                    await loop.run_in_executor(None, server.put_away)
+                except Exception:  # a locked database, a participant ending meanwhile: the next round tries again
+                    log.exception("the study's sweep failed; it goes on")
 
         sweeper = asyncio.create_task(sweep())
         yield
@@ -366,6 +390,12 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
     ]
     hosts = hosts or AllowedHosts(frozenset(LOOPBACK_NAMES))
     return Gate(Starlette(routes=routes, lifespan=lifespan), hosts=hosts, token=token)
+
+
+def cookie_name(participant: str) -> str:
+    """The cookie that holds the key of ``participant``'s browser (their id is in its name: a browser may hold
+    several participants, as a researcher trying the study does)."""
+    return f"coplay_{participant}"
 
 
 async def read_form(request: Request) -> dict[str, list[str]] | None:

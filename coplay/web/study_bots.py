@@ -14,6 +14,7 @@ tried before people see it.
 from __future__ import annotations
 
 import asyncio
+import http.cookiejar
 import json
 import re
 import time
@@ -32,6 +33,7 @@ from coplay.online.study_file import Study
 
 STEP = re.compile(r'name="step" value="([^"]*)"')
 CODE = re.compile(r'id="code">([^<]+)<')
+GATEWAY = (502, 503, 504)  # a proxy's answers for a process that is not there (any more)
 RETRY_S = 60.0  # s: how long a bot tries to reach a server that is down
 MAX_STEPS = 1000  # pages one bot may be shown before it gives up (a path that does not end is a bug)
 
@@ -63,7 +65,8 @@ class StudyBot:
         self.recruitment, self.leave_after = dict(recruitment or {}), leave_after
         self.rng = np.random.default_rng(seed)
         self.report = StudyBotReport(participant)
-        self._opener = urllib.request.build_opener(_NoRedirect)
+        self.cookies = http.cookiejar.CookieJar()  # the key of this participant's browser, as the server set it
+        self._opener = urllib.request.build_opener(_NoRedirect, urllib.request.HTTPCookieProcessor(self.cookies))
 
     def _open(self, url: str, data: dict[str, Any] | None = None) -> tuple[int, str, str]:
         """(status, body, Location) of a GET, or of a POST of the form ``data``; a server that cannot be reached
@@ -102,6 +105,9 @@ class StudyBot:
         page = location
         for _ in range(MAX_STEPS):
             status, body, location = await asyncio.to_thread(self._open, page)
+            if status in GATEWAY:  # the proxy lost the process that had this participant: a person reloads
+                await asyncio.sleep(0.5)
+                continue
             if status == 303 and "/s/" in urlsplit(location).path:
                 self.report.steps.append("play")
                 if not await self._play(page):
@@ -122,6 +128,9 @@ class StudyBot:
             self.report.steps.append(step)
             form = await self._fill(page, step)
             status, body, _ = await asyncio.to_thread(self._open, page, form)
+            if status in GATEWAY:  # sent to a process as it died: the page is asked for again (its step says)
+                await asyncio.sleep(0.5)
+                continue
             if status != 303:
                 raise ConfigError(f"{self.participant}: the server refused the {step} form ({status}: {_said(body)})")
         raise ConfigError(f"{self.participant}: {MAX_STEPS} pages and the path has not ended")
@@ -141,6 +150,11 @@ class StudyBot:
         for item in questionnaire.items:
             form[f"q_{item.id}"] = self._answer(item)
         return form
+
+    def _cookie_header(self) -> dict[str, str]:
+        """The Cookie header a browser sends with its WebSockets to this server."""
+        cookies = "; ".join(f"{c.name}={c.value}" for c in self.cookies)
+        return {"Cookie": cookies} if cookies else {}
 
     def _seat(self) -> str:
         return self.study.conditions[0].seat  # the entry check's keys only; the server's own seat is on its page
@@ -167,7 +181,8 @@ class StudyBot:
         split = urlsplit(page)
         scheme = "wss" if split.scheme == "https" else "ws"
         url = f"{scheme}://{split.netloc}{split.path}/screen" + (f"?{split.query}" if split.query else "")
-        async with connect(url, origin=f"{split.scheme}://{split.netloc}", open_timeout=30) as ws:  # type: ignore[arg-type]
+        async with connect(url, origin=f"{split.scheme}://{split.netloc}", open_timeout=30,  # type: ignore[arg-type]
+                           additional_headers=self._cookie_header()) as ws:  # fmt: skip
             async for text in ws:
                 message = json.loads(text)
                 if message["type"] == "ping":
@@ -184,7 +199,7 @@ class StudyBot:
         deadline = time.monotonic() + RETRY_S
         while True:
             bot = Bot(page, self.persona, trials=limit, seed=self.seed * 1000 + played, maze=self.study.preset,
-                      reconnect=True)  # fmt: skip
+                      reconnect=True, headers=self._cookie_header)  # fmt: skip
             try:
                 report = await bot.run()
                 break

@@ -36,7 +36,7 @@ from coplay.web.sessions import IDLE_S, ServeOptions, ServerFull, WebSession, ha
 log = logging.getLogger("coplay.web")
 SEPARATOR = "~"  # in a session's id, between the participant and the part: in neither's characters
 PLAYING = ("countdown", "playing")  # the phases in which a hidden page counts as away from a trial
-STATES = {"screening": "arrived", "consent": "arrived", "instructions": "consented", "questionnaire": "asked",
+STATES = {"screening": "arrived", "consent": "screened", "instructions": "consented", "questionnaire": "asked",
           "debrief": "asked"}  # fmt: skip
 
 
@@ -63,23 +63,40 @@ class StudyServer:
     def __init__(self, study: Study, db: StudyDatabase, options: ServeOptions, *, idle_s: float = IDLE_S) -> None:
         self.study, self.db, self.options, self.idle_s = study, db, options, idle_s
         self.sessions: dict[str, WebSession] = {}
+        self._closing: dict[str, WebSession] = {}  # put away, but their thread has not ended yet
         self._lock = threading.Lock()
         self._hidden_since: dict[str, float] = {}  # session id -> time.monotonic() its page was hidden in a trial
         self._hidden_s: dict[str, float] = {}  # session id -> seconds hidden in the trial in progress
         self._paths: dict[tuple[str, ...], list[Step]] = {}
 
     # -- participants --------------------------------------------------------------------------------------------------
-    def enter(self, parameters: Mapping[str, str]) -> str:
-        """The participant of a recruitment link's URL ``parameters`` (let in, and assigned, if new); their id.
-        Raises ``StudyDataError`` (no or a bad id), ``StudyClosed`` or ``StudyFull`` for a new one."""
+    def enter(self, parameters: Mapping[str, str], key: str | None = None) -> tuple[str, str | None]:
+        """The participant of a recruitment link's URL ``parameters``, and a new key for this browser (None when
+        ``key``, the browser's, is theirs already). A new participant is let in and assigned. One who comes back in
+        another browser (or without its key) is bound to it again only if the link carries the recruitment
+        parameters they arrived with (a platform's session id is known to them alone); a study whose link has
+        none binds again by the id. Raises ``StudyDataError`` (no id, a bad one, parameters that differ),
+        ``StudyClosed`` or ``StudyFull`` for a new one."""
         first, *others = self.study.id_parameters
         participant = parameters.get(first)
         if not participant:
             raise StudyDataError(f"the study is entered from its recruitment link, which carries your id as {first}")
         check_participant_id(participant)
         recruitment = {name: parameters[name] for name in others if name in parameters}
-        self.db.arrive(participant, recruitment, wanted=self.study.participants_wanted)
-        return participant
+        known = self.db.participant(participant)
+        if known is None:
+            self.db.arrive(participant, recruitment, wanted=self.study.participants_wanted)
+            return participant, self.db.bind(participant)
+        if self.db.holds_key(participant, key):
+            return participant, None
+        if any(recruitment.get(name) != value for name, value in known.recruitment.items()):
+            raise StudyDataError(f"{participant} is in this study already, from another browser: go on there, or "
+                                 "open the link your recruitment site gave you")  # fmt: skip
+        return participant, self.db.bind(participant)
+
+    def allowed(self, participant: str, key: str | None) -> bool:
+        """Whether the browser holding ``key`` may act for ``participant``."""
+        return self.db.holds_key(participant, key)
 
     def path(self, order: list[str]) -> list[Step]:
         key = tuple(order)
@@ -141,6 +158,10 @@ class StudyServer:
             session = self.sessions.get(sid)
             if session is not None and not session.done:
                 return session
+            closing = self._closing.pop(sid, None)
+            if closing is not None and closing.thread.is_alive():  # still stopping (offline updates): no second one
+                self._closing[sid] = closing
+                raise ServerFull(sid)
             if sum(s.has_page for s in self.sessions.values()) >= self.options.max_sessions:
                 raise ServerFull(sid)
             session = self._session(sid, row, part)
@@ -178,8 +199,11 @@ class StudyServer:
             gone = {sid: s for sid, s in self.sessions.items() if s.done or s.idle > self.idle_s}
             for sid in gone:
                 del self.sessions[sid]
-        for session in gone.values():
+        for sid, session in gone.items():
             session.close()
+            if session.thread.is_alive():  # it did not stop in time: it keeps its folder until it has
+                with self._lock:
+                    self._closing[sid] = session
         for participant in self.db.active():
             self.where(participant)  # the time limit
         return list(gone)
@@ -239,9 +263,13 @@ class StudyServer:
 
     def store_trials(self, session: WebSession) -> None:
         """Store the trials ``session``'s recording holds that the database does not yet (each once): the trial just
-        ended, and any recorded before a kill that the database missed. A trial cut short is stored as incomplete,
-        with the number of the trial it was; the one played again takes it."""
-        from coplay.play.recording import summaries
+        ended, and any recorded before a kill that the database missed.
+
+        A trial cut short is stored as incomplete, with the number of the trial it was. A resumed protocol run plays
+        again what its last checkpoint had not seen (a test step is played whole again): of the trials recorded
+        twice, the last is the one that counts, and an earlier one already stored is marked superseded
+        (incomplete), so that each of the participant's trial numbers is played once."""
+        from coplay.play.recording import played_key, summaries
 
         participant, part = split_session_id(session.id) or ("", "")
         record = Path(session.live.record)
@@ -252,10 +280,22 @@ class StudyServer:
             return
         base = 0 if part == PRACTICE else first_trial(self.study, row.order, part)
         recording = str(record.relative_to(self.options.out))
-        played = 0
-        for entry in sorted(summaries(record).trials, key=lambda t: t.index):
-            self.db.store_trial(participant, condition=part, kind="practice" if part == PRACTICE else "play",
-                                number=base + played, recording=recording, recording_trial=entry.index,
+        entries = sorted(summaries(record).trials, key=lambda t: t.index)
+        last = {played_key(e.entry): e.index for e in entries if e.complete}  # the one of each trial that counts
+        numbers: dict[Any, int] = {}
+        for entry in entries:
+            if entry.complete:
+                numbers.setdefault(played_key(entry.entry), base + len(numbers))
+        stored = self.db.stored_trials(participant, recording)
+        kind = "practice" if part == PRACTICE else "play"
+        for entry in entries:
+            key = played_key(entry.entry)
+            counts = entry.complete and last[key] == entry.index
+            if entry.index in stored:
+                if entry.complete and not counts and stored[entry.index]:
+                    self.db.supersede(participant, recording, entry.index)
+                continue
+            self.db.store_trial(participant, condition=part, kind=kind, number=numbers.get(key, base + len(numbers)),
+                                recording=recording, recording_trial=entry.index,
                                 score=int(entry.entry.get("score") or 0), success=bool(entry.entry.get("success")),
-                                complete=entry.complete)  # fmt: skip
-            played += entry.complete
+                                complete=counts)  # fmt: skip
