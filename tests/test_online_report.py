@@ -23,12 +23,17 @@ def filled(folder, *, gap, participants=8, trials=6, seed=0, dropped=0):
         for number in range(1 if k >= participants else trials):
             score = 20 + ability + number + (gap if row.condition == "b" else 0) + rng.normal(0, 2)
             db.store_trial(row.id, condition=row.condition, kind="play", number=number, recording="r",
-                           recording_trial=number, score=round(score), success=score > 25, complete=True)  # fmt: skip
+                           recording_trial=number, score=round(score), success=score > 25, complete=True,
+                           partner="sac:agent")  # fmt: skip
+        if k < participants:  # and a test trial with another player in the partner's seat, 30 points higher
+            db.store_trial(row.id, condition=row.condition, kind="play", number=trials, recording="r",
+                           recording_trial=trials, score=90, success=True, complete=True,
+                           partner="scripted:expert")  # fmt: skip
         if k >= participants:
             db.end(row.id, "left", "closed the page")
         else:
             db.store_answer(row.id, "partner", "end", "trust", int(rng.integers(1, 8)))
-            db.complete(row.id, trials_wanted=trials)
+            db.complete(row.id, trials_wanted=trials + 1)
     return url
 
 
@@ -48,7 +53,10 @@ def test_the_model_recovers_the_difference_between_conditions_and_the_intervals_
     assert list(study.ended["reason"]) == ["closed the page"] and int(study.ended["participants"].iloc[0]) == 2
     trust = study.questionnaires[study.questionnaires["item"] == "trust"]
     assert sorted(trust["n"]) == [4, 4] and trust["mean"].between(1, 7).all()
-    assert len(study.curves) == 2 * 6 and (study.curves["participants"] == 4).all()
+    assert len(study.curves) == 2 * 6 and (study.curves["participants"] == 4).all()  # the expert's trial apart
+    apart = study.other_partners.set_index("condition")
+    assert list(apart["partner"]) == ["scripted:expert"] * 2 and (apart["score"] == 90).all()
+    assert (apart["participants"] == 4).all()
 
 
 def test_the_report_puts_the_simulation_beside_the_people_and_names_a_missing_one(tmp_path):

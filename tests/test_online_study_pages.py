@@ -273,11 +273,13 @@ def test_a_study_with_the_participants_it_wants_lets_no_one_else_in(tmp_path):
 
 
 class FakeSession:
-    """What the rules read of a game session: its id, its seats' phases and link faults, its recording."""
+    """What the rules read of a game session: its id, its seats' phases and link faults, its recording, its plan's
+    other seat."""
 
     def __init__(self, sid, record, phase="playing"):
         self.id, self.phase, self.dropped = sid, phase, False
         self.live = SimpleNamespace(record=record)
+        self.plan = SimpleNamespace(other_seat="tilt_x")
         self.stop = threading.Event()
         self.sent = []
         self.seats = SimpleNamespace(of=lambda seat: SimpleNamespace(phase=self.phase),

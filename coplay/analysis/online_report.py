@@ -4,7 +4,9 @@
 ``coplay study-sim`` of the same study file) and gives the report's sections, people as the unit throughout:
 
 - per condition and source (``people``, ``simulated``), the participants who completed it, their mean score and
-  success (each participant's mean over their trials), with 95% bootstrap intervals over participants;
+  success (each participant's mean over their trials), with 95% bootstrap intervals over participants; a
+  condition's trials are those next to its partner, and a protocol's test with another player in that seat (the
+  co-learning study's test with the expert) is summarised apart;
 - learning curves: score by trial, the mean over participants with a 95% bootstrap band;
 - questionnaires: each numeric item's mean, SD and n per condition and occasion, each choice item's counts;
 - a mixed-effects model (statsmodels ``mixedlm``): score by condition and trial (and by source, with a
@@ -37,6 +39,7 @@ class OnlineStudy:
     model_formula: str
     model_note: str  # how it was fit, or why it could not be
     ended: pd.DataFrame  # participants who did not complete: state, reason, count
+    other_partners: pd.DataFrame  # condition, source, partner: trials with another player in the partner's seat
     notes: list[str] = field(default_factory=list)
 
 
@@ -77,6 +80,12 @@ def online_study(url: str, *, simulated: str | None = None) -> OnlineStudy:
     played = played[played["participant"].isin(completed["participant"])]
     played = played.merge(completed[["participant", "condition"]].rename(columns={"condition": "assigned"}),
                           on="participant")  # fmt: skip
+    # A condition is compared by the trials next to its partner (the player most of its trials had in the other
+    # seat); a protocol's test with another player there (the co-learning study's expert) is shown apart.
+    main = played.groupby("condition")["partner"].agg(lambda p: p.mode().iloc[0] if len(p) else "")
+    with_main = played["partner"] == played["condition"].map(main)
+    others = played[~with_main]
+    played = played[with_main]
     rng = np.random.default_rng(SEED)
     rows = []
     for (condition, source), group in played.groupby(["condition", "source"]):
@@ -87,6 +96,8 @@ def online_study(url: str, *, simulated: str | None = None) -> OnlineStudy:
             row.update({column: float(each[column].mean()), f"{column}_low": low, f"{column}_high": high})
         rows.append(row)
     conditions = pd.DataFrame(rows)
+    apart = (others.groupby(["condition", "source", "partner"]).agg(participants=("participant", "nunique"),
+             trials=("score", "size"), score=("score", "mean"), success=("success", "mean")).reset_index())  # fmt: skip
     curves = _curves(played, rng)
     model, formula, note = _model(played)
     if len(completed) < len(people):
@@ -97,7 +108,7 @@ def online_study(url: str, *, simulated: str | None = None) -> OnlineStudy:
         notes.append(f"{len(flagged)} completed participant(s) were marked by a screening rule and are included: "
                      + "; ".join(sorted(set(flagged["flags"]))))  # fmt: skip
     return OnlineStudy(name, conditions, curves, _questionnaires(answers, completed), model, formula, note, ended,
-                       notes)  # fmt: skip
+                       apart, notes)  # fmt: skip
 
 
 def _curves(played: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:

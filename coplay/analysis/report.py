@@ -334,6 +334,11 @@ def _online_section(root: Path, simulated: Path | None, scratch: Path) -> list[s
         out += ["<h3>Learning curves</h3>", _image(figure, "score by trial, per condition and source"),
                 _caption("Mean score over participants at each trial of the condition, with its 95% bootstrap "
                          "band; dashed: simulated people.")]  # fmt: skip
+    if len(study.other_partners):
+        out += ["<h3>Trials with another player in the partner's seat</h3>", _table(study.other_partners),
+                _caption("A protocol's test with another player where the condition's partner sits (the "
+                         "co-learning study's test with the expert): left out of the comparison above and of the "
+                         "model.")]  # fmt: skip
     out += [f"<h3>Mixed-effects model: <code>{html.escape(study.model_formula)}</code></h3>"]
     out += [_table(study.model)] if study.model is not None else []
     out += [_caption(study.model_note)]

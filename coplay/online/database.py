@@ -121,6 +121,7 @@ class TrialRow(Base):
     score: Mapped[int] = mapped_column(Integer)
     success: Mapped[bool] = mapped_column()
     complete: Mapped[bool] = mapped_column()
+    partner: Mapped[str] = mapped_column(String(200), default="")  # the other seat's player (kind:name), if known
     at: Mapped[datetime.datetime] = mapped_column(DateTime(timezone=True), default=_now)
 
 
@@ -305,7 +306,8 @@ class StudyDatabase:
                             completed=row.completion_code is not None)  # fmt: skip
 
     def store_trial(self, participant: str, *, condition: str, kind: str, number: int, recording: str,
-                    recording_trial: int, score: int, success: bool, complete: bool) -> bool:  # fmt: skip
+                    recording_trial: int, score: int, success: bool, complete: bool,
+                    partner: str = "") -> bool:  # fmt: skip
         """A trial played (and recorded); a played, complete one moves the participant to their next trial. A trial
         already stored (the same recording's same trial) is not stored again: False."""
         if kind not in ("practice", "play"):
@@ -318,7 +320,7 @@ class StudyDatabase:
                 return False
             db.add(TrialRow(participant=participant, condition=condition, kind=kind, number=number,
                             recording=recording, recording_trial=recording_trial, score=score, success=success,
-                            complete=complete))  # fmt: skip
+                            complete=complete, partner=partner[:200]))  # fmt: skip
             if kind == "play" and complete and number == row.trial:
                 row.trial = number + 1
         return True

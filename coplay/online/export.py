@@ -91,6 +91,7 @@ def read_tables(url: str) -> tuple[list[Any], list[Any], list[Any], dict[str, pd
                 "score",
                 "success",
                 "complete",
+                "partner",
                 "at",
             ),
         ),  # fmt: skip

@@ -7,12 +7,11 @@ and a bot play the same plans: the same partner, protocol, trials and seed for t
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 from coplay.live import LivePlan
 from coplay.online.participant_path import PRACTICE
 from coplay.online.study_file import Study
-
-PERSON_KINDS = ("train", "test", "play")  # the history rows of trials a person plays (a protocol's and a partner's)
 
 
 def part_seed(study: Study, arrival: int) -> int:
@@ -42,3 +41,10 @@ def part_plan(study: Study, *, participant: str, arrival: int, order: Sequence[s
     return LivePlan(participant=participant, humans={seat: person}, partner=condition.partner,
                     protocol=condition.protocol, agent=None if condition.agent is None else str(condition.agent),
                     trials=condition.trials, seed=seed, extra=extra)  # fmt: skip
+
+
+def other_player(entry: dict[str, Any], seat: str | None) -> str:
+    """Who played ``seat`` (the one that is not the person's) in a recorded trial's ``entry``, as ``kind:name``: a
+    protocol's test may put another player there than the partner of its other trials."""
+    player = (entry.get("seats") or {}).get(seat or "") or {}
+    return f"{player.get('kind', '')}:{player.get('name', '')}" if player else ""

@@ -24,10 +24,11 @@ from coplay.core.errors import OutputExistsError
 from coplay.env import MazeEnv
 from coplay.live import LivePlan, LiveSession
 from coplay.online.database import DATABASE_FILE, StudyDatabase
-from coplay.online.part_plans import PERSON_KINDS, part_plan, part_seat
+from coplay.online.part_plans import other_player, part_plan, part_seat
 from coplay.online.participant_path import PRACTICE, trials_wanted
 from coplay.online.study_file import Study
 from coplay.play.partner import Partner
+from coplay.play.recording import summaries
 
 PEOPLE = {"adaptive": [f"adaptive:P{k}" for k in range(1, 8)], "scripted": [f"scripted:P{k}" for k in range(1, 8)]}
 
@@ -65,13 +66,15 @@ def simulate(study: Study, out: str | Path, *, people: str | Sequence[str] = "ad
             plan = part_plan(study, participant=participant, arrival=arrival, order=row.order, part=part,
                              person=spec)  # fmt: skip
             seat = part_seat(study, row.order, part)
-            history = _play(plan, MazeEnv(config), {seat: person}, out / participant / part)
-            for index, trial in enumerate(t for t in history if t["kind"] in PERSON_KINDS):
+            _play(plan, MazeEnv(config), {seat: person}, out / participant / part)
+            # Stored from the recording, as a browser participant's trials are (its trials are the person's, in order).
+            for index, entry in enumerate(summaries(out / participant / part / "recording").trials):
                 practice = part == PRACTICE
                 db.store_trial(participant, condition=part, kind="practice" if practice else "play",
                                number=index if practice else number, recording=f"{participant}/{part}/recording",
-                               recording_trial=index, score=trial["score"], success=bool(trial["success"]),
-                               complete=True)  # fmt: skip
+                               recording_trial=entry.index, score=int(entry.entry["score"]),
+                               success=bool(entry.entry["success"]), complete=entry.complete,
+                               partner=other_player(entry.entry, plan.other_seat))  # fmt: skip
                 number += not practice
         code = db.complete(participant, trials_wanted=trials_wanted(study, row.order))
         say(f"coplay study-sim: {participant} ({spec}) played {' > '.join(row.order)}: {number} trials, code {code}")

@@ -27,7 +27,7 @@ from typing import Any
 
 from coplay.live import PLAN_FILE
 from coplay.online.database import ACTIVE, ENDED, Participant, StudyDatabase, StudyDataError, check_participant_id
-from coplay.online.part_plans import part_plan, part_seat
+from coplay.online.part_plans import other_player, part_plan, part_seat
 from coplay.online.participant_path import PRACTICE, Step, current, first_trial, path
 from coplay.online.study_file import Rule, Study
 from coplay.web.messages import CloseCode
@@ -287,7 +287,7 @@ class StudyServer:
             if entry.complete:
                 numbers.setdefault(played_key(entry.entry), base + len(numbers))
         stored = self.db.stored_trials(participant, recording)
-        kind = "practice" if part == PRACTICE else "play"
+        kind, other = ("practice" if part == PRACTICE else "play"), session.plan.other_seat
         for entry in entries:
             key = played_key(entry.entry)
             counts = entry.complete and last[key] == entry.index
@@ -298,4 +298,4 @@ class StudyServer:
             self.db.store_trial(participant, condition=part, kind=kind, number=numbers.get(key, base + len(numbers)),
                                 recording=recording, recording_trial=entry.index,
                                 score=int(entry.entry.get("score") or 0), success=bool(entry.entry.get("success")),
-                                complete=counts)  # fmt: skip
+                                complete=counts, partner=other_player(entry.entry, other))  # fmt: skip
