@@ -9,9 +9,6 @@ what to install.
 import contextlib
 import http.server
 import re
-import shutil
-import socket
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -20,6 +17,7 @@ import pytest
 
 from coplay.play.recording import load
 from tests.browser import CHROMIUM_ARGS, Server, chromium_path, open_seat, play_with_keys, session_folder, wait_phase
+from tests.proxy import documented_site, free_port, nginx, upstream_port
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 SHORT = ["--max-frames", "10", "--trials", "1"]
@@ -104,75 +102,20 @@ def test_a_foreign_site_reaches_no_session_by_rebinding_framing_or_websocket(chr
         own.close()
 
 
-NGINX_CONF = """
-worker_processes 1;
-daemon off;
-pid {tmp}/nginx.pid;
-error_log {tmp}/error.log warn;
-events {{ worker_connections 256; }}
-http {{
-  access_log off;
-  client_body_temp_path {tmp}/body;
-  proxy_temp_path {tmp}/proxy;
-  fastcgi_temp_path {tmp}/fastcgi;
-  uwsgi_temp_path {tmp}/uwsgi;
-  scgi_temp_path {tmp}/scgi;
-{site}
-}}
-"""
-
-
-def nginx_site(listen: int, upstream: int) -> str:
-    """docs/serve.md's nginx site, on ``listen``, in front of coplay serve on ``upstream``."""
-    docs = (Path(__file__).parents[1] / "docs" / "serve.md").read_text()
-    (site,) = re.findall(r"```nginx\n(.*?)```", docs, re.S)
-    site = site.replace("listen 443 ssl;", f"listen 127.0.0.1:{listen};")
-    site = site.replace("127.0.0.1:8000", f"127.0.0.1:{upstream}")
-    return "\n".join(line for line in site.splitlines() if not line.strip().startswith("ssl_"))
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def test_a_whole_trial_through_nginx_under_a_root_path(chromium, tmp_path):
-    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
-    if not Path(nginx).exists():
-        raise RuntimeError("the proxy test needs Debian's nginx: apt-get install -y nginx (.ci/run does)")
     listen = free_port()
     public = f"http://127.0.0.1:{listen}/maze/"
     args = ["--partner", "scripted:expert", "--public-url", public, "--forwarded-allow-ips", "127.0.0.1", *SHORT]
     with Server(tmp_path / "out", *args) as server:
         assert server.url.startswith(public + "?token=")  # the URL printed is the proxy's, with its token
-        deadline = time.monotonic() + 10
-        while not any("listening on" in line for line in server.stderr) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        (line,) = [line for line in server.stderr if "listening on" in line]
-        upstream = int(re.search(r"listening on \S+:(\d+)", line).group(1))
-        (tmp_path / "nginx").mkdir()
-        conf = tmp_path / "nginx" / "nginx.conf"
-        conf.write_text(NGINX_CONF.format(tmp=tmp_path / "nginx", site=nginx_site(listen, upstream)))
-        proxy = subprocess.Popen([nginx, "-c", str(conf), "-p", str(tmp_path / "nginx")], stderr=subprocess.PIPE)
-        try:
-            deadline = time.monotonic() + 20
-            while time.monotonic() < deadline:
-                try:
-                    socket.create_connection(("127.0.0.1", listen), timeout=1).close()
-                    break
-                except OSError:
-                    assert proxy.poll() is None, proxy.stderr.read().decode()
-                    time.sleep(0.05)
+        site = documented_site("serve.md", "nginx", listen, {"127.0.0.1:8000": upstream_port(server)})
+        with nginx(tmp_path / "nginx", site, listen):
             page = open_seat(chromium, server.url)
             assert re.match(rf"{re.escape(public)}s/[0-9a-f]{{12}}/tilt_y\?token=", page.url)  # under the prefix
             assert play_with_keys(page) in ("done", "waiting")
             wait_phase(page, "done")
             assert page.errors == [] and page.refused == []
             folder = session_folder(page.url, tmp_path / "out")
-        finally:
-            proxy.terminate()
-            proxy.wait(20)
     (trial,) = load(folder / "recording").trials
     assert trial.complete and trial.entry["frames"] >= 1
     assert sum(not row["held"] for row in trial.frame_inputs("tilt_y")) >= 0.5 * trial.entry["frames"]

@@ -4,11 +4,9 @@ database is the recording's and every status a bot was sent is stored; a study t
 and two processes on one PostgreSQL behind nginx, one of them killed mid-study."""
 
 import asyncio
-import re
 import shutil
 import signal
 import sqlite3
-import subprocess
 import urllib.request
 from collections import Counter
 from pathlib import Path
@@ -22,6 +20,7 @@ from coplay.online.study_file import Study
 from coplay.play.recording import load
 from coplay.web.study_bots import StudyBot
 from tests.browser import Server
+from tests.proxy import documented_site, free_port, nginx, upstream_port
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "online"
 
@@ -108,13 +107,6 @@ def test_twelve_bots_play_the_short_co_learning_study_through_a_kill_and_resume(
 
 @pytest.mark.timeout(300)
 def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tmp_path):
-    import time
-
-    from tests.test_browser_internet import NGINX_CONF, free_port, nginx_site
-
-    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
-    if not Path(nginx).exists():
-        raise RuntimeError("the proxy test needs Debian's nginx: apt-get install -y nginx (.ci/run does)")
     folder = tmp_path / "study"
     shutil.copytree(EXAMPLES / "demo", folder)
     path = folder / "study.toml"
@@ -125,16 +117,8 @@ def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tm
     with Server(tmp_path / "out", "--study", str(path), "--public-url", public, "--forwarded-allow-ips",
                 "127.0.0.1") as server:  # fmt: skip
         assert server.url.startswith(public + "?token=")
-        deadline = time.monotonic() + 10
-        while not any("listening on" in line for line in server.stderr) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        (line,) = [line for line in server.stderr if "listening on" in line]
-        upstream = int(re.search(r"listening on \S+:(\d+)", line).group(1))
-        (tmp_path / "nginx").mkdir()
-        conf = tmp_path / "nginx" / "nginx.conf"
-        conf.write_text(NGINX_CONF.format(tmp=tmp_path / "nginx", site=nginx_site(listen, upstream)))
-        proxy = subprocess.Popen([nginx, "-c", str(conf), "-p", str(tmp_path / "nginx")], stderr=subprocess.PIPE)
-        try:
+        site = documented_site("serve.md", "nginx", listen, {"127.0.0.1:8000": upstream_port(server)})
+        with nginx(tmp_path / "nginx", site, listen):
             study = Study.load(path)
             bots = [StudyBot(server.url, study, f"web{k}", seed=k) for k in range(2)]
 
@@ -143,22 +127,9 @@ def test_two_bots_walk_a_study_through_nginx_under_a_root_path_with_the_token(tm
 
             reports = asyncio.run(walk())
             refused = asyncio.run(StudyBot(public, study, "nobody").run())  # no token: refused at the door
-        finally:
-            proxy.terminate()
-            proxy.wait(20)
     assert [r.ended for r in reports] == ["completed", "completed"]
     assert [len(r.trials) for r in reports] == [3, 3]
     assert refused.ended != "completed" and refused.steps == []
-
-
-def nginx_study_site(listen: int, upstreams: list[int]) -> str:
-    """docs/online-study.md's nginx site for several processes, on ``listen``, in front of ``upstreams``."""
-    docs = (Path(__file__).parents[1] / "docs" / "online-study.md").read_text()
-    (site,) = re.findall(r"```nginx study\n(.*?)```", docs, re.S)
-    site = site.replace("listen 443 ssl;", f"listen 127.0.0.1:{listen};")
-    for documented, port in zip(("127.0.0.1:8001", "127.0.0.1:8002"), upstreams, strict=True):
-        site = site.replace(documented, f"127.0.0.1:{port}")
-    return "\n".join(line for line in site.splitlines() if not line.strip().startswith("ssl_"))
 
 
 @pytest.mark.timeout(600)
@@ -166,18 +137,17 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
     from sqlalchemy import create_engine, text
 
     from tests.postgres import fresh_database, postgres_server
-    from tests.test_browser_internet import NGINX_CONF, free_port
 
-    nginx = shutil.which("nginx") or "/usr/sbin/nginx"
-    if not Path(nginx).exists():
-        raise RuntimeError("the proxy test needs Debian's nginx: apt-get install -y nginx (.ci/run does)")
     folder = tmp_path / "study"
     shutil.copytree(EXAMPLES / "co-learning", folder)
     study = Study.load(folder / "short.toml")
-    monkeypatch.setenv("COPLAY_TOKEN", "a-token-of-the-two-processes")
-    monkeypatch.setenv("COPLAY_DASHBOARD_KEY", "a-dashboard-key-of-the-two")
+    token, key = "a-token-of-the-two-processes", "a-dashboard-key-of-the-two"
+    monkeypatch.setenv("COPLAY_TOKEN", token)
+    monkeypatch.setenv("COPLAY_DASHBOARD_KEY", key)
     listen, ports = free_port(), [free_port(), free_port()]
     public = f"http://127.0.0.1:{listen}/study/"
+    site = documented_site("online-study.md", "nginx study", listen,
+                           {"127.0.0.1:8001": ports[0], "127.0.0.1:8002": ports[1]})  # fmt: skip
     with postgres_server() as server_url:
         url = fresh_database(server_url, "twoprocesses")
         engine = create_engine(url)
@@ -189,27 +159,22 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
         servers = [Server(tmp_path / "out", "--study", str(folder / "short.toml"), "--db", url, "--resume",
                           "--port", str(port), "--public-url", public, "--forwarded-allow-ips", "127.0.0.1")
                    for port in ports]  # fmt: skip
-        (tmp_path / "nginx").mkdir()
-        conf = tmp_path / "nginx" / "nginx.conf"
-        conf.write_text(NGINX_CONF.format(tmp=tmp_path / "nginx", site=nginx_study_site(listen, ports)))
-        proxy = subprocess.Popen([nginx, "-c", str(conf), "-p", str(tmp_path / "nginx")], stderr=subprocess.PIPE)
         try:
-            assert servers[0].url == servers[1].url == public + "?token=a-token-of-the-two-processes"
-            bots = [StudyBot(servers[0].url, study, f"pg{k:02d}", persona=f"P{1 + k % 7}", seed=k) for k in range(6)]
+            with nginx(tmp_path / "nginx", site, listen):
+                assert servers[0].url == servers[1].url == f"{public}?token={token}"
+                bots = [StudyBot(servers[0].url, study, f"pg{k:02d}", persona=f"P{1 + k % 7}", seed=k)
+                        for k in range(6)]  # fmt: skip
 
-            async def run() -> list:
-                playing = asyncio.gather(*(bot.run() for bot in bots))
-                while played() < 8 or not any((tmp_path / "out").glob("*/*/recording/trial_*.journal")):
-                    await asyncio.sleep(0.05)
-                servers[0].stop(signal.SIGKILL)  # one process dies mid-study, mid-trial
-                return await asyncio.wait_for(playing, 400)
+                async def run() -> list:
+                    playing = asyncio.gather(*(bot.run() for bot in bots))
+                    while played() < 8 or not any((tmp_path / "out").glob("*/*/recording/trial_*.journal")):
+                        await asyncio.sleep(0.05)
+                    servers[0].stop(signal.SIGKILL)  # one process dies mid-study, mid-trial
+                    return await asyncio.wait_for(playing, 400)
 
-            reports = asyncio.run(run())
-            key = "token=a-token-of-the-two-processes&key=a-dashboard-key-of-the-two"
-            board = urllib.request.urlopen(f"{public}dashboard?{key}", timeout=30).read()  # either process's
+                reports = asyncio.run(run())
+                board = urllib.request.urlopen(f"{public}dashboard?token={token}&key={key}", timeout=30).read()
         finally:
-            proxy.terminate()
-            proxy.wait(20)
             for server in servers:
                 server.stop()
         with engine.connect() as db:
@@ -219,10 +184,10 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
     assert [r.ended for r in reports] == ["completed"] * 6
     assert Counter(condition for _, condition, _ in people) == {"learning": 3, "frozen": 3}
     served = [{line.split("session ")[1].split("~")[0] for line in s.stderr if "session pg" in line} for s in servers]
-    assert served[0] and served[1] - served[0]  # each process had participants; the killed one's went on in the other
+    assert served[1] - served[0] and served[0] & served[1]  # each process had its own; the killed one's went on
     wanted = {"learning": 5, "frozen": 4}
     for participant, condition, _ in people:
         numbers = sorted(n for p, n, complete in trials if p == participant and complete)
         assert numbers == list(range(wanted[condition])), participant  # each trial once, the cut one played again
     assert any(not complete for _, _, complete in trials)
-    assert b"pg05" in board
+    assert b"pg05" in board  # either process's dashboard, with the one key

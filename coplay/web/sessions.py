@@ -360,10 +360,7 @@ class SessionHub:
     def put_away_idle(self) -> list[str]:
         """Stop the sessions that are done or that no page has been at for ``idle_s`` (their folders stay, for
         --resume); their ids. It joins their threads: call it off the event loop."""
-        with self._lock:
-            gone = {sid: s for sid, s in self.sessions.items() if s.done or s.idle > self.idle_s}
-            for sid in gone:
-                del self.sessions[sid]
+        gone = take_idle(self.sessions, self._lock, self.idle_s)
         for sid, session in gone.items():
             session.close()
             log.info("session %s put away (%s)", sid, "done" if session.done else "idle")
@@ -389,6 +386,16 @@ class SessionHub:
             session.stop.set()
         for session in list(self.sessions.values()):
             session.close()
+
+
+def take_idle(sessions: dict[str, WebSession], lock: threading.Lock, idle_s: float) -> dict[str, WebSession]:
+    """Take out of ``sessions`` (under ``lock``) those that are done or that no page has been at for ``idle_s``;
+    them, to be closed (off the event loop: closing joins their threads)."""
+    with lock:
+        gone = {sid: s for sid, s in sessions.items() if s.done or s.idle > idle_s}
+        for sid in gone:
+            del sessions[sid]
+    return gone
 
 
 @dataclass(frozen=True)

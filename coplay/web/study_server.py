@@ -31,7 +31,7 @@ from coplay.online.part_plans import other_player, part_plan, part_seat
 from coplay.online.participant_path import PRACTICE, Step, current, first_trial, path
 from coplay.online.study_file import Rule, Study
 from coplay.web.messages import CloseCode
-from coplay.web.sessions import IDLE_S, ServeOptions, ServerFull, WebSession, has_played
+from coplay.web.sessions import IDLE_S, ServeOptions, ServerFull, WebSession, has_played, take_idle
 
 log = logging.getLogger("coplay.web")
 SEPARATOR = "~"  # in a session's id, between the participant and the part: in neither's characters
@@ -195,10 +195,7 @@ class StudyServer:
     def put_away(self) -> list[str]:
         """Stop the sessions that are done or that no page has been at for ``idle_s`` (their folders stay: a
         participant who comes back resumes), and end the participants past the time limit; the sessions' ids."""
-        with self._lock:
-            gone = {sid: s for sid, s in self.sessions.items() if s.done or s.idle > self.idle_s}
-            for sid in gone:
-                del self.sessions[sid]
+        gone = take_idle(self.sessions, self._lock, self.idle_s)
         for sid, session in gone.items():
             session.close()
             if session.thread.is_alive():  # it did not stop in time: it keeps its folder until it has
