@@ -208,3 +208,18 @@ def test_the_least_counted_condition_is_chosen_and_ties_are_broken_by_seed_and_a
         counted[least_counted(conditions, counted, seed=1, arrival=arrival)] += 1
         assert max(counted.values()) - min(counted.get(c, 0) for c in conditions) <= 1
     assert order_name((1, 0), ["expert", "novice"]) == "novice > expert"
+
+
+SHIPPED = sorted(p for p in (Path(__file__).resolve().parent.parent / "examples" / "online").rglob("*.toml")
+                 if "[study]" in p.read_text())  # the studies, not the protocol files beside them  # fmt: skip
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_shipped_study_loads_and_its_partners_and_agents_are_made(path):
+    from types import SimpleNamespace
+
+    from coplay.cli.serve_study import check_partners, study_options
+
+    study = Study.load(path)
+    check_partners(study, study_options(study, SimpleNamespace(out="unused", max_sessions=1, k_p=None)))
+    assert study.conditions and all(c.trials >= 1 for c in study.conditions)
