@@ -70,19 +70,13 @@ def run_study(args: argparse.Namespace) -> int:
     try:
         config = server_config(app, certfile=listening.certfile, keyfile=listening.keyfile,
                                root_path=listening.root_path, forwarded_allow_ips=args.forwarded_allow_ips)  # fmt: skip
-        serve(config, listening.sock, on_exit=lambda: _stopping(server))
+        serve(config, listening.sock, on_exit=server.stopping)
     except KeyboardInterrupt:
         print("coplay serve: stopped (continue the study with --resume)", file=sys.stderr)
     finally:
         server.close()
         gc.unfreeze()
     return 0
-
-
-def _stopping(server: Any) -> None:
-    for session in list(server.sessions.values()):
-        session.stop.set()
-        session.poke()
 
 
 def _holds(url: str, name: str) -> bool:

@@ -35,7 +35,7 @@ from urllib.parse import quote
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, RedirectResponse, Response
-from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.routing import BaseRoute, Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp
 from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -151,19 +151,20 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
             return
         await serve_seat(websocket, session, seat)
 
-    @contextlib.asynccontextmanager
-    async def lifespan(app: Starlette) -> AsyncIterator[None]:
-        loop = asyncio.get_running_loop()
+    routes = [
+        Route("/", new_session),
+        Route("/s/{session}", pair_page),
+        Route("/s/{session}/{seat}", play_page),
+        WebSocketRoute("/ws/{session}/{seat}", channel),
+        *static_routes(),
+    ]
+    lifespan = sweeping(hub.put_away_idle, hub.close)  # sessions cut short at the end, recorded so
+    app = Starlette(routes=routes, lifespan=lifespan)
+    return Gate(app, hosts=hosts, token=token)
 
-        async def sweep() -> None:  # off the loop: putting a session away joins its thread
-            while True:
-                await asyncio.sleep(SWEEP_S)
-                await loop.run_in_executor(None, hub.put_away_idle)
 
-        sweeper = asyncio.create_task(sweep())
-        yield
-        sweeper.cancel()
-        await loop.run_in_executor(None, hub.close)  # sessions cut short, recorded so
+def static_routes() -> list[BaseRoute]:
+    """The page's files: the modules the server builds (before static/'s files), then static/ from the package."""
 
     def generated(text: str) -> Callable[[Request], Awaitable[Response]]:
         async def module(request: Request) -> Response:
@@ -171,17 +172,33 @@ def make_app(hub: SessionHub, *, token: str | None = None, hosts: AllowedHosts |
 
         return module
 
-    static = StaticFiles(packages=[("coplay.web", "static")])
-    routes = [
-        Route("/", new_session),
-        Route("/s/{session}", pair_page),
-        Route("/s/{session}/{seat}", play_page),
-        WebSocketRoute("/ws/{session}/{seat}", channel),
-        *(Route(f"/static/{name}", generated(build())) for name, build in GENERATED.items()),  # before static/'s files
-        Mount("/static", app=static, name="static"),
-    ]
-    app = Starlette(routes=routes, lifespan=lifespan)
-    return Gate(app, hosts=hosts, token=token)
+    return [*(Route(f"/static/{name}", generated(build())) for name, build in GENERATED.items()),
+            Mount("/static", app=StaticFiles(packages=[("coplay.web", "static")]), name="static")]  # fmt: skip
+
+
+def sweeping(put_away: Callable[[], object], close_all: Callable[[], None]) -> Callable[[Starlette], Any]:
+    """An app's lifespan: ``put_away()`` every ``SWEEP_S`` while it serves, ``close_all()`` when it stops, both off
+    the event loop (putting a session away joins its thread). A round that raises (a locked database, a session
+    ending meanwhile) is logged and the next one tries again: the sweep never stops for good."""
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+
+        async def sweep() -> None:
+            while True:
+                await asyncio.sleep(SWEEP_S)
+                try:
+                    await loop.run_in_executor(None, put_away)
+                except Exception:
+                    log.exception("the sweep of idle sessions failed; it goes on")
+
+        sweeper = asyncio.create_task(sweep())
+        yield
+        sweeper.cancel()
+        await loop.run_in_executor(None, close_all)
+
+    return lifespan
 
 
 def play_html(request: Request, next_step: str = "") -> Response:

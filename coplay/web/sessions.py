@@ -374,18 +374,28 @@ class SessionHub:
 
     def stopping(self) -> None:
         """The server is stopping: every session stops now, before any of its pages is seen to go."""
-        for session in list(self.sessions.values()):
-            session.stop.set()
-            session.poke()
+        stop_sessions(self.sessions)
 
     def get(self, sid: str) -> WebSession | None:
         return self.sessions.get(sid) if SESSION_ID.match(sid) else None
 
     def close(self) -> None:
-        for session in list(self.sessions.values()):
-            session.stop.set()
-        for session in list(self.sessions.values()):
-            session.close()
+        close_sessions(self.sessions)
+
+
+def stop_sessions(sessions: dict[str, WebSession]) -> None:
+    """The server is stopping: every one of ``sessions`` stops now, before any of its pages is seen to go."""
+    for session in list(sessions.values()):
+        session.stop.set()
+        session.poke()
+
+
+def close_sessions(sessions: dict[str, WebSession]) -> None:
+    """Stop every one of ``sessions`` at once (a trial in progress is cut short, recorded so), then join each."""
+    for session in list(sessions.values()):
+        session.stop.set()
+    for session in list(sessions.values()):
+        session.close()
 
 
 def take_idle(sessions: dict[str, WebSession], lock: threading.Lock, idle_s: float) -> dict[str, WebSession]:

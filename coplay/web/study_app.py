@@ -25,7 +25,7 @@ import logging
 import secrets
 import statistics
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 from urllib.parse import parse_qsl, quote, urlsplit
 
@@ -33,17 +33,17 @@ from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, RedirectResponse, Response
-from starlette.routing import Mount, Route, WebSocketRoute
-from starlette.staticfiles import StaticFiles
+from starlette.routing import Route, WebSocketRoute
 from starlette.types import ASGIApp
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from coplay.online.database import ACTIVE, ENDED, StudyClosed, StudyDataError, StudyFull, check_participant_id
+from coplay.online.part_plans import part_seat
 from coplay.online.participant_path import Step, trials_wanted
 from coplay.online.questions import AnswerError, form_answer
 from coplay.web.gate import LOOPBACK_NAMES, AllowedHosts, Gate, csp
 from coplay.web.messages import MAX_PING_ID, CloseCode, Measured, MessageError, Ping, PongMessage, parse
-from coplay.web.server import GENERATED, SWEEP_S, _query, _root, close, play_html, serve_seat
+from coplay.web.server import _query, _root, close, play_html, serve_seat, static_routes, sweeping
 from coplay.web.sessions import ServerFull
 from coplay.web.study_server import StudyServer, session_id, split_session_id
 
@@ -136,13 +136,14 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             return say(request, words.get(row.state, "This study has ended for you"),
                        f"{row.reason}. Nothing more is asked of you: you may close this page.")  # fmt: skip
         if step.kind == "play":
-            seat = server.seat_of(session_id(participant, step.part or ""))
-            where = f"{_root(request)}/s/{quote(session_id(participant, step.part or ''))}/{seat}{_query(request)}"
+            part = step.part or ""
+            seat = part_seat(study, row.order, part)
+            where = f"{_root(request)}/s/{quote(session_id(participant, part))}/{seat}{_query(request)}"
             return RedirectResponse(where, status_code=303)
         if step.kind == "screening":
-            seat = server.seat_of(session_id(participant, row.order[0]))
+            seat = part_seat(study, row.order, row.order[0])
             return render(request, "screening.html", status=status, title="Before we start", action=action,
-                          step=step.name, keys=KEYS[seat or "tilt_y"], **values)  # fmt: skip
+                          step=step.name, keys=KEYS[seat], **values)  # fmt: skip
         if step.kind in TITLES:
             return render(request, "page.html", status=status, title=TITLES[step.kind], action=action,
                           step=step.name, kind=step.kind, page_html=pages_html[step.kind], **values)  # fmt: skip
@@ -214,7 +215,7 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             return show(request, participant, row, step, status=409, error="Your connection is still being "
                         "measured: wait for its tick, then continue.")  # fmt: skip
         round_trip = measured[0]["median_ms"]  # the first: measuring again until one passes does not help
-        seat = server.seat_of(session_id(participant, row.order[0])) or "tilt_y"
+        seat = part_seat(study, row.order, row.order[0])
         keys = form.get("keys", [""])[0].split(",")
         if not all(key in keys for key in KEYS[seat]):
             return show(request, participant, row, step, status=422, error="Press both keys first.")
@@ -280,8 +281,8 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         found = await where(request, participant)
         if isinstance(found, Response):
             return found
-        _, _, step = found
-        if step is None or step.kind != "play" or step.part != part or seat != server.seat_of(sid):
+        _, row, step = found
+        if step is None or step.kind != "play" or step.part != part or seat != part_seat(study, row.order, part):
             return RedirectResponse(here(request, participant), status_code=303)
         return play_html(request, next_step=here(request, participant))
 
@@ -298,7 +299,7 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             await close(websocket, CloseCode.FULL)
             return
         if session is None:  # not the participant's step now: the page goes to the one that is
-            await close(websocket, CloseCode.NEXT if split_session_id(sid) else CloseCode.UNKNOWN)
+            await close(websocket, CloseCode.NEXT)
             return
         if seat not in session.links:
             await close(websocket, CloseCode.UNKNOWN)
@@ -329,8 +330,7 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
             entry = balance.setdefault(row.condition, {"counted": 0, "states": {}, "score": "", "success": ""})
             entry["states"][row.state] = entry["states"].get(row.state, 0) + 1
             played = scores.get(row.id)
-            step = "" if row.state in ("excluded", "timed_out", "left") else (
-                "complete" if row.completion_code else server.step_name(row))  # fmt: skip
+            step = "complete" if row.completion_code else "" if row.state in ENDED else server.step_name(row)
             participants.append({"arrival": row.arrival, "id": row.id, "condition": row.condition,
                                  "state": row.state, "step": step, "trials": row.trial,
                                  "wanted": trials_wanted(study, row.order), "flags": list(row.flags),
@@ -354,29 +354,6 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         query = _query(request)
         return RedirectResponse(f"{_root(request)}/dashboard{query}{'&' if query else '?'}key={key}", status_code=303)
 
-    @contextlib.asynccontextmanager
-    async def lifespan(app: Starlette) -> AsyncIterator[None]:
-        loop = asyncio.get_running_loop()
-
-        async def sweep() -> None:
-            while True:
-                await asyncio.sleep(SWEEP_S)
-                try:
-                    await loop.run_in_executor(None, server.put_away)
-                except Exception:  # a locked database, a participant ending meanwhile: the next round tries again
-                    log.exception("the study's sweep failed; it goes on")
-
-        sweeper = asyncio.create_task(sweep())
-        yield
-        sweeper.cancel()
-        await loop.run_in_executor(None, server.close)
-
-    def generated(text: str) -> Callable[[Request], Awaitable[Response]]:
-        async def module(request: Request) -> Response:
-            return Response(text, media_type="text/javascript")
-
-        return module
-
     routes = [
         Route("/", enter),
         Route("/p/{participant}", step_page, methods=["GET", "POST"]),
@@ -385,11 +362,10 @@ def make_study_app(server: StudyServer, *, token: str | None = None, hosts: Allo
         WebSocketRoute("/ws/{session}/{seat}", channel),
         Route("/dashboard", dashboard),
         Route("/dashboard/close", close_study, methods=["POST"]),
-        *(Route(f"/static/{name}", generated(build())) for name, build in GENERATED.items()),
-        Mount("/static", app=StaticFiles(packages=[("coplay.web", "static")]), name="static"),
+        *static_routes(),
     ]
     hosts = hosts or AllowedHosts(frozenset(LOOPBACK_NAMES))
-    return Gate(Starlette(routes=routes, lifespan=lifespan), hosts=hosts, token=token)
+    return Gate(Starlette(routes=routes, lifespan=sweeping(server.put_away, server.close)), hosts=hosts, token=token)
 
 
 def cookie_name(participant: str) -> str:

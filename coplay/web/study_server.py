@@ -27,11 +27,20 @@ from typing import Any
 
 from coplay.live import PLAN_FILE
 from coplay.online.database import ACTIVE, ENDED, Participant, StudyDatabase, StudyDataError, check_participant_id
-from coplay.online.part_plans import other_player, part_plan, part_seat
+from coplay.online.part_plans import other_player, part_plan
 from coplay.online.participant_path import PRACTICE, Step, current, first_trial, path
 from coplay.online.study_file import Rule, Study
 from coplay.web.messages import CloseCode
-from coplay.web.sessions import IDLE_S, ServeOptions, ServerFull, WebSession, has_played, take_idle
+from coplay.web.sessions import (
+    IDLE_S,
+    ServeOptions,
+    ServerFull,
+    WebSession,
+    close_sessions,
+    has_played,
+    stop_sessions,
+    take_idle,
+)
 
 log = logging.getLogger("coplay.web")
 SEPARATOR = "~"  # in a session's id, between the participant and the part: in neither's characters
@@ -183,15 +192,6 @@ class StudyServer:
             (folder / PLAN_FILE).unlink()  # the plan of a session that never played: it is made again, the same
         return WebSession(sid, plan, self.options, resume=resume, out=folder, watcher=self)
 
-    def seat_of(self, sid: str) -> str | None:
-        split = split_session_id(sid)
-        if split is None:
-            return None
-        row = self.db.participant(split[0])
-        if row is None or (split[1] != PRACTICE and split[1] not in row.order):
-            return None
-        return part_seat(self.study, row.order, split[1])
-
     def put_away(self) -> list[str]:
         """Stop the sessions that are done or that no page has been at for ``idle_s`` (their folders stay: a
         participant who comes back resumes), and end the participants past the time limit; the sessions' ids."""
@@ -205,11 +205,12 @@ class StudyServer:
             self.where(participant)  # the time limit
         return list(gone)
 
+    def stopping(self) -> None:
+        """The server is stopping: every session stops now."""
+        stop_sessions(self.sessions)
+
     def close(self) -> None:
-        for session in list(self.sessions.values()):
-            session.stop.set()
-        for session in list(self.sessions.values()):
-            session.close()
+        close_sessions(self.sessions)
 
     # -- what a session says (SessionWatcher) --------------------------------------------------------------------------
     def visibility(self, session: WebSession, seat: str, hidden: bool) -> None:
