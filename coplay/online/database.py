@@ -193,10 +193,11 @@ class StudyDatabase:
                 return known
             if not study.open:
                 raise StudyClosed(self.name)
-            counted = self._counted(db)
+            rows = self._counted_rows(db)
+            counted = _count(rows, self.time_limit)
             # Under the lock, so that no two take the last place; counting only those past the entry check, so that
             # arrivals who never pass it (or a script's) do not fill the study.
-            if wanted is not None and sum(self._counted(db, entered=True).values()) >= wanted:
+            if wanted is not None and sum(_count(rows, self.time_limit, entered=True).values()) >= wanted:
                 raise StudyFull(self.name)
             arrival = study.arrivals
             study.arrivals += 1
@@ -215,19 +216,13 @@ class StudyDatabase:
             db.add(Event(participant=participant, kind="assigned", detail=detail))
         return row
 
-    def _counted(self, db: Session, *, entered: bool = False) -> dict[str, int]:
-        """Per condition (or order): participants who completed it, and those active within their time limit
-        (``entered``: those past the entry check only)."""
-        since = _now() - self.time_limit
-        rows = db.execute(select(Participant.condition, Participant.state, Participant.arrived_at)
-                          .where(Participant.study == self.name)).all()  # fmt: skip
-        counted: dict[str, int] = {}
-        for condition, state, arrived in rows:
-            if arrived.tzinfo is None:  # SQLite gives back naive UTC times
-                arrived = arrived.replace(tzinfo=datetime.UTC)
-            if state == "completed" or (state in ACTIVE and arrived >= since and not (entered and state == "arrived")):
-                counted[condition] = counted.get(condition, 0) + 1
-        return counted
+    def _counted(self, db: Session) -> dict[str, int]:
+        """Per condition (or order): participants who completed it, and those active within their time limit."""
+        return _count(self._counted_rows(db), self.time_limit)
+
+    def _counted_rows(self, db: Session) -> list[Any]:
+        return list(db.execute(select(Participant.condition, Participant.state, Participant.arrived_at)
+                               .where(Participant.study == self.name)).all())  # fmt: skip
 
     # -- what happens to a participant ---------------------------------------------------------------------------------
     def _active(self, db: Session, participant: str) -> Participant:
@@ -263,15 +258,7 @@ class StudyDatabase:
         replaces nothing: the first answer stands, and a different second one is refused."""
         with self.session() as db:
             self._active(db, participant)
-            same = (Answer.participant == participant, Answer.questionnaire == questionnaire,
-                    Answer.occasion == occasion, Answer.item == item)  # fmt: skip
-            there = db.execute(select(Answer).where(*same)).scalar_one_or_none()
-            if there is not None:
-                if there.value != {"value": value}:
-                    raise StudyDataError(f"{questionnaire} {item} ({occasion}) is already answered")
-                return
-            db.add(Answer(participant=participant, questionnaire=questionnaire, occasion=occasion, item=item,
-                          value={"value": value}))  # fmt: skip
+            self._put_answers(db, participant, questionnaire, occasion, {item: value})
 
     def store_answers(self, participant: str, questionnaire: str, occasion: str, answers: Mapping[str, Any]) -> None:
         """A questionnaire submitted whole (each value ``Question.check``'s): every answer and the ``answered``
@@ -279,20 +266,27 @@ class StudyDatabase:
         ones are refused, and nothing of them is stored."""
         with self.session() as db:
             self._active(db, participant)
-            same = (Answer.participant == participant, Answer.questionnaire == questionnaire,
-                    Answer.occasion == occasion)  # fmt: skip
-            there = {a.item: a.value for a in db.execute(select(Answer).where(*same)).scalars()}
-            for item, value in answers.items():
-                if item in there and there[item] != {"value": value}:
-                    raise StudyDataError(f"{questionnaire} {item} ({occasion}) is already answered")
-            if there and set(there) == set(answers):
-                return
-            for item, value in answers.items():
-                if item not in there:
-                    db.add(Answer(participant=participant, questionnaire=questionnaire, occasion=occasion,
-                                  item=item, value={"value": value}))  # fmt: skip
-            db.add(Event(participant=participant, kind="answered",
-                         detail={"questionnaire": questionnaire, "occasion": occasion}))  # fmt: skip
+            if self._put_answers(db, participant, questionnaire, occasion, answers):
+                db.add(Event(participant=participant, kind="answered",
+                             detail={"questionnaire": questionnaire, "occasion": occasion}))  # fmt: skip
+
+    @staticmethod
+    def _put_answers(db: Session, participant: str, questionnaire: str, occasion: str,
+                     answers: Mapping[str, Any]) -> int:  # fmt: skip
+        """Add the ``answers`` not stored yet; how many. One stored already with another value is refused (the
+        transaction, and so every answer of it, is rolled back)."""
+        same = (Answer.participant == participant, Answer.questionnaire == questionnaire,
+                Answer.occasion == occasion)  # fmt: skip
+        there = {a.item: a.value for a in db.execute(select(Answer).where(*same, Answer.item.in_(list(answers))))
+                 .scalars()}  # fmt: skip
+        for item, value in answers.items():
+            if item in there and there[item] != {"value": value}:
+                raise StudyDataError(f"{questionnaire} {item} ({occasion}) is already answered")
+        new = [item for item in answers if item not in there]
+        for item in new:
+            db.add(Answer(participant=participant, questionnaire=questionnaire, occasion=occasion, item=item,
+                          value={"value": answers[item]}))  # fmt: skip
+        return len(new)
 
     def progress(self, participant: str) -> Progress:
         """What the database holds of ``participant``'s way along their path (``coplay.online.participant_path``)."""
@@ -455,6 +449,19 @@ class StudyDatabase:
             found.setdefault(condition, {}).setdefault(state, 0)
             found[condition][state] += 1
         return found
+
+
+def _count(rows: Sequence[Any], time_limit: datetime.timedelta, *, entered: bool = False) -> dict[str, int]:
+    """Per condition (or order) of ``rows`` (condition, state, arrived_at): those who completed it, and those
+    active within ``time_limit`` of arriving (``entered``: only those past the entry check)."""
+    since = _now() - time_limit
+    counted: dict[str, int] = {}
+    for condition, state, arrived in rows:
+        if arrived.tzinfo is None:  # SQLite gives back naive UTC times
+            arrived = arrived.replace(tzinfo=datetime.UTC)
+        if state == "completed" or (state in ACTIVE and arrived >= since and not (entered and state == "arrived")):
+            counted[condition] = counted.get(condition, 0) + 1
+    return counted
 
 
 class StudyClosed(StudyDataError):
