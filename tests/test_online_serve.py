@@ -167,7 +167,13 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
 
                 async def run() -> list:
                     playing = asyncio.gather(*(bot.run() for bot in bots))
-                    while played() < 8 or not any((tmp_path / "out").glob("*/*/recording/trial_*.journal")):
+
+                    def mid_trial_on_the_first() -> bool:  # a trial of one of the first process's participants
+                        mine = {line.split("session ")[1].split("~")[0] for line in servers[0].stderr
+                                if "session pg" in line}  # fmt: skip
+                        return any(j.parts[-4] in mine for j in (tmp_path / "out").glob("*/*/recording/*.journal"))
+
+                    while played() < 8 or not mid_trial_on_the_first():
                         await asyncio.sleep(0.05)
                     servers[0].stop(signal.SIGKILL)  # one process dies mid-study, mid-trial
                     return await asyncio.wait_for(playing, 400)
