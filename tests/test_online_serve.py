@@ -18,6 +18,7 @@ from coplay.analysis.report import build_report
 from coplay.cli import main
 from coplay.online.study_file import Study
 from coplay.play.recording import load
+from coplay.play.trial_journal import read_journal
 from coplay.web.study_bots import StudyBot
 from tests.browser import Server
 from tests.proxy import documented_site, free_port, nginx, upstream_port
@@ -168,13 +169,27 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
                 async def run() -> list:
                     playing = asyncio.gather(*(bot.run() for bot in bots))
 
-                    def mid_trial_on_the_first() -> bool:  # a trial of one of the first process's participants
+                    def mid_trial_on_the_first() -> bool:
+                        """A play trial of one of the first process's participants has frames journalled, and is
+                        not yet written: asked while that process is stopped, so the answer holds at the kill."""
                         mine = {line.split("session ")[1].split("~")[0] for line in servers[0].stderr
                                 if "session pg" in line}  # fmt: skip
-                        return any(j.parts[-4] in mine for j in (tmp_path / "out").glob("*/*/recording/*.journal"))
+                        for path in (tmp_path / "out").glob("*/*/recording/*.journal"):
+                            participant, part = path.parts[-4], path.parts[-3]
+                            trial = read_journal(path) if participant in mine and part != "practice" else None
+                            if trial and trial.frames and not path.with_suffix(".parquet").exists():
+                                return True
+                        return False
 
-                    while played() < 8 or not mid_trial_on_the_first():
+                    first = servers[0].process
+                    while True:
                         await asyncio.sleep(0.05)
+                        if played() < 8:
+                            continue
+                        first.send_signal(signal.SIGSTOP)  # frozen: nothing it records changes while we look
+                        if mid_trial_on_the_first():
+                            break
+                        first.send_signal(signal.SIGCONT)
                     servers[0].stop(signal.SIGKILL)  # one process dies mid-study, mid-trial
                     return await asyncio.wait_for(playing, 400)
 
