@@ -23,6 +23,7 @@ from coplay.core.config import preset as named_preset
 from coplay.core.errors import ConfigError
 from coplay.physics.mjcf import angle_bound
 from coplay.physics.mujoco_tray import MujocoTray
+from coplay.physics.numbers import FLOATS, Numbers
 from coplay.physics.tray import STATE_NAMES, FrameResult, Tray
 
 SEATS = ("tilt_x", "tilt_y")
@@ -119,8 +120,7 @@ class MazeEnv(ParallelEnv):
 
         self.possible_agents = list(SEATS)
         self.agents: list[str] = []
-        half, ang, rate = cfg.half_size, angle_bound(cfg), cfg.limits.max_rate * 1.01
-        high = np.array([half, half, SPEED_BOUND, SPEED_BOUND, ang, ang, rate, rate], dtype=np.float32)
+        high = observation_bound(cfg)
         self._observation_space = spaces.Box(-high, high, dtype=np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._next_corner = 0
@@ -150,31 +150,14 @@ class MazeEnv(ParallelEnv):
         """Start a trial. ``options``: ``start_corner`` (index into the config's starts)
         or ``state`` (8 numbers, SI units, tray frame); otherwise the next start in turn.
         A seed also restarts the turn of starts, so the same seed gives the same trial."""
-        options = dict(options or {})
-        corner, state = options.pop("start_corner", None), options.pop("state", None)
-        if options:
-            warnings.warn(f"MazeEnv.reset ignores unknown options {sorted(options)}", stacklevel=2)
         # Everything is checked before anything changes, so a bad reset leaves a running trial alone.
-        starts = self.config.starts
-        if corner is not None and state is not None:
-            raise ValueError("give reset either options['start_corner'] or options['state'], not both")
-        if state is not None:
-            start = np.asarray(state, dtype=np.float64)
-            if start.shape != (8,):
-                raise ValueError(f"options['state'] must be 8 numbers {STATE_NAMES}, got shape {start.shape}")
-        else:
-            if corner is None:
-                corner = 0 if seed is not None else self._next_corner
-            if isinstance(corner, bool) or not isinstance(corner, (int, np.integer)) or not 0 <= corner < len(starts):
-                raise ValueError(f"options['start_corner'] must be an int in [0, {len(starts)}), got {corner!r}")
-            corner = int(corner)
-            start = np.array([*starts[corner], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        start, corner = trial_start(self.config, options, seed, self._next_corner)
         self.tray.check_state(start)
 
         if seed is not None:
             self.np_random, _ = seeding.np_random(seed)
         if corner is not None:
-            self._next_corner = (corner + 1) % len(starts)
+            self._next_corner = (corner + 1) % len(self.config.starts)
         self._start_corner = -1 if corner is None else corner
         s = self.tray.reset(start)
         self._frame = 0
@@ -199,7 +182,7 @@ class MazeEnv(ParallelEnv):
             raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
 
         result, success, truncated, obs, _ = self.advance(theta_cmd, phi_cmd)
-        reward = self.config.goal_reward if success else self.config.step_reward
+        reward = trial_reward(self.config, success)
         fault = result.fault is not None  # a fault always truncates: success needs no fault
         info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied, fault)
         if truncated:
@@ -232,8 +215,7 @@ class MazeEnv(ParallelEnv):
         top = cfg.limits.max_rate
         result = self.tray.apply(theta_cmd * top, phi_cmd * top)
         self._frame += 1
-        success = result.in_goal and result.fault is None
-        truncated = not success and (self._frame >= cfg.max_frames or result.fault is not None)
+        success, truncated = trial_end(result.in_goal, result.fault is not None, self._frame, cfg.max_frames)
         self._obs = self._sensed(result.state)
         return Advance(result, success, truncated, self._obs, self._frame)
 
@@ -243,18 +225,8 @@ class MazeEnv(ParallelEnv):
         The noise is drawn from ``np_random`` (so a seeded reset repeats it), the same draws every frame
         whether or not the frame is dropped, and the result is clipped into the observation space.
         """
-        obs = np.array(state, dtype=np.float32)
-        cfg = self.config
-        if cfg.senses_exactly:
-            return obs
-        lost, noise = self.np_random.random(), self.np_random.standard_normal(4)
-        if self._frame > 0 and lost < cfg.sensor_dropout:
-            obs[:4] = self._obs[:4]  # the ball as it was last reported
-        else:
-            obs[:2] += cfg.sensor_position_noise * noise[:2]
-            obs[2:4] += cfg.sensor_velocity_noise * noise[2:]
         space = self._observation_space
-        return np.clip(obs, space.low, space.high)
+        return sense(self.config, state, self._frame, self._obs, self.np_random, space.low, space.high)
 
     def _info(
         self,
@@ -318,6 +290,84 @@ class Advance(NamedTuple):
     truncated: bool  # the trial ends without it: its frames are up, or a real tray's fault
     observation: np.ndarray  # what both seats observe (the env's own array: copy it to keep it)
     frame: int  # frames played in the trial so far
+
+
+def observation_bound(config: MazeConfig) -> np.ndarray:
+    """The observation space's upper bound (the lower is its negative), 8 float32s: the tray's half size, the
+    speed bound, the angle bound and just over the rate limit."""
+    half, ang, rate = config.half_size, angle_bound(config), config.limits.max_rate * 1.01
+    return np.array([half, half, SPEED_BOUND, SPEED_BOUND, ang, ang, rate, rate], dtype=np.float32)
+
+
+def trial_start(
+    config: MazeConfig, options: dict[str, Any] | None, seed: int | None, next_corner: int
+) -> tuple[np.ndarray, int | None]:
+    """Where a trial starts, from ``reset``'s options: the state (8 float64s) and its start corner (None for a
+    given state). With neither option, the next corner in turn, or corner 0 after a seed.
+
+    Raises:
+        ValueError: both options, a state that is not 8 numbers, or a corner that is not an index of the starts.
+    """
+    options = dict(options or {})
+    corner, state = options.pop("start_corner", None), options.pop("state", None)
+    if options:
+        warnings.warn(f"MazeEnv.reset ignores unknown options {sorted(options)}", stacklevel=3)
+    starts = config.starts
+    if corner is not None and state is not None:
+        raise ValueError("give reset either options['start_corner'] or options['state'], not both")
+    if state is not None:
+        start = np.asarray(state, dtype=np.float64)
+        if start.shape != (8,):
+            raise ValueError(f"options['state'] must be 8 numbers {STATE_NAMES}, got shape {start.shape}")
+        return start, None
+    if corner is None:
+        corner = 0 if seed is not None else next_corner
+    if isinstance(corner, bool) or not isinstance(corner, (int, np.integer)) or not 0 <= corner < len(starts):
+        raise ValueError(f"options['start_corner'] must be an int in [0, {len(starts)}), got {corner!r}")
+    corner = int(corner)
+    return np.array([*starts[corner], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), corner
+
+
+def sense(
+    config: MazeConfig,
+    state: Any,
+    frame: int,
+    last: np.ndarray,
+    rng: np.random.Generator,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray:
+    """What the seats observe of ``state`` (8 float32s): itself, or with the config's sensor noise and dropped frames.
+
+    The noise is drawn from ``rng`` (so a seeded reset repeats it), the same draws every frame whether or not the
+    frame is dropped; a dropped frame (never frame 0) shows the ball as ``last`` did. The result is clipped into
+    [low, high], the observation space.
+    """
+    obs = np.array(state, dtype=np.float32)
+    if config.senses_exactly:
+        return obs
+    lost, noise = rng.random(), rng.standard_normal(4)
+    if frame > 0 and lost < config.sensor_dropout:
+        obs[:4] = last[:4]  # the ball as it was last reported
+    else:
+        obs[:2] += config.sensor_position_noise * noise[:2]
+        obs[2:4] += config.sensor_velocity_noise * noise[2:]
+    return np.clip(obs, low, high)
+
+
+def trial_end(in_goal: Any, fault: Any, frame: Any, max_frames: Any, numbers: Numbers = FLOATS) -> tuple[Any, Any]:
+    """Whether a frame ends the trial: (success, truncated), bools of one world or, with ``numbers=ARRAYS``, of N.
+
+    Success is the ball in the goal with no fault; otherwise the trial is truncated when its frames are up or a
+    real tray faulted.
+    """
+    success = in_goal & numbers.logical_not(fault)
+    return success, numbers.logical_not(success) & ((frame >= max_frames) | fault)
+
+
+def trial_reward(config: MazeConfig, success: Any, numbers: Numbers = FLOATS) -> Any:
+    """Each seat's reward for a frame: ``goal_reward`` on success, else ``step_reward`` (floats, or arrays)."""
+    return numbers.where(success, config.goal_reward, config.step_reward)
 
 
 def seat_info(

@@ -21,11 +21,12 @@ fit-sim's replay of the drive (``coplay.analysis.fit_sim.drive``) all take the d
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
 from coplay.core.config import TrayLimits
+from coplay.physics.numbers import FLOATS, Floats, Numbers
 
 __all__ = ["clip", "lag", "limit_command", "rest_angle", "servo_decay"]
 
@@ -35,30 +36,26 @@ Value = TypeVar("Value", float, np.ndarray)
 
 def clip(value: float, low: float, high: float) -> float:
     """``value`` within [low, high] (low <= high), for a float: the governors' hot-path clip."""
-    # Comparisons, not min/max or np.clip: this runs on the simulated tray's hot path, twice per control frame.
-    if value < low:
-        return low
-    if value > high:
-        return high
-    return value
+    return Floats.clip(value, low, high)
 
 
-def limit_command(command: float, rate: float, limits: TrayLimits) -> float:
+def limit_command(command: Any, rate: Any, limits: TrayLimits, numbers: Numbers = FLOATS) -> Any:
     """The rate command within the drive's acceleration limit from ``rate``, then within its rate limit.
 
     Args:
-        command: The rate asked for (rad/s), finite.
+        command: The rate asked for (rad/s), finite: a float, or an array of N (with ``numbers=ARRAYS``).
         rate: The rate the step is taken from (rad/s): the drive's own (the simulated governor), or the rate last
             sent to it (the lab's).
         limits: The tray's limits: ``max_rate``, and ``max_accel * response_time``, the largest step from
             ``rate`` whose initial acceleration through the lag is within ``max_accel``.
+        numbers: ``FLOATS`` for floats, ``ARRAYS`` for arrays (``coplay.physics.numbers``).
 
     Returns:
         ``command`` clipped to ``max_accel * response_time`` either side of ``rate``, then to ``+-max_rate``: the
         rate limit wins where the two leave nothing between them (a ``rate`` beyond the rate limit).
     """
     top, step = limits.max_rate, limits.max_accel * limits.response_time
-    return clip(clip(command, rate - step, rate + step), -top, top)
+    return numbers.clip(numbers.clip(command, rate - step, rate + step), -top, top)
 
 
 def rest_angle(angle: float, rate: float, response_time: float) -> float:

@@ -14,14 +14,22 @@ therefore keeps the angle inside the limit at every instant.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from coplay.core.config import TrayLimits
-from coplay.physics.drive import clip, limit_command, rest_angle
+from coplay.physics.drive import limit_command, rest_angle
+from coplay.physics.numbers import FLOATS, Numbers
 
 
 def safe_rate(
-    angle: float, rate: float, command: float, duration: float, limits: TrayLimits, angle_high: float | None = None
-) -> float:
+    angle: Any,
+    rate: Any,
+    command: Any,
+    duration: float,
+    limits: TrayLimits,
+    angle_high: Any = None,
+    numbers: Numbers = FLOATS,
+) -> Any:
     """The rate command (rad/s) to hold for ``duration`` s instead of ``command``.
 
     Applied in order: the rate limit, the acceleration limit (the lag's initial
@@ -35,18 +43,19 @@ def safe_rate(
     Finite or stop: a non-finite ``command`` is taken as a request to stop (braked within the acceleration
     limit), and a non-finite ``angle`` or ``rate`` (the axis's state is unknown) gives 0, a stop. Every
     comparison with NaN is false, so without these a NaN would pass every clip below.
+
+    One axis's floats, or with ``numbers=ARRAYS`` (``coplay.physics.numbers``) arrays of N axes, element by
+    element the same numbers: the simulated tray and the batched trays take their commands from here.
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"safe_rate needs a positive, finite duration (s), got {duration!r}")
     high = angle if angle_high is None else angle_high
-    if not (math.isfinite(angle) and math.isfinite(high) and math.isfinite(rate)):
-        return 0.0
-    if not math.isfinite(command):
-        command = 0.0
+    known = numbers.isfinite(angle) & numbers.isfinite(high) & numbers.isfinite(rate)
+    command = numbers.where(numbers.isfinite(command), command, 0.0)
     top, tau = limits.max_rate, limits.response_time
-    u = limit_command(command, rate, limits)
-    low_bound = (-limits.max_angle - rest_angle(min(angle, high), rate, tau)) / duration
-    high_bound = (limits.max_angle - rest_angle(max(angle, high), rate, tau)) / duration
-    if low_bound > high_bound:
-        return 0.0
-    return clip(clip(u, low_bound, high_bound), -top, top)
+    u = limit_command(command, rate, limits, numbers)
+    low_bound = (-limits.max_angle - rest_angle(numbers.minimum(angle, high), rate, tau)) / duration
+    high_bound = (limits.max_angle - rest_angle(numbers.maximum(angle, high), rate, tau)) / duration
+    # A NaN angle or rate makes both bounds NaN, and `known` false: a stop either way.
+    within = numbers.clip(numbers.clip(u, low_bound, high_bound), -top, top)
+    return numbers.where(known & (low_bound <= high_bound), within, 0.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -12,6 +13,7 @@ from coplay.core.config import MazeConfig
 from coplay.physics.drive import rest_angle
 from coplay.physics.limits import safe_rate
 from coplay.physics.mjcf import build_mjcf
+from coplay.physics.numbers import FLOATS, Numbers
 from coplay.physics.tray import (
     PHI,
     PHI_DOT,
@@ -73,48 +75,13 @@ class MujocoTray:
     def _read(self) -> list[float]:
         """The state in the tray frame, from MuJoCo's qpos and qvel."""
         # Python floats: arithmetic on them is several times faster than on numpy scalars.
-        theta, phi, px, py, pz = self.data.qpos[:5].tolist()
-        wt, wp, vx, vy, vz = self.data.qvel[:5].tolist()
-        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
-        # Velocity relative to the tray: subtract the tray's spin at the ball, w x p,
-        # with w = theta_dot * x + phi_dot * Rx(theta) y.
-        wx, wy, wz = wt, wp * ct, wp * st
-        rx = vx - (wy * pz - wz * py)
-        ry = vy - (wz * px - wx * pz)
-        rz = vz - (wx * py - wy * px)
-        # Rotate world vectors into the tray frame: R^T with R = Rx(theta) Ry(phi).
-        a, b, c = cp, st * sp, -ct * sp
-        return [
-            a * px + b * py + c * pz,
-            ct * py + st * pz,
-            a * rx + b * ry + c * rz,
-            ct * ry + st * rz,
-            theta,
-            phi,
-            wt,
-            wp,
-        ]
+        return tray_frame(*self.data.qpos[:5].tolist(), *self.data.qvel[:5].tolist())
 
     def state(self) -> np.ndarray:
         return np.array(self._state)
 
     def _in_goal(self, s: list[float]) -> bool:
         return captured(self.config, s[X], s[Y], s[X_DOT], s[Y_DOT])
-
-    def _steps_clear_of_goal(self, s: list[float]) -> int:
-        """Physics steps the ball surely needs before it could meet the capture rule.
-
-        Conservative advancement: with speed v and at most BALL_ACCEL_BOUND, the
-        ball covers v t + A t^2 / 2 in t seconds, so it cannot reach the capture
-        disc sooner than the t that equals its distance to it.
-        """
-        gx, gy = self.config.goal_position
-        gap = math.hypot(s[X] - gx, s[Y] - gy) - self.config.capture_radius
-        if gap <= 0:
-            return 0
-        v, a = math.hypot(s[X_DOT], s[Y_DOT]), BALL_ACCEL_BOUND
-        t = (math.sqrt(v * v + 2 * a * gap) - v) / a
-        return int(t / self._dt)
 
     # -- Tray protocol ---------------------------------------------------------
 
@@ -126,57 +93,18 @@ class MujocoTray:
         s = np.asarray(state, dtype=np.float64)
         if check:
             self.check_state(s)
-        x, y, xd, yd, theta, phi, wt, wp = (float(v) for v in s)
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        rot = tray_rotation(theta, phi)
-        r = self.config.ball_radius
-        pos = rot @ np.array([x, y, r])
-        spin = np.array([wt, wp * math.cos(theta), wp * math.sin(theta)])
-        d.qpos[_THETA], d.qpos[_PHI] = theta, phi
-        d.qpos[_BALL_POS] = pos
-        d.qpos[_BALL_QUAT] = (1.0, 0.0, 0.0, 0.0)
-        d.qvel[_THETA], d.qvel[_PHI] = wt, wp
-        d.qvel[_BALL_LINVEL] = rot @ np.array([xd, yd, 0.0]) + np.cross(spin, pos)
-        # Rolling without slipping; with the identity quaternion the body frame is the world frame.
-        d.qvel[_BALL_ANGVEL] = rot @ np.array([-yd / r, xd / r, 0.0]) + spin
-        d.ctrl[:] = (wt, wp)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = start_pose(self.config, s)
         mujoco.mj_forward(m, d)
         self._commands.clear()
-        self._commands.extend([(wt, wp)] * (self._late + 2))  # the deque's maxlen
+        self._commands.extend([(float(s[THETA_DOT]), float(s[PHI_DOT]))] * (self._late + 2))  # the deque's maxlen
         self._state = self._read()
         return self.state()
 
     def check_state(self, s: np.ndarray) -> None:
-        """Raise ValueError unless ``s`` is a state the tray can start from."""
-        if s.shape != (8,) or not np.all(np.isfinite(s)):
-            raise ValueError(f"a tray state is 8 finite numbers {STATE_NAMES}, got {s!r}")
-        cfg, lim = self.config, self.config.limits
-        x, y = float(s[X]), float(s[Y])
-        room = cfg.half_size - cfg.ball_radius + 1e-9
-        if abs(x) > room or abs(y) > room:
-            raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m is outside the tray (|x|, |y| <= {room:.4f})")
-        for wall in cfg.walls:
-            if _wall_distance(x, y, wall, cfg.inner_wall_thickness) < cfg.ball_radius - 1e-9:
-                raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {wall}")
-        speed = math.hypot(s[X_DOT], s[Y_DOT])
-        if speed > MAX_START_SPEED:
-            raise ValueError(f"ball speed {speed:.3f} m/s is above the {MAX_START_SPEED} m/s a start may have")
-        for name, value, top in (
-            ("theta", s[THETA], lim.max_angle),
-            ("phi", s[PHI], lim.max_angle),
-            ("theta_dot", s[THETA_DOT], lim.max_rate),
-            ("phi_dot", s[PHI_DOT], lim.max_rate),
-        ):
-            if abs(value) > top + 1e-12:
-                raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
-        for name, angle, rate in (("theta", s[THETA], s[THETA_DOT]), ("phi", s[PHI], s[PHI_DOT])):
-            rest = rest_angle(angle, rate, lim.response_time)
-            if abs(rest) > lim.max_angle + 1e-12:
-                raise ValueError(
-                    f"{name} = {float(angle):.4f} rad turning at {float(rate):.4f} rad/s would come to rest at "
-                    f"{float(rest):.4f}, beyond the limit +-{lim.max_angle}: the drive could not stop in time"
-                )
+        """Raise ValueError unless ``s`` is a state the tray can start from (``check_start``)."""
+        check_start(self.config, s)
 
     def apply(self, theta_rate: float, phi_rate: float) -> FrameResult:
         # With a delay of q frames and e steps, the first e steps still carry the
@@ -201,7 +129,7 @@ class MujocoTray:
         while steps:
             # One call for the whole segment while the goal is out of reach; near it,
             # shorter calls, down to single steps, so no passage over the hole is missed.
-            n = min(steps, max(1, self._steps_clear_of_goal(s)))
+            n = min(steps, max(1, steps_clear_of_goal(self.config, s[X], s[Y], s[X_DOT], s[Y_DOT])))
             if self.trace_every:  # stop at the next traced step too (mj_step's nstep is a loop of single steps)
                 n = min(n, self.trace_every - self._traced_steps % self.trace_every)
             mujoco.mj_step(m, d, nstep=n)
@@ -225,6 +153,103 @@ class MujocoTray:
 
     def close(self) -> None:
         pass
+
+
+def check_start(config: MazeConfig, s: np.ndarray) -> None:
+    """Raise ValueError, naming what is wrong, unless ``s`` is a state a simulated tray of ``config`` can start from."""
+    if s.shape != (8,) or not np.all(np.isfinite(s)):
+        raise ValueError(f"a tray state is 8 finite numbers {STATE_NAMES}, got {s!r}")
+    cfg, lim = config, config.limits
+    x, y = float(s[X]), float(s[Y])
+    room = cfg.half_size - cfg.ball_radius + 1e-9
+    if abs(x) > room or abs(y) > room:
+        raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m is outside the tray (|x|, |y| <= {room:.4f})")
+    for wall in cfg.walls:
+        if _wall_distance(x, y, wall, cfg.inner_wall_thickness) < cfg.ball_radius - 1e-9:
+            raise ValueError(f"ball at ({x:.4f}, {y:.4f}) m overlaps the inner wall {wall}")
+    speed = math.hypot(s[X_DOT], s[Y_DOT])
+    if speed > MAX_START_SPEED:
+        raise ValueError(f"ball speed {speed:.3f} m/s is above the {MAX_START_SPEED} m/s a start may have")
+    for name, value, top in (
+        ("theta", s[THETA], lim.max_angle),
+        ("phi", s[PHI], lim.max_angle),
+        ("theta_dot", s[THETA_DOT], lim.max_rate),
+        ("phi_dot", s[PHI_DOT], lim.max_rate),
+    ):
+        if abs(value) > top + 1e-12:
+            raise ValueError(f"{name} = {float(value):.4f} is beyond its limit +-{top}")
+    for name, angle, rate in (("theta", s[THETA], s[THETA_DOT]), ("phi", s[PHI], s[PHI_DOT])):
+        rest = rest_angle(angle, rate, lim.response_time)
+        if abs(rest) > lim.max_angle + 1e-12:
+            raise ValueError(
+                f"{name} = {float(angle):.4f} rad turning at {float(rate):.4f} rad/s would come to rest at "
+                f"{float(rest):.4f}, beyond the limit +-{lim.max_angle}: the drive could not stop in time"
+            )
+
+
+def tray_frame(
+    theta: Any, phi: Any, px: Any, py: Any, pz: Any, wt: Any, wp: Any, vx: Any, vy: Any, vz: Any,
+    numbers: Numbers = FLOATS,
+) -> list[Any]:  # fmt: skip
+    """The state (``STATE_NAMES``) in the tray frame, from MuJoCo's first five qpos and qvel.
+
+    Floats of one world, or with ``numbers=ARRAYS`` arrays of N worlds (``BatchTray``): the same numbers.
+    """
+    ct, st, cp, sp = numbers.cos(theta), numbers.sin(theta), numbers.cos(phi), numbers.sin(phi)
+    # Velocity relative to the tray: subtract the tray's spin at the ball, w x p,
+    # with w = theta_dot * x + phi_dot * Rx(theta) y.
+    wx, wy, wz = wt, wp * ct, wp * st
+    rx = vx - (wy * pz - wz * py)
+    ry = vy - (wz * px - wx * pz)
+    rz = vz - (wx * py - wy * px)
+    # Rotate world vectors into the tray frame: R^T with R = Rx(theta) Ry(phi).
+    a, b, c = cp, st * sp, -ct * sp
+    return [
+        a * px + b * py + c * pz,
+        ct * py + st * pz,
+        a * rx + b * ry + c * rz,
+        ct * ry + st * rz,
+        theta,
+        phi,
+        wt,
+        wp,
+    ]
+
+
+def steps_clear_of_goal(config: MazeConfig, x: Any, y: Any, x_dot: Any, y_dot: Any, numbers: Numbers = FLOATS) -> Any:
+    """Physics steps the ball surely needs before it could meet the capture rule (an int, or int64s of N worlds).
+
+    Conservative advancement: with speed v and at most BALL_ACCEL_BOUND, the
+    ball covers v t + A t^2 / 2 in t seconds, so it cannot reach the capture
+    disc sooner than the t that equals its distance to it (0 steps once inside it).
+    """
+    gx, gy = config.goal_position
+    dx, dy = x - gx, y - gy
+    gap = numbers.maximum(numbers.sqrt(dx * dx + dy * dy) - config.capture_radius, 0.0)
+    v, a = numbers.sqrt(x_dot * x_dot + y_dot * y_dot), BALL_ACCEL_BOUND
+    t = (numbers.sqrt(v * v + 2 * a * gap) - v) / a
+    return numbers.whole(t / config.timestep)
+
+
+def start_pose(config: MazeConfig, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """MuJoCo's qpos, qvel and ctrl for a tray ``state``: the ball rolls without slipping, the tray has its rates.
+
+    Written over ``mj_resetData``'s defaults by ``MujocoTray.reset`` and ``BatchTray.reset`` alike.
+    """
+    x, y, xd, yd, theta, phi, wt, wp = (float(v) for v in state)
+    rot = tray_rotation(theta, phi)
+    r = config.ball_radius
+    pos = rot @ np.array([x, y, r])
+    spin = np.array([wt, wp * math.cos(theta), wp * math.sin(theta)])
+    qpos, qvel = np.zeros(9), np.zeros(8)
+    qpos[_THETA], qpos[_PHI] = theta, phi
+    qpos[_BALL_POS] = pos
+    qpos[_BALL_QUAT] = (1.0, 0.0, 0.0, 0.0)
+    qvel[_THETA], qvel[_PHI] = wt, wp
+    qvel[_BALL_LINVEL] = rot @ np.array([xd, yd, 0.0]) + np.cross(spin, pos)
+    # Rolling without slipping; with the identity quaternion the body frame is the world frame.
+    qvel[_BALL_ANGVEL] = rot @ np.array([-yd / r, xd / r, 0.0]) + spin
+    return qpos, qvel, (wt, wp)
 
 
 def _wall_distance(px: float, py: float, wall: tuple[float, float, float, float], thickness: float) -> float:

@@ -50,10 +50,15 @@ def tray_rotation(theta: float, phi: float) -> np.ndarray:
     return np.array([[cp, 0.0, sp], [st * sp, ct, -st * cp], [-ct * sp, st, ct * cp]])
 
 
-def captured(config: MazeConfig, x: float, y: float, x_dot: float, y_dot: float) -> bool:
-    """The capture rule: ball centre within the capture radius of the goal, slower than the capture speed."""
+def captured(config: MazeConfig, x: Any, y: Any, x_dot: Any, y_dot: Any) -> Any:
+    """The capture rule: ball centre within the capture radius of the goal, slower than the capture speed.
+
+    Floats (a bool), or arrays of N worlds (a bool array). Squares, not ``hypot``: the same bits for floats and
+    arrays (``coplay.physics.numbers``).
+    """
     gx, gy = config.goal_position
-    return math.hypot(x - gx, y - gy) < config.capture_radius and math.hypot(x_dot, y_dot) < config.capture_speed
+    dx, dy, radius, speed = x - gx, y - gy, config.capture_radius, config.capture_speed
+    return (dx * dx + dy * dy < radius * radius) & (x_dot * x_dot + y_dot * y_dot < speed * speed)
 
 
 @runtime_checkable
