@@ -1,21 +1,20 @@
-"""Aggregate frames/s of the batched mazes (coplay.vector_env) against one MazeEnv and bare MuJoCo.
+"""Aggregate frames/s of the batched mazes (coplay.vector_env) against bare mujoco.batch and the worlds before it.
 
-For N worlds and T threads, one run plays F frames of random actions in every
-world (no world reaches its time limit, so no resets are timed). The same
-command then times, in this process:
+For N worlds and T threads (1 and 2), one run plays F frames of random actions in every world (no world reaches
+its time limit, so no resets are timed), and times in this process, in interleaved rounds (the best of each kept):
 
-- ``bare``: the same worlds' ``mj_step(nstep=steps_per_frame)`` loop on one
-  thread, from the same starts, with the rates the vector run applied: the
-  physics alone, no rules, no Python per step;
-- ``maze_env``: one ``MazeEnv`` stepped F x N times (the rate before this issue);
-- ``rollout``: ``mujoco.rollout`` on a reused pool stepping all N worlds one
-  frame per call from their full physics states (what the vector env does not
-  use: it cannot carry the solver's warm start from frame to frame).
+- ``vector_T``: ``coplay.vector_env(N, threads=T)``'s ``step``: the actions checked, the frame's rules, the infos;
+- ``bare_T``: the physics alone, ``mujoco.batch.Batch(model, N, nthread=T).step(nstep=steps_per_frame)`` of the
+  same worlds from the same starts with the rates the vector run applied: no rules, no Python per world;
+- ``threaded_T``: the worlds as they were before issue 29 (``_threaded_worlds.py``: a ``MazeEnv`` per world on a
+  thread pool), stepped through ``MazeEnv.advance`` with the same actions: the baseline.
 
-Printed as JSON: frames/s for each, ``overhead`` = bare rate / vector rate - 1
-on one thread, and ``threads_speedup`` = 2-thread rate / 1-thread rate.
+Printed as JSON per N, then all together: frames/s of each; ``overhead_T`` = vector_T's time / bare_T's - 1;
+``threads_speedup`` = vector_1's time / vector_2's (and the same for bare); ``vs_threaded`` = threaded_2's time /
+vector_2's. Issue 29's targets: at N >= 64 overhead at most 0.10, threads_speedup at least 1.7, and at N = 64
+vs_threaded at least 1.5.
 
-    python benchmarks/vector_env.py [--frames 200] [--sizes 1 16 64 256] [--repeat 3]
+    python benchmarks/vector_env.py [--frames 150] [--sizes 16 64 256] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -23,14 +22,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
+from pathlib import Path
 
 import mujoco
+import mujoco.batch
 import numpy as np
-from mujoco import rollout
 
-import coplay
-from coplay.vector import VectorMazeEnv, vector_env
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine  # noqa: E402
+from _threaded_worlds import ThreadedWorlds  # noqa: E402
+
+from coplay import MazeConfig  # noqa: E402
+from coplay.physics.batch_tray import BatchTray  # noqa: E402
+from coplay.vector import VectorMazeEnv, vector_env  # noqa: E402
 
 
 def _actions(n: int, frames: int, seed: int) -> np.ndarray:
@@ -49,87 +55,66 @@ def time_vector(env: VectorMazeEnv, actions: np.ndarray) -> tuple[float, np.ndar
     return time.perf_counter() - began, applied
 
 
-def time_bare(env: VectorMazeEnv, applied: np.ndarray) -> float:
-    """The same worlds' physics only: mj_step over each world's MjData, one thread, from the same starts."""
-    env.reset(seed=0)
-    scenes = [world.tray.scene() for world in env.envs]
-    steps = env.configs[0].steps_per_frame
+def time_bare(batch: mujoco.batch.Batch, start: BatchTray, applied: np.ndarray, steps: int) -> float:
+    """The same worlds' physics alone: one ``Batch.step`` a frame, from the vector run's starts, its rates held."""
+    batch.bind("qpos")[:], batch.bind("qvel")[:] = start.batch.bind("qpos"), start.batch.bind("qvel")
+    ctrl = batch.bind("ctrl")
     began = time.perf_counter()
     for rates in applied:
-        for (model, data), (theta, phi) in zip(scenes, rates.tolist(), strict=True):
-            data.ctrl[0], data.ctrl[1] = theta, phi
-            mujoco.mj_step(model, data, nstep=steps)
+        ctrl[:] = rates
+        batch.step(nstep=steps)
     return time.perf_counter() - began
 
 
-def time_maze_env(frames: int, actions: np.ndarray) -> float:
-    env = coplay.MazeEnv()
-    env.reset(seed=0)
-    flat = actions.reshape(-1, 2)[:frames]
+def time_threaded(worlds: ThreadedWorlds, actions: np.ndarray) -> float:
+    worlds.reset(seed=0)
     began = time.perf_counter()
-    for a in flat:
-        _, _, terminated, truncated, _ = env.step({"tilt_x": a[:1], "tilt_y": a[1:]})
-        if terminated["tilt_x"] or truncated["tilt_x"]:
-            env.reset()
-    return time.perf_counter() - began
-
-
-def time_rollout(env: VectorMazeEnv, threads: int, applied: np.ndarray) -> float:
-    """mujoco.rollout, one call per frame for all N worlds from their states, on a reused pool."""
-    env.reset(seed=0)
-    n = env.num_envs
-    model, _ = env.envs[0].tray.scene()
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
-    state = np.zeros((n, mujoco.mj_stateSize(model, spec)))
-    for i, world in enumerate(env.envs):
-        mujoco.mj_getState(*world.tray.scene(), state[i], spec)
-    steps = env.configs[0].steps_per_frame
-    datas = [mujoco.MjData(model) for _ in range(threads)]
-    began = time.perf_counter()
-    with rollout.Rollout(nthread=threads) as pool:
-        for rates in applied:
-            control = np.repeat(rates[:, None, :], steps, axis=1)
-            states, _ = pool.rollout(model, datas, state, control, nstep=steps)
-            state = states[:, -1, :]
+    for a in actions:
+        worlds.step(a[:, 0].astype(np.float64), a[:, 1].astype(np.float64))
     return time.perf_counter() - began
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=150, help="frames per world (under a trial's 200)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 64, 256])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[16, 64, 256])
     parser.add_argument("--repeat", type=int, default=5, help="best of this many interleaved rounds of each")
     args = parser.parse_args()
+    config = MazeConfig()
     cores = len(os.sched_getaffinity(0))
     results = []
     for n in args.sizes:
         actions = _actions(n, args.frames, seed=n)
         frames = n * args.frames
+        start = BatchTray(config, n)  # every world at corner 0, at rest: where vector_env's reset(seed=0) puts them
+        envs = {t: vector_env(n, config, threads=t) for t in (1, 2)}
+        bares = {t: mujoco.batch.Batch(start.model, n, nthread=t) for t in (1, 2)}
+        threaded = {t: ThreadedWorlds(n, threads=t) for t in (1, 2)}
         runs: dict[str, list[float]] = {}
-        envs = {threads: vector_env(n, threads=threads) for threads in (1, 2)}
-        for _ in range(args.repeat):  # interleaved rounds, the best of each kept: the machine's speed drifts
-            for threads, env in envs.items():
-                seconds, applied = time_vector(env, actions)
-                runs.setdefault(f"vector_{threads}", []).append(seconds)
-            runs.setdefault("bare", []).append(time_bare(envs[1], applied))
-            runs.setdefault("maze_env", []).append(time_maze_env(frames, actions))
-            for threads in (1, 2):
-                runs.setdefault(f"rollout_{threads}", []).append(time_rollout(envs[1], threads, applied))
-        for env in envs.values():
-            env.close()
+        for _ in range(args.repeat):  # interleaved rounds: the machine's speed drifts
+            for t in (1, 2):
+                seconds, applied = time_vector(envs[t], actions)
+                runs.setdefault(f"vector_{t}", []).append(seconds)
+                runs.setdefault(f"bare_{t}", []).append(time_bare(bares[t], start, applied, config.steps_per_frame))
+                runs.setdefault(f"threaded_{t}", []).append(time_threaded(threaded[t], actions))
+        for t in (1, 2):
+            envs[t].close()
+            threaded[t].close()
         best = {name: min(seconds) for name, seconds in runs.items()}
-        rate = {name: round(frames / seconds) for name, seconds in best.items()}
         results.append(
             {
                 "num_envs": n,
-                "frames_per_s": rate,
-                "overhead_over_bare": round(best["vector_1"] / best["bare"] - 1, 4),
+                "frames_per_s": {name: round(frames / seconds) for name, seconds in best.items()},
+                "overhead_1": round(best["vector_1"] / best["bare_1"] - 1, 4),
+                "overhead_2": round(best["vector_2"] / best["bare_2"] - 1, 4),
                 "threads_speedup": round(best["vector_1"] / best["vector_2"], 3),
-                "vs_maze_env": round(best["maze_env"] / best["vector_2"], 3),
+                "bare_threads_speedup": round(best["bare_1"] / best["bare_2"], 3),
+                "vs_threaded": round(best["threaded_2"] / best["vector_2"], 3),
             }
         )
         print(json.dumps(results[-1]), flush=True)
-    print(json.dumps({"benchmark": "vector_env", "cores": cores, "frames": args.frames, "results": results}))
+    summary = {"benchmark": "vector_env", "cores": cores, "frames": args.frames, "machine": machine()}
+    print(json.dumps({**summary, "results": results}))
 
 
 if __name__ == "__main__":

@@ -80,7 +80,8 @@ def test_worlds_play_what_separate_maze_envs_play_bit_for_bit(threads: int) -> N
 
 def test_each_world_may_have_physics_of_its_own() -> None:
     """Domain randomisation: world i with its own MazeConfig plays what MazeEnv(config_i) plays."""
-    configs = [MazeConfig(), preset("latency"), MazeConfig(friction=(0.5, 5e-4, 1.5e-3)), preset("solid-ball")]
+    configs = [MazeConfig(), preset("latency"), MazeConfig(friction=(0.5, 5e-4, 1.5e-3)), preset("solid-ball"),
+               preset("sensor-noise"), preset("latency")]  # fmt: skip
     successes, _ = play_both(configs, 150, threads=2)
     assert successes >= 1
 

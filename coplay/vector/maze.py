@@ -21,7 +21,7 @@ from gymnasium import spaces
 
 from coplay.core.config import MazeConfig
 from coplay.core.config import preset as named_preset
-from coplay.env import SEATS, MazeEnv, check_seat, seat_info
+from coplay.env import SEATS, check_seat, seat_info
 from coplay.vector.worlds import FrameArrays, Worlds, check_actions
 
 Infos = dict[str, Any]
@@ -72,11 +72,10 @@ class VectorMazeEnv:
         self._worlds = Worlds(configs, threads=threads)
         self.threads = self._worlds.threads
         # The widest bounds of the worlds' spaces (they differ only where the worlds' physics do).
-        singles = [env.observation_space("tilt_x") for env in self._worlds.envs]
-        low = np.min([s.low for s in singles], axis=0)
-        high = np.max([s.high for s in singles], axis=0)
+        high = self._worlds.high.max(axis=0)
+        low = -high
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.single_action_space = self._worlds.envs[0].action_space("tilt_x")
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._observation_space = spaces.Box(
             np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float32
         )
@@ -85,11 +84,6 @@ class VectorMazeEnv:
         self._goal_reward = np.array([c.goal_reward for c in configs], dtype=np.float64)
         self._step_reward = np.array([c.step_reward for c in configs], dtype=np.float64)
         self._done = np.zeros(num_envs, dtype=bool)  # finished worlds waiting for reset_worlds (autoreset off)
-
-    @property
-    def envs(self) -> list[MazeEnv]:
-        """The worlds, each a ``MazeEnv`` (read them; stepping one alone would desynchronise it)."""
-        return self._worlds.envs
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The batched observation space of ``agent``'s seat: (N, 8) float32, the widest of the worlds' bounds.
@@ -280,7 +274,7 @@ class VectorMazeEnv:
 
     def state(self) -> np.ndarray:
         """The global states, (N, 8) float32: what every seat observes (a copy)."""
-        return np.stack([env.state() for env in self._worlds.envs])
+        return self._worlds.out.obs.copy()
 
     def close(self) -> None:
         """Stop the worker threads and close every world."""

@@ -1,32 +1,30 @@
-"""Worlds: N simulated mazes stepped together, each a ``MazeEnv`` of its own, on a reused thread pool.
+"""Worlds: N simulated mazes stepped together, each world's frame by the rules ``MazeEnv`` plays.
 
-Each world is a ``MazeEnv`` on a ``MujocoTray``, stepped through the env's own
-rules (``MazeEnv.advance``), so a world seeded like a ``MazeEnv`` plays the same
-trial bit for bit. MuJoCo's ``mj_step`` releases the GIL, so T threads, each
-owning a fixed slice of the worlds, step T slices at once.
+The worlds of one ``MazeConfig`` are one ``BatchTray`` on ``mujoco.batch`` (its thread pool, the GIL released,
+each world's whole integration state kept), and the frame's rules run as array operations over them: the
+governor, the delayed commands, the goal watch (``BatchTray``), the frame count and the end of a trial
+(``trial_end``), and the observations. They are the functions ``MazeEnv`` and ``MujocoTray`` play one world by,
+so a world seeded like a ``MazeEnv`` plays the same trial bit for bit (``tests/test_vector_env.py``).
 
-Why not ``mujoco.rollout``: a rollout starts every world from a state vector,
-and the states it can take and return (``mjSTATE_FULLPHYSICS``) leave out the
-solver's warm start, so each 200 ms frame would start its first physics step
-cold. The Newton solver then converges to a slightly different contact force,
-and the trajectories drift from ``MazeEnv``'s within a trial. Persistent
-``MjData`` per world keeps the warm start; ``benchmarks/vector_env.py``
-measures both.
+Worlds of another config (domain randomisation: other physics per world) form batches of their own, stepped one
+after the other. Sensor noise and dropped frames are drawn per world from that world's RNG, as ``MazeEnv`` draws
+them.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
+from gymnasium.utils import seeding
 
 from coplay.core.config import MazeConfig
-from coplay.env import SEATS, MazeEnv
-from coplay.physics.mujoco_tray import MujocoTray
+from coplay.env import SEATS
+from coplay.env.maze import observation_bound, sense, trial_end, trial_start
+from coplay.physics.batch_tray import BatchTray
+from coplay.physics.numbers import ARRAYS
 
 
 @dataclass
@@ -83,15 +81,22 @@ def default_threads(num_envs: int) -> int:
     return max(1, min(cores, num_envs))
 
 
-class Worlds:
-    """N mazes, each its own ``MazeEnv``: ``configs`` is one ``MazeConfig`` for all or one per world.
+class _Group:
+    """The worlds of one config: their ``BatchTray`` and their indices among all worlds."""
 
-    Worlds of one config share its ``MjModel``. With more than one thread, each owns a fixed slice of the
-    worlds; ``out`` holds what the last ``reset`` or ``step`` wrote.
+    def __init__(self, config: MazeConfig, worlds: list[int], threads: int) -> None:
+        self.config = config
+        self.worlds = np.array(worlds, dtype=np.int64)
+        self.tray = BatchTray(config, len(worlds), threads=min(threads, len(worlds)))
+        self.top = config.limits.max_rate
+
+
+class Worlds:
+    """N mazes: ``configs`` is one ``MazeConfig`` for all or one per world; ``out`` holds the last frame.
 
     Args:
         configs: each world's maze (N of them; the same object for all is fine).
-        threads: worker threads stepping the worlds (None: ``default_threads(N)``); at most N are used.
+        threads: MuJoCo's threads stepping each config's worlds (None: ``default_threads(N)``); at most N are used.
 
     Raises:
         ValueError: no configs, or ``threads`` not a positive int.
@@ -100,27 +105,35 @@ class Worlds:
     def __init__(self, configs: Sequence[MazeConfig], *, threads: int | None = None) -> None:
         if not configs:
             raise ValueError("a vector env needs at least one world")
-        # Worlds of one config share its MjModel (MuJoCo only reads it): less memory, fewer cache misses.
-        models: dict[MazeConfig, mujoco.MjModel] = {}
-        self.envs = []
-        for config in configs:
-            tray = MujocoTray(config, model=models.get(config))
-            models.setdefault(config, tray.model)
-            self.envs.append(MazeEnv(backend=tray))
-        self.n = n = len(self.envs)
+        self.n = n = len(configs)
         threads = default_threads(n) if threads is None else threads
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads must be a positive int, got {threads!r}")
         self.threads = min(threads, n)
-        bounds = np.linspace(0, n, self.threads + 1).round().astype(int).tolist()
-        self._slices = [range(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-        self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="coplay-worlds") if self.threads > 1 else None
+        self.configs = list(configs)
+        by_config: dict[MazeConfig, list[int]] = {}
+        for i, config in enumerate(configs):
+            by_config.setdefault(config, []).append(i)
+        self._groups = [_Group(config, worlds, self.threads) for config, worlds in by_config.items()]
+        # Each world's group and its row in that group's batch.
+        self._group_of = np.zeros(n, dtype=np.int64)
+        self._row_of = np.zeros(n, dtype=np.int64)
+        for g, group in enumerate(self._groups):
+            self._group_of[group.worlds] = g
+            self._row_of[group.worlds] = np.arange(len(group.worlds))
+        self.high = np.stack([observation_bound(config) for config in self.configs])  # (N, 8) float32
+        self._max_frames = np.array([config.max_frames for config in self.configs])
+        # Each world's RNG (sensor noise) and turn of start corners, as a MazeEnv keeps them.
+        self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
+        self._next_corner = [0] * n
         self.out = FrameArrays.empty(n)
 
     # -- trials --------------------------------------------------------------------------------
 
     def reset(self, worlds: Sequence[int], seeds: Sequence[int | None], options: Sequence[dict | None]) -> None:
         """Reset the given worlds (each as ``MazeEnv.reset(seed, options)``); their start goes into ``out.obs``.
+
+        Every world's options are checked before any world is reset.
 
         Args:
             worlds: the worlds' indices.
@@ -129,24 +142,33 @@ class Worlds:
 
         Raises:
             ValueError: ``seeds`` or ``options`` of another length than ``worlds``, or options ``MazeEnv.reset``
-                refuses (the worlds before that one are reset).
+                refuses (no world is reset).
         """
-        out = self.out
+        worlds, seeds = list(worlds), list(seeds)
+        starts = []
         for i, seed, option in zip(worlds, seeds, options, strict=True):
-            env = self.envs[i]
-            obs, info = env.reset(seed=seed, options=option)
-            out.obs[i] = obs["tilt_x"]
-            out.frame[i] = 0
-            out.success[i] = out.truncated[i] = False
-            out.applied[i] = 0.0
-            out.limited[i] = False
-            corner = info["tilt_x"]["start_corner"]
+            start, corner = trial_start(self.configs[i], option, seed, self._next_corner[i])
+            self._groups[self._group_of[i]].tray.check_state(start)
+            starts.append((start, corner))
+        for g, group in enumerate(self._groups):
+            mine = [k for k, i in enumerate(worlds) if self._group_of[i] == g]
+            group.tray.reset(self._row_of[[worlds[k] for k in mine]], [starts[k][0] for k in mine])
+        out = self.out
+        for i, seed, (_, corner) in zip(worlds, seeds, starts, strict=True):
+            if seed is not None:
+                self._rngs[i] = seeding.np_random(seed)[0]
+            if corner is not None:
+                self._next_corner[i] = (corner + 1) % len(self.configs[i].starts)
             out.start_corner[i] = -1 if corner is None else corner
+        index = np.array(worlds, dtype=np.int64)
+        out.frame[index] = 0
+        out.success[index] = out.truncated[index] = False
+        out.applied[index] = 0.0
+        out.limited[index] = False
+        self._observe(index)
 
     def step(self, theta: np.ndarray, phi: np.ndarray, active: np.ndarray | None = None) -> FrameArrays:
         """One control frame in every world (or the ``active`` ones), for commands already clipped to [-1, 1].
-
-        An error in a world's step is raised here once every slice has finished its frame.
 
         Args:
             theta: (N,) tilt_x's commands, in [-1, 1] (``check_actions`` makes them).
@@ -156,49 +178,43 @@ class Worlds:
         Returns:
             ``out``, the ``FrameArrays`` the frame was written into (the same object every frame).
         """
-        theta_list, phi_list = theta.tolist(), phi.tolist()
-        slices = self._slices if active is None else [[i for i in s if active[i]] for s in self._slices]
-        if self._pool is None:
-            for worlds in slices:
-                self._step_slice(worlds, theta_list, phi_list)
-        else:
-            futures = [self._pool.submit(self._step_slice, s, theta_list, phi_list) for s in slices]
-            wait(futures)  # every slice ends before a world's error is raised here
-            for future in futures:
-                future.result()
-        return self.out
-
-    def _step_slice(self, worlds: range | list[int], theta: list[float], phi: list[float]) -> None:
-        # Plain lists while the GIL is shared, numpy writes at the end: the slices' Python runs interleaved.
-        states, numbers = [], []
-        envs = self.envs
-        for i in worlds:
-            env = envs[i]
-            result, success, truncated, observation, frame = env.advance(theta[i], phi[i])
-            applied, limited = result.applied, result.limited
-            states.append(observation)  # what the seats observe: the state, or its sensor reading
-            numbers.append((frame, success, truncated, applied[0], applied[1], limited[0], limited[1]))
-        if not states:
-            return
         out = self.out
-        rows = slice(worlds.start, worlds.stop) if isinstance(worlds, range) else worlds
-        out.obs[rows] = states
-        columns = list(zip(*numbers, strict=True))
-        out.frame[rows], out.success[rows], out.truncated[rows] = columns[0], columns[1], columns[2]
-        out.applied[rows, 0], out.applied[rows, 1] = columns[3], columns[4]
-        out.limited[rows, 0], out.limited[rows, 1] = columns[5], columns[6]
+        for group in self._groups:
+            worlds = group.worlds if active is None else group.worlds[active[group.worlds]]
+            if not worlds.size:
+                continue
+            rows = self._row_of[worlds]
+            frame = group.tray.apply(rows, theta[worlds] * group.top, phi[worlds] * group.top)
+            out.frame[worlds] += 1
+            out.success[worlds], out.truncated[worlds] = trial_end(
+                frame.in_goal, False, out.frame[worlds], self._max_frames[worlds], ARRAYS
+            )
+            out.applied[worlds], out.limited[worlds] = frame.applied, frame.limited
+            self._observe_group(group, worlds)
+        return out
+
+    def _observe(self, worlds: np.ndarray) -> None:
+        """Write what the seats observe of the worlds' states into ``out.obs``."""
+        for g, group in enumerate(self._groups):
+            self._observe_group(group, worlds if len(self._groups) == 1 else worlds[self._group_of[worlds] == g])
+
+    def _observe_group(self, group: _Group, worlds: np.ndarray) -> None:
+        """``sense`` of the worlds of one group, as ``MazeEnv`` senses its one world."""
+        out = self.out
+        states = group.tray.state[self._row_of[worlds]]
+        if group.config.senses_exactly:
+            out.obs[worlds] = states  # float64 to float32, as MazeEnv's np.array(state, dtype=float32)
+            return
+        for i, state in zip(worlds.tolist(), states, strict=True):
+            high = self.high[i]
+            out.obs[i] = sense(group.config, state, int(out.frame[i]), out.obs[i], self._rngs[i], -high, high)
 
     def state(self, i: int) -> np.ndarray:
         """World ``i``'s state as ``MazeEnv.state`` gives it: the 8 float32s every seat observes (a copy)."""
-        return self.envs[i].state()
+        return self.out.obs[i].copy()
 
     def close(self) -> None:
-        """Stop the thread pool and close every world."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-        for env in self.envs:
-            env.close()
+        """Nothing to release: MuJoCo's batches go with their last reference."""
 
 
 def check_actions(actions: object, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

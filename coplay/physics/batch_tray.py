@@ -1,0 +1,152 @@
+"""BatchTray: N simulated trays of one maze, stepped together on ``mujoco.batch``.
+
+``mujoco.batch.Batch`` steps N simulations of one model on its own thread pool with the GIL released, and keeps
+each simulation's whole integration state (the solver's warm start included) as a row of its own, so a world
+stepped here follows the same physics, bit for bit, as one ``MujocoTray``. The frame's rules are the ones
+``MujocoTray`` runs, taken from the same functions with ``numbers=ARRAYS`` (``coplay.physics.numbers``): the
+governor (``safe_rate``), the delayed commands, the tray-frame state (``tray_frame``) and the conservative goal
+watch (``steps_clear_of_goal``, ``captured``).
+
+The goal watch is why a frame can take several calls. A world far from the goal takes its whole segment in one
+step; one near it takes shorter ones, down to single steps, each followed by the capture rule. Each world takes
+exactly the steps ``MujocoTray`` would, and worlds taking the same number go into one call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from coplay.core.config import MazeConfig
+from coplay.physics.limits import safe_rate
+from coplay.physics.mjcf import build_mjcf
+from coplay.physics.mujoco_tray import check_start, start_pose, steps_clear_of_goal, tray_frame
+from coplay.physics.numbers import ARRAYS
+from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X_DOT, Y_DOT, X, Y, captured
+
+
+class BatchFrame:
+    """What ``BatchTray.apply`` did to the worlds it stepped, in their order: arrays of M.
+
+    Attributes:
+        in_goal: (M,) bool: the ball met the capture rule during the frame.
+        applied: (M, 2) float64: the rates (rad/s) the trays carried out at the frame's end, theta then phi.
+        limited: (M, 2) bool: the limits changed the commanded rate.
+    """
+
+    __slots__ = ("applied", "in_goal", "limited")
+
+    def __init__(self, in_goal: np.ndarray, applied: np.ndarray, limited: np.ndarray) -> None:
+        self.in_goal, self.applied, self.limited = in_goal, applied, limited
+
+
+class BatchTray:
+    """N trays of one ``MazeConfig`` on a ``mujoco.batch.Batch``; ``state`` holds each world's 8 numbers.
+
+    Args:
+        config: the maze every world plays.
+        n: how many worlds.
+        threads: the batch's threads (MuJoCo's own pool; at least 1).
+        model: an ``MjModel`` built from ``config`` to share (MuJoCo only reads it); None builds one.
+
+    Raises:
+        ValueError: ``n`` or ``threads`` not a positive int.
+    """
+
+    def __init__(self, config: MazeConfig, n: int, *, threads: int = 1, model: mujoco.MjModel | None = None) -> None:
+        for name, value in (("n", n), ("threads", threads)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"BatchTray {name} must be a positive int, got {value!r}")
+        self.config = config
+        self.model = model if model is not None else mujoco.MjModel.from_xml_string(build_mjcf(config))
+        self.n = n
+        self.batch = mujoco.batch.Batch(self.model, n, nthread=threads)
+        # Live views of the rows: writing them writes the simulations' state.
+        self._qpos, self._qvel, self._ctrl = (self.batch.bind(name) for name in ("qpos", "qvel", "ctrl"))
+        self._steps = config.steps_per_frame
+        self._late, self._early_steps = divmod(config.delay_steps, self._steps)
+        # Each world's commands of the last frames, oldest first, so a delay can reach back (MujocoTray's deque).
+        self._commands = np.zeros((n, self._late + 2, 2))
+        self.state = np.zeros((n, 8))  # each world's state in the tray frame (STATE_NAMES), at its frame's end
+        start = np.array([*config.starts[0], 0, 0, 0, 0, 0, 0], dtype=np.float64)
+        self.reset(np.arange(n), [start] * n)
+
+    def check_state(self, state: np.ndarray) -> None:
+        """Raise ValueError unless a world can start from ``state`` (as ``MujocoTray.check_state``)."""
+        check_start(self.config, state)
+
+    def reset(self, worlds: np.ndarray, states: Sequence[np.ndarray]) -> None:
+        """Put the given worlds in their states (checked by the caller), as ``MujocoTray.reset`` does one."""
+        worlds = np.asarray(worlds, dtype=np.int64)
+        if not worlds.size:
+            return
+        self.batch.reset(worlds, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        for i, state in zip(worlds.tolist(), states, strict=True):
+            self._qpos[i], self._qvel[i], self._ctrl[i] = start_pose(self.config, state)
+            self._commands[i] = (float(state[THETA_DOT]), float(state[PHI_DOT]))
+        self.batch.forward(worlds)
+        self.state[worlds] = self._read(worlds)
+
+    def apply(self, worlds: np.ndarray, theta_rates: np.ndarray, phi_rates: np.ndarray) -> BatchFrame:
+        """One control frame of rate commands (rad/s) in the given worlds; ``state`` follows.
+
+        Args:
+            worlds: (M,) indices of the worlds to step, each once.
+            theta_rates: (M,) theta's commanded rates (rad/s), finite.
+            phi_rates: (M,) phi's.
+
+        Returns:
+            The frame's ``BatchFrame``, in the order of ``worlds``.
+        """
+        commands = self._commands
+        commands[worlds] = np.concatenate((commands[worlds, 1:], np.stack((theta_rates, phi_rates), 1)[:, None]), 1)
+        late = self._late
+        if not self._early_steps:
+            return self._segment(worlds, commands[worlds, -1 - late], self._steps)
+        # With a delay of q frames and e steps, the first e steps still carry the command of frame k-q-1 and the
+        # rest that of frame k-q; a world whose ball is caught in the first part ends its frame there.
+        frame = self._segment(worlds, commands[worlds, -2 - late], self._early_steps)
+        going = ~frame.in_goal
+        if going.any():
+            rest = self._segment(worlds[going], commands[worlds[going], -1 - late], self._steps - self._early_steps)
+            frame.in_goal[going], frame.applied[going], frame.limited[going] = rest.in_goal, rest.applied, rest.limited
+        return frame
+
+    def _segment(self, worlds: np.ndarray, command: np.ndarray, steps: int) -> BatchFrame:
+        """Hold ``command`` (M, 2) (after the limits) for ``steps`` physics steps in ``worlds``, watching the goal."""
+        cfg, s = self.config, self.state[worlds]
+        duration = steps * cfg.timestep
+        ut = safe_rate(s[:, THETA], s[:, THETA_DOT], command[:, 0], duration, cfg.limits, numbers=ARRAYS)
+        up = safe_rate(s[:, PHI], s[:, PHI_DOT], command[:, 1], duration, cfg.limits, numbers=ARRAYS)
+        self._ctrl[worlds, 0], self._ctrl[worlds, 1] = ut, up
+        left = np.full(len(worlds), steps)
+        in_goal = np.zeros(len(worlds), dtype=bool)
+        going = np.arange(len(worlds))  # positions (in ``worlds``) still stepping
+        while going.size:
+            here = s[going]
+            clear = steps_clear_of_goal(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT], ARRAYS)
+            chunk = np.minimum(left[going], np.maximum(1, clear))
+            for n in np.unique(chunk).tolist():  # worlds taking the same number of steps share one call
+                self.batch.step(worlds[going[chunk == n]], nstep=n)
+            s[going] = here = self._read(worlds[going])
+            left[going] -= chunk
+            in_goal[going] = caught = captured(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT])
+            going = going[~caught & (left[going] > 0)]
+        self.state[worlds] = s
+        applied = np.stack((ut, up), 1)
+        return BatchFrame(in_goal, applied, applied != command)
+
+    def _read(self, worlds: np.ndarray) -> np.ndarray:
+        """The worlds' states in the tray frame, (M, 8), from their qpos and qvel."""
+        theta, phi, px, py, pz = self._qpos[worlds, :5].T
+        wt, wp, vx, vy, vz = self._qvel[worlds, :5].T
+        return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
+
+    def data(self, world: int) -> mujoco.MjData:
+        """World ``world``'s simulation as an ``MjData`` (a copy, with its derived fields computed: to draw it)."""
+        data = self.batch.get_data(world)
+        mujoco.mj_forward(self.model, data)
+        return data
