@@ -118,6 +118,21 @@ def persona_from_table(name: str, values: dict[str, object]) -> Persona:
 PERSONAS = load_personas()
 
 
+def between(newer: Any, older: Any, blend: float) -> Any:
+    """What a person perceives between two frames seen, ``blend`` of the way back to the older (floats, arrays)."""
+    return (1 - blend) * newer + blend * older
+
+
+def drifted(aim: tuple[Any, Any], decay: float, spread: float, drift_x: Any, drift_y: Any) -> tuple[Any, Any]:
+    """The aim's next offset (m): an Ornstein-Uhlenbeck step, each axis decayed and pushed by its draw."""
+    return decay * aim[0] + spread * drift_x, decay * aim[1] + spread * drift_y
+
+
+def moving(x_dot: Any, y_dot: Any, waits_for: float) -> Any:
+    """The ball moves faster than ``waits_for`` (m/s): a waiting person starts to play (floats, or arrays)."""
+    return x_dot * x_dot + y_dot * y_dot > waits_for * waits_for
+
+
 class ScriptedHuman(PartnerBase):
     """A persona in either seat. ``persona``: a name from ``PERSONAS`` or a ``Persona``.
 
@@ -182,12 +197,10 @@ class ScriptedHuman(PartnerBase):
         Before the trial's first frame the person sees the start. Only the ball
         is perceived late: the tray's own angle enters through the P-law, live.
         """
-        seen, b = self._seen, self._blend
+        seen = self._seen
         newer = seen[max(0, len(seen) - 1 - self._late)]
         older = seen[max(0, len(seen) - 2 - self._late)]
-        a = 1 - b
-        return [a * newer[0] + b * older[0], a * newer[1] + b * older[1], a * newer[2] + b * older[2],
-                a * newer[3] + b * older[3]]  # fmt: skip
+        return [between(newer[k], older[k], self._blend) for k in range(4)]
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         # Plain Python floats and no per-frame numpy calls: this runs every frame, for tiny vectors.
@@ -197,11 +210,9 @@ class ScriptedHuman(PartnerBase):
         if not self._noise:  # a trial's worth of draws at once
             self._noise = self._rng.standard_normal((self.config.max_frames, 3)).tolist()
         tremor, drift_x, drift_y = self._noise.pop()
-        # The aim drifts as an Ornstein-Uhlenbeck process with spread target_noise.
-        decay, spread = self._decay, self._spread
-        self._aim = aim = (decay * self._aim[0] + spread * drift_x, decay * self._aim[1] + spread * drift_y)
+        self._aim = aim = drifted(self._aim, self._decay, self._spread, drift_x, drift_y)
         perceived = self._perceived()
-        if self._waiting and math.hypot(perceived[2], perceived[3]) > p.waits_for:
+        if self._waiting and moving(perceived[2], perceived[3], p.waits_for):
             self._waiting = False  # the partner has set the ball moving: now this person plays too
         tilt = 0.0 if self._waiting else target_tilt(perceived, self.seat, self.config, self.gains, aim, p.steer,
                                                      p.anticipation, self.pace)  # fmt: skip

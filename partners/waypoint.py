@@ -18,12 +18,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from coplay.core.config import MazeConfig
 from coplay.env import check_seat
+from coplay.physics.numbers import FLOATS, Numbers
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X, Y
 from coplay.play.partner import PartnerDescription
 from partners.base import PartnerBase
@@ -91,24 +92,31 @@ def wanted_velocity(
     observation: Sequence[float] | np.ndarray,
     config: MazeConfig,
     gains: WaypointGains,
-    aim: tuple[float, float] = (0.0, 0.0),
-) -> tuple[float, float]:
-    """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m)."""
-    x, y = float(observation[X]) - aim[0], float(observation[Y]) - aim[1]
-    if y - x > 0:  # start side of the diagonal: work in the opening's frame
-        along = (x + y) / SQRT2  # along the diagonal, 0 on the opening's axis
-        across = (x - y) / SQRT2  # across it, negative on the start side
-        lined_up = max(0.0, 1.0 - abs(along) / gains.lined_up) if abs(across) < gains.entry * 1.5 else 0.0
-        v_along = -gains.approach * along
-        v_across = lined_up * gains.pass_speed + (1.0 - lined_up) * gains.approach * (-gains.entry - across)
-        vx, vy = (v_along + v_across) / SQRT2, (v_along - v_across) / SQRT2
-    else:
-        gx, gy = config.goal_position
-        vx, vy = gains.approach * (gx - x), gains.approach * (gy - y)
-    speed = math.hypot(vx, vy)
-    if speed > gains.max_speed:
-        vx, vy = vx * gains.max_speed / speed, vy * gains.max_speed / speed
-    return vx, vy
+    aim: tuple[Any, Any] = (0.0, 0.0),
+    numbers: Numbers = FLOATS,
+) -> tuple[Any, Any]:
+    """The ball velocity (m/s, tray frame) the strategy wants where the ball is; ``aim`` shifts its targets (m).
+
+    One observation (floats), or with ``numbers=ARRAYS`` (``coplay.physics.numbers``) N of them, (N, 8) or
+    (N, 4) rows, and (N,) arrays back: the same numbers, world by world.
+    """
+    x, y = numbers.column(observation, X) - aim[0], numbers.column(observation, Y) - aim[1]
+    # The start side of the diagonal (y > x) works in the opening's frame.
+    along = (x + y) / SQRT2  # along the diagonal, 0 on the opening's axis
+    across = (x - y) / SQRT2  # across it, negative on the start side
+    lined_up = numbers.where(abs(across) < gains.entry * 1.5, numbers.maximum(0.0, 1.0 - abs(along) / gains.lined_up),
+                             0.0)  # fmt: skip
+    v_along = -gains.approach * along
+    v_across = lined_up * gains.pass_speed + (1.0 - lined_up) * gains.approach * (-gains.entry - across)
+    # The goal side: straight for the hole.
+    gx, gy = config.goal_position
+    start_side = y - x > 0
+    vx = numbers.where(start_side, (v_along + v_across) / SQRT2, gains.approach * (gx - x))
+    vy = numbers.where(start_side, (v_along - v_across) / SQRT2, gains.approach * (gy - y))
+    speed = numbers.sqrt(vx * vx + vy * vy)
+    fast = speed > gains.max_speed
+    over = numbers.where(fast, speed, 1.0)  # no division by a speed of 0 on the branch not taken
+    return numbers.where(fast, vx * gains.max_speed / over, vx), numbers.where(fast, vy * gains.max_speed / over, vy)
 
 
 def target_tilt(
@@ -116,12 +124,13 @@ def target_tilt(
     seat: str,
     config: MazeConfig,
     gains: WaypointGains,
-    aim_offset: tuple[float, float] = (0.0, 0.0),
-    steer: float = 1.0,
-    anticipation: float = 1.0,
-    pace: float = 1.0,
-) -> float:
-    """The tilt (rad) ``seat`` wants for its own axis.
+    aim_offset: tuple[Any, Any] = (0.0, 0.0),
+    steer: Any = 1.0,
+    anticipation: Any = 1.0,
+    pace: Any = 1.0,
+    numbers: Numbers = FLOATS,
+) -> Any:
+    """The tilt (rad) ``seat`` wants for its own axis (floats, or (N,) arrays with ``numbers=ARRAYS``).
 
     ``steer`` > 1 oversteers and < 1 understeers; ``anticipation`` < 1 heeds
     less of the ball's own velocity (brakes late); ``pace`` scales the velocity
@@ -129,15 +138,15 @@ def target_tilt(
     quicker than the strategy's own pace, so the ball keeps to the planned path).
     """
     coord, _, _, sign = AXIS[seat]
-    wanted = pace * wanted_velocity(observation, config, gains, aim_offset)[coord]
-    lacking = wanted - anticipation * float(observation[2 + coord])
+    wanted = pace * wanted_velocity(observation, config, gains, aim_offset, numbers)[coord]
+    lacking = wanted - anticipation * numbers.column(observation, 2 + coord)
     tilt = steer * lacking / (G_ROLL * gains.response)
-    return sign * min(max(tilt, -gains.max_tilt), gains.max_tilt)
+    return sign * numbers.clip(tilt, -gains.max_tilt, gains.max_tilt)
 
 
-def p_law(target: float, angle: float, gain: float) -> float:
-    """The paper's handheld-tray law: a = clip(k_p (target - angle), -1, 1)."""
-    return min(max(gain * (target - angle), -1.0), 1.0)
+def p_law(target: Any, angle: Any, gain: Any, numbers: Numbers = FLOATS) -> Any:
+    """The paper's handheld-tray law: a = clip(k_p (target - angle), -1, 1) (floats, or arrays)."""
+    return numbers.clip(gain * (target - angle), -1.0, 1.0)
 
 
 class WaypointController(PartnerBase):

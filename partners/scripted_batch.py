@@ -1,0 +1,140 @@
+"""Scripted partners for N worlds in one array call: a persona (``scripted:NAME``) or the ``waypoint`` baseline.
+
+Each is the partner of ``partners.scripted`` / ``partners.waypoint`` for every world at once: the same strategy
+(``target_tilt``, ``p_law``, with ``numbers=ARRAYS``), the same perception (``between``), aim (``drifted``) and
+waiting rule (``moving``), and each world its own random stream, seeded as that world's own partner would be.
+So world w plays, bit for bit, what a ``ScriptedHuman`` (or ``WaypointController``) reset with world w's seeds
+plays (``tests/test_scripted_batch.py``). The draws stay per world (a loop, at a trial's start for a persona):
+one generator per world is what makes a world's stream its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from coplay.core.config import MazeConfig
+from coplay.env import check_seat
+from coplay.physics.numbers import ARRAYS
+from partners.scripted import AIM_DRIFT_TIME, Persona, between, drifted, moving
+from partners.waypoint import AXIS, STRATEGIES, WaypointGains, p_law, target_tilt
+
+
+def _check(observations: np.ndarray, n: int, name: str) -> np.ndarray:
+    obs = np.asarray(observations)
+    if obs.shape != (n, 8):
+        raise ValueError(f"{name}: observations must be of shape ({n}, 8), got {obs.shape}")
+    return obs
+
+
+class ScriptedForAll:
+    """One persona in one seat of N worlds (a ``BatchedPartner``): ``ScriptedHuman(persona)`` in each.
+
+    Args:
+        persona: the persona every world's person is.
+        n: how many worlds.
+        config: the maze (default ``MazeConfig()``), as ``ScriptedHuman`` takes it.
+    """
+
+    def __init__(self, persona: Persona, n: int, config: MazeConfig | None = None) -> None:
+        self.persona = persona
+        self.name = persona.name
+        self.n = n
+        self.config = config = config or MazeConfig()
+        self.gain = persona.gain if persona.gain is not None else config.human_gain
+        self.gains = STRATEGIES[persona.strategy]
+        decay = math.exp(-config.frame_duration / AIM_DRIFT_TIME)
+        self._decay, self._spread = decay, persona.target_noise * math.sqrt(1 - decay**2)
+        frames_late = persona.reaction_delay / config.frame_duration
+        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
+        self._rngs = [np.random.default_rng() for _ in range(n)]
+        self.seat = "tilt_y"
+        # Each world's last late + 2 frames seen (ball x, y, x_dot, y_dot), by frame number modulo their count.
+        self._seen = np.zeros((n, self._late + 2, 4))
+        self._frames = np.zeros(n, dtype=np.int64)  # frames seen in the trial
+        self._noise = np.zeros((n, config.max_frames, 3))  # a trial's draws per world, taken from the end
+        self._left = np.zeros(n, dtype=np.int64)  # draws left
+        self._aim = (np.zeros(n), np.zeros(n))
+        self._waiting = np.zeros(n, dtype=bool)
+
+    def reset(self, seat: str, worlds: Sequence[int], seeds: Sequence[int | None]) -> None:
+        """The given worlds start a trial, as ``ScriptedHuman.reset(seat, seed=...)`` in each."""
+        self.seat = check_seat(seat)
+        noise = self.persona.target_noise
+        for i, seed in zip(worlds, seeds, strict=True):
+            if seed is not None:
+                self._rngs[i] = np.random.default_rng(seed)
+            self._aim[0][i], self._aim[1][i] = (noise * self._rngs[i].standard_normal(2)).tolist()
+        index = np.asarray(worlds, dtype=np.int64)
+        self._frames[index] = 0
+        self._left[index] = 0
+        self._waiting[index] = self.persona.waits_for > 0
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Every world's action, (N, 1) float32, for its seat's observation (N, 8)."""
+        obs = _check(observations, self.n, self.name)
+        p, rows = self.persona, np.arange(self.n)
+        state = obs.astype(np.float64)  # ScriptedHuman reads the float32s as Python floats
+        frames, span = self._frames, self._late + 2
+        self._seen[rows, frames % span] = state[:, :4]
+        frames += 1
+        for i in np.flatnonzero(self._left == 0).tolist():  # a trial's worth of draws at once
+            self._noise[i] = self._rngs[i].standard_normal((self.config.max_frames, 3))
+            self._left[i] = self.config.max_frames
+        self._left -= 1
+        tremor, drift_x, drift_y = self._noise[rows, self._left].T
+        self._aim = aim = drifted(self._aim, self._decay, self._spread, drift_x, drift_y)
+        newer = self._seen[rows, np.maximum(0, frames - 1 - self._late) % span]
+        older = self._seen[rows, np.maximum(0, frames - 2 - self._late) % span]
+        perceived = between(newer, older, self._blend)
+        self._waiting &= ~moving(perceived[:, 2], perceived[:, 3], p.waits_for)
+        tilt = target_tilt(perceived, self.seat, self.config, self.gains, aim, p.steer, p.anticipation, 1.0, ARRAYS)
+        intent = np.where(self._waiting, 0.0, tilt) + p.motor_noise * tremor
+        action = p_law(intent, state[:, AXIS[self.seat].angle], self.gain, ARRAYS)
+        return action.astype(np.float32)[:, None]
+
+
+class WaypointForAll:
+    """The waypoint strategy in one seat of N worlds (a ``BatchedPartner``): ``WaypointController`` in each.
+
+    Args:
+        n: how many worlds.
+        config: the maze (default ``MazeConfig()``).
+        gains: the strategy's gains (default the ``steady`` way).
+        noise: the spread of the Gaussian noise on each action (each world draws its own).
+        name: the partner's name, as the spec's ``WaypointController`` has it.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        config: MazeConfig | None = None,
+        gains: WaypointGains | None = None,
+        *,
+        noise: float = 0.0,
+        name: str = "waypoint",
+    ) -> None:
+        self.n, self.name = n, name
+        self.config = config or MazeConfig()
+        self.gains = gains or WaypointGains()
+        self.noise = noise
+        self.seat = "tilt_y"
+        self._rngs = [np.random.default_rng() for _ in range(n)]
+
+    def reset(self, seat: str, worlds: Sequence[int], seeds: Sequence[int | None]) -> None:
+        """The given worlds start a trial, as ``WaypointController.reset(seat, seed=...)`` in each."""
+        self.seat = check_seat(seat)
+        for i, seed in zip(worlds, seeds, strict=True):
+            if seed is not None:
+                self._rngs[i] = np.random.default_rng(seed)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Every world's action, (N, 1) float32, for its seat's observation (N, 8)."""
+        state = _check(observations, self.n, self.name).astype(np.float64)
+        target = target_tilt(state, self.seat, self.config, self.gains, numbers=ARRAYS)
+        action = p_law(target, state[:, AXIS[self.seat].angle], self.config.human_gain, ARRAYS)
+        if self.noise:
+            action = action + self.noise * np.array([rng.standard_normal() for rng in self._rngs])
+        return np.clip(action, -1.0, 1.0).astype(np.float32)[:, None]
