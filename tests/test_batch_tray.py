@@ -88,6 +88,9 @@ def test_batched_trays_step_what_separate_trays_step_bit_for_bit(name: str, thre
     batch.reset(np.arange(n), starts)
     for tray, start in zip(singles, starts, strict=True):
         tray.reset(start)
+    restored = []
+    restore = batch._restore
+    batch._restore = lambda worlds, states: (restored.append(len(worlds)), restore(worlds, states))  # type: ignore[method-assign]
     rng = np.random.default_rng(threads)
     caught = 0
     for frame in range(120):
@@ -101,6 +104,7 @@ def test_batched_trays_step_what_separate_trays_step_bit_for_bit(name: str, thre
             assert tuple(one.applied) == tuple(result.applied[k]) and tuple(one.limited) == tuple(result.limited[k])
         caught += int(result.in_goal.sum())
     assert caught, "the goal watch was exercised"
+    assert restored, "worlds caught within a frame were put back in their state at the catch, and played on"
     assert math.isclose(batch.data(0).qpos[0], batch.state[0][4]), "a world's MjData is its state"
 
 

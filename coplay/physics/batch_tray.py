@@ -27,6 +27,34 @@ from coplay.physics.mujoco_tray import check_start, start_pose, steps_clear_of_g
 from coplay.physics.numbers import ARRAYS
 from coplay.physics.tray import PHI, PHI_DOT, THETA, THETA_DOT, X_DOT, Y_DOT, X, Y, captured
 
+# The integration state's fields that mj_step changes, by their bind names and state bits (the rest, the controls
+# and applied forces, a step only reads).
+_STEPPED = {
+    "time": mujoco.mjtState.mjSTATE_TIME,
+    "qpos": mujoco.mjtState.mjSTATE_QPOS,
+    "qvel": mujoco.mjtState.mjSTATE_QVEL,
+    "act": mujoco.mjtState.mjSTATE_ACT,
+    "history": mujoco.mjtState.mjSTATE_HISTORY,
+    "qacc_warmstart": mujoco.mjtState.mjSTATE_WARMSTART,
+    "plastic": mujoco.mjtState.mjSTATE_PLASTIC,
+}
+
+
+def _state_layout(model: mujoco.MjModel) -> dict[str, slice]:
+    """Where each field a step changes is in an ``mjSTATE_INTEGRATION`` vector of ``model``, for those it has.
+
+    MuJoCo lays the components out in the order of their bits, each ``mj_stateSize`` long.
+    """
+    integration = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+    bits = [1 << k for k in range(integration.bit_length()) if integration & (1 << k)]
+    start = {bit: sum(mujoco.mj_stateSize(model, lower) for lower in bits if lower < bit) for bit in bits}
+    layout = {}
+    for name, bit in _STEPPED.items():
+        size = mujoco.mj_stateSize(model, int(bit))
+        if size:
+            layout[name] = slice(start[int(bit)], start[int(bit)] + size)
+    return layout
+
 
 class BatchFrame:
     """What ``BatchTray.apply`` did to the worlds it stepped, in their order: arrays of M.
@@ -66,6 +94,8 @@ class BatchTray:
         self.batch = mujoco.batch.Batch(self.model, n, nthread=threads)
         # Live views of the rows: writing them writes the simulations' state.
         self._qpos, self._qvel, self._ctrl = (self.batch.bind(name) for name in ("qpos", "qvel", "ctrl"))
+        self._fields = _state_layout(self.model)
+        self._records: dict[tuple[int, int, int], np.ndarray] = {}
         self._steps = config.steps_per_frame
         self._late, self._early_steps = divmod(config.delay_steps, self._steps)
         # Each world's commands of the last frames, oldest first, so a delay can reach back (MujocoTray's deque).
@@ -116,26 +146,42 @@ class BatchTray:
         return frame
 
     def _segment(self, worlds: np.ndarray, command: np.ndarray, steps: int) -> BatchFrame:
-        """Hold ``command`` (M, 2) (after the limits) for ``steps`` physics steps in ``worlds``, watching the goal."""
+        """Hold ``command`` (M, 2) (after the limits) for ``steps`` physics steps in ``worlds``, watching the goal.
+
+        One rollout steps every world the whole segment, recording its state after each step; the goal watch then
+        checks each world where ``MujocoTray`` would have checked it, and a world caught before the segment's end
+        is put back in its state at the catch.
+        """
         cfg, s = self.config, self.state[worlds]
         duration = steps * cfg.timestep
         ut = safe_rate(s[:, THETA], s[:, THETA_DOT], command[:, 0], duration, cfg.limits, numbers=ARRAYS)
         up = safe_rate(s[:, PHI], s[:, PHI_DOT], command[:, 1], duration, cfg.limits, numbers=ARRAYS)
         self._ctrl[worlds, 0], self._ctrl[worlds, 1] = ut, up
-        left = np.full(len(worlds), steps)
-        in_goal = np.zeros(len(worlds), dtype=bool)
-        going = np.arange(len(worlds))  # positions (in ``worlds``) still stepping
-        while going.size:
-            here = s[going]
-            clear = steps_clear_of_goal(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT], ARRAYS)
-            chunk = np.minimum(left[going], np.maximum(1, clear))
-            for n in np.unique(chunk).tolist():  # worlds taking the same number of steps share one call
-                self.batch.step(worlds[going[chunk == n]], nstep=n)
-            s[going] = here = self._read(worlds[going])
-            left[going] -= chunk
-            in_goal[going] = caught = captured(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT])
-            going = going[~caught & (left[going] > 0)]
-        self.state[worlds] = s
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        shape = (len(worlds), steps, mujoco.mj_stateSize(self.model, spec))
+        if shape not in self._records:  # reused, frame after frame: the same worlds step the same segments
+            self._records[shape] = np.empty(shape)
+        record = self._records[shape]  # the state after each step
+        self.batch.rollout(steps, record=(spec,), ids=worlds, out={spec: record})
+        # MujocoTray's schedule: from the segment's start, a step count within which the goal cannot be met, then
+        # the capture rule, until the segment's end or the catch.
+        everyone = np.arange(len(worlds))
+        done = np.minimum(steps, np.maximum(1, steps_clear_of_goal(cfg, s[:, X], s[:, Y], s[:, X_DOT], s[:, Y_DOT],
+                                                                   ARRAYS)))  # fmt: skip
+        here = self._tray_states(record[everyone, done - 1])
+        in_goal = captured(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT])
+        going = np.flatnonzero(~in_goal & (done < steps))
+        while going.size:  # the worlds near the goal: another check each
+            now = here[going]
+            clear = steps_clear_of_goal(cfg, now[:, X], now[:, Y], now[:, X_DOT], now[:, Y_DOT], ARRAYS)
+            done[going] = at = np.minimum(steps, done[going] + np.maximum(1, clear))
+            here[going] = now = self._tray_states(record[going, at - 1])
+            in_goal[going] = hit = captured(cfg, now[:, X], now[:, Y], now[:, X_DOT], now[:, Y_DOT])
+            going = going[~hit & (at < steps)]
+        self.state[worlds] = here
+        cut = np.flatnonzero(done < steps)  # caught before the segment's end: back to the state at the catch
+        if cut.size:
+            self._restore(worlds[cut], record[cut, done[cut] - 1])
         applied = np.stack((ut, up), 1)
         return BatchFrame(in_goal, applied, applied != command)
 
@@ -144,6 +190,19 @@ class BatchTray:
         theta, phi, px, py, pz = self._qpos[worlds, :5].T
         wt, wp, vx, vy, vz = self._qvel[worlds, :5].T
         return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
+
+    def _tray_states(self, vectors: np.ndarray) -> np.ndarray:
+        """States in the tray frame, (K, 8), of integration state vectors (K, nstate)."""
+        qpos, qvel = self._fields["qpos"].start, self._fields["qvel"].start
+        theta, phi, px, py, pz = vectors[:, qpos : qpos + 5].T
+        wt, wp, vx, vy, vz = vectors[:, qvel : qvel + 5].T
+        return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
+
+    def _restore(self, worlds: np.ndarray, states: np.ndarray) -> None:
+        """Write integration states (M, nstate) into the worlds' rows: the fields a step changes."""
+        for name, place in self._fields.items():
+            view = self.batch.bind(name)
+            view[worlds] = states[:, place].reshape((len(worlds), *view.shape[1:]))
 
     def data(self, world: int) -> mujoco.MjData:
         """World ``world``'s simulation as an ``MjData`` (a copy, with its derived fields computed: to draw it)."""
