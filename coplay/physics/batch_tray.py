@@ -56,6 +56,9 @@ def _state_layout(model: mujoco.MjModel) -> dict[str, slice]:
     return layout
 
 
+_ANGLES, _RATES = [THETA, PHI], [THETA_DOT, PHI_DOT]  # a state's columns, by axis
+
+
 class BatchFrame:
     """What ``BatchTray.apply`` did to the worlds it stepped, in their order: arrays of M.
 
@@ -95,7 +98,6 @@ class BatchTray:
         # Live views of the rows: writing them writes the simulations' state.
         self._qpos, self._qvel, self._ctrl = (self.batch.bind(name) for name in ("qpos", "qvel", "ctrl"))
         self._fields = _state_layout(self.model)
-        self._records: dict[tuple[int, int, int], np.ndarray] = {}
         self._steps = config.steps_per_frame
         self._late, self._early_steps = divmod(config.delay_steps, self._steps)
         # Each world's commands of the last frames, oldest first, so a delay can reach back (MujocoTray's deque).
@@ -148,42 +150,52 @@ class BatchTray:
     def _segment(self, worlds: np.ndarray, command: np.ndarray, steps: int) -> BatchFrame:
         """Hold ``command`` (M, 2) (after the limits) for ``steps`` physics steps in ``worlds``, watching the goal.
 
-        One rollout steps every world the whole segment, recording its state after each step; the goal watch then
-        checks each world where ``MujocoTray`` would have checked it, and a world caught before the segment's end
-        is put back in its state at the catch.
+        The worlds whose ball cannot reach the goal within the segment take it in one step call; those near it are
+        ``_watched``.
         """
         cfg, s = self.config, self.state[worlds]
         duration = steps * cfg.timestep
-        ut = safe_rate(s[:, THETA], s[:, THETA_DOT], command[:, 0], duration, cfg.limits, numbers=ARRAYS)
-        up = safe_rate(s[:, PHI], s[:, PHI_DOT], command[:, 1], duration, cfg.limits, numbers=ARRAYS)
-        self._ctrl[worlds, 0], self._ctrl[worlds, 1] = ut, up
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        shape = (len(worlds), steps, mujoco.mj_stateSize(self.model, spec))
-        if shape not in self._records:  # reused, frame after frame: the same worlds step the same segments
-            self._records[shape] = np.empty(shape)
-        record = self._records[shape]  # the state after each step
-        self.batch.rollout(steps, record=(spec,), ids=worlds, out={spec: record})
+        # Both axes at once, (M, 2): theta then phi, as the actuators are.
+        applied = safe_rate(s[:, _ANGLES], s[:, _RATES], command, duration, cfg.limits, numbers=ARRAYS)
+        self._ctrl[worlds] = applied
         # MujocoTray's schedule: from the segment's start, a step count within which the goal cannot be met, then
-        # the capture rule, until the segment's end or the catch.
-        everyone = np.arange(len(worlds))
-        done = np.minimum(steps, np.maximum(1, steps_clear_of_goal(cfg, s[:, X], s[:, Y], s[:, X_DOT], s[:, Y_DOT],
-                                                                   ARRAYS)))  # fmt: skip
-        here = self._tray_states(record[everyone, done - 1])
-        in_goal = captured(cfg, here[:, X], here[:, Y], here[:, X_DOT], here[:, Y_DOT])
-        going = np.flatnonzero(~in_goal & (done < steps))
-        while going.size:  # the worlds near the goal: another check each
-            now = here[going]
-            clear = steps_clear_of_goal(cfg, now[:, X], now[:, Y], now[:, X_DOT], now[:, Y_DOT], ARRAYS)
-            done[going] = at = np.minimum(steps, done[going] + np.maximum(1, clear))
-            here[going] = now = self._tray_states(record[going, at - 1])
-            in_goal[going] = hit = captured(cfg, now[:, X], now[:, Y], now[:, X_DOT], now[:, Y_DOT])
-            going = going[~hit & (at < steps)]
+        # the capture rule, and so on, until the segment's end or the catch.
+        first = np.minimum(steps, np.maximum(1, steps_clear_of_goal(cfg, s[:, X], s[:, Y], s[:, X_DOT], s[:, Y_DOT],
+                                                                    ARRAYS)))  # fmt: skip
+        far = np.flatnonzero(first == steps)  # checked once, at the segment's end
+        near = np.flatnonzero(first < steps)
+        here, in_goal = np.empty((len(worlds), 8)), np.zeros(len(worlds), dtype=bool)
+        if far.size:
+            self.batch.step(worlds[far], nstep=steps)
+            here[far] = now = self._read(worlds[far])
+            in_goal[far] = captured(cfg, now[:, X], now[:, Y], now[:, X_DOT], now[:, Y_DOT])
+        if near.size:
+            in_goal[near], here[near] = self._watched(worlds[near], first[near], steps)
         self.state[worlds] = here
-        cut = np.flatnonzero(done < steps)  # caught before the segment's end: back to the state at the catch
-        if cut.size:
-            self._restore(worlds[cut], record[cut, done[cut] - 1])
-        applied = np.stack((ut, up), 1)
         return BatchFrame(in_goal, applied, applied != command)
+
+    def _watched(self, worlds: np.ndarray, first: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Step worlds near the goal through the segment, checked where ``MujocoTray`` checks them (the first
+        time after ``first`` steps); whether each was caught, and its state (K, 8) at its last check.
+
+        One rollout records every step's state; the checks then run over the record, and a world caught before
+        the segment's end is put back in its state at the catch.
+        """
+        cfg, spec = self.config, mujoco.mjtState.mjSTATE_INTEGRATION
+        record = self.batch.rollout(steps, record=(spec,), ids=worlds)[spec]  # (K, steps, nstate)
+        states = self._tray_states(record.reshape(-1, record.shape[2])).reshape(len(worlds), steps, 8)
+        x, y, x_dot, y_dot = states[..., X], states[..., Y], states[..., X_DOT], states[..., Y_DOT]
+        caught = captured(cfg, x, y, x_dot, y_dot)
+        ahead = np.maximum(1, steps_clear_of_goal(cfg, x, y, x_dot, y_dot, ARRAYS))  # to the next check, from each
+        rows, at = np.arange(len(worlds)), first.copy()
+        left = rows[~caught[rows, at - 1]]
+        while left.size:
+            at[left] = reached = np.minimum(steps, at[left] + ahead[left, at[left] - 1])
+            left = left[~caught[left, reached - 1] & (reached < steps)]
+        cut = np.flatnonzero(at < steps)  # caught before the segment's end: back to the state at the catch
+        if cut.size:
+            self._restore(worlds[cut], record[cut, at[cut] - 1])
+        return caught[rows, at - 1], states[rows, at - 1]
 
     def _read(self, worlds: np.ndarray) -> np.ndarray:
         """The worlds' states in the tray frame, (M, 8), from their qpos and qvel."""
