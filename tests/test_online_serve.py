@@ -171,7 +171,7 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
 
                     def mid_trial_on_the_first() -> bool:
                         """A play trial of one of the first process's participants has frames journalled, and is
-                        not yet written: asked while that process is stopped, so the answer holds at the kill."""
+                        not yet written."""
                         mine = {line.split("session ")[1].split("~")[0] for line in servers[0].stderr
                                 if "session pg" in line}  # fmt: skip
                         for path in (tmp_path / "out").glob("*/*/recording/*.journal"):
@@ -182,11 +182,15 @@ def test_two_processes_on_one_postgresql_behind_nginx_and_one_killed_mid_study(t
                         return False
 
                     first = servers[0].process
+                    deadline = asyncio.get_running_loop().time() + 300
                     while True:
                         await asyncio.sleep(0.05)
-                        if played() < 8:
+                        assert asyncio.get_running_loop().time() < deadline, "no play trial of the first process's"
+                        if played() < 8 or not mid_trial_on_the_first():
                             continue
-                        first.send_signal(signal.SIGSTOP)  # frozen: nothing it records changes while we look
+                        # Seen mid-trial: now frozen, so that what it records cannot change between the second
+                        # look and the kill (the trial may have ended since the first).
+                        first.send_signal(signal.SIGSTOP)
                         if mid_trial_on_the_first():
                             break
                         first.send_signal(signal.SIGCONT)
