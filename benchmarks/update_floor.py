@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
 from collections import Counter
@@ -127,7 +126,7 @@ def main() -> None:
         for _ in range(args.rounds):
             floor.append(seconds_per_call(floor_step, args.updates))
             trained.append(seconds_per_call(lambda learner=learner: learner.update(1), args.updates))
-        floor_s, learner_s = min(floor) / k, statistics.median(trained) / k
+        floor_s, learner_s = min(floor) / k, min(trained) / k  # the best round of each: both at the machine's best
         where = {key: value / k for key, value in breakdown(learner, args.updates).items()}
         member_flops = flops.get_total_flops() / k
         results.append(

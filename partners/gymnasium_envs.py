@@ -57,8 +57,9 @@ def seat_vector_env(
     Args:
         num_envs: how many mazes.
         task: a task id of ``coplay.TASKS``.
-        partner: the other seat's partner, as ``partners.make_partner`` reads it (a learned agent is one forward for
-            all worlds, any other one partner per world).
+        partner: the other seat's partner, as ``partners.make_partner`` reads it (``batched_partner``: a learned
+            agent is one forward for all worlds, a scripted persona or the waypoint baseline one array call, any
+            other one partner per world).
         seat: the agent's seat.
         threads: the vector env's worker threads (None: its default).
 

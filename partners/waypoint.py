@@ -104,7 +104,7 @@ def wanted_velocity(
     # The start side of the diagonal (y > x) works in the opening's frame.
     along = (x + y) / SQRT2  # along the diagonal, 0 on the opening's axis
     across = (x - y) / SQRT2  # across it, negative on the start side
-    lined_up = numbers.where(abs(across) < gains.entry * 1.5, numbers.maximum(0.0, 1.0 - abs(along) / gains.lined_up),
+    lined_up = numbers.where(abs(across) < gains.entry * 1.5, numbers.maximum(1.0 - abs(along) / gains.lined_up, 0.0),
                              0.0)  # fmt: skip
     v_along = -gains.approach * along
     v_across = lined_up * gains.pass_speed + (1.0 - lined_up) * gains.approach * (-gains.entry - across)

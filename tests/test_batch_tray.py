@@ -64,6 +64,19 @@ def test_the_goal_rules_and_the_tray_frame_on_arrays_are_those_on_each_float(col
         assert all(same_bits(np.array([column[i]]), [value]) for column, value in zip(frame, one, strict=True))
 
 
+@settings(max_examples=200, deadline=None)
+@given(COLUMNS)
+def test_a_state_that_is_not_finite_is_watched_at_every_step_on_floats_and_arrays(columns: list) -> None:
+    x, y, xd, yd, _ = (np.array(c) for c in columns)
+    with np.errstate(all="ignore"):
+        clear = steps_clear_of_goal(CONFIG, x, y, xd, yd, ARRAYS)
+    for i in range(len(x)):
+        one = steps_clear_of_goal(CONFIG, float(x[i]), float(y[i]), float(xd[i]), float(yd[i]))
+        assert clear[i] == one >= 0
+        if not np.isfinite([x[i], y[i], xd[i], yd[i]]).all():
+            assert one == 0
+
+
 @given(st.lists(st.tuples(st.booleans(), st.integers(0, 250)), min_size=1, max_size=20))
 def test_the_end_of_a_trial_on_arrays_is_the_end_on_each_world(worlds: list) -> None:
     in_goal, frame = (np.array(c) for c in zip(*worlds, strict=True))

@@ -268,3 +268,29 @@ def test_worlds_are_named_by_a_bool_mask_or_integer_indices_only() -> None:
     obs = env.reset_worlds(np.array([2]), seeds=np.array([7]))  # numpy seeds are taken as ints
     assert np.array_equal(obs["tilt_x"][2], MazeEnv().reset(seed=7)[0]["tilt_x"])
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("seeds", "options", "error"),
+    [
+        ([3, -1], None, "Seed must be"),  # gymnasium's own refusal of a negative seed
+        ([None, None], [None, {"start_corner": 99}], "start_corner"),
+        ([None, None], [None, {"state": [0.0] * 7}], "8 numbers"),
+    ],
+)
+def test_a_refused_reset_of_worlds_of_several_mazes_changes_nothing(seeds: list, options: list, error: str) -> None:
+    env = VectorMazeEnv(3, [MazeConfig(), preset("latency"), preset("sensor-noise")])
+    env.reset(seed=1)
+    move = {seat: np.full((3, 1), 0.7, np.float32) for seat in ("tilt_x", "tilt_y")}
+    for _ in range(3):
+        env.step(move)
+    frames = env.step(move)[4]["tilt_x"]["frame"].copy()
+    state = env.state()
+    with pytest.raises(Exception, match=error):
+        env.reset_worlds([0, 2], seeds=seeds, options=options)
+    assert np.array_equal(env.state(), state)
+    after = env.step(move)[4]["tilt_x"]["frame"]
+    assert after.tolist() == (frames + 1).tolist(), "every world went on with its trial"
+    with pytest.raises(ValueError, match="reset once"):
+        env.reset_worlds([1, 1])
+    env.close()

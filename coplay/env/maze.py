@@ -122,7 +122,7 @@ class MazeEnv(ParallelEnv):
         self.agents: list[str] = []
         high = observation_bound(cfg)
         self._observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self._action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self._action_space = action_box()
         self._next_corner = 0
         self._frame = 0
         self._events: list[dict[str, Any]] = []  # safety events of the trial, from a real tray
@@ -182,7 +182,7 @@ class MazeEnv(ParallelEnv):
             raise ValueError(f"unknown seat(s) {unknown} in actions; the seats are {list(SEATS)}")
 
         result, success, truncated, obs, _ = self.advance(theta_cmd, phi_cmd)
-        reward = trial_reward(self.config, success)
+        reward = trial_reward(success, self.config.goal_reward, self.config.step_reward)
         fault = result.fault is not None  # a fault always truncates: success needs no fault
         info = self._info(success, (theta_clipped, phi_clipped), result.limited, result.applied, fault)
         if truncated:
@@ -292,6 +292,11 @@ class Advance(NamedTuple):
     frame: int  # frames played in the trial so far
 
 
+def action_box() -> spaces.Box:
+    """A seat's action space: its axis's command, one float32 in [-1, 1] (a new object: each env seeds its own)."""
+    return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+
 def observation_bound(config: MazeConfig) -> np.ndarray:
     """The observation space's upper bound (the lower is its negative), 8 float32s: the tray's half size, the
     speed bound, the angle bound and just over the rate limit."""
@@ -365,9 +370,10 @@ def trial_end(in_goal: Any, fault: Any, frame: Any, max_frames: Any, numbers: Nu
     return success, numbers.logical_not(success) & ((frame >= max_frames) | fault)
 
 
-def trial_reward(config: MazeConfig, success: Any, numbers: Numbers = FLOATS) -> Any:
-    """Each seat's reward for a frame: ``goal_reward`` on success, else ``step_reward`` (floats, or arrays)."""
-    return numbers.where(success, config.goal_reward, config.step_reward)
+def trial_reward(success: Any, goal_reward: Any, step_reward: Any, numbers: Numbers = FLOATS) -> Any:
+    """Each seat's reward for a frame: ``goal_reward`` on success, else ``step_reward`` (a config's floats, or
+    arrays of N worlds' with ``numbers=ARRAYS``)."""
+    return numbers.where(success, goal_reward, step_reward)
 
 
 def seat_info(

@@ -7,9 +7,11 @@ stepped here follows the same physics, bit for bit, as one ``MujocoTray``. The f
 governor (``safe_rate``), the delayed commands, the tray-frame state (``tray_frame``) and the conservative goal
 watch (``steps_clear_of_goal``, ``captured``).
 
-The goal watch is why a frame can take several calls. A world far from the goal takes its whole segment in one
-step; one near it takes shorter ones, down to single steps, each followed by the capture rule. Each world takes
-exactly the steps ``MujocoTray`` would, and worlds taking the same number go into one call.
+The goal watch is why a segment (of held commands) can take two calls. The worlds whose ball cannot reach the goal
+within it take the segment in one ``Batch.step``. Those near the goal take it in one ``Batch.rollout`` that
+records their state after every step; each is then checked where ``MujocoTray`` checks it (a step count within
+which the ball cannot reach the goal, then the capture rule, and so on), and one caught before the segment's end
+is put back in its state at the catch, where ``MujocoTray`` would have stopped.
 """
 
 from __future__ import annotations
@@ -57,6 +59,13 @@ def _state_layout(model: mujoco.MjModel) -> dict[str, slice]:
 
 
 _ANGLES, _RATES = [THETA, PHI], [THETA_DOT, PHI_DOT]  # a state's columns, by axis
+
+
+def _tray_states(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """States in the tray frame, (K, 8), from K rows of the first five qpos and qvel (``tray_frame`` on arrays)."""
+    theta, phi, px, py, pz = qpos.T
+    wt, wp, vx, vy, vz = qvel.T
+    return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
 
 
 class BatchFrame:
@@ -198,17 +207,13 @@ class BatchTray:
         return caught[rows, at - 1], states[rows, at - 1]
 
     def _read(self, worlds: np.ndarray) -> np.ndarray:
-        """The worlds' states in the tray frame, (M, 8), from their qpos and qvel."""
-        theta, phi, px, py, pz = self._qpos[worlds, :5].T
-        wt, wp, vx, vy, vz = self._qvel[worlds, :5].T
-        return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
+        """The worlds' states in the tray frame, (M, 8), from their qpos and qvel now."""
+        return _tray_states(self._qpos[worlds, :5], self._qvel[worlds, :5])
 
     def _tray_states(self, vectors: np.ndarray) -> np.ndarray:
         """States in the tray frame, (K, 8), of integration state vectors (K, nstate)."""
         qpos, qvel = self._fields["qpos"].start, self._fields["qvel"].start
-        theta, phi, px, py, pz = vectors[:, qpos : qpos + 5].T
-        wt, wp, vx, vy, vz = vectors[:, qvel : qvel + 5].T
-        return np.stack(tray_frame(theta, phi, px, py, pz, wt, wp, vx, vy, vz, ARRAYS), axis=1)
+        return _tray_states(vectors[:, qpos : qpos + 5], vectors[:, qvel : qvel + 5])
 
     def _restore(self, worlds: np.ndarray, states: np.ndarray) -> None:
         """Write integration states (M, nstate) into the worlds' rows: the fields a step changes."""

@@ -221,14 +221,17 @@ def steps_clear_of_goal(config: MazeConfig, x: Any, y: Any, x_dot: Any, y_dot: A
 
     Conservative advancement: with speed v and at most BALL_ACCEL_BOUND, the
     ball covers v t + A t^2 / 2 in t seconds, so it cannot reach the capture
-    disc sooner than the t that equals its distance to it (0 steps once inside it).
+    disc sooner than the t that equals its distance to it (0 steps once inside it, and for a state that is not
+    finite).
     """
     gx, gy = config.goal_position
     dx, dy = x - gx, y - gy
     gap = numbers.maximum(numbers.sqrt(dx * dx + dy * dy) - config.capture_radius, 0.0)
     v, a = numbers.sqrt(x_dot * x_dot + y_dot * y_dot), BALL_ACCEL_BOUND
     t = (numbers.sqrt(v * v + 2 * a * gap) - v) / a
-    return numbers.whole(t / config.timestep)
+    # A state that is not finite (a simulation gone wrong) is watched at every step: 0, not an error or garbage;
+    # and the count is capped far above any frame's steps, where an int64 would overflow.
+    return numbers.whole(numbers.minimum(numbers.where(numbers.isfinite(t), t, 0.0) / config.timestep, 1e9))
 
 
 def start_pose(config: MazeConfig, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:

@@ -7,9 +7,12 @@ worlds at once (``BatchTray``, ``coplay.vector``). Arithmetic and comparisons ar
 
 Each operation gives bit-equal results on a float and on an array's element, which is what keeps N batched worlds
 bit for bit equal to N ``MazeEnv``\\ s: ``+ - * /`` and ``sqrt`` are IEEE-754's correctly rounded operations in
-both, numpy's float64 ``cos`` and ``sin`` are the C library's (``tests/test_vector_env.py`` fails on a numpy
-build where they are not), and there is deliberately no ``hypot``: Python's ``math.hypot`` and numpy's differ in
-the last bit about once in a hundred, so the rules write ``sqrt(a * a + b * b)``. The booleans of ``FLOATS`` are
+both. numpy's float64 ``cos`` and ``sin`` gave math's bits in every one of 285,000 samples on this project's
+machines, but that depends on the numpy build and the CPU (numpy may take its own SIMD kernels):
+``tests/test_vector_env.py`` and ``tests/test_batch_tray.py`` fail where they differ. There is deliberately no
+``hypot``: Python's ``math.hypot`` and numpy's differ in the last bit about once in two hundred, so the rules
+write ``sqrt(a * a + b * b)``. ``minimum`` and ``maximum`` of a NaN differ too (Python's keep their first
+argument, numpy's give NaN): the rules put the number that may be NaN first. The booleans of ``FLOATS`` are
 Python's (``&`` and ``|`` work on them; ``~`` does not, hence ``logical_not``).
 """
 

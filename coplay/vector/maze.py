@@ -22,6 +22,8 @@ from gymnasium import spaces
 from coplay.core.config import MazeConfig
 from coplay.core.config import preset as named_preset
 from coplay.env import SEATS, check_seat, seat_info
+from coplay.env.maze import action_box, trial_reward
+from coplay.physics.numbers import ARRAYS
 from coplay.vector.worlds import FrameArrays, Worlds, check_actions
 
 Infos = dict[str, Any]
@@ -75,7 +77,7 @@ class VectorMazeEnv:
         high = self._worlds.high.max(axis=0)
         low = -high
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.single_action_space = action_box()
         self._observation_space = spaces.Box(
             np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float32
         )
@@ -225,7 +227,7 @@ class VectorMazeEnv:
         out = self._worlds.step(theta, phi, active)
         stepped = np.ones(self.num_envs, dtype=bool) if active is None else active
         success, truncated = out.success & stepped, out.truncated & stepped
-        reward = np.where(success, self._goal_reward, self._step_reward) * stepped
+        reward = trial_reward(success, self._goal_reward, self._step_reward, ARRAYS) * stepped
         info = self._infos(out, theta_clipped & stepped, phi_clipped & stepped, stepped)
         obs = out.obs.copy()
         done = success | truncated
@@ -277,7 +279,7 @@ class VectorMazeEnv:
         return self._worlds.out.obs.copy()
 
     def close(self) -> None:
-        """Stop the worker threads and close every world."""
+        """Nothing is held beyond the worlds' batches, which go with the env; the env takes no steps after this."""
         self._worlds.close()
         self.agents = []
 

@@ -3,12 +3,12 @@
 The worlds of one ``MazeConfig`` are one ``BatchTray`` on ``mujoco.batch`` (its thread pool, the GIL released,
 each world's whole integration state kept), and the frame's rules run as array operations over them: the
 governor, the delayed commands, the goal watch (``BatchTray``), the frame count and the end of a trial
-(``trial_end``), and the observations. They are the functions ``MazeEnv`` and ``MujocoTray`` play one world by,
-so a world seeded like a ``MazeEnv`` plays the same trial bit for bit (``tests/test_vector_env.py``).
+(``trial_end``), and the observations (with sensor noise, ``sense`` per world, each from its own RNG). They are
+the functions ``MazeEnv`` and ``MujocoTray`` play one world by, so a world seeded like a ``MazeEnv`` plays the
+same trial bit for bit (``tests/test_vector_env.py``).
 
 Worlds of another config (domain randomisation: other physics per world) form batches of their own, stepped one
-after the other. Sensor noise and dropped frames are drawn per world from that world's RNG, as ``MazeEnv`` draws
-them.
+after the other: one config per world gives N batches of one world, with no threads across them.
 """
 
 from __future__ import annotations
@@ -141,22 +141,26 @@ class Worlds:
             options: one ``MazeEnv.reset`` options dict (or None) per world.
 
         Raises:
-            ValueError: ``seeds`` or ``options`` of another length than ``worlds``, or options ``MazeEnv.reset``
-                refuses (no world is reset).
+            ValueError: ``seeds`` or ``options`` of another length than ``worlds``, a world listed twice, or options
+                ``MazeEnv.reset`` refuses (no world is reset).
+            gymnasium.error.Error: a seed ``MazeEnv.reset`` refuses (a negative one; no world is reset).
         """
         worlds, seeds = list(worlds), list(seeds)
-        starts = []
-        for i, seed, option in zip(worlds, seeds, options, strict=True):
+        if len(set(worlds)) != len(worlds):
+            raise ValueError(f"each world may be reset once at a time, got {worlds}")
+        starts, generators = [], []
+        for i, seed, option in zip(worlds, seeds, options, strict=True):  # everything checked before anything moves
             start, corner = trial_start(self.configs[i], option, seed, self._next_corner[i])
             self._groups[self._group_of[i]].tray.check_state(start)
             starts.append((start, corner))
+            generators.append(None if seed is None else seeding.np_random(seed)[0])  # refuses a negative seed
         for g, group in enumerate(self._groups):
             mine = [k for k, i in enumerate(worlds) if self._group_of[i] == g]
             group.tray.reset(self._row_of[[worlds[k] for k in mine]], [starts[k][0] for k in mine])
         out = self.out
-        for i, seed, (_, corner) in zip(worlds, seeds, starts, strict=True):
-            if seed is not None:
-                self._rngs[i] = seeding.np_random(seed)[0]
+        for i, generator, (_, corner) in zip(worlds, generators, starts, strict=True):
+            if generator is not None:
+                self._rngs[i] = generator
             if corner is not None:
                 self._next_corner[i] = (corner + 1) % len(self.configs[i].starts)
             out.start_corner[i] = -1 if corner is None else corner
