@@ -26,7 +26,7 @@ from coplay.core.files import read_text
 from coplay.env import check_seat
 from coplay.play.partner import PartnerDescription, StepInfo
 from partners.base import PartnerBase
-from partners.waypoint import AXIS, STRATEGIES, p_law, target_tilt
+from partners.waypoint import AXIS, STRATEGIES, WaypointGains, p_law, target_tilt
 
 AIM_DRIFT_TIME = 2.0  # s, time scale of the drift in where a person aims
 
@@ -118,6 +118,42 @@ def persona_from_table(name: str, values: dict[str, object]) -> Persona:
 PERSONAS = load_personas()
 
 
+@dataclass(frozen=True)
+class PersonaPlay:
+    """What a persona's traits come to in a maze's control frames (``persona_play``).
+
+    Attributes:
+        gain: k_p of the P-law: the persona's own, else the maze's ``human_gain``.
+        gains: the strategy's gains (``STRATEGIES[persona.strategy]``).
+        decay: the aim's drift kept from one frame to the next.
+        spread: the drift's step, for a spread of ``target_noise``.
+        late: whole frames of reaction delay.
+        blend: the rest of the delay, a share of a frame: how far back toward the older frame a person sees.
+    """
+
+    gain: float
+    gains: WaypointGains
+    decay: float
+    spread: float
+    late: int
+    blend: float
+
+
+def persona_play(persona: Persona, config: MazeConfig) -> PersonaPlay:
+    """The numbers ``persona`` plays by in ``config``'s frames: one person (``ScriptedHuman``) or N of them
+    (``partners.scripted_batch.ScriptedForAll``)."""
+    decay = math.exp(-config.frame_duration / AIM_DRIFT_TIME)
+    frames_late = persona.reaction_delay / config.frame_duration
+    return PersonaPlay(
+        gain=persona.gain if persona.gain is not None else config.human_gain,
+        gains=STRATEGIES[persona.strategy],
+        decay=decay,
+        spread=persona.target_noise * math.sqrt(1 - decay**2),
+        late=int(frames_late),
+        blend=frames_late - int(frames_late),
+    )
+
+
 def between(newer: Any, older: Any, blend: float) -> Any:
     """What a person perceives between two frames seen, ``blend`` of the way back to the older (floats, arrays)."""
     return (1 - blend) * newer + blend * older
@@ -157,7 +193,6 @@ class ScriptedHuman(PartnerBase):
                 raise ConfigError(f"unknown persona {persona!r}; known: {', '.join(PERSONAS)}") from None
         self.name = persona.name
         self.config = config or MazeConfig()
-        self._decay = math.exp(-self.config.frame_duration / AIM_DRIFT_TIME)
         self._seen: deque[list[float]] = deque(maxlen=2)
         self._take(persona)
         self._rng = np.random.default_rng(seed)
@@ -172,11 +207,9 @@ class ScriptedHuman(PartnerBase):
     def _take(self, persona: Persona) -> None:
         """Play with ``persona``'s traits from now on (a person whose traits change with practice calls it)."""
         self.persona = persona
-        self.gain = persona.gain if persona.gain is not None else self.config.human_gain
-        self.gains = STRATEGIES[persona.strategy]
-        frames_late = persona.reaction_delay / self.config.frame_duration
-        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
-        self._spread = persona.target_noise * math.sqrt(1 - self._decay**2)  # the drift's step, for spread target_noise
+        play = persona_play(persona, self.config)
+        self.gain, self.gains, self._decay, self._spread = play.gain, play.gains, play.decay, play.spread
+        self._late, self._blend = play.late, play.blend
         if self._seen.maxlen != self._late + 2:
             self._seen = deque(self._seen, maxlen=self._late + 2)
 

@@ -10,7 +10,6 @@ one generator per world is what makes a world's stream its own.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -18,8 +17,8 @@ import numpy as np
 from coplay.core.config import MazeConfig
 from coplay.env import check_seat
 from coplay.physics.numbers import ARRAYS
-from partners.scripted import AIM_DRIFT_TIME, Persona, between, drifted, moving
-from partners.waypoint import AXIS, STRATEGIES, WaypointGains, p_law, target_tilt
+from partners.scripted import Persona, between, drifted, moving, persona_play
+from partners.waypoint import AXIS, WaypointGains, p_law, target_tilt
 
 
 def _check(observations: np.ndarray, n: int, name: str) -> np.ndarray:
@@ -43,12 +42,9 @@ class ScriptedForAll:
         self.name = persona.name
         self.n = n
         self.config = config = config or MazeConfig()
-        self.gain = persona.gain if persona.gain is not None else config.human_gain
-        self.gains = STRATEGIES[persona.strategy]
-        decay = math.exp(-config.frame_duration / AIM_DRIFT_TIME)
-        self._decay, self._spread = decay, persona.target_noise * math.sqrt(1 - decay**2)
-        frames_late = persona.reaction_delay / config.frame_duration
-        self._late, self._blend = int(frames_late), frames_late - int(frames_late)
+        play = persona_play(persona, config)
+        self.gain, self.gains, self._decay, self._spread = play.gain, play.gains, play.decay, play.spread
+        self._late, self._blend = play.late, play.blend
         self._rngs = [np.random.default_rng() for _ in range(n)]
         self.seat = "tilt_y"
         # Each world's last late + 2 frames seen (ball x, y, x_dot, y_dot), by frame number modulo their count.
