@@ -82,7 +82,6 @@ class VectorMazeEnv:
             np.tile(low, (num_envs, 1)), np.tile(high, (num_envs, 1)), dtype=np.float32
         )
         self._action_space = spaces.Box(-1.0, 1.0, shape=(num_envs, 1), dtype=np.float32)
-        self._max_frames = np.array([c.max_frames for c in configs])
         self._goal_reward = np.array([c.goal_reward for c in configs], dtype=np.float64)
         self._step_reward = np.array([c.step_reward for c in configs], dtype=np.float64)
         self._done = np.zeros(num_envs, dtype=bool)  # finished worlds waiting for reset_worlds (autoreset off)
@@ -265,7 +264,7 @@ class VectorMazeEnv:
         n = self.num_envs
         every = np.ones(n, dtype=bool) if present is None else present.copy()
         # MazeEnv's infos for all worlds (copies: out is refilled every frame); a simulated world has no fault.
-        info = seat_info(out.frame.copy(), self._max_frames, out.success & every, out.start_corner.copy(),
+        info = seat_info(out.frame.copy(), self._worlds.max_frames, out.success & every, out.start_corner.copy(),
                          np.zeros(n, dtype=bool), (theta_clipped.copy(), phi_clipped.copy()),
                          (out.limited[:, 0].copy(), out.limited[:, 1].copy()),
                          (out.applied[:, 0].copy(), out.applied[:, 1].copy()))  # fmt: skip

@@ -122,7 +122,7 @@ class Worlds:
             self._group_of[group.worlds] = g
             self._row_of[group.worlds] = np.arange(len(group.worlds))
         self.high = np.stack([observation_bound(config) for config in self.configs])  # (N, 8) float32
-        self._max_frames = np.array([config.max_frames for config in self.configs])
+        self.max_frames = np.array([config.max_frames for config in self.configs])  # (N,): each world's trial length
         # Each world's RNG (sensor noise) and turn of start corners, as a MazeEnv keeps them.
         self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
         self._next_corner = [0] * n
@@ -191,7 +191,7 @@ class Worlds:
             frame = group.tray.apply(rows, theta[worlds] * group.top, phi[worlds] * group.top)
             out.frame[worlds] += 1
             out.success[worlds], out.truncated[worlds] = trial_end(
-                frame.in_goal, False, out.frame[worlds], self._max_frames[worlds], ARRAYS
+                frame.in_goal, False, out.frame[worlds], self.max_frames[worlds], ARRAYS
             )
             out.applied[worlds], out.limited[worlds] = frame.applied, frame.limited
             self._observe_group(group, worlds)
@@ -212,10 +212,6 @@ class Worlds:
         for i, state in zip(worlds.tolist(), states, strict=True):
             high = self.high[i]
             out.obs[i] = sense(group.config, state, int(out.frame[i]), out.obs[i], self._rngs[i], -high, high)
-
-    def state(self, i: int) -> np.ndarray:
-        """World ``i``'s state as ``MazeEnv.state`` gives it: the 8 float32s every seat observes (a copy)."""
-        return self.out.obs[i].copy()
 
     def close(self) -> None:
         """Nothing to release: MuJoCo's batches go with their last reference."""
