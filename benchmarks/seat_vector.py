@@ -23,6 +23,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import machine  # noqa: E402
 
 
 def measure(num_envs: int, spec: str, frames: int) -> float:
@@ -89,6 +91,7 @@ def main() -> None:
         "cores": len(os.sched_getaffinity(0)),
         "baseline": args.baseline,
         "frames_per_s": {name: round(frames / seconds) for name, seconds in best.items()},
+        "machine": machine(),
     }
     if args.baseline:
         result["speedup"] = round(best["baseline"] / best["this"], 3)

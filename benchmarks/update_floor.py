@@ -34,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import machine, pin_to_one_core  # noqa: E402
-from sac_updates import transitions  # noqa: E402
+from sac_updates import rate, transitions  # noqa: E402
 
 from trainers.config import SACConfig  # noqa: E402
 from trainers.population import PopulationLearner  # noqa: E402
@@ -95,13 +95,6 @@ def breakdown(learner: PopulationLearner, n: int) -> dict[str, float]:
             "profiled_s": wall / n}  # fmt: skip
 
 
-def seconds_per_call(step, n: int) -> float:  # noqa: ANN001
-    began = time.perf_counter()
-    for _ in range(n):
-        step()
-    return (time.perf_counter() - began) / n
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--members", type=int, nargs="+", default=[1, 8], help="population sizes K")
@@ -113,7 +106,7 @@ def main() -> None:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     big = torch.randn(512, 512)
-    peak_s = min(seconds_per_call(lambda: torch.mm(big, big), 50) for _ in range(args.rounds))
+    peak_s = min(1 / rate(lambda: torch.mm(big, big), 50) for _ in range(args.rounds))
     results = []
     for k in args.members:
         eager = population(k, False, args.rows)
@@ -124,8 +117,8 @@ def main() -> None:
         learner = population(k, True, args.rows)
         floor, trained = [], []
         for _ in range(args.rounds):
-            floor.append(seconds_per_call(floor_step, args.updates))
-            trained.append(seconds_per_call(lambda learner=learner: learner.update(1), args.updates))
+            floor.append(1 / rate(floor_step, args.updates))
+            trained.append(1 / rate(lambda learner=learner: learner.update(1), args.updates))
         floor_s, learner_s = min(floor) / k, min(trained) / k  # the best round of each: both at the machine's best
         where = {key: value / k for key, value in breakdown(learner, args.updates).items()}
         member_flops = flops.get_total_flops() / k
