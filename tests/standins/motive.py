@@ -10,9 +10,11 @@ size in bytes and the frame carries an (empty) asset list.
 What it streams comes from a *scene*: any picklable callable ``scene(now) -> iterable of Body and
 Marker``, called in the server process once per frame with ``now`` in seconds since the server started
 (Motive's axes: Y up unless the scene says otherwise). ``Scene`` is the static one, ``Orbit`` a moving
-one. A twin mode can pass a callable object that builds a MuJoCo model on its first call and steps it to
-``now``; it runs in the server's process, beside the sockets. On top of the scene, the test steers the
-running server through ``MotiveStandIn``: ``set_body(3, tracking_valid=False)``, ``set_body(2, position=(...))``,
+one; both run in the server's process, beside the sockets. Each frame is stamped ``now`` (Motive's frame
+time), unless the scene has a method ``frame_time(now)``, called after it: then that says when the bodies it
+gave were there (the twin's, ``tests.standins.twin``, whose simulated world can fall behind the clock).
+On top of the scene, the test steers the running server through ``MotiveStandIn``:
+``set_body(3, tracking_valid=False)``, ``set_body(2, position=(...))``,
 ``remove_body(3)``, ``set_markers([...])``, ``pause()`` / ``resume()`` (stop and restart frames),
 ``set_scene(...)``, ``replay(packets)``. Each returns the number of the first frame that shows the change.
 ``send_raw(*packets, to=..., source=...)`` sends bytes once, verbatim, where frames go or to each client's
@@ -233,9 +235,11 @@ class _Server:
             raw = self.replay[(self.frame_number - 1) % len(self.replay)]
         else:
             bodies, markers = self.contents(now)
+            frame_time = getattr(self.scene, "frame_time", None)
+            stamp = now if frame_time is None else frame_time(now)
             ticks = time.monotonic_ns() * CLOCK_HZ // 1_000_000_000
             payload = encode_frame(
-                self.frame_number, bodies, markers, self.version, timestamp=now, transmit_ticks=ticks
+                self.frame_number, bodies, markers, self.version, timestamp=stamp, transmit_ticks=ticks
             )
             raw = packet(FRAMEOFDATA, payload)
         self.frame_number += 1
