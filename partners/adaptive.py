@@ -120,6 +120,96 @@ class Learning:
                 raise bad("adaptation prior_gain must be positive")
 
 
+@dataclasses.dataclass(frozen=True)
+class Learnt:
+    """What a person has learnt after some trials: their practice, their fatigue, and their estimate of the
+    partner's axis. One person (``AdaptiveHuman``) holds one; N worlds' people (``AdaptiveForAll``) one each."""
+
+    trials: int = 0  # trials played: the practice so far
+    since_rest: int = 0
+    partner_gain: float = 1.0
+    partner_lag: float = 0.0  # s
+
+    @classmethod
+    def fresh(cls, learning: Learning) -> Learnt:
+        """Nothing learnt yet: the partner expected at the prior gain (else the reference gain)."""
+        adaptation = learning.adaptation
+        if adaptation is None:
+            return cls()
+        prior = adaptation.prior_gain
+        return cls(partner_gain=prior if prior is not None else adaptation.reference_gain)
+
+    @classmethod
+    def parse(cls, state: dict[str, Any], name: str) -> Learnt:
+        """A learnt state as ``as_dict`` wrote it (a checkpoint's), checked."""
+        try:
+            trials, since_rest = int(state["trials"]), int(state["since_rest"])
+            gain, lag = float(state["partner_gain"]), float(state["partner_lag"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ConfigError(f"persona {name!r}: not a learnt state: {error!r}") from None
+        if trials < 0 or since_rest < 0 or not (math.isfinite(gain) and gain > 0 and math.isfinite(lag) and lag >= 0):
+            raise ConfigError(f"persona {name!r}: learnt state out of range: {state}")
+        return cls(trials, since_rest, gain, lag)
+
+    def as_dict(self) -> dict[str, float | int]:
+        return dataclasses.asdict(self)
+
+    def traits(self, initial: Persona, learning: Learning) -> Persona:
+        """The persona the person plays as now: ``initial`` moved by practice and fatigue."""
+        traits = {key: getattr(initial, key) for key in LEARNED}
+        if learning.practice is not None:
+            traits = learning.practice.at(initial, self.trials)
+        if learning.fatigue is not None:
+            tired = 1 + learning.fatigue.noise_per_trial * self.since_rest
+            traits["motor_noise"] *= tired
+            traits["target_noise"] *= tired
+        return dataclasses.replace(initial, **traits)
+
+    def pace(self, learning: Learning) -> float:
+        """Their pace on their own axis, for the partner they believe they have (1: the strategy's own)."""
+        adaptation = learning.adaptation
+        if adaptation is None:
+            return 1.0
+        pace = (adaptation.reference_gain / self.partner_gain) ** adaptation.compensation
+        return min(max(pace, PACE_LIMITS[0]), PACE_LIMITS[1])
+
+    def after_trial(self, learning: Learning, wanted: np.ndarray, moved: np.ndarray, frame_duration: float) -> Learnt:
+        """What they have learnt once a trial ends in which their strategy wanted ``wanted`` of the partner's axis
+        (m/s, per frame) and they saw ``moved``: one more trial of practice, a rest at a block's end, and the
+        estimate of the partner moved toward the gain and lag that explain the trial best."""
+        trials, since_rest = self.trials + 1, self.since_rest + 1
+        if learning.fatigue is not None and since_rest >= learning.fatigue.block:
+            since_rest = 0  # the rest between blocks
+        gain, lag = self.partner_gain, self.partner_lag
+        adaptation = learning.adaptation
+        fit = None if adaptation is None else fit_partner(wanted, moved, adaptation, frame_duration)
+        if adaptation is not None and fit is not None:
+            gain += adaptation.rate * (fit[0] - gain)
+            lag += adaptation.rate * (fit[1] * frame_duration - lag)
+        return Learnt(trials, since_rest, gain, lag)
+
+
+def fit_partner(
+    wanted: np.ndarray, moved: np.ndarray, adaptation: Adaptation, frame_duration: float
+) -> tuple[float, int] | None:
+    """The partner's gain and lag (frames) that explain a trial best: None for too short a trial, or a partner
+    working against the strategy (nothing to learn of its pace)."""
+    best: tuple[float, float, int] | None = None  # (explained share, gain, lag in frames)
+    for lag in range(int(adaptation.max_lag / frame_duration) + 1):
+        w, v = wanted[: len(wanted) - lag], moved[lag:]
+        keep = np.abs(w) > MIN_WANTED
+        if keep.sum() < 5:
+            break
+        w, v = w[keep], v[keep]
+        gain = float(w @ v / (w @ w))
+        explained = gain * float(w @ v) / max(float(v @ v), 1e-12)
+        if best is None or explained > best[0]:
+            best = (explained, gain, lag)
+    if best is None or not best[1] > 0:
+        return None
+    return best[1], best[2]
+
+
 class AdaptiveHuman(ScriptedHuman):
     """A ``ScriptedHuman`` whose traits and pace change between trials (module docstring)."""
 
@@ -133,15 +223,18 @@ class AdaptiveHuman(ScriptedHuman):
     ) -> None:
         super().__init__(persona, seed=seed, config=config)
         self.initial, self.learning = persona, learning
-        self.trials = 0  # trials played: the practice so far
-        self.since_rest = 0
-        prior = learning.adaptation.prior_gain if learning.adaptation else None
-        reference = learning.adaptation.reference_gain if learning.adaptation else 1.0
-        self.partner_gain = prior if prior is not None else reference
-        self.partner_lag = 0.0
+        self.learnt = Learnt.fresh(learning)
         self._wanted: list[float] = []  # per frame: the partner-axis velocity the person's strategy wanted ...
         self._moved: list[float] = []  # ... and the one they saw
         self._update_traits()
+
+    @property
+    def trials(self) -> int:
+        return self.learnt.trials
+
+    @property
+    def partner_gain(self) -> float:
+        return self.learnt.partner_gain
 
     # -- between trials ------------------------------------------------------------------------------------------
     def reset(self, seat: str, *, seed: int | None = None) -> None:
@@ -155,50 +248,14 @@ class AdaptiveHuman(ScriptedHuman):
             self._end_trial()
 
     def _end_trial(self) -> None:
-        self.trials += 1
-        self.since_rest += 1
-        fatigue = self.learning.fatigue
-        if fatigue is not None and self.since_rest >= fatigue.block:
-            self.since_rest = 0  # the rest between blocks
-        self._learn_partner()
+        wanted, moved = np.asarray(self._wanted), np.asarray(self._moved)
+        self.learnt = self.learnt.after_trial(self.learning, wanted, moved, self.config.frame_duration)
         self._wanted, self._moved = [], []
         self._update_traits()
 
     def _update_traits(self) -> None:
-        traits = {key: getattr(self.initial, key) for key in LEARNED}
-        if self.learning.practice is not None:
-            traits = self.learning.practice.at(self.initial, self.trials)
-        if self.learning.fatigue is not None:
-            tired = 1 + self.learning.fatigue.noise_per_trial * self.since_rest
-            traits["motor_noise"] *= tired
-            traits["target_noise"] *= tired
-        self._take(dataclasses.replace(self.initial, **traits))
-        adaptation = self.learning.adaptation
-        if adaptation is not None:
-            pace = (adaptation.reference_gain / self.partner_gain) ** adaptation.compensation
-            self.pace = min(max(pace, PACE_LIMITS[0]), PACE_LIMITS[1])
-
-    def _learn_partner(self) -> None:
-        """Fit the partner's gain and lag to the trial just played, and move the estimate toward them."""
-        adaptation = self.learning.adaptation
-        if adaptation is None:
-            return
-        wanted, moved = np.asarray(self._wanted), np.asarray(self._moved)
-        best: tuple[float, float, int] | None = None  # (explained share, gain, lag in frames)
-        for lag in range(int(adaptation.max_lag / self.config.frame_duration) + 1):
-            w, v = wanted[: len(wanted) - lag], moved[lag:]
-            keep = np.abs(w) > MIN_WANTED
-            if keep.sum() < 5:
-                break
-            w, v = w[keep], v[keep]
-            gain = float(w @ v / (w @ w))
-            explained = gain * float(w @ v) / max(float(v @ v), 1e-12)
-            if best is None or explained > best[0]:
-                best = (explained, gain, lag)
-        if best is None or not best[1] > 0:
-            return  # too short a trial, or a partner working against the strategy: nothing to learn of its pace
-        self.partner_gain += adaptation.rate * (best[1] - self.partner_gain)
-        self.partner_lag += adaptation.rate * (best[2] * self.config.frame_duration - self.partner_lag)
+        self._take(self.learnt.traits(self.initial, self.learning))
+        self.pace = self.learnt.pace(self.learning)
 
     # -- within a trial ------------------------------------------------------------------------------------------
     def act(self, observation: np.ndarray) -> np.ndarray:
@@ -215,19 +272,11 @@ class AdaptiveHuman(ScriptedHuman):
     # -- what was learnt -----------------------------------------------------------------------------------------
     def learnt_state(self) -> dict[str, float | int]:
         """What the person has learnt: their practice, fatigue and estimate of the partner."""
-        return {"trials": self.trials, "since_rest": self.since_rest, "partner_gain": self.partner_gain,
-                "partner_lag": self.partner_lag}  # fmt: skip
+        return self.learnt.as_dict()
 
     def load_learnt_state(self, state: dict[str, Any]) -> None:
         """Take up where ``learnt_state()`` left off (a resumed run)."""
-        try:
-            trials, since_rest = int(state["trials"]), int(state["since_rest"])
-            gain, lag = float(state["partner_gain"]), float(state["partner_lag"])
-        except (KeyError, TypeError, ValueError) as error:
-            raise ConfigError(f"persona {self.name!r}: not a learnt state: {error!r}") from None
-        if trials < 0 or since_rest < 0 or not (math.isfinite(gain) and gain > 0 and math.isfinite(lag) and lag >= 0):
-            raise ConfigError(f"persona {self.name!r}: learnt state out of range: {state}")
-        self.trials, self.since_rest, self.partner_gain, self.partner_lag = trials, since_rest, gain, lag
+        self.learnt = Learnt.parse(state, self.name)
         self._wanted, self._moved = [], []
         self._update_traits()
 

@@ -154,12 +154,12 @@ def persona_play(persona: Persona, config: MazeConfig) -> PersonaPlay:
     )
 
 
-def between(newer: Any, older: Any, blend: float) -> Any:
+def between(newer: Any, older: Any, blend: Any) -> Any:
     """What a person perceives between two frames seen, ``blend`` of the way back to the older (floats, arrays)."""
     return (1 - blend) * newer + blend * older
 
 
-def drifted(aim: tuple[Any, Any], decay: float, spread: float, drift_x: Any, drift_y: Any) -> tuple[Any, Any]:
+def drifted(aim: tuple[Any, Any], decay: float, spread: Any, drift_x: Any, drift_y: Any) -> tuple[Any, Any]:
     """The aim's next offset (m): an Ornstein-Uhlenbeck step, each axis decayed and pushed by its draw."""
     return decay * aim[0] + spread * drift_x, decay * aim[1] + spread * drift_y
 
