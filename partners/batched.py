@@ -1,10 +1,10 @@
 """Batched partners for ``coplay.vector``: any partner spec in one seat of N worlds, one ``act`` call for all.
 
-A learned agent is one forward of its actor for all N worlds; a scripted persona
-and the waypoint baseline are array operations over the N worlds
-(``partners.scripted_batch``); any other partner with state of its own per trial
-(a replay, a proxy, an adaptive person) is N independent partners built from the
-spec, stepped in one call.
+A learned agent is one forward of its actor for all N worlds; a scripted persona,
+the waypoint baseline and an adaptive person are array operations over the N
+worlds (``partners.scripted_batch``, ``partners.adaptive_batch``); any other
+partner with state of its own per trial (a replay, a proxy) is N independent
+partners built from the spec, stepped in one call.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import numpy as np
 
 from coplay.core.config import MazeConfig
 from coplay.play.seat_vector import BatchedPartner, PartnerPerWorld
+from partners.adaptive import AdaptiveHuman
+from partners.adaptive_batch import AdaptiveForAll
 from partners.learned import LearnedPartner
 from partners.registry import make_partner
 from partners.scripted import ScriptedHuman
@@ -66,8 +68,9 @@ def batched_partner(
 
     Returns:
         A ``BatchedPartner``: ``LearnedForAll`` for a learned agent (one forward for all N worlds),
-            ``ScriptedForAll`` for a persona and ``WaypointForAll`` for the waypoint baseline (array operations
-            over the worlds), else a ``PartnerPerWorld`` of N partners built from ``spec``, one per world.
+            ``ScriptedForAll`` for a persona, ``AdaptiveForAll`` for an adaptive one and ``WaypointForAll`` for
+            the waypoint baseline (array operations over the worlds), else a ``PartnerPerWorld`` of N partners
+            built from ``spec``, one per world.
 
     Raises:
         ConfigError: a spec that names no partner, or bad arguments.
@@ -76,8 +79,10 @@ def batched_partner(
     first = make_partner(spec, config, seat=seat)
     if isinstance(first, LearnedPartner):
         return LearnedForAll(first)
-    if type(first) is ScriptedHuman:  # not a subclass: an adaptive person changes its own traits
+    if type(first) is ScriptedHuman:  # exactly: a subclass may play otherwise
         return ScriptedForAll(first.persona, num_envs, first.config)
+    if type(first) is AdaptiveHuman:
+        return AdaptiveForAll(first.initial, first.learning, num_envs, first.config, learnt=first.learnt)
     if type(first) is WaypointController:
         return WaypointForAll(num_envs, first.config, first.gains, noise=first.noise, name=first.name)
     return PartnerPerWorld([first, *(make_partner(spec, config, seat=seat) for _ in range(num_envs - 1))])
