@@ -228,14 +228,6 @@ class AdaptiveHuman(ScriptedHuman):
         self._moved: list[float] = []  # ... and the one they saw
         self._update_traits()
 
-    @property
-    def trials(self) -> int:
-        return self.learnt.trials
-
-    @property
-    def partner_gain(self) -> float:
-        return self.learnt.partner_gain
-
     # -- between trials ------------------------------------------------------------------------------------------
     def reset(self, seat: str, *, seed: int | None = None) -> None:
         if self._wanted:  # a trial played where no one called observe (a loop of its own): learn from it now
@@ -258,16 +250,13 @@ class AdaptiveHuman(ScriptedHuman):
         self.pace = self.learnt.pace(self.learning)
 
     # -- within a trial ------------------------------------------------------------------------------------------
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        action = super().act(observation)
-        if self.learning.adaptation is not None:
-            perceived = self._perceived()
+    def _saw(self, perceived: list[float]) -> None:
+        if self.learning.adaptation is not None:  # what the strategy wanted of the partner's axis, and what was seen
             partner = AXIS["tilt_y" if self.seat == "tilt_x" else "tilt_x"].coord
             self._wanted.append(wanted_velocity(perceived, self.config, self.gains, self._aim)[partner])
             self._moved.append(perceived[2 + partner])
         else:
             self._wanted.append(0.0)  # only counts the trial
-        return action
 
     # -- what was learnt -----------------------------------------------------------------------------------------
     def learnt_state(self) -> dict[str, float | int]:

@@ -70,16 +70,14 @@ class AdaptiveForAll(ScriptedForAll):
                 self._play([i], learnt.traits(self.initial, self.learning), learnt.pace(self.learning))
         super().reset(seat, worlds, seeds)
 
-    def act(self, observations: np.ndarray) -> np.ndarray:
-        """Every world's action, (N, 1) float32; each world's person notes what it wanted of the partner's axis."""
-        action = super().act(observations)
-        if self.learning.adaptation is not None:
-            frame = self._frames - 1
-            if int(frame.max()) >= self._wanted.shape[1]:  # a trial longer than the maze's (another config's env)
-                self._wanted, self._moved = (np.pad(a, ((0, 0), (0, a.shape[1]))) for a in (self._wanted, self._moved))
-            perceived = self._perceived()
-            partner = AXIS["tilt_y" if self.seat == "tilt_x" else "tilt_x"].coord
-            rows = np.arange(self.n)
-            self._wanted[rows, frame] = wanted_velocity(perceived, self.config, self.gains, self._aim, ARRAYS)[partner]
-            self._moved[rows, frame] = perceived[:, 2 + partner]
-        return action
+    def _saw(self, perceived: np.ndarray) -> None:
+        """Each world's person notes what its strategy wanted of the partner's axis this frame, and what it saw."""
+        if self.learning.adaptation is None:
+            return
+        frame = self._frames - 1
+        if int(frame.max()) >= self._wanted.shape[1]:  # a trial longer than the maze's (another config's env)
+            self._wanted, self._moved = (np.pad(a, ((0, 0), (0, a.shape[1]))) for a in (self._wanted, self._moved))
+        partner = AXIS["tilt_y" if self.seat == "tilt_x" else "tilt_x"].coord
+        rows = np.arange(self.n)
+        self._wanted[rows, frame] = wanted_velocity(perceived, self.config, self.gains, self._aim, ARRAYS)[partner]
+        self._moved[rows, frame] = perceived[:, 2 + partner]

@@ -58,8 +58,8 @@ def seat_vector_env(
         num_envs: how many mazes.
         task: a task id of ``coplay.TASKS``.
         partner: the other seat's partner, as ``partners.make_partner`` reads it (``batched_partner``: a learned
-            agent is one forward for all worlds, a scripted persona or the waypoint baseline one array call, any
-            other one partner per world).
+            agent is one forward for all worlds, a scripted or adaptive persona or the waypoint baseline one array
+            call, any other one partner per world).
         seat: the agent's seat.
         threads: the vector env's worker threads (None: its default).
 

@@ -250,7 +250,11 @@ class ScriptedHuman(PartnerBase):
         tilt = 0.0 if self._waiting else target_tilt(perceived, self.seat, self.config, self.gains, aim, p.steer,
                                                      p.anticipation, self.pace)  # fmt: skip
         self._intent = tilt + p.motor_noise * tremor
+        self._saw(perceived)
         return np.array([p_law(self._intent, state[self._angle], self.gain)], dtype=np.float32)
+
+    def _saw(self, perceived: list[float]) -> None:
+        """This frame's perceived ball (x, y, x_dot, y_dot), for a person who learns from it (``AdaptiveHuman``)."""
 
     def step_info(self) -> StepInfo:
         return {"intent": self._intent}

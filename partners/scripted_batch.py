@@ -115,8 +115,12 @@ class ScriptedForAll:
             perceived, self.seat, self.config, self.gains, aim, p.steer, p.anticipation, self._pace, ARRAYS
         )
         intent = np.where(self._waiting, 0.0, tilt) + self._motor_noise * tremor
+        self._saw(perceived)
         action = p_law(intent, state[:, AXIS[self.seat].angle], self.gain, ARRAYS)
         return action.astype(np.float32)[:, None]
+
+    def _saw(self, perceived: np.ndarray) -> None:
+        """This frame's perceived balls (N, 4), for people who learn from them (``AdaptiveForAll``)."""
 
 
 class WaypointForAll:

@@ -84,7 +84,7 @@ def test_a_person_meeting_a_new_partner_scores_lower_at_first_and_recovers():
         adapted = AdaptiveHuman(steady, learning)
         adapted.load_learnt_state(person.learnt_state())  # already used to this partner
         used.append([r.score for r in play(adapted, ScriptedHuman(hasty), 9, seed=seed)])
-        assert person.partner_gain > 1.0 and person.pace < 0.9, "the hasty partner is quicker: slow down"
+        assert person.learnt.partner_gain > 1.0 and person.pace < 0.9, "the hasty partner is quicker: slow down"
     new, used = np.array(new, dtype=float), np.array(used, dtype=float)
     assert new[:, :3].mean() < used[:, :3].mean() - 5, (new[:, :3].mean(), used[:, :3].mean())
     assert new[:, 3:].mean() > 0.9 * used[:, 3:].mean(), "recovered: as good as the adapted person"
@@ -98,7 +98,7 @@ def test_the_partner_estimate_follows_the_partner():
         partner = Persona(name=strategy, reaction_delay=0.2, motor_noise=0.005, target_noise=0.005, strategy=strategy)
         person = AdaptiveHuman(steady, Learning(adaptation=Adaptation()))
         play(person, ScriptedHuman(partner), 12)
-        gains[strategy] = person.partner_gain, person.pace
+        gains[strategy] = person.learnt.partner_gain, person.pace
     assert gains["cautious"][0] < 0.7 < gains["hasty"][0]
     assert gains["cautious"][1] > 1 > gains["hasty"][1], "hurry next to a slow partner, slow down next to a quick one"
 
